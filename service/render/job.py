@@ -1,0 +1,43 @@
+"""What crosses the process boundary: plain data only (arrays, numbers, strings), never GL handles."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from service.scene.camera import Camera
+
+OUTPUTS = ("ao", "normal", "depth")
+
+
+@dataclass(frozen=True)
+class MeshData:
+    mesh_id: str
+    vertices: np.ndarray  # (V,3) float32
+    normals: np.ndarray  # (V,3) float32
+    faces: np.ndarray  # (F,3) uint32
+
+
+@dataclass(frozen=True)
+class RenderJob:
+    mesh_id: str
+    camera: Camera
+    method: str
+    samples: int
+    radius: float
+    blur: bool
+    outputs: tuple[str, ...]
+    params: dict[str, float] = field(default_factory=dict)  # method parameters (bias, falloff, ...)
+    mesh: MeshData | None = None  # None when the worker already holds this mesh
+    png_compress_level: int = 1
+    seed: int = 0
+
+
+@dataclass
+class RenderResult:
+    """Raw readback: the packed G-buffer the AO pass read, and the final AO (row 0 at the top)."""
+
+    gbuffer: np.ndarray  # (H,W,4) uint8
+    ao: np.ndarray | None  # (H,W) uint8, 255 = open; None when AO was not asked for
+    timings_ms: dict[str, float]

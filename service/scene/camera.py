@@ -1,0 +1,235 @@
+"""Camera maths: look-at / pose / intrinsics -> view and projection matrices, near/far fitted to what the
+camera sees, and the pixel convention.
+
+Conventions (also in the README):
+- World right-handed. Camera space is OpenGL's: x right, y up, looking down -z.
+- Pixel (r, c): row 0 at the top, sampled at its centre: NDC x = (c+0.5)/W*2-1, y = 1-(r+0.5)/H*2.
+- Intrinsics fx, fy, cx, cy are in pixels with the same convention: column c's centre is at u = c + 0.5,
+  so a centred principal point is cx = W/2, cy = H/2. u = cx + fx * x/(-z), v = cy - fy * y/(-z).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class CameraError(ValueError):
+    """A camera that cannot be built; ``field`` names the offending request field."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Everything a pass needs: plain arrays, picklable, no GL."""
+
+    view: np.ndarray  # (4,4) world -> camera
+    proj: np.ndarray  # (4,4) camera -> clip, OpenGL conventions
+    width: int
+    height: int
+    near: float
+    far: float
+    # NDC = scale * xy/(-z) + offset: the two numbers that reprojection and frustum rays need.
+    scale: tuple[float, float]
+    offset: tuple[float, float]
+    near_far_fitted: bool = False
+    visible: bool = True  # False when no triangle of the mesh lies in the frustum
+
+    @property
+    def camera_to_world(self) -> np.ndarray:
+        return np.linalg.inv(self.view)
+
+    @property
+    def eye(self) -> np.ndarray:
+        return self.camera_to_world[:3, 3]
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """Camera-to-world matrix of a camera at ``eye`` looking at ``target``."""
+    eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))
+    forward = target - eye
+    dist = np.linalg.norm(forward)
+    if not np.isfinite(dist) or dist < 1e-12 * max(1.0, np.abs(eye).max()):
+        raise CameraError("camera.target", "eye and target coincide: the view direction is undefined")
+    forward /= dist
+    up_len = np.linalg.norm(up)
+    if not np.isfinite(up_len) or up_len == 0:
+        raise CameraError("camera.up", "up must be a non-zero vector")
+    right = np.cross(forward, up / up_len)
+    if np.linalg.norm(right) < 1e-6:
+        raise CameraError("camera.up", "up is parallel to the view direction")
+    right /= np.linalg.norm(right)
+    true_up = np.cross(right, forward)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = right, true_up, -forward, eye
+    return m
+
+
+def validate_pose(camera_to_world: np.ndarray) -> np.ndarray:
+    m = np.asarray(camera_to_world, dtype=np.float64)
+    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+        raise CameraError("camera.camera_to_world", "must be a finite 4x4 matrix")
+    if not np.allclose(m[3], [0, 0, 0, 1], atol=1e-6):
+        raise CameraError("camera.camera_to_world", "last row must be [0, 0, 0, 1]")
+    r = m[:3, :3]
+    # Rigid pose only: a scaled or sheared basis would silently distort depth and normals.
+    if not np.allclose(r.T @ r, np.eye(3), atol=1e-4) or np.linalg.det(r) < 0:
+        raise CameraError("camera.camera_to_world", "rotation part must be orthonormal and right-handed")
+    return m
+
+
+def intrinsics_from_fov(fov_y_deg: float, width: int, height: int) -> tuple[float, float, float, float]:
+    if not (0.0 < fov_y_deg < 180.0):
+        raise CameraError("camera.fov_y_deg", "fov_y_deg must be strictly between 0 and 180")
+    fy = 0.5 * height / np.tan(np.radians(fov_y_deg) / 2)
+    return float(fy), float(fy), width / 2.0, height / 2.0
+
+
+def ndc_scale_offset(
+    fx: float, fy: float, cx: float, cy: float, width: int, height: int
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    scale = (2.0 * fx / width, 2.0 * fy / height)
+    offset = (2.0 * cx / width - 1.0, 1.0 - 2.0 * cy / height)
+    return scale, offset
+
+
+def projection(scale: tuple[float, float], offset: tuple[float, float], near: float, far: float) -> np.ndarray:
+    """OpenGL projection whose x/y reproduce NDC = scale * xy/(-z) + offset exactly."""
+    p = np.zeros((4, 4))
+    p[0, 0], p[0, 2] = scale[0], -offset[0]
+    p[1, 1], p[1, 2] = scale[1], -offset[1]
+    p[2, 2] = -(far + near) / (far - near)
+    p[2, 3] = -2.0 * far * near / (far - near)
+    p[3, 2] = -1.0
+    return p
+
+
+# far gets a small margin so the farthest surface quantises below the background code 65535.
+FAR_MARGIN = 1.02
+NEAR_MARGIN = 0.98
+# near/far ratio kept within what a 24-bit hardware depth buffer resolves well.
+MIN_NEAR_RATIO = 1e-4
+
+
+def fit_near_far(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    view: np.ndarray,
+    scale: tuple[float, float],
+    offset: tuple[float, float],
+) -> tuple[float, float, bool]:
+    """Near/far bracketing every triangle not wholly outside one side of the view frustum.
+
+    A triangle is culled only when all its corners lie beyond the same side plane (or behind the camera),
+    so the result is conservative for large triangles crossing the frustum and tight for the usual case.
+    Returns (near, far, visible).
+    """
+    v = vertices.astype(np.float64) @ view[:3, :3].T + view[:3, 3]
+    d = -v[:, 2]
+    # Side planes as linear tests in camera space: |scale*x + offset*d| <= d  <=>  inside in x.
+    sx, sy = scale
+    ox, oy = offset
+    xs = sx * v[:, 0] + ox * d
+    ys = sy * v[:, 1] + oy * d
+    out = np.stack([xs > d, xs < -d, ys > d, ys < -d, d <= 0], axis=1)  # (V, 5) outcodes
+    tri_out = out[faces].all(axis=1).any(axis=1)  # every corner beyond one common plane
+    keep = faces[~tri_out]
+    if keep.size == 0:
+        return 0.1, 1.0, False
+    dk = d[keep.ravel()]
+    far = float(dk.max()) * FAR_MARGIN
+    if far <= 0:
+        return 0.1, 1.0, False
+    front = dk[dk > 0]
+    near = float(front.min()) * NEAR_MARGIN if front.size else far * MIN_NEAR_RATIO
+    near = max(near, far * MIN_NEAR_RATIO)
+    return near, far, True
+
+
+def build_camera(
+    camera_to_world: np.ndarray,
+    width: int,
+    height: int,
+    intrinsics: tuple[float, float, float, float],
+    vertices: np.ndarray | None = None,
+    faces: np.ndarray | None = None,
+    near: float | None = None,
+    far: float | None = None,
+) -> Camera:
+    """Assemble a Camera; near/far not given are fitted to the visible part of the mesh."""
+    fx, fy, cx, cy = intrinsics
+    if not all(np.isfinite([fx, fy, cx, cy])) or fx <= 0 or fy <= 0:
+        raise CameraError("camera.intrinsics", "fx and fy must be positive and all intrinsics finite")
+    view = np.linalg.inv(camera_to_world)
+    scale, offset = ndc_scale_offset(fx, fy, cx, cy, width, height)
+    fitted = near is None or far is None
+    visible = True
+    if fitted:
+        if vertices is None or faces is None:
+            raise CameraError("near", "near and far are required when there is no mesh to fit them to")
+        fit_n, fit_f, visible = fit_near_far(vertices, faces, view, scale, offset)
+        if far is None:
+            far = fit_f
+        if near is None:
+            near = min(fit_n, far * 0.5)
+    assert near is not None and far is not None
+    if not (np.isfinite(near) and np.isfinite(far)) or near <= 0:
+        raise CameraError("near", "near must be positive and finite")
+    if near >= far:
+        raise CameraError("far", f"far ({far:g}) must be greater than near ({near:g})")
+    return Camera(
+        view=view,
+        proj=projection(scale, offset, near, far),
+        width=width,
+        height=height,
+        near=float(near),
+        far=float(far),
+        scale=scale,
+        offset=offset,
+        near_far_fitted=fitted,
+        visible=visible,
+    )
+
+
+def pixel_ndc(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """NDC of every pixel centre, (H, W) each, row 0 at the top."""
+    c = (np.arange(width) + 0.5) / width * 2 - 1
+    r = 1 - (np.arange(height) + 0.5) / height * 2
+    return np.meshgrid(c, r)
+
+
+def pixel_rays_camera(cam: Camera) -> np.ndarray:
+    """(H, W, 3) camera-space ray per pixel centre with z = -1 (so position = ray * depth)."""
+    nx, ny = pixel_ndc(cam.width, cam.height)
+    x = (nx - cam.offset[0]) / cam.scale[0]
+    y = (ny - cam.offset[1]) / cam.scale[1]
+    return np.stack([x, y, -np.ones_like(x)], axis=-1)
+
+
+def pixel_rays_world(cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """World-space origins and unit directions of the ray through every pixel centre, (H*W, 3) each."""
+    rays = pixel_rays_camera(cam).reshape(-1, 3)
+    c2w = cam.camera_to_world
+    dirs = rays @ c2w[:3, :3].T
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    origins = np.broadcast_to(c2w[:3, 3], dirs.shape).copy()
+    return origins, dirs
+
+
+def orbit_cameras(
+    center: np.ndarray, distance: float, n: int, elevation_deg: float, up: np.ndarray | None = None
+) -> list[np.ndarray]:
+    """``n`` camera-to-world matrices evenly spaced around ``center`` at an elevation (y up)."""
+    center = np.asarray(center, dtype=np.float64)
+    up = np.array([0.0, 1.0, 0.0]) if up is None else np.asarray(up, dtype=np.float64)
+    el = np.radians(elevation_deg)
+    poses = []
+    for i in range(n):
+        az = 2 * np.pi * i / n
+        offset = distance * np.array([np.cos(el) * np.sin(az), np.sin(el), np.cos(el) * np.cos(az)])
+        poses.append(look_at(center + offset, center, up))
+    return poses

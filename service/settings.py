@@ -1,0 +1,51 @@
+"""Every limit and default of the service, read from ``SSAO_*`` environment variables."""
+
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+def _default_workers() -> int:
+    # llvmpipe already spreads one frame over its own threads, so one worker per two cores keeps the
+    # machine busy without oversubscribing it; a GPU host overrides this with SSAO_WORKERS.
+    return max(1, (os.cpu_count() or 2) // 2)
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="SSAO_", extra="ignore")
+
+    host: str = "127.0.0.1"
+    port: int = 8000
+
+    workers: int = Field(default_factory=_default_workers, ge=1, le=64, description="render worker processes")
+    queue_size: int = Field(8, ge=1, description="jobs waiting beyond those being rendered; more answer 503")
+    request_timeout_s: float = Field(60.0, gt=0, description="deadline of one render job; past it 504")
+    worker_start_timeout_s: float = Field(60.0, gt=0)
+    lp_num_threads: int | None = Field(None, ge=1, description="LP_NUM_THREADS for llvmpipe in workers")
+
+    max_upload_bytes: int = Field(64 * 1024 * 1024, ge=1024, description="largest mesh upload")
+    max_triangles: int = Field(2_000_000, ge=1)
+    max_pixels: int = Field(2048 * 2048, ge=1, description="width*height of one image")
+    max_side: int = Field(4096, ge=1, description="largest width or height")
+    max_samples: int = Field(256, ge=1)
+    max_cameras: int = Field(64, ge=1, description="cameras in one batch request")
+    max_reference_rays: int = Field(1024, ge=1)
+
+    mesh_cache_bytes: int = Field(512 * 1024 * 1024, ge=0, description="server-side mesh cache budget")
+    worker_mesh_cache: int = Field(8, ge=0, description="meshes each worker keeps on its GPU")
+
+    png_compress_level: int = Field(1, ge=0, le=9)
+
+    api_keys: list[str] = Field(default_factory=list, description="if set, X-API-Key must match one")
+    cors_origins: list[str] = Field(default_factory=list)
+    log_level: str = "info"
+    log_json: bool = True
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()

@@ -1,0 +1,32 @@
+#version 330 core
+// One direction of the separable depth-aware blur. Depth comes from the same packed G-buffer, so
+// edges are kept where the AO pass saw them.
+#include "packing.glsl"
+uniform sampler2D u_ao;        // R8, NEAREST
+uniform sampler2D u_gbuffer;   // NEAREST, read with texelFetch
+uniform ivec2 u_direction;     // (1,0) or (0,1)
+uniform int u_taps;            // half-width in pixels
+uniform float u_sharpness;     // relative depth difference that halves a weight
+out float f_ao;
+
+void main() {
+    ivec2 px = ivec2(gl_FragCoord.xy);
+    ivec2 size = textureSize(u_gbuffer, 0);
+    vec4 t = texelFetch(u_gbuffer, px, 0);
+    if (is_background(t)) { f_ao = 1.0; return; }
+    float d0 = unpack_depth01(t);
+    float sigma = float(u_taps) * 0.5 + 0.5;
+    float sum = 0.0;
+    float wsum = 0.0;
+    for (int i = -u_taps; i <= u_taps; ++i) {
+        ivec2 q = px + u_direction * i;
+        if (any(lessThan(q, ivec2(0))) || any(greaterThanEqual(q, size))) continue;
+        vec4 tq = texelFetch(u_gbuffer, q, 0);
+        if (is_background(tq)) continue;
+        float dz = (unpack_depth01(tq) - d0) / max(d0, 1e-6);
+        float w = exp(-float(i * i) / (2.0 * sigma * sigma)) * exp(-dz * dz * u_sharpness);
+        sum += texelFetch(u_ao, q, 0).r * w;
+        wsum += w;
+    }
+    f_ao = sum / max(wsum, 1e-6);
+}

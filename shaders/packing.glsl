@@ -1,0 +1,46 @@
+// Packed G-buffer: one RGBA8 texel per pixel. NumPy twin: service/render/packing.py.
+//   R,G = camera-space normal x,y as n*0.5+0.5 (z rebuilt facing the camera)
+//   B,A = linear view depth / far as 16 bits, high byte in B, low byte in A
+// Background (cleared) is depth code 65535; surfaces quantise to at most 65534.
+
+const float DEPTH_LEVELS = 65535.0;
+
+vec4 pack_gbuffer(vec3 n, float depth_over_far) {
+    float code = clamp(floor(depth_over_far * DEPTH_LEVELS + 0.5), 0.0, DEPTH_LEVELS - 1.0);
+    float hi = floor(code / 256.0);
+    float lo = code - hi * 256.0;
+    // RG are rounded to 8 bits by the UNORM conversion; BA are exact integers / 255.
+    return vec4(n.xy * 0.5 + 0.5, hi / 255.0, lo / 255.0);
+}
+
+// Decoded from texelFetch only: a filtered fetch would mix the high and low depth bytes.
+float unpack_code(vec4 t) {
+    return floor(t.b * 255.0 + 0.5) * 256.0 + floor(t.a * 255.0 + 0.5);
+}
+
+bool is_background(vec4 t) {
+    return unpack_code(t) >= DEPTH_LEVELS;
+}
+
+// depth / far in [0, 1]
+float unpack_depth01(vec4 t) {
+    return unpack_code(t) / DEPTH_LEVELS;
+}
+
+vec3 unpack_normal(vec4 t) {
+    vec2 xy = t.rg * 2.0 - 1.0;
+    return normalize(vec3(xy, sqrt(max(0.0, 1.0 - dot(xy, xy)))));
+}
+
+// Camera-space ray to the far plane through the centre of texel `px` (z = -far).
+// u_ndc_scale/u_ndc_offset: NDC = scale * xy/(-z) + offset, from the real projection.
+vec3 far_ray(vec2 px, vec2 size, vec2 ndc_scale, vec2 ndc_offset, float far) {
+    vec2 ndc = (px + 0.5) / size * 2.0 - 1.0;
+    return vec3((ndc - ndc_offset) / ndc_scale, -1.0) * far;
+}
+
+// Camera space -> texel coordinates (continuous), with the full projection.
+vec2 project_to_texel(vec3 p, vec2 size, vec2 ndc_scale, vec2 ndc_offset) {
+    vec2 ndc = ndc_scale * p.xy / (-p.z) + ndc_offset;
+    return (ndc * 0.5 + 0.5) * size;
+}
