@@ -19,8 +19,9 @@ embreex facts this module relies on (measured with embreex 4.4.0.post1, checked 
 - ``query='OCCLUDED'`` returns int32: 0 for a hit, -1 for a miss. ``INTERSECT`` returns the primID
   (-1 = miss); ``output=True`` gives 'u', 'v' (barycentrics of vertices 1 and 2), 'Ng' (unnormalised,
   same orientation as (v1-v0)x(v2-v0)), 'tfar' (1e37 on a miss), 'primID', 'geomID'.
-- ``run`` releases the GIL while tracing: a Python thread keeps running during a run() call, and two threads
-  over chunks gave ~1.75-1.9x the rays/s of one on a 2-core machine, so chunks go to a thread pool.
+- ``run`` releases the GIL while tracing: a Python thread keeps running during a run() call, and on a 2-core
+  Xeon ambient_occlusion went from 11.1 to 20.5 Mrays/s (64 rays a point; 14.0 -> 26.2 at 256) with two
+  threads, so chunks go to a thread pool. Direction generation is ~15 ns a ray, tracing ~60 ns.
 """
 
 from __future__ import annotations
@@ -37,9 +38,10 @@ from embreex import mesh_construction, rtcore_scene
 # per-call overhead negligible.
 CHUNK_RAYS = 1 << 18
 # Self-hit offset along the normal, relative to the scene's size (max of bbox diagonal and largest |coord|,
-# since float32 error scales with the coordinates' magnitude). Measured: no self-hits at 1e-6 on
-# subdivided spheres and tilted planes; 1e-5 leaves a 10x margin and is far below any useful AO radius.
-EPS_REL = 1e-5
+# since float32 error scales with the coordinates' magnitude). Measured (tilted planes, subdivided spheres,
+# scene sizes 1e-3..1e3): self-hits on 2-10% of points at 1e-8, none from 1e-7 (about 2 float32 ulps).
+# 2e-6 leaves a 20x margin while staying far below any useful AO radius.
+EPS_REL = 2e-6
 
 _U64 = np.uint64
 _TWO_NEG_24 = np.float32(1.0 / (1 << 24))
@@ -67,12 +69,11 @@ def _uniform24(h: np.ndarray) -> np.ndarray:
     return (h >> _U64(40)).astype(np.float32) * _TWO_NEG_24
 
 
-def _point_randoms(seed: int, start: int, count: int) -> tuple[np.ndarray, np.ndarray]:
-    """(shift, angle) per point i in [start, start+count): Cranley-Patterson shift of the radial coordinate in
-    [0, 1) (float32) and rotation angle about the normal in [0, 2pi) (float64)."""
+def _point_randoms(seed: int, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(shift, angle) per point id: Cranley-Patterson shift of the radial coordinate in [0, 1) (float32) and
+    rotation angle about the normal in [0, 2pi) (float64)."""
     key = _splitmix64(np.array([seed & 0xFFFFFFFFFFFFFFFF], dtype=_U64))
-    idx = np.arange(start, start + count, dtype=_U64)
-    h1 = _splitmix64(idx ^ key)
+    h1 = _splitmix64(ids.astype(_U64) ^ key)
     h2 = _splitmix64(h1)
     return _uniform24(h1), _uniform24(h2).astype(np.float64) * (2.0 * math.pi)
 
@@ -190,8 +191,8 @@ class Tracer:
     def _first_hit_full(
         self, origins: np.ndarray, directions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """t, tri, normal as in first_hit, plus the hit position rebuilt from barycentrics (float64): it lies
-        on the triangle's plane up to vertex rounding, unlike o + t*d whose error grows with t."""
+        """t, tri, normal (float64) as in first_hit, plus the hit position rebuilt from barycentrics:
+        it lies on the triangle's plane up to vertex rounding, unlike o + t*d whose error grows with t."""
         o = _points(origins, "origins")
         d = _unit(directions, "directions") if len(o) else np.zeros((0, 3))
         if d.shape != o.shape:
@@ -216,7 +217,7 @@ class Tracer:
 
             _parallel_chunks(n, CHUNK_RAYS, work)
         hit = tri >= 0
-        normal = np.zeros((n, 3), dtype=np.float32)
+        normal = np.zeros((n, 3), dtype=np.float64)
         normal[hit] = self.face_normals[tri[hit]]
         position = np.zeros((n, 3), dtype=np.float64)
         if hit.any():
@@ -225,22 +226,32 @@ class Tracer:
             position[hit] = (1.0 - u - v) * corners[:, 0] + u * corners[:, 1] + v * corners[:, 2]
         return t, tri, normal, position
 
-    def first_hit(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def first_hit(
+        self, origins: np.ndarray, directions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Closest hit per ray. (N,3) origins and directions (any non-zero length) ->
         t (N,) float32 distance along the normalised direction, inf on a miss; tri (N,) int64, -1 on a miss;
         geometric unit normal (N,3) float32 of the hit triangle by its winding (zeros on a miss), not flipped.
         """
         t, tri, normal, _ = self._first_hit_full(origins, directions)
-        return t, tri, normal
+        return t, tri, normal.astype(np.float32)
 
     # -- ambient occlusion ----------------------------------------------------------------------------
 
     def ambient_occlusion(
-        self, points: np.ndarray, normals: np.ndarray, radius: float, rays: int, seed: int = 0
+        self,
+        points: np.ndarray,
+        normals: np.ndarray,
+        radius: float,
+        rays: int,
+        seed: int = 0,
+        *,
+        point_ids: np.ndarray | None = None,
     ) -> np.ndarray:
         """(N,) float32 AO in [0, 1] at surface points with (not necessarily unit) normals: the fraction of
         ``rays`` cosine-distributed, stratified directions with no geometry within ``radius``.
-        Deterministic in (points, normals, radius, rays, seed, point order)."""
+        Each point's pattern is keyed on (seed, point id); ids default to 0..N-1. reference_ao passes pixel
+        indices, so a pixel keeps its pattern whatever other pixels hit. Deterministic in all inputs."""
         p = _points(points, "points")
         n_pts = len(p)
         if n_pts == 0:
@@ -253,6 +264,9 @@ class Tracer:
         rays = int(rays)
         if rays < 1:
             raise ValueError("rays must be >= 1")
+        ids = np.arange(n_pts) if point_ids is None else np.asarray(point_ids)
+        if ids.shape != (n_pts,) or not np.issubdtype(ids.dtype, np.integer):
+            raise ValueError("point_ids must be (N,) integers")
         ao = np.ones(n_pts, dtype=np.float32)
         if self._scene is None:
             return ao  # nothing to hit
@@ -260,10 +274,9 @@ class Tracer:
         base_u, cos_phi, sin_phi = _hammersley_disk(rays)
         # Offset origins off the surface (self-hit avoidance), in float64 before the float32 cast.
         origins = (p + self.epsilon * nrm).astype(np.float32)
-        tfar = np.full(min(CHUNK_RAYS, max(rays, CHUNK_RAYS // rays * rays)), radius, dtype=np.float32)
 
         def work(s: int, e: int) -> None:
-            shift, angle = _point_randoms(seed, s, e - s)
+            shift, angle = _point_randoms(seed, ids[s:e])
             t_axis, b_axis, n_axis = (a.astype(np.float32) for a in _frames(nrm[s:e], angle))
             # CP shift of the radial coordinate (mod 1); in [0, 1) so the lifted z = sqrt(1-u) > 0.
             u = base_u[None, :] + shift[:, None]
@@ -277,13 +290,12 @@ class Tracer:
                 dirs[:, :, k] = x * t_axis[:, k : k + 1] + y * b_axis[:, k : k + 1] + z * n_axis[:, k : k + 1]
             orig = np.repeat(origins[s:e], rays, axis=0)
             m = (e - s) * rays
-            res = scene.run(orig, dirs.reshape(m, 3), query="OCCLUDED", dists=tfar[:m])
+            tfar = np.full(m, radius, dtype=np.float32)
+            res = scene.run(orig, dirs.reshape(m, 3), query="OCCLUDED", dists=tfar)
             # OCCLUDED: -1 = miss (open), 0 = hit; count open rays per point.
             open_count = np.count_nonzero((res < 0).reshape(e - s, rays), axis=1)
             ao[s:e] = open_count.astype(np.float32) / np.float32(rays)
 
-        if rays > CHUNK_RAYS:
-            tfar = np.full(rays, radius, dtype=np.float32)
         _parallel_chunks(n_pts, max(1, CHUNK_RAYS // rays), work)
         return ao
 
@@ -310,8 +322,16 @@ def reference_ao(
     'normal' (N,3) float32 (zeros on a miss), 'position' (N,3) float32 (zeros on a miss)."""
     t, tri, normal, position = tracer._first_hit_full(origins, directions)
     hit = tri >= 0
-    normal = camera_facing(normal, np.asarray(directions, dtype=np.float64)).astype(np.float32)
+    normal = camera_facing(normal, np.asarray(directions, dtype=np.float64))
     ao = np.ones(len(t), dtype=np.float32)
     if hit.any():
-        ao[hit] = tracer.ambient_occlusion(position[hit], normal[hit], radius, rays, seed)
-    return {"ao": ao, "hit": hit, "t": t, "normal": normal, "position": position.astype(np.float32)}
+        ao[hit] = tracer.ambient_occlusion(
+            position[hit], normal[hit], radius, rays, seed, point_ids=np.flatnonzero(hit)
+        )
+    return {
+        "ao": ao,
+        "hit": hit,
+        "t": t,
+        "normal": normal.astype(np.float32),
+        "position": position.astype(np.float32),
+    }

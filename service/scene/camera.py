@@ -173,9 +173,9 @@ def build_camera(
             raise CameraError("near", "near and far are required when there is no mesh to fit them to")
         fit_n, fit_f, visible = fit_near_far(vertices, faces, view, scale, offset)
         if far is None:
-            far = fit_f
+            far = max(fit_f, near * 2) if near is not None else fit_f
         if near is None:
-            near = min(fit_n, far * 0.5)
+            near = fit_n if fit_n < far else far * MIN_NEAR_RATIO  # a given far nearer than the mesh
     assert near is not None and far is not None
     if not (np.isfinite(near) and np.isfinite(far)) or near <= 0:
         raise CameraError("near", "near must be positive and finite")

@@ -1,0 +1,8 @@
+#!/usr/bin/env bash
+# Run the whole test suite (lint included) after setting up what it needs.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/bootstrap.sh --test
+.venv/bin/ruff check service tests bench
+.venv/bin/ruff format --check service tests bench
+exec .venv/bin/python -m pytest "$@"

@@ -1,0 +1,71 @@
+"""FastAPI app factory: settings, the render pool and the mesh cache live in the app's lifespan."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI
+
+from service import __version__
+from service.api import errors, routes
+from service.api.limits import BodyLimit
+from service.api.schemas import RenderParams
+from service.mesh_cache import MeshCache
+from service.render.pool import RenderPool
+from service.settings import Settings, get_settings
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        pool = RenderPool(
+            size=settings.workers,
+            queue_size=settings.queue_size,
+            job_timeout_s=settings.request_timeout_s,
+            start_timeout_s=settings.worker_start_timeout_s,
+            mesh_cache=settings.worker_mesh_cache,
+            lp_num_threads=settings.lp_num_threads,
+        )
+        app.state.pool = pool
+        await pool.start()
+        try:
+            yield
+        finally:
+            await pool.close()
+
+    app = FastAPI(
+        title="ssao-service",
+        version=__version__,
+        summary="Screen-space ambient occlusion, normal and depth images of a triangle mesh",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.mesh_cache = MeshCache(settings.mesh_cache_bytes)
+    errors.install(app)
+    app.include_router(routes.router)
+    app.add_middleware(BodyLimit, max_bytes=settings.max_upload_bytes)
+    _publish_params_schema(app)
+    return app
+
+
+def _publish_params_schema(app: FastAPI) -> None:
+    """params travels as a JSON string in a form field; put its schema in the document for clients and
+    fuzzers (components/schemas/RenderParams)."""
+    base = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            spec = base()
+            schemas = spec.setdefault("components", {}).setdefault("schemas", {})
+            params_schema = RenderParams.model_json_schema(ref_template="#/components/schemas/{model}")
+            for name, sub in params_schema.pop("$defs", {}).items():
+                schemas.setdefault(name, sub)
+            schemas["RenderParams"] = params_schema
+            app.openapi_schema = spec
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]

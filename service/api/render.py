@@ -1,0 +1,143 @@
+"""One render request, from validated params to response bodies: resolve the mesh, build the views,
+plan jobs, run them on the pool, attach metadata. Knows the pool and the scene, not GL."""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import time
+from typing import Any
+
+from fastapi import Request, UploadFile
+from starlette.concurrency import run_in_threadpool
+
+from service.api.errors import ApiError
+from service.api.schemas import RenderParams
+from service.planning import Resolved
+from service.mesh_cache import MeshCache
+from service.render.job import MeshData, RenderJob
+from service.render.methods import METHODS
+from service.render.pool import RenderPool
+from service.scene.mesh import Geometry, MeshError, load_mesh
+from service.scene.samples import DEFAULT_SAMPLE, get_sample
+from service.settings import Settings
+
+
+def check_limits(p: RenderParams, s: Settings) -> None:
+    if p.width > s.max_side or p.height > s.max_side:
+        side = "width" if p.width > s.max_side else "height"
+        raise ApiError(422, ["params", side], f"{side} {getattr(p, side)} exceeds SSAO_MAX_SIDE={s.max_side}")
+    if p.width * p.height > s.max_pixels:
+        raise ApiError(
+            422, ["params", "width"], f"{p.width}x{p.height} pixels exceeds SSAO_MAX_PIXELS={s.max_pixels}"
+        )
+    if p.samples is not None:
+        limit = min(s.max_samples, METHODS[p.method].max_samples)
+        if p.samples > limit:
+            raise ApiError(422, ["params", "samples"], f"samples {p.samples} exceeds the limit {limit} for {p.method}")
+    n = len(p.cameras) if p.cameras else (p.orbit.n if p.orbit else 1)
+    if n > s.max_cameras:
+        raise ApiError(422, ["params", "cameras" if p.cameras else "orbit"],
+                       f"{n} views exceeds SSAO_MAX_CAMERAS={s.max_cameras}")
+
+
+async def resolve_geometry(
+    p: RenderParams, mesh: UploadFile | None, cache: MeshCache, s: Settings
+) -> Resolved:
+    if mesh is not None and (p.sample is not None or p.mesh_id is not None):
+        raise ApiError(422, ["params", "sample" if p.sample else "mesh_id"],
+                       "give a mesh file or a sample/mesh_id, not both")
+    if p.mesh_id is not None:
+        g = cache.get(p.mesh_id)
+        if g is None:
+            raise ApiError(404, ["params", "mesh_id"],
+                           f"mesh {p.mesh_id} is not cached here (never uploaded, evicted or deleted): upload it again",
+                           "unknown_mesh")
+        return Resolved(g, None, 0.0)
+    if mesh is None:
+        sample = get_sample(p.sample or DEFAULT_SAMPLE)
+        return Resolved(sample.geometry, sample, 0.0)
+    data = await mesh.read()
+    t0 = time.perf_counter()
+    g = await parse_mesh(data, mesh.filename, p.normals, p.crease_angle_deg, cache, s)
+    return Resolved(g, None, round((time.perf_counter() - t0) * 1000, 3))
+
+
+async def parse_mesh(
+    data: bytes, filename: str | None, normals: str, crease: float, cache: MeshCache, s: Settings
+) -> Geometry:
+    try:
+        # Parsing is CPU work in Python: a thread keeps the event loop answering meanwhile.
+        g = await run_in_threadpool(
+            load_mesh, data, filename, None, normals, crease, s.max_triangles
+        )
+    except MeshError as exc:
+        raise ApiError(422, ["body", "mesh"], str(exc), "invalid_mesh") from None
+    cached = cache.get(g.mesh_id)
+    if cached is not None:
+        return cached
+    cache.put(g)
+    return g
+
+
+def mesh_data(g: Geometry) -> MeshData:
+    return MeshData(g.mesh_id, g.vertices, g.normals, g.faces)
+
+
+async def run_jobs(
+    request: Request, pool: RenderPool, jobs: list[RenderJob], r: Resolved
+) -> list[dict[str, Any]]:
+    """Run every view on the pool at once (they spread over the workers); stop early if the client goes."""
+    data = mesh_data(r.geometry)
+    futures = [pool.submit(job, data) for job in jobs]
+    gathered = asyncio.gather(*futures)
+    watcher = asyncio.ensure_future(_watch_disconnect(request))
+    try:
+        done, _ = await asyncio.wait({gathered, watcher}, return_when=asyncio.FIRST_COMPLETED)
+        if gathered not in done:
+            raise ApiError(499, ["client"], "client disconnected")
+        payloads = gathered.result()
+    finally:
+        watcher.cancel()
+        for f in futures:
+            f.cancel()  # a job not yet taken by a worker frees its place in the queue
+        if not gathered.done():
+            gathered.cancel()
+    return [meta_and_images(job, pl, r, pool) for job, pl in zip(jobs, payloads, strict=True)]
+
+
+async def _watch_disconnect(request: Request) -> None:
+    while not await request.is_disconnected():
+        await asyncio.sleep(0.1)
+
+
+def meta_and_images(job: RenderJob, payload: dict[str, Any], r: Resolved, pool: RenderPool) -> dict[str, Any]:
+    c = job.camera
+    timings = {"parse": r.parse_ms, "queue": payload.get("queue_ms", 0.0), **payload["timings_ms"]}
+    meta = {
+        "width": c.width,
+        "height": c.height,
+        "near": c.near,
+        "far": c.far,
+        "near_far_fitted": c.near_far_fitted,
+        "visible": c.visible,
+        "radius": job.radius,
+        "method": job.method,
+        "samples": job.samples,
+        "blur": job.blur,
+        "triangles": r.geometry.triangles,
+        "mesh_id": r.geometry.mesh_id,
+        "sample": r.sample.name if r.sample else None,
+        "coverage": payload.get("coverage"),
+        "renderer": pool.renderer,
+        "worker": payload.get("worker"),
+        "timings_ms": timings,
+    }
+    return {"images": payload["images"], "meta": meta}
+
+
+def to_json(result: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "images": {k: base64.b64encode(v).decode("ascii") for k, v in result["images"].items()},
+        "meta": result["meta"],
+    }

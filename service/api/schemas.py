@@ -1,0 +1,166 @@
+"""Request and response schemas. ``RenderParams`` is the JSON of the ``params`` form field."""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
+
+from service.render.methods import METHODS
+from service.scene.samples import SampleName
+
+
+def _finite(v: float) -> float:
+    if not math.isfinite(v):
+        raise ValueError("must be a finite number")
+    return v
+
+
+Finite = Annotated[float, AfterValidator(_finite)]
+Vec3 = tuple[Finite, Finite, Finite]
+Output = Literal["ao", "normal", "depth"]
+MethodName = Literal[tuple(METHODS)]  # type: ignore[valid-type]
+Quality = Literal["low", "medium", "high", "ultra"]
+
+
+class Intrinsics(BaseModel):
+    """Pinhole intrinsics in pixels; column c's centre is at u = c + 0.5 (centred: cx = width/2)."""
+
+    model_config = ConfigDict(extra="forbid")
+    fx: Finite = Field(gt=0)
+    fy: Finite = Field(gt=0)
+    cx: Finite
+    cy: Finite
+
+
+class _Lens(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    fov_y_deg: Finite | None = Field(
+        None, gt=0, lt=180, description="vertical field of view; default 45 when intrinsics are absent"
+    )
+    intrinsics: Intrinsics | None = None
+
+    @model_validator(mode="after")
+    def _one_lens(self) -> _Lens:
+        if self.fov_y_deg is not None and self.intrinsics is not None:
+            raise ValueError("give either fov_y_deg or intrinsics, not both")
+        return self
+
+
+class LookAtCamera(_Lens):
+    eye: Vec3
+    target: Vec3
+    up: Vec3 = (0.0, 1.0, 0.0)
+
+
+class PoseCamera(_Lens):
+    camera_to_world: Annotated[
+        list[Annotated[list[Finite], Field(min_length=4, max_length=4)]], Field(min_length=4, max_length=4)
+    ] = Field(description="4x4 row-major camera-to-world, OpenGL camera (x right, y up, looking down -z)")
+
+
+def _camera_kind(v: Any) -> str:
+    if isinstance(v, dict):
+        return "pose" if "camera_to_world" in v else "look_at"
+    return "pose" if isinstance(v, PoseCamera) else "look_at"
+
+
+CameraSpec = Annotated[
+    Annotated[LookAtCamera, Tag("look_at")] | Annotated[PoseCamera, Tag("pose")], Discriminator(_camera_kind)
+]
+
+
+class Orbit(BaseModel):
+    """n views evenly around the mesh's bounding sphere at an elevation."""
+
+    model_config = ConfigDict(extra="forbid")
+    n: int = Field(24, ge=1)
+    elevation_deg: Finite = Field(20.0, ge=-89, le=89)
+    distance: Finite | None = Field(None, gt=0, description="from the centre; default frames the sphere")
+    fov_y_deg: Finite = Field(45.0, gt=0, lt=180)
+
+
+class RenderParams(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    camera: CameraSpec | None = Field(None, description="required unless a sample scene supplies one")
+    cameras: list[CameraSpec] | None = Field(None, min_length=1, description="a batch: one result per camera")
+    orbit: Orbit | None = None
+    width: int = Field(512, ge=1)
+    height: int = Field(512, ge=1)
+    radius: Finite | None = Field(None, gt=0, description="AO radius in world units; default 0.1 x bbox diagonal")
+    method: MethodName = "hemisphere"  # type: ignore[valid-type]
+    quality: Quality | None = Field(None, description="preset naming a sample count; `samples` overrides")
+    samples: int | None = Field(None, ge=1)
+    blur: bool = True
+    near: Finite | None = Field(None, gt=0)
+    far: Finite | None = Field(None, gt=0)
+    normals: Literal["auto", "smooth", "flat"] = "auto"
+    crease_angle_deg: Finite = Field(30.0, ge=0, le=180)
+    outputs: list[Output] = Field(default_factory=lambda: ["ao", "normal", "depth"], min_length=1)
+    sample: SampleName | None = Field(None, description="a built-in scene instead of an uploaded mesh")
+    mesh_id: str | None = Field(None, max_length=128, description="a mesh uploaded before to /v1/meshes")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> RenderParams:
+        if len(set(self.outputs)) != len(self.outputs):
+            raise ValueError("outputs must not repeat a name")
+        if sum(x is not None for x in (self.camera, self.cameras, self.orbit)) > 1:
+            raise ValueError("give one of camera, cameras or orbit")
+        if self.near is not None and self.far is not None and self.near >= self.far:
+            raise ValueError(f"near ({self.near:g}) must be less than far ({self.far:g})")
+        if self.sample is not None and self.mesh_id is not None:
+            raise ValueError("give either sample or mesh_id, not both")
+        return self
+
+
+class Meta(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    width: int
+    height: int
+    near: float
+    far: float
+    near_far_fitted: bool
+    visible: bool
+    radius: float
+    method: str
+    samples: int
+    blur: bool
+    triangles: int
+    mesh_id: str
+    renderer: str
+    timings_ms: dict[str, float]
+
+
+class RenderResponse(BaseModel):
+    images: dict[str, str] = Field(description="base64 PNG per requested output")
+    meta: Meta
+
+
+class BatchResponse(BaseModel):
+    results: list[RenderResponse]
+
+
+class ErrorItem(BaseModel):
+    loc: list[str | int]
+    msg: str
+    type: str
+
+
+class ErrorResponse(BaseModel):
+    detail: list[ErrorItem]
+
+
+class Health(BaseModel):
+    status: str
+
+
+class Ready(BaseModel):
+    status: str
+    workers: int
+    workers_alive: int
+    busy: int
+    queued: int
+    renderer: str
+    gl_version: str

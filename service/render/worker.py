@@ -1,0 +1,97 @@
+"""The body of a render worker process: one EGL context for its whole life, a Pipeline, a job loop.
+
+Protocol over a duplex multiprocessing Connection (pickled tuples):
+  worker -> ("ready", info) once, or ("failed", message) and exit
+  pool   -> ("render", RenderJob)   worker -> ("ok", payload) | ("error", kind, message)
+  pool   -> ("stats",)              worker -> ("ok", stats)
+  pool   -> ("stop",)               worker exits
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import traceback
+from multiprocessing.connection import Connection
+from typing import Any
+
+from service import encode
+from service.render.job import RenderJob
+
+
+def gl_name_probe(ctx: Any) -> dict[str, int]:
+    """GL names a fresh object of each kind would get. Drivers hand out the lowest free name, so a name
+    that creeps up across requests means objects were leaked."""
+    tex = ctx.texture((1, 1), 4)
+    buf = ctx.buffer(reserve=4)
+    rb = ctx.renderbuffer((1, 1))
+    fbo = ctx.framebuffer([tex])
+    names = {"texture": tex.glo, "buffer": buf.glo, "renderbuffer": rb.glo, "framebuffer": fbo.glo}
+    for obj in (fbo, rb, buf, tex):
+        obj.release()
+    return names
+
+
+def render_payload(pipeline: Any, job: RenderJob, return_arrays: bool = False) -> dict[str, Any]:
+    result = pipeline.render(job)
+    t0 = time.perf_counter()
+    payload: dict[str, Any] = {"timings_ms": dict(result.timings_ms)}
+    if return_arrays:
+        payload["arrays"] = encode.output_arrays(result, job.outputs)
+        payload["gbuffer"] = result.gbuffer
+    else:
+        payload["images"] = encode.encode_outputs(result, job.outputs, job.png_compress_level)
+    payload["timings_ms"]["encode"] = round((time.perf_counter() - t0) * 1000, 3)
+    payload["coverage"] = float((result.gbuffer[..., 2:] != 255).any(axis=-1).mean())
+    return payload
+
+
+def main(conn: Connection, config: dict[str, Any]) -> None:
+    if config.get("lp_num_threads"):
+        os.environ["LP_NUM_THREADS"] = str(config["lp_num_threads"])
+    try:
+        # Imported here, in the child, so the parent process never loads GL.
+        from service.render.cpu_methods import register_cpu_methods
+        from service.render.pipeline import MeshNotCached, Pipeline, create_context
+
+        ctx = create_context()
+        pipeline = Pipeline(ctx, mesh_cache_size=int(config.get("mesh_cache", 8)))
+        register_cpu_methods(pipeline)
+        info = {
+            "pid": os.getpid(),
+            "renderer": pipeline.renderer,
+            "gl_version": str(ctx.info.get("GL_VERSION", "")),
+            "vendor": str(ctx.info.get("GL_VENDOR", "")),
+        }
+        baseline = gl_name_probe(ctx)
+    except Exception as exc:  # a context that cannot be made: say why, and let the pool decide
+        conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+        return
+    conn.send(("ready", info))
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            break  # the pool went away
+        kind = msg[0]
+        if kind == "stop":
+            break
+        try:
+            if kind == "render":
+                job: RenderJob = msg[1]
+                conn.send(("ok", render_payload(pipeline, job, bool(msg[2]) if len(msg) > 2 else False)))
+            elif kind == "stats":
+                conn.send(
+                    ("ok", {"meshes": pipeline.cached_meshes(), "gl_names": gl_name_probe(ctx),
+                            "gl_names_baseline": baseline, **info})
+                )
+            elif kind == "crash":  # used by tests: a worker dying mid-job
+                os._exit(3)
+            else:
+                conn.send(("error", "protocol", f"unknown message {kind!r}"))
+        except MeshNotCached as exc:
+            conn.send(("error", "mesh_not_cached", str(exc)))
+        except Exception as exc:
+            conn.send(("error", type(exc).__name__, f"{exc}\n{traceback.format_exc(limit=5)}"))
+    pipeline.release()
+    ctx.release()
