@@ -28,17 +28,32 @@ def _serve(args: argparse.Namespace) -> int:
 
     s = Settings()
     uvicorn.run(
-        "service.api.app:create_app", factory=True, host=s.host, port=s.port, log_level=s.log_level,
+        "service.api.app:create_app",
+        factory=True,
+        host=s.host,
+        port=s.port,
+        log_level=s.log_level,
         timeout_graceful_shutdown=30,
     )
     return 0
 
 
 def _params(args: argparse.Namespace) -> dict[str, Any]:
-    p: dict[str, Any] = {"width": args.width, "height": args.height, "method": args.method, "blur": not args.no_blur,
-                         "normals": args.normals, "outputs": args.outputs.split(",")}
+    p: dict[str, Any] = {
+        "width": args.width,
+        "height": args.height,
+        "method": args.method,
+        "blur": not args.no_blur,
+        "normals": args.normals,
+        "outputs": args.outputs.split(","),
+    }
     if args.eye is not None:
-        p["camera"] = {"eye": args.eye, "target": args.target or (0, 0, 0), "up": args.up, "fov_y_deg": args.fov}
+        p["camera"] = {
+            "eye": args.eye,
+            "target": args.target or (0, 0, 0),
+            "up": args.up,
+            "fov_y_deg": args.fov,
+        }
     for key in ("radius", "samples", "quality", "near", "far", "sample"):
         if getattr(args, key) is not None:
             p[key] = getattr(args, key)

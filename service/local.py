@@ -20,7 +20,9 @@ def render_local(params: dict[str, Any], mesh_path: str | None = None) -> list[d
     p = RenderParams.model_validate(params)
     if mesh_path:
         path = Path(mesh_path)
-        g = load_mesh(path.read_bytes(), path.name, None, p.normals, p.crease_angle_deg, settings.max_triangles)
+        g = load_mesh(
+            path.read_bytes(), path.name, None, p.normals, p.crease_angle_deg, settings.max_triangles
+        )
         resolved = Resolved(g, None, 0.0)
     else:
         sample = get_sample(p.sample or DEFAULT_SAMPLE)
@@ -40,12 +42,25 @@ def render_local(params: dict[str, Any], mesh_path: str | None = None) -> list[d
 
             payload = render_payload(pipeline, dataclasses.replace(job, mesh=mesh))
             c = job.camera
-            results.append({
-                "images": payload["images"],
-                "meta": {"width": c.width, "height": c.height, "near": c.near, "far": c.far, "radius": job.radius,
-                         "method": job.method, "samples": job.samples, "blur": job.blur, "triangles": g.triangles,
-                         "mesh_id": g.mesh_id, "renderer": pipeline.renderer, "timings_ms": payload["timings_ms"]},
-            })
+            results.append(
+                {
+                    "images": payload["images"],
+                    "meta": {
+                        "width": c.width,
+                        "height": c.height,
+                        "near": c.near,
+                        "far": c.far,
+                        "radius": job.radius,
+                        "method": job.method,
+                        "samples": job.samples,
+                        "blur": job.blur,
+                        "triangles": g.triangles,
+                        "mesh_id": g.mesh_id,
+                        "renderer": pipeline.renderer,
+                        "timings_ms": payload["timings_ms"],
+                    },
+                }
+            )
     finally:
         pipeline.release()
         ctx.release()

@@ -40,13 +40,19 @@ void main() {
         if (s.z >= 0.0) continue;
         vec2 tc = project_to_texel(s, size, u_ndc_scale, u_ndc_offset);
         if (any(lessThan(tc, vec2(0.0))) || any(greaterThanEqual(tc, size))) continue;
-        vec4 ts = texelFetch(u_gbuffer, ivec2(tc), 0);
+        ivec2 q = ivec2(tc);
+        vec4 ts = texelFetch(u_gbuffer, q, 0);
         if (is_background(ts)) continue;
-        float scene_depth = unpack_depth01(ts) * u_far;
-        float sample_depth = -s.z;
+        vec3 ps = far_ray(vec2(q), size, u_ndc_scale, u_ndc_offset, u_far) * unpack_depth01(ts);
+        // The depth test "scene in front of the sample", made at the fetched texel's centre rather than at
+        // the sample's own sub-pixel position: along one ray, being in front is being higher above p's
+        // tangent plane. Comparing heights keeps a flat surface from occluding itself through texel
+        // snapping, which at grazing angles spans more depth than any bias.
+        float scene_height = dot(n, ps - p);
+        float sample_height = dot(n, s - p);
         // Range check: an occluder far in front of the point (another object) does not count.
-        float range = smoothstep(0.0, 1.0, u_radius / max(abs(-p.z - scene_depth), 1e-12));
-        occlusion += (scene_depth < sample_depth ? 1.0 : 0.0) * range;
+        float range = smoothstep(0.0, 1.0, u_radius / max(abs(p.z - ps.z), 1e-12));
+        occlusion += (scene_height > sample_height ? 1.0 : 0.0) * range;
     }
     f_ao = 1.0 - occlusion / float(u_samples);
 }

@@ -60,9 +60,17 @@ def test_fov_gives_centred_square_pixels() -> None:
 def test_near_far_fitted_to_what_the_camera_sees() -> None:
     # A small quad at depth 5..6 in view, a huge one far behind the camera, one far off to the side.
     v = np.array(
-        [[-1, -1, -5], [1, -1, -6], [0, 1, -5.5],  # visible
-         [-1, -1, 100], [1, -1, 100], [0, 1, 100],  # behind
-         [2000, 0, -900], [2001, 0, -900], [2000, 1, -900]],  # outside the side planes
+        [
+            [-1, -1, -5],
+            [1, -1, -6],
+            [0, 1, -5.5],  # visible
+            [-1, -1, 100],
+            [1, -1, 100],
+            [0, 1, 100],  # behind
+            [2000, 0, -900],
+            [2001, 0, -900],
+            [2000, 1, -900],
+        ],  # outside the side planes
         dtype=np.float64,
     )
     f = np.arange(9).reshape(3, 3)

@@ -13,8 +13,8 @@ from starlette.concurrency import run_in_threadpool
 
 from service.api.errors import ApiError
 from service.api.schemas import RenderParams
-from service.planning import Resolved
 from service.mesh_cache import MeshCache
+from service.planning import Resolved
 from service.render.job import MeshData, RenderJob
 from service.render.methods import METHODS
 from service.render.pool import RenderPool
@@ -34,25 +34,36 @@ def check_limits(p: RenderParams, s: Settings) -> None:
     if p.samples is not None:
         limit = min(s.max_samples, METHODS[p.method].max_samples)
         if p.samples > limit:
-            raise ApiError(422, ["params", "samples"], f"samples {p.samples} exceeds the limit {limit} for {p.method}")
+            raise ApiError(
+                422, ["params", "samples"], f"samples {p.samples} exceeds the limit {limit} for {p.method}"
+            )
     n = len(p.cameras) if p.cameras else (p.orbit.n if p.orbit else 1)
     if n > s.max_cameras:
-        raise ApiError(422, ["params", "cameras" if p.cameras else "orbit"],
-                       f"{n} views exceeds SSAO_MAX_CAMERAS={s.max_cameras}")
+        raise ApiError(
+            422,
+            ["params", "cameras" if p.cameras else "orbit"],
+            f"{n} views exceeds SSAO_MAX_CAMERAS={s.max_cameras}",
+        )
 
 
 async def resolve_geometry(
     p: RenderParams, mesh: UploadFile | None, cache: MeshCache, s: Settings
 ) -> Resolved:
     if mesh is not None and (p.sample is not None or p.mesh_id is not None):
-        raise ApiError(422, ["params", "sample" if p.sample else "mesh_id"],
-                       "give a mesh file or a sample/mesh_id, not both")
+        raise ApiError(
+            422,
+            ["params", "sample" if p.sample else "mesh_id"],
+            "give a mesh file or a sample/mesh_id, not both",
+        )
     if p.mesh_id is not None:
         g = cache.get(p.mesh_id)
         if g is None:
-            raise ApiError(404, ["params", "mesh_id"],
-                           f"mesh {p.mesh_id} is not cached here (never uploaded, evicted or deleted): upload it again",
-                           "unknown_mesh")
+            raise ApiError(
+                404,
+                ["params", "mesh_id"],
+                f"mesh {p.mesh_id} is not cached here (never uploaded, evicted or deleted): upload it again",
+                "unknown_mesh",
+            )
         return Resolved(g, None, 0.0)
     if mesh is None:
         sample = get_sample(p.sample or DEFAULT_SAMPLE)
@@ -68,9 +79,7 @@ async def parse_mesh(
 ) -> Geometry:
     try:
         # Parsing is CPU work in Python: a thread keeps the event loop answering meanwhile.
-        g = await run_in_threadpool(
-            load_mesh, data, filename, None, normals, crease, s.max_triangles
-        )
+        g = await run_in_threadpool(load_mesh, data, filename, None, normals, crease, s.max_triangles)
     except MeshError as exc:
         raise ApiError(422, ["body", "mesh"], str(exc), "invalid_mesh") from None
     cached = cache.get(g.mesh_id)

@@ -61,8 +61,9 @@ def parse_params(params: str | None) -> RenderParams:
     try:
         raw = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise ApiError(400, ["params"], f"params is not valid JSON: {exc.msg} at position {exc.pos}",
-                       "json_invalid") from None
+        raise ApiError(
+            400, ["params"], f"params is not valid JSON: {exc.msg} at position {exc.pos}", "json_invalid"
+        ) from None
     if not isinstance(raw, dict):
         raise ApiError(422, ["params"], "params must be a JSON object", "object_type")
     try:
@@ -72,14 +73,22 @@ def parse_params(params: str | None) -> RenderParams:
 
 
 async def _render(
-    request: Request, params: str | None, mesh: UploadFile | None, settings: Settings, pool: RenderPool,
-    cache: MeshCache, outputs: list[str] | None = None,
+    request: Request,
+    params: str | None,
+    mesh: UploadFile | None,
+    settings: Settings,
+    pool: RenderPool,
+    cache: MeshCache,
+    outputs: list[str] | None = None,
 ) -> list[dict[str, Any]]:
     p = parse_params(params)
     if outputs is not None:
         if p.cameras or p.orbit:
-            raise ApiError(422, ["params", "cameras" if p.cameras else "orbit"],
-                           "a single-image route renders one view; use POST /v1/render for a batch")
+            raise ApiError(
+                422,
+                ["params", "cameras" if p.cameras else "orbit"],
+                "a single-image route renders one view; use POST /v1/render for a batch",
+            )
         p = p.model_copy(update={"outputs": outputs})
     render.check_limits(p, settings)
     resolved = await render.resolve_geometry(p, mesh, cache, settings)
@@ -94,8 +103,12 @@ async def _render(
     summary="Render AO, normal and depth as base64 PNGs with metadata",
 )
 async def render_json(
-    request: Request, settings: SettingsDep, pool: PoolDep, cache: CacheDep,
-    mesh: MeshFile = None, params: ParamsField = None,
+    request: Request,
+    settings: SettingsDep,
+    pool: PoolDep,
+    cache: CacheDep,
+    mesh: MeshFile = None,
+    params: ParamsField = None,
 ) -> JSONResponse:
     results = await _render(request, params, mesh, settings, pool, cache)
     body = [render.to_json(r) for r in results]
@@ -124,12 +137,20 @@ def meta_headers(meta: dict[str, Any]) -> dict[str, str]:
 @router.post(
     "/v1/render/{output}.png",
     response_class=Response,
-    responses={200: {"content": {"image/png": {}}, "description": "the image; meta in X-SSAO-* headers"}, **ERRORS},
+    responses={
+        200: {"content": {"image/png": {}}, "description": "the image; meta in X-SSAO-* headers"},
+        **ERRORS,
+    },
     summary="Render one image as image/png, metadata in X-SSAO-* headers",
 )
 async def render_png(
-    request: Request, output: Literal["ao", "normal", "depth"], settings: SettingsDep, pool: PoolDep,
-    cache: CacheDep, mesh: MeshFile = None, params: ParamsField = None,
+    request: Request,
+    output: Literal["ao", "normal", "depth"],
+    settings: SettingsDep,
+    pool: PoolDep,
+    cache: CacheDep,
+    mesh: MeshFile = None,
+    params: ParamsField = None,
 ) -> Response:
     (result,) = await _render(request, params, mesh, settings, pool, cache, outputs=[output])
     return Response(result["images"][output], media_type="image/png", headers=meta_headers(result["meta"]))
@@ -140,8 +161,14 @@ async def samples() -> dict[str, list[dict[str, Any]]]:
     out = []
     for name in SampleName:
         s = get_sample(name)
-        out.append({"name": name.value, "triangles": s.geometry.triangles, "radius": s.radius,
-                    "camera": {"eye": s.eye, "target": s.target, "fov_y_deg": s.fov_y_deg}})
+        out.append(
+            {
+                "name": name.value,
+                "triangles": s.geometry.triangles,
+                "radius": s.radius,
+                "camera": {"eye": s.eye, "target": s.target, "fov_y_deg": s.fov_y_deg},
+            }
+        )
     return {"samples": out}
 
 

@@ -89,7 +89,9 @@ class RenderParams(BaseModel):
     orbit: Orbit | None = None
     width: int = Field(512, ge=1)
     height: int = Field(512, ge=1)
-    radius: Finite | None = Field(None, gt=0, description="AO radius in world units; default 0.1 x bbox diagonal")
+    radius: Finite | None = Field(
+        None, gt=0, description="AO radius in world units; default 0.1 x bbox diagonal"
+    )
     method: MethodName = "hemisphere"  # type: ignore[valid-type]
     quality: Quality | None = Field(None, description="preset naming a sample count; `samples` overrides")
     samples: int | None = Field(None, ge=1)

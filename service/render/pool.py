@@ -80,7 +80,10 @@ class Worker:
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe(duplex=True)
         proc = ctx.Process(
-            target=worker_module.main, args=(child, self.config), name=f"ssao-render-{self.index}", daemon=True
+            target=worker_module.main,
+            args=(child, self.config),
+            name=f"ssao-render-{self.index}",
+            daemon=True,
         )
         proc.start()
         child.close()
@@ -246,7 +249,12 @@ class RenderPool:
         return item.future
 
     def submit(
-        self, job: RenderJob, mesh: MeshData | None, *, return_arrays: bool = False, timeout_s: float | None = None
+        self,
+        job: RenderJob,
+        mesh: MeshData | None,
+        *,
+        return_arrays: bool = False,
+        timeout_s: float | None = None,
     ) -> asyncio.Future[dict[str, Any]]:
         """Queue a job; the future resolves to the worker's payload or raises a PoolError/RenderFailed.
 

@@ -82,8 +82,15 @@ def main(conn: Connection, config: dict[str, Any]) -> None:
                 conn.send(("ok", render_payload(pipeline, job, bool(msg[2]) if len(msg) > 2 else False)))
             elif kind == "stats":
                 conn.send(
-                    ("ok", {"meshes": pipeline.cached_meshes(), "gl_names": gl_name_probe(ctx),
-                            "gl_names_baseline": baseline, **info})
+                    (
+                        "ok",
+                        {
+                            "meshes": pipeline.cached_meshes(),
+                            "gl_names": gl_name_probe(ctx),
+                            "gl_names_baseline": baseline,
+                            **info,
+                        },
+                    )
                 )
             elif kind == "crash":  # used by tests: a worker dying mid-job
                 os._exit(3)

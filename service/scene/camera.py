@@ -97,7 +97,9 @@ def ndc_scale_offset(
     return scale, offset
 
 
-def projection(scale: tuple[float, float], offset: tuple[float, float], near: float, far: float) -> np.ndarray:
+def projection(
+    scale: tuple[float, float], offset: tuple[float, float], near: float, far: float
+) -> np.ndarray:
     """OpenGL projection whose x/y reproduce NDC = scale * xy/(-z) + offset exactly."""
     p = np.zeros((4, 4))
     p[0, 0], p[0, 2] = scale[0], -offset[0]
@@ -144,8 +146,9 @@ def fit_near_far(
     far = float(dk.max()) * FAR_MARGIN
     if far <= 0:
         return 0.1, 1.0, False
-    front = dk[dk > 0]
-    near = float(front.min()) * NEAR_MARGIN if front.size else far * MIN_NEAR_RATIO
+    # Depth is linear over a triangle, so its nearest point is a corner, unless the triangle crosses the
+    # camera plane: then visible points come arbitrarily close and near drops to the floor ratio.
+    near = float(dk.min()) * NEAR_MARGIN if dk.min() > 0 else far * MIN_NEAR_RATIO
     near = max(near, far * MIN_NEAR_RATIO)
     return near, far, True
 

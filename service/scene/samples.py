@@ -7,7 +7,7 @@ a request ever reaches the file system.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 from functools import cache
 
 import numpy as np
@@ -16,7 +16,7 @@ import trimesh
 from service.scene.mesh import Geometry, geometry_from_arrays
 
 
-class SampleName(str, Enum):
+class SampleName(StrEnum):
     still_life = "still-life"
     cornell_box = "cornell-box"
     stairs = "stairs"
@@ -69,7 +69,9 @@ def _still_life() -> SampleScene:
         box((0.7, 0.7, 0.7), (0.55, 0.35, -0.2)),
         sphere(0.45, (-0.6, 0.45, -0.8)),
         box((0.08, 1.4, 0.08), (-0.2, 0.7, 0.6)),
-        trimesh.creation.torus(0.35, 0.12, major_sections=48, minor_sections=24).apply_translation((-0.9, 0.12, 0.4)),
+        trimesh.creation.torus(0.35, 0.12, major_sections=48, minor_sections=24).apply_translation(
+            (-0.9, 0.12, 0.4)
+        ),
     ]
     return SampleScene("still-life", combine(parts, "still-life"), (2.6, 2.2, 3.2), (0, 0.5, -0.5), 45.0, 0.5)
 

@@ -35,7 +35,12 @@ def intrinsics(spec: Any, width: int, height: int) -> tuple[float, float, float,
 
 
 def build(
-    spec: Any, geometry: Geometry, width: int, height: int, near: float | None = None, far: float | None = None
+    spec: Any,
+    geometry: Geometry,
+    width: int,
+    height: int,
+    near: float | None = None,
+    far: float | None = None,
 ) -> cam.Camera:
     return cam.build_camera(
         camera_to_world(spec),

@@ -1,0 +1,107 @@
+"""Shared fixtures: an in-process GL pipeline, a TestClient over a real worker pool, scene helpers."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from service.render.job import MeshData, RenderJob, RenderResult
+from service.scene import camera as cam
+from service.scene.mesh import Geometry
+from service.settings import Settings
+
+MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
+
+
+def shared_mesh(name: str) -> Path:
+    path = MESHES / name
+    if not path.is_file():
+        pytest.fail(f"{path} is missing: the shared meshes must sit beside the checkout in ../shared/meshes")
+    return path
+
+
+@pytest.fixture(scope="session")
+def pipeline():
+    from service.render.cpu_methods import register_cpu_methods
+    from service.render.pipeline import Pipeline, create_context
+
+    ctx = create_context()
+    p = Pipeline(ctx)
+    register_cpu_methods(p)
+    yield p
+    p.release()
+    ctx.release()
+
+
+def make_camera(
+    geometry: Geometry,
+    eye,
+    target,
+    up=(0.0, 1.0, 0.0),
+    fov: float = 45.0,
+    width: int = 128,
+    height: int = 128,
+    near: float | None = None,
+    far: float | None = None,
+) -> cam.Camera:
+    pose = cam.look_at(eye, target, up)
+    return cam.build_camera(
+        pose,
+        width,
+        height,
+        cam.intrinsics_from_fov(fov, width, height),
+        geometry.vertices,
+        geometry.faces,
+        near,
+        far,
+    )
+
+
+def render(
+    pipeline,
+    geometry: Geometry,
+    camera: cam.Camera,
+    method: str = "hemisphere",
+    samples: int | None = None,
+    radius: float = 0.5,
+    blur: bool = True,
+    outputs: tuple[str, ...] = ("ao", "normal", "depth"),
+    **params: float,
+) -> RenderResult:
+    from service.render.methods import METHODS
+
+    job = RenderJob(
+        mesh_id=geometry.mesh_id,
+        camera=camera,
+        method=method,
+        samples=samples or METHODS[method].default_samples,
+        radius=radius,
+        blur=blur,
+        outputs=outputs,
+        params=dict(params),
+        mesh=MeshData(geometry.mesh_id, geometry.vertices, geometry.normals, geometry.faces),
+    )
+    return pipeline.render(job)
+
+
+def replace_job(job: RenderJob, **changes) -> RenderJob:
+    return dataclasses.replace(job, **changes)
+
+
+@pytest.fixture(scope="session")
+def client() -> Iterator[TestClient]:
+    from service.api.app import create_app
+
+    app = create_app(Settings(_env_file=None, workers=2, queue_size=32))
+    with TestClient(app) as c:
+        yield c
+
+
+def ao_float(result: RenderResult) -> np.ndarray:
+    assert result.ao is not None
+    return result.ao.astype(np.float64) / 255
