@@ -22,8 +22,8 @@ RUN pip install --no-cache-dir . \
  && python -c "import service.cli, service.api.app, moderngl, trimesh, embreex" \
  && find /opt/ssao -name '__pycache__' -type d -prune -exec rm -rf {} +
 
-# ---- runtime: Mesa EGL (llvmpipe), a non-root user, the venv ------------------------------------------------
-FROM ${PYTHON_IMAGE} AS runtime
+# ---- base: Mesa EGL (llvmpipe), a non-root user, the venv ---------------------------------------------------
+FROM ${PYTHON_IMAGE} AS base
 SHELL ["/bin/bash", "-o", "pipefail", "-c"]
 COPY packages/apt-runtime.txt /tmp/apt-runtime.txt
 # Package names only: '#' starts a comment; one package a line.
@@ -53,10 +53,12 @@ CMD ["ssao-service", "serve"]
 # The NVIDIA container toolkit mounts libEGL_nvidia.so.0 and the driver when NVIDIA_DRIVER_CAPABILITIES has
 # "graphics"; the vendor file below makes libglvnd's libEGL try it before Mesa (10_ sorts before 50_mesa).
 # Without a GPU the same image falls back to llvmpipe: GET /readyz shows which renderer the pool got.
-FROM runtime AS gpu
-USER root
+FROM base AS gpu
+USER 0
 # libglvnd0 and libgl1 are the vendor-neutral dispatch libraries NVIDIA's driver plugs into (libegl1 comes from
-# apt-runtime.txt).
+# apt-runtime.txt). Unpinned like that list: bookworm is a stable release that only takes fixes, and an exact
+# Debian revision pin breaks the build as soon as a security update replaces it.
+# hadolint ignore=DL3008
 RUN apt-get update \
  && apt-get install -y --no-install-recommends libglvnd0 libgl1 \
  && rm -rf /var/lib/apt/lists/* \
@@ -66,3 +68,6 @@ RUN apt-get update \
 ENV NVIDIA_VISIBLE_DEVICES=all \
     NVIDIA_DRIVER_CAPABILITIES=graphics,compute,utility
 USER 10001:10001
+
+# ---- runtime: the default target (last stage), Mesa llvmpipe ------------------------------------------------------
+FROM base AS runtime

@@ -52,8 +52,8 @@ def _corrupt_middle(data: bytes, seed: str) -> bytes:
 
 _BOX = trimesh.creation.box()
 _OBJ = _as_bytes(trimesh.exchange.obj.export_obj(_BOX, include_normals=False))
-_PLY_ASCII = _as_bytes(trimesh.exchange.ply.export_ply(_BOX, encoding="ascii"))
-_PLY_BIN = _as_bytes(trimesh.exchange.ply.export_ply(_BOX, encoding="binary"))
+_PLY_ASCII = _as_bytes(trimesh.exchange.ply.export_ply(_BOX, encoding="ascii", vertex_normal=False))
+_PLY_BIN = _as_bytes(trimesh.exchange.ply.export_ply(_BOX, encoding="binary", vertex_normal=False))
 _STL_ASCII = _as_bytes(trimesh.exchange.stl.export_stl_ascii(_BOX))
 _STL_BIN = _as_bytes(trimesh.exchange.stl.export_stl(_BOX))
 _OFF = _as_bytes(trimesh.exchange.off.export_off(_BOX))
@@ -211,7 +211,7 @@ BAD_MESHES: list[tuple[str, bytes, str, str]] = [
         _PLY_HEAD.replace(b"element face 1", b"element face 0") + b"0 0 0\n1 0 0\n0 1 0\n",
         "points.ply",
         "no triangles",
-    ),  # fmt: skip
+    ),
     ("stl_ascii_empty", b"solid empty\nendsolid empty\n", "empty.stl", "no triangles"),
     ("stl_binary_zero_triangles", _stl_binary([]), "empty.stl", "no triangles"),
     (
@@ -219,7 +219,7 @@ BAD_MESHES: list[tuple[str, bytes, str, str]] = [
         _gltf(meshes=[{"primitives": [{"attributes": {"POSITION": 0}, "mode": 0}]}]),
         "points.gltf",
         "no triangles",
-    ),  # fmt: skip
+    ),
     # -- structural lies ------------------------------------------------------------------------------
     (
         "glb_header_claims_gigabytes",
@@ -232,19 +232,19 @@ BAD_MESHES: list[tuple[str, bytes, str, str]] = [
         _glb(json.loads(_gltf()), b"", json_len=3_000_000_000),
         "big.glb",
         "chunk 0 (json) claims",
-    ),  # fmt: skip
+    ),
     (
         "gltf_bufferless_accessor_huge",
         _gltf(accessors=[{"componentType": 5126, "count": 10**12, "type": "VEC3"}]),
         "big.gltf",
         "without a bufferview",
-    ),  # fmt: skip
+    ),
     (
         "gltf_bufferview_past_end",
         _gltf(bufferViews=[{"buffer": 0, "byteLength": 10**9}]),
         "big.gltf",
         "bufferview 0 ends at byte",
-    ),  # fmt: skip
+    ),
     ("gltf_version_1", _gltf(asset={"version": "1.0"}), "old.gltf", "unsupported gltf version"),
     ("gltf_not_an_object", b"[1, 2, 3]", "list.gltf", "top level is not an object"),
     ("ply_no_end_header", _PLY_HEAD.replace(b"end_header\n", b""), "head.ply", "no 'end_header'"),
@@ -293,7 +293,7 @@ GOOD_MESHES: list[tuple[str, bytes, str, str, int]] = [
         "rel.obj",
         "obj",
         2,
-    ),  # fmt: skip
+    ),
     ("obj_one_degenerate_face", _TRI + b"v 2 0 0\nf 1 2 3\nf 1 2 4\n", "degenerate.obj", "obj", 1),
     ("obj_duplicate_vertices", _TRI + _TRI + b"f 1 2 3\nf 4 5 6\n", "dup.obj", "obj", 2),
     ("obj_unreferenced_nan_vertex", _TRI + b"v nan nan nan\nf 1 2 3\n", "nan-unused.obj", "obj", 1),

@@ -1,0 +1,188 @@
+"""The HTTP API through TestClient: renders, single-image routes, metadata, and every error path."""
+
+from __future__ import annotations
+
+import base64
+import json
+
+import numpy as np
+import pytest
+
+from service.encode import decode_png
+from tests.conftest import shared_mesh
+
+BUNNY_PARAMS = {
+    "camera": {"eye": [0.3, 0.2, 0.3], "target": [0, 0.1, 0], "up": [0, 1, 0], "fov_y_deg": 45},
+    "width": 256,
+    "height": 256,
+}
+
+
+def _post(client, params=None, mesh: tuple[str, bytes] | None = None, route: str = "/v1/render"):
+    data = {} if params is None else {"params": params if isinstance(params, str) else json.dumps(params)}
+    files = {"mesh": mesh} if mesh else None
+    return client.post(route, data=data, files=files)
+
+
+def _detail(resp) -> dict:
+    body = resp.json()
+    assert "detail" in body and body["detail"], body
+    return body["detail"][0]
+
+
+def test_first_request_needs_no_file(client) -> None:
+    r = client.post("/v1/render")
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert set(body["images"]) == {"ao", "normal", "depth"}
+    meta = body["meta"]
+    assert meta["sample"] == "still-life" and meta["method"] == "hemisphere"
+    assert meta["near"] < meta["far"] and meta["near_far_fitted"]
+    assert {"parse", "queue", "gbuffer", "ao", "blur", "readback", "encode"} <= set(meta["timings_ms"])
+    ao = decode_png(base64.b64decode(body["images"]["ao"]))
+    normal = decode_png(base64.b64decode(body["images"]["normal"]))
+    depth = decode_png(base64.b64decode(body["images"]["depth"]))
+    assert ao.dtype == np.uint8 and ao.shape == (512, 512)
+    assert normal.dtype == np.uint8 and normal.shape == (512, 512, 4)
+    assert depth.dtype == np.uint16 and depth.shape == (512, 512)
+    surface = normal[..., 3] == 255
+    assert 0.3 < surface.mean() < 1.0
+    # The three images describe the same pixels: background agrees everywhere.
+    assert np.array_equal(surface, depth != 65535)
+    assert np.all(ao[~surface] == 255)
+    assert ao[surface].min() < 200  # the still life has contact shadows
+
+
+def test_bunny_curl_example(client) -> None:
+    path = shared_mesh("stanford-bunny.obj")
+    r = _post(client, BUNNY_PARAMS, (path.name, path.read_bytes()), "/v1/render/ao.png")
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"] == "image/png"
+    meta = json.loads(r.headers["x-ssao-meta"])
+    assert meta["triangles"] > 60_000
+    assert float(r.headers["x-ssao-far"]) == pytest.approx(meta["far"])
+    ao = decode_png(r.content)
+    assert ao.shape == (256, 256)
+    fg = ao < 255
+    assert fg.mean() > 0.02  # the bunny is in view and shaded
+    # At the default radius (0.1 x diagonal) the truth is light (mean ~0.95, darkest ~0.45 in crevices);
+    # accuracy against it is tests/test_accuracy.py's job, here: shaded where it should be.
+    assert ao.min() < 230 and (ao[fg] < 250).mean() > 0.05
+
+
+@pytest.mark.parametrize("output", ["normal", "depth"])
+def test_single_image_routes_skip_unused_passes(client, output: str) -> None:
+    r = _post(client, {"width": 64, "height": 48}, route=f"/v1/render/{output}.png")
+    assert r.status_code == 200, r.text
+    meta = json.loads(r.headers["x-ssao-meta"])
+    assert "ao" not in meta["timings_ms"] and "blur" not in meta["timings_ms"]
+    img = decode_png(r.content)
+    assert img.shape[:2] == (48, 64)
+
+
+def test_pose_camera_and_intrinsics_match_the_equivalent_look_at(client) -> None:
+    from service.scene.camera import look_at
+
+    eye, target = [2.6, 2.2, 3.2], [0, 0.5, -0.5]
+    pose = look_at(eye, target, [0, 1, 0]).tolist()
+    w, h = 96, 64
+    fy = 0.5 * h / np.tan(np.radians(45) / 2)
+    a = _post(client, {"camera": {"eye": eye, "target": target}, "width": w, "height": h})
+    b = _post(client, {"camera": {"camera_to_world": pose, "fov_y_deg": 45}, "width": w, "height": h})
+    c = _post(
+        client,
+        {
+            "camera": {"camera_to_world": pose, "intrinsics": {"fx": fy, "fy": fy, "cx": w / 2, "cy": h / 2}},
+            "width": w,
+            "height": h,
+        },
+    )
+    for r in (a, b, c):
+        assert r.status_code == 200, r.text
+    da, db, dc = (decode_png(base64.b64decode(r.json()["images"]["depth"])).astype(int) for r in (a, b, c))
+    assert np.abs(da - db).max() <= 1 and np.abs(da - dc).max() <= 1
+
+
+def test_explicit_near_far_are_used(client) -> None:
+    r = _post(client, {"width": 32, "height": 32, "near": 0.5, "far": 20.0})
+    meta = r.json()["meta"]
+    assert (meta["near"], meta["far"], meta["near_far_fitted"]) == (0.5, 20.0, False)
+
+
+def test_mesh_outside_the_view_gives_an_empty_image(client) -> None:
+    r = _post(client, {"width": 32, "height": 32, "camera": {"eye": [0, 1, 50], "target": [0, 1, 100]}})
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["meta"]["visible"] is False
+    assert np.all(decode_png(base64.b64decode(body["images"]["ao"])) == 255)
+    assert np.all(decode_png(base64.b64decode(body["images"]["depth"])) == 65535)
+
+
+@pytest.mark.parametrize(
+    ("params", "status", "loc", "text"),
+    [
+        ("{not json", 400, ["params"], "not valid json"),
+        ("[1, 2]", 422, ["params"], "json object"),
+        ({"width": 0}, 422, ["params", "width"], "greater than or equal to 1"),
+        ({"width": 100000}, 422, ["params", "width"], "ssao_max_side"),
+        ({"width": 4000, "height": 4000}, 422, ["params", "width"], "ssao_max_pixels"),
+        ({"samples": 100000}, 422, ["params", "samples"], "exceeds the limit"),
+        ({"method": "magic"}, 422, ["params", "method"], "input should be"),
+        ({"colour": "red"}, 422, ["params", "colour"], "extra inputs"),
+        ({"outputs": []}, 422, ["params", "outputs"], "at least 1"),
+        ({"outputs": ["ao", "ao"]}, 422, ["params"], "must not repeat"),
+        ({"outputs": ["albedo"]}, 422, ["params", "outputs", 0], "input should be"),
+        ({"radius": -1}, 422, ["params", "radius"], "greater than 0"),
+        ({"near": 2, "far": 1}, 422, ["params"], "near (2) must be less than far (1)"),
+        ({"sample": "../../etc/passwd"}, 422, ["params", "sample"], "input should be"),
+        ({"camera": {"eye": [1, 1, 1], "target": [1, 1, 1]}}, 422, ["params", "camera", "target"], "coincide"),
+        ({"camera": {"eye": [0, 5, 0], "target": [0, 0, 0], "up": [0, 1, 0]}}, 422, ["params", "camera", "up"],
+         "parallel"),
+        ({"camera": {"eye": [0, 0, 5], "target": [0, 0, 0], "fov_y_deg": 180}}, 422,
+         ["params", "camera", "look_at", "fov_y_deg"], "less than 180"),
+        ({"camera": {"eye": [0, 0, 5], "target": [0, 0, 0], "fov_y_deg": 0}}, 422,
+         ["params", "camera", "look_at", "fov_y_deg"], "greater than 0"),
+        ({"camera": {"eye": [0, 0, "nan"], "target": [0, 0, 0]}}, 422, ["params", "camera", "look_at", "eye", 2],
+         "finite"),
+        ({"camera": {"camera_to_world": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}}, 422,
+         ["params", "camera", "camera_to_world"], "orthonormal"),
+        ({"camera": {"camera_to_world": [[1, 0, 0], [0, 1, 0]]}}, 422, ["params", "camera", "pose"], "at least 4"),
+        ({"mesh_id": "0" * 64}, 404, ["params", "mesh_id"], "upload it again"),
+    ],
+)
+def test_bad_params_name_the_field(client, params, status, loc, text) -> None:
+    r = _post(client, params)
+    assert r.status_code == status, r.text
+    d = _detail(r)
+    assert d["loc"][: len(loc)] == loc, d
+    assert text in d["msg"].lower(), d
+
+
+def test_upload_needs_a_camera(client) -> None:
+    obj = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"
+    r = _post(client, {"width": 16, "height": 16}, ("tri.obj", obj))
+    assert r.status_code == 422 and _detail(r)["loc"] == ["params", "camera"]
+
+
+def test_bad_mesh_is_a_422_naming_the_problem(client) -> None:
+    r = _post(client, {"camera": {"eye": [0, 0, 3], "target": [0, 0, 0]}}, ("x.obj", b"v 0 0 0\nf 1 2 9\n"))
+    assert r.status_code == 422
+    d = _detail(r)
+    assert d["loc"] == ["body", "mesh"] and "out of range" in d["msg"]
+
+
+def test_wrong_route_and_method(client) -> None:
+    assert client.post("/v1/render/albedo.png").status_code == 422
+    assert client.get("/v1/render").status_code == 405
+
+
+def test_health_and_readiness(client) -> None:
+    assert client.get("/healthz").json() == {"status": "ok"}
+    ready = client.get("/readyz").json()
+    assert ready["status"] == "ready" and ready["workers_alive"] == ready["workers"] == 2
+    assert ready["renderer"] and ready["renderer"] != "unknown"
+
+
+def test_samples_are_listed(client) -> None:
+    names = {s["name"] for s in client.get("/v1/samples").json()["samples"]}
+    assert {"still-life", "cornell-box", "stairs", "crease"} <= names

@@ -1,0 +1,81 @@
+"""Against a real uvicorn process: concurrency across the pool, and a server the renders do not freeze."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import httpx
+import pytest
+
+from tests.conftest import ServerProcess
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def server():
+    with ServerProcess(workers=2, queue_size=32) as s:
+        yield s
+
+
+def _params(i: int) -> dict:
+    # 16 distinct views of the sample scene, so a mix-up between requests would show.
+    return {"width": 96, "height": 80, "camera": {"eye": [2.6 - 0.2 * i, 2.2, 3.2], "target": [0, 0.5, -0.5]},
+            "samples": 8 + i}
+
+
+def _render(url: str, i: int) -> tuple[bytes, bytes, bytes]:
+    r = httpx.post(url + "/v1/render", data={"params": json.dumps(_params(i))}, timeout=120)
+    r.raise_for_status()
+    images = r.json()["images"]
+    return images["ao"], images["normal"], images["depth"]
+
+
+def test_parallel_requests_equal_sequential_ones(server) -> None:
+    sequential = [_render(server.url, i) for i in range(16)]
+    with ThreadPoolExecutor(16) as ex:
+        parallel = list(ex.map(lambda i: _render(server.url, i), range(16)))
+    assert parallel == sequential  # byte-identical PNGs, each answer to its own request
+    assert len(set(sequential)) == 16
+
+
+def test_health_answers_while_every_worker_is_busy(server) -> None:
+    heavy = {"width": 1024, "height": 1024, "samples": 128, "blur": True}
+    stop = threading.Event()
+    render_times: list[float] = []
+
+    def load() -> None:
+        while not stop.is_set():
+            t0 = time.perf_counter()
+            httpx.post(server.url + "/v1/render", data={"params": json.dumps(heavy)}, timeout=120)
+            render_times.append(time.perf_counter() - t0)
+
+    threads = [threading.Thread(target=load) for _ in range(3)]
+    for t in threads:
+        t.start()
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            busy = httpx.get(server.url + "/readyz", timeout=5).json()["busy"]
+            if busy == 2:
+                break
+            time.sleep(0.05)
+        assert busy == 2, "the load never occupied both workers"
+        latencies = []
+        for _ in range(20):
+            t0 = time.perf_counter()
+            assert httpx.get(server.url + "/healthz", timeout=5).status_code == 200
+            latencies.append(time.perf_counter() - t0)
+            time.sleep(0.02)
+    finally:
+        stop.set()
+        for t in threads:
+            t.join()
+    latencies.sort()
+    render_median = sorted(render_times)[len(render_times) // 2]
+    # Not a speed limit: a frozen loop would make /healthz wait a whole render; it must not come close.
+    assert latencies[len(latencies) // 2] < render_median / 10, (latencies, render_median)
+    assert latencies[-1] < render_median / 2, (latencies, render_median)
