@@ -30,7 +30,7 @@ def camera_specs(p: RenderParams, r: Resolved) -> list[tuple[str, Any]]:
     if p.orbit:
         o = p.orbit
         poses = views.orbit_poses(r.geometry, o.n, o.elevation_deg, o.fov_y_deg, o.distance)
-        return [("orbit", _Pose(pose, o.fov_y_deg)) for pose in poses]
+        return [("orbit", _Pose(poses[i], o.fov_y_deg)) for i in o.views]
     if p.camera is not None:
         return [("camera", p.camera)]
     if r.sample is not None:

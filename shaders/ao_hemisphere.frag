@@ -1,15 +1,21 @@
 #version 330 core
 // Classic normal-oriented hemisphere SSAO (Crytek / LearnOpenGL lineage), reading only the packed G-buffer.
+// A kernel of points in the hemisphere about n (rotated per pixel by the 4x4 noise) is tested against the
+// depth buffer: a point behind the visible surface counts as occluded, if that surface is near enough
+// (range check). Kernel lengths, bias and range were tuned against the ray-traced reference (bench/tune.py).
 #include "packing.glsl"
 const int MAX_SAMPLES = 256;
 
 in vec3 v_far_ray;
 uniform sampler2D u_gbuffer;   // NEAREST, read with texelFetch
 uniform sampler2D u_noise;     // 4x4 tiled rotation vectors in RG (unorm, mapped to [-1,1])
-uniform vec3 u_kernel[MAX_SAMPLES];
+uniform vec3 u_kernel[MAX_SAMPLES]; // cosine-distributed unit directions times a length parameter t in (0,1)
 uniform int u_samples;
 uniform float u_radius;        // world units
-uniform float u_bias;          // fraction of the radius
+uniform float u_bias;          // lift of the kernel origin along n, fraction of the radius
+uniform float u_kernel_min;    // shortest sample, fraction of R: length = R * mix(kernel_min, 1, t^power)
+uniform float u_kernel_power;  // 2 = the classic crowding of samples towards the centre
+uniform float u_range;         // range check: the occluding surface must lie within range*R of the point
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
@@ -36,23 +42,25 @@ void main() {
     vec3 origin = p + n * (u_bias * u_radius);
     float occlusion = 0.0;
     for (int i = 0; i < u_samples; ++i) {
-        vec3 s = origin + tbn * u_kernel[i] * u_radius;
+        vec3 k = u_kernel[i];
+        float kt = length(k);
+        float len = mix(u_kernel_min, 1.0, pow(kt, u_kernel_power));
+        vec3 s = origin + tbn * (k / kt) * (len * u_radius);
         if (s.z >= 0.0) continue;
         vec2 tc = project_to_texel(s, size, u_ndc_scale, u_ndc_offset);
         if (any(lessThan(tc, vec2(0.0))) || any(greaterThanEqual(tc, size))) continue;
         ivec2 q = ivec2(tc);
         vec4 ts = texelFetch(u_gbuffer, q, 0);
         if (is_background(ts)) continue;
-        vec3 ps = far_ray(vec2(q), size, u_ndc_scale, u_ndc_offset, u_far) * unpack_depth01(ts);
+        vec3 occluder = far_ray(vec2(q), size, u_ndc_scale, u_ndc_offset, u_far) * unpack_depth01(ts);
         // The depth test "scene in front of the sample", made at the fetched texel's centre rather than at
         // the sample's own sub-pixel position: along one ray, being in front is being higher above p's
         // tangent plane. Comparing heights keeps a flat surface from occluding itself through texel
-        // snapping, which at grazing angles spans more depth than any bias.
-        float scene_height = dot(n, ps - p);
-        float sample_height = dot(n, s - p);
-        // Range check: an occluder far in front of the point (another object) does not count.
-        float range = smoothstep(0.0, 1.0, u_radius / max(abs(p.z - ps.z), 1e-12));
-        occlusion += (scene_height > sample_height ? 1.0 : 0.0) * range;
+        // snapping, which at grazing angles spans more depth than any bias (tests/test_ao_sanity.py).
+        if (dot(n, occluder - p) <= dot(n, s - p)) continue;
+        // Range check on the occluding surface itself (rebuilt at the sample's texel), in 3-D: a surface
+        // far from the point (another object in front) hides the sample without occluding the point.
+        occlusion += smoothstep(0.0, 1.0, u_range * u_radius / max(distance(occluder, p), 1e-12));
     }
-    f_ao = 1.0 - occlusion / float(u_samples);
+    f_ao = 1.0 - occlusion / float(max(u_samples, 1));
 }

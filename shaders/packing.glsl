@@ -44,3 +44,17 @@ vec2 project_to_texel(vec3 p, vec2 size, vec2 ndc_scale, vec2 ndc_offset) {
     vec2 ndc = ndc_scale * p.xy / (-p.z) + ndc_offset;
     return (ndc * 0.5 + 0.5) * size;
 }
+
+// Camera-space position of the surface stored in texel `q` (its centre), t = texelFetch(.., q, 0).
+vec3 texel_position(ivec2 q, vec4 t, vec2 size, vec2 ndc_scale, vec2 ndc_offset, float far) {
+    return far_ray(vec2(q), size, ndc_scale, ndc_offset, far) * unpack_depth01(t);
+}
+
+// 4x4 ordered-dither (Bayer) value in (0, 1) for pixel q: a second per-pixel noise, independent of the
+// rotation texture, used to jitter marching steps.
+float bayer4(ivec2 q) {
+    ivec2 m = q % 4;
+    int i = ((m.x & 1) ^ (m.y & 1)) * 2 + (m.y & 1);      // 2x2 level
+    int j = (((m.x >> 1) & 1) ^ ((m.y >> 1) & 1)) * 2 + ((m.y >> 1) & 1);
+    return (float(i * 4 + j) + 0.5) / 16.0;
+}

@@ -26,7 +26,7 @@ def _post(client, params=None, mesh: tuple[str, bytes] | None = None, route: str
 
 def _detail(resp) -> dict:
     body = resp.json()
-    assert "detail" in body and body["detail"], body
+    assert body.get("detail"), body
     return body["detail"][0]
 
 
@@ -135,18 +135,48 @@ def test_mesh_outside_the_view_gives_an_empty_image(client) -> None:
         ({"radius": -1}, 422, ["params", "radius"], "greater than 0"),
         ({"near": 2, "far": 1}, 422, ["params"], "near (2) must be less than far (1)"),
         ({"sample": "../../etc/passwd"}, 422, ["params", "sample"], "input should be"),
-        ({"camera": {"eye": [1, 1, 1], "target": [1, 1, 1]}}, 422, ["params", "camera", "target"], "coincide"),
-        ({"camera": {"eye": [0, 5, 0], "target": [0, 0, 0], "up": [0, 1, 0]}}, 422, ["params", "camera", "up"],
-         "parallel"),
-        ({"camera": {"eye": [0, 0, 5], "target": [0, 0, 0], "fov_y_deg": 180}}, 422,
-         ["params", "camera", "look_at", "fov_y_deg"], "less than 180"),
-        ({"camera": {"eye": [0, 0, 5], "target": [0, 0, 0], "fov_y_deg": 0}}, 422,
-         ["params", "camera", "look_at", "fov_y_deg"], "greater than 0"),
-        ({"camera": {"eye": [0, 0, "nan"], "target": [0, 0, 0]}}, 422, ["params", "camera", "look_at", "eye", 2],
-         "finite"),
-        ({"camera": {"camera_to_world": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}}, 422,
-         ["params", "camera", "camera_to_world"], "orthonormal"),
-        ({"camera": {"camera_to_world": [[1, 0, 0], [0, 1, 0]]}}, 422, ["params", "camera", "pose"], "at least 4"),
+        (
+            {"camera": {"eye": [1, 1, 1], "target": [1, 1, 1]}},
+            422,
+            ["params", "camera", "target"],
+            "coincide",
+        ),
+        (
+            {"camera": {"eye": [0, 5, 0], "target": [0, 0, 0], "up": [0, 1, 0]}},
+            422,
+            ["params", "camera", "up"],
+            "parallel",
+        ),
+        (
+            {"camera": {"eye": [0, 0, 5], "target": [0, 0, 0], "fov_y_deg": 180}},
+            422,
+            ["params", "camera", "look_at", "fov_y_deg"],
+            "less than 180",
+        ),
+        (
+            {"camera": {"eye": [0, 0, 5], "target": [0, 0, 0], "fov_y_deg": 0}},
+            422,
+            ["params", "camera", "look_at", "fov_y_deg"],
+            "greater than 0",
+        ),
+        (
+            {"camera": {"eye": [0, 0, "nan"], "target": [0, 0, 0]}},
+            422,
+            ["params", "camera", "look_at", "eye", 2],
+            "finite",
+        ),
+        (
+            {"camera": {"camera_to_world": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}},
+            422,
+            ["params", "camera", "camera_to_world"],
+            "orthonormal",
+        ),
+        (
+            {"camera": {"camera_to_world": [[1, 0, 0], [0, 1, 0]]}},
+            422,
+            ["params", "camera", "pose"],
+            "at least 4",
+        ),
         ({"mesh_id": "0" * 64}, 404, ["params", "mesh_id"], "upload it again"),
     ],
 )

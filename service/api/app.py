@@ -9,7 +9,7 @@ from typing import Any
 from fastapi import FastAPI
 
 from service import __version__
-from service.api import errors, routes
+from service.api import errors, meshes, routes
 from service.api.limits import BodyLimit
 from service.api.schemas import RenderParams
 from service.mesh_cache import MeshCache
@@ -47,6 +47,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.mesh_cache = MeshCache(settings.mesh_cache_bytes)
     errors.install(app)
     app.include_router(routes.router)
+    app.include_router(meshes.router)
     app.add_middleware(BodyLimit, max_bytes=settings.max_upload_bytes)
     _publish_params_schema(app)
     return app

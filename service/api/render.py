@@ -18,7 +18,7 @@ from service.planning import Resolved
 from service.render.job import MeshData, RenderJob
 from service.render.methods import METHODS
 from service.render.pool import RenderPool
-from service.scene.mesh import Geometry, MeshError, load_mesh
+from service.scene.mesh import Geometry, MeshError, content_id, load_mesh
 from service.scene.samples import DEFAULT_SAMPLE, get_sample
 from service.settings import Settings
 
@@ -37,7 +37,7 @@ def check_limits(p: RenderParams, s: Settings) -> None:
             raise ApiError(
                 422, ["params", "samples"], f"samples {p.samples} exceeds the limit {limit} for {p.method}"
             )
-    n = len(p.cameras) if p.cameras else (p.orbit.n if p.orbit else 1)
+    n = len(p.cameras) if p.cameras else (len(p.orbit.views) if p.orbit else 1)
     if n > s.max_cameras:
         raise ApiError(
             422,
@@ -78,6 +78,9 @@ async def parse_mesh(
     data: bytes, filename: str | None, normals: str, crease: float, cache: MeshCache, s: Settings
 ) -> Geometry:
     try:
+        cached = cache.get(content_id(data, filename, normals, crease))
+        if cached is not None:
+            return cached  # the same bytes were parsed before: skip the parse
         # Parsing is CPU work in Python: a thread keeps the event loop answering meanwhile.
         g = await run_in_threadpool(load_mesh, data, filename, None, normals, crease, s.max_triangles)
     except MeshError as exc:
@@ -140,6 +143,7 @@ def meta_and_images(job: RenderJob, payload: dict[str, Any], r: Resolved, pool: 
         "coverage": payload.get("coverage"),
         "renderer": pool.renderer,
         "worker": payload.get("worker"),
+        "mesh_uploaded": payload.get("mesh_uploaded"),
         "timings_ms": timings,
     }
     return {"images": payload["images"], "meta": meta}

@@ -79,6 +79,20 @@ class Orbit(BaseModel):
     elevation_deg: Finite = Field(20.0, ge=-89, le=89)
     distance: Finite | None = Field(None, gt=0, description="from the centre; default frames the sphere")
     fov_y_deg: Finite = Field(45.0, gt=0, lt=180)
+    first: int = Field(0, ge=0, description="render views first .. first+count-1 of the n (for chunking)")
+    count: int | None = Field(None, ge=1)
+
+    @model_validator(mode="after")
+    def _slice(self) -> Orbit:
+        if self.first >= self.n or (self.count is not None and self.first + self.count > self.n):
+            raise ValueError(
+                f"views {self.first}..{self.first + (self.count or 1) - 1} are outside the {self.n}"
+            )
+        return self
+
+    @property
+    def views(self) -> range:
+        return range(self.first, self.first + (self.count or self.n - self.first))
 
 
 class RenderParams(BaseModel):

@@ -41,3 +41,4 @@ class RenderResult:
     gbuffer: np.ndarray  # (H,W,4) uint8
     ao: np.ndarray | None  # (H,W) uint8, 255 = open; None when AO was not asked for
     timings_ms: dict[str, float]
+    mesh_uploaded: bool = False  # False when the worker's GPU already held the mesh

@@ -20,6 +20,7 @@ class Method:
     params: dict[str, float] = field(default_factory=dict)  # tuned defaults, passed as u_<name> uniforms
     max_samples: int = 256
     description: str = ""
+    blurred: bool = True  # False: the shared blur is skipped whatever the request says (the reference)
 
     @property
     def default_samples(self) -> int:
@@ -42,27 +43,82 @@ def hammersley_cosine(n: int) -> np.ndarray:
     return np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.clip(1 - u, 0, 1))], axis=1)
 
 
+def _radical_inverse(k: np.ndarray, base: int) -> np.ndarray:
+    k = np.asarray(k, dtype=np.int64).copy()
+    out = np.zeros(k.shape, dtype=np.float64)
+    f = 1.0 / base
+    while np.any(k > 0):
+        out += f * (k % base)
+        k //= base
+        f /= base
+    return out
+
+
 def hemisphere_kernel(n: int) -> np.ndarray:
-    """Sample offsets (in units of R) for the hemisphere method: cosine-distributed directions, lengths
-    crowded towards the centre as in the classic kernel (near occluders matter most)."""
+    """Sample offsets for the hemisphere method: cosine-distributed unit directions times a stratified
+    length parameter t in (0, 1). The shader maps t to a length in units of R (``kernel_min``,
+    ``kernel_power``: the classic kernel crowds lengths towards the centre with t²). t comes from a base-3
+    radical inverse so that it is independent of the base-2 azimuth of the direction set."""
     dirs = hammersley_cosine(n)
-    # Lengths from a van der Corput sequence, independent of the direction order, then squared-lerped.
-    k = np.arange(n)
-    vdc = np.array([float(int(f"{x:032b}"[::-1], 2)) / 2**32 for x in k]) if n else np.zeros(0)
-    scale = 0.1 + 0.9 * ((vdc + 0.5 / max(n, 1)) ** 2)
-    return (dirs * scale[:, None]).astype(np.float32)
+    t = _radical_inverse(np.arange(n), 3) + 0.5 / max(n, 1)
+    return (dirs * np.clip(t, 1e-3, 1.0)[:, None]).astype(np.float32)
 
 
+# Every method's `samples` counts depth-buffer fetches a pixel (rays a pixel for the CPU methods), so
+# presets of equal name cost about the same. Tuned defaults come from bench/tune.py (RMSE against the
+# ray-traced reference over the training scenes; bench/tuning_results.json) - rerun it after changing a shader.
 HEMISPHERE = Method(
     name="hemisphere",
     shader="ao_hemisphere.frag",
     presets={"low": 8, "medium": 16, "high": 32, "ultra": 64},
     default_preset="medium",
-    params={"bias": 0.02},
+    params={"bias": 0.02, "kernel_min": 0.1, "kernel_power": 2.0, "range": 1.0},
     description="normal-oriented hemisphere kernel with a tiled rotation noise (Crytek/LearnOpenGL style)",
 )
 
-METHODS: dict[str, Method] = {m.name: m for m in (HEMISPHERE,)}
+HBAO = Method(
+    name="hbao",
+    shader="ao_hbao.frag",
+    presets={"low": 8, "medium": 16, "high": 32, "ultra": 64},
+    default_preset="medium",
+    params={"bias": 0.05, "falloff": 0.5, "power": 1.0},
+    description="horizon-based AO (Bavoil & Sainz 2008), cosine-weighted: 1 - sin² of the horizon per "
+    "direction; 4 directions below 32 samples, 8 from 32",
+)
+
+GTAO = Method(
+    name="gtao",
+    shader="ao_gtao.frag",
+    presets={"low": 8, "medium": 16, "high": 32, "ultra": 64},
+    default_preset="medium",
+    params={"falloff": 0.6, "thickness": 0.0, "power": 2.0},
+    description="ground-truth-based AO (Jimenez et al. 2016, after XeGTAO): slices x 2 horizons, analytic "
+    "cosine-weighted arc integral; slices x steps = 2x2, 2x4, 4x4, 4x8 for 8/16/32/64 samples",
+)
+
+RTAO = Method(
+    name="rtao",
+    shader=None,
+    presets={"low": 4, "medium": 8, "high": 16, "ultra": 32},
+    default_preset="medium",
+    params={"offset": 0.01},
+    max_samples=256,
+    description="ray-traced AO on the CPU (Embree) from G-buffer positions and normals, few rays, then the "
+    "same depth-aware blur",
+)
+
+REFERENCE = Method(
+    name="reference",
+    shader=None,
+    presets={"low": 64, "medium": 256, "high": 512, "ultra": 1024},
+    default_preset="medium",
+    max_samples=1024,
+    blurred=False,
+    description="ground truth: a primary ray per pixel centre and many cosine-distributed AO rays (Embree, "
+    "CPU), geometric normal facing the camera; deterministic",
+)
+
+METHODS: dict[str, Method] = {m.name: m for m in (HEMISPHERE, HBAO, GTAO, RTAO, REFERENCE)}
 
 
 def noise_texture(size: int = 4, seed: int = 1234) -> np.ndarray:

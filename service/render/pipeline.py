@@ -146,6 +146,7 @@ class Pipeline:
             t0 = t1
 
         try:
+            uploaded = job.mesh_id not in self._meshes
             gm = self._gpu_mesh(job)
             lap("upload")
             gtex = own(ctx.texture((w, h), 4, dtype="f1"))
@@ -178,7 +179,7 @@ class Pipeline:
             if ao_tex is not None:
                 ao = np.frombuffer(ao_tex.read(alignment=1), dtype=np.uint8).reshape(h, w)[::-1].copy()
             lap("readback")
-            return RenderResult(gbuffer=gbuf, ao=ao, timings_ms=timings)
+            return RenderResult(gbuffer=gbuf, ao=ao, timings_ms=timings, mesh_uploaded=uploaded)
         finally:
             for obj in reversed(owned):
                 obj.release()

@@ -42,6 +42,7 @@ def render_payload(pipeline: Any, job: RenderJob, return_arrays: bool = False) -
     else:
         payload["images"] = encode.encode_outputs(result, job.outputs, job.png_compress_level)
     payload["timings_ms"]["encode"] = round((time.perf_counter() - t0) * 1000, 3)
+    payload["mesh_uploaded"] = result.mesh_uploaded
     payload["coverage"] = float((result.gbuffer[..., 2:] != 255).any(axis=-1).mean())
     return payload
 

@@ -29,6 +29,10 @@ import re
 from dataclasses import dataclass
 
 import numpy as np
+import trimesh
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from trimesh.resolvers import Resolver
 
 FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf")
 NORMAL_MODES = ("auto", "smooth", "flat")
@@ -118,7 +122,7 @@ def load_mesh(
         raise MeshError("empty file (0 bytes)")
     fmt = _check_format(fmt) if fmt is not None else detect_format(data, filename)
 
-    mesh_id = hashlib.sha256(f"{fmt}\0{mode}\0{crease!r}\0".encode() + data).hexdigest()
+    mesh_id = _content_id(data, fmt, mode, crease)
 
     pre = _PRECHECKS[fmt](data)
     if max_triangles is not None and pre.min_triangles > max_triangles:
@@ -148,6 +152,22 @@ def load_mesh(
         _obj_scan(pre.data)
 
     return _build(parts, mode, crease, mesh_id, fmt)
+
+
+def _content_id(data: bytes, fmt: str, mode: str, crease: float) -> str:
+    return hashlib.sha256(f"{fmt}\0{mode}\0{crease!r}\0".encode() + data).hexdigest()
+
+
+def content_id(
+    data: bytes, filename: str | None = None, normals: str = "auto", crease_angle_deg: float = 30.0
+) -> str:
+    """The id :func:`load_mesh` would give these bytes, without parsing them (a cache key)."""
+    data = _as_bytes(data)
+    if not data:
+        raise MeshError("empty file (0 bytes)")
+    return _content_id(
+        data, detect_format(data, filename), _check_mode(normals), _check_crease(crease_angle_deg)
+    )
 
 
 def geometry_from_arrays(
@@ -648,43 +668,31 @@ def _short(exc: BaseException, limit: int = 200) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-_Resolver = None
+class _NoExternalResolver(Resolver):
+    """Answers every lookup of an external asset (texture, .mtl, buffer file) with MeshError."""
 
+    def __init__(self, fmt: str):
+        self.fmt = fmt
 
-def _refusing_resolver(fmt: str):
-    """A trimesh resolver that answers every lookup of an external asset with MeshError."""
-    global _Resolver
-    if _Resolver is None:
-        from trimesh.resolvers import Resolver
+    def get(self, key):
+        raise MeshError(f"{self.fmt}: external reference {str(key)[:100]!r} is not allowed")
 
-        class NoExternalResolver(Resolver):
-            def __init__(self, fmt: str):
-                self.fmt = fmt
+    def write(self, name, data):
+        raise MeshError(f"{self.fmt}: writing {name!r} is not allowed")
 
-            def get(self, key):
-                raise MeshError(f"{self.fmt}: external reference {str(key)[:100]!r} is not allowed")
+    def namespaced(self, namespace):
+        return self
 
-            def write(self, name, data):
-                raise MeshError(f"{self.fmt}: writing {name!r} is not allowed")
-
-            def namespaced(self, namespace):
-                return self
-
-            def keys(self):
-                return []
-
-        _Resolver = NoExternalResolver
-    return _Resolver(fmt)
+    def keys(self):
+        return []
 
 
 def _trimesh_load(pre: _Pre, fmt: str):
     try:
-        import trimesh
-
         load = getattr(trimesh, "load_scene", None)
         kwargs = {
             "file_type": fmt,
-            "resolver": _refusing_resolver(fmt),
+            "resolver": _NoExternalResolver(fmt),
             "process": False,  # no merging/cleaning: it would weld split normals and hide NaNs
             "skip_materials": True,  # never decode textures or look up .mtl / image files
         }
@@ -719,8 +727,6 @@ def _file_normals(g) -> np.ndarray | None:
 
 def _scene_parts(scene, fmt: str, keep_file_normals: bool) -> list:
     """World-space (vertices float64, faces int64, file normals or None) per triangle geometry."""
-    import trimesh
-
     if isinstance(scene, trimesh.Trimesh):
         items = [(np.eye(4), scene)]
     elif isinstance(scene, trimesh.Scene):
@@ -893,9 +899,17 @@ def _unit_or(vec: np.ndarray, fallback) -> np.ndarray:
 def _weld(v: np.ndarray, f: np.ndarray):
     """Merge vertices with bit-identical float32 positions (UV seams, STL triangle soup)."""
     key = np.ascontiguousarray(v.astype(np.float32) + np.float32(0.0))  # -0.0 -> 0.0
-    rows = key.view(np.dtype((np.void, key.dtype.itemsize * 3))).ravel()
-    _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
-    return v[first], inverse.reshape(-1)[f]
+    bits = key.view(np.uint32).astype(np.uint64)
+    # sorting one 64-bit hash is several times faster than sorting 12-byte rows; collisions are
+    # detected below and fall back to the exact (slow) row sort
+    h = (bits[:, 0] | (bits[:, 1] << np.uint64(32))) ^ (bits[:, 2] * np.uint64(0x9E3779B97F4A7C15))
+    _, first, inverse = np.unique(h, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    if not np.array_equal(key[first][inverse], key):
+        rows = key.view(np.dtype((np.void, key.dtype.itemsize * 3))).ravel()
+        _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
+        inverse = inverse.reshape(-1)
+    return v[first], inverse[f]
 
 
 def _crease(v: np.ndarray, f: np.ndarray, crease_deg: float):
@@ -909,29 +923,29 @@ def _crease(v: np.ndarray, f: np.ndarray, crease_deg: float):
     nc = 3 * m
     corner_v = f.ravel()
     # corner angles (weights): angle between the two edges leaving the corner
-    p = pos[f]
-    e_next = np.roll(p, -1, axis=1) - p
-    e_prev = np.roll(p, 1, axis=1) - p
-    weight = np.arctan2(np.broadcast_to(area2[:, None], (m, 3)), (e_next * e_prev).sum(axis=2)).ravel()
+    p0, p1, p2 = pos[f[:, 0]], pos[f[:, 1]], pos[f[:, 2]]
+    d01, d12, d20 = p1 - p0, p2 - p1, p0 - p2
+    dots = -np.stack(
+        [np.einsum("ij,ij->i", d01, d20), np.einsum("ij,ij->i", d12, d01), np.einsum("ij,ij->i", d20, d12)],
+        axis=1,
+    )
+    weight = np.arctan2(area2[:, None], dots).ravel()  # |cross| = doubled area at every corner
     # edge e = corner e -> next corner of the same face
     corner_next = (3 * (np.arange(nc) // 3) + (np.arange(nc) + 1) % 3).astype(np.int64)
     a, b = corner_v, corner_v[corner_next]
     key = np.minimum(a, b) * np.int64(len(pos)) + np.maximum(a, b)
-    order = np.argsort(key, kind="stable")
+    order = np.argsort(key)
     ks = key[order]
     starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
     counts = np.diff(np.r_[starts, nc])
     pairs = starts[counts == 2]  # manifold edges; boundary and non-manifold edges stay creases
     e1, e2 = order[pairs], order[pairs + 1]
     cos_limit = np.cos(np.radians(crease_deg)) - 1e-12
-    smooth = (fn[e1 // 3] * fn[e2 // 3]).sum(axis=1) >= cos_limit
+    smooth = np.einsum("ij,ij->i", fn[e1 // 3], fn[e2 // 3]) >= cos_limit
     e1, e2 = e1[smooth], e2[smooth]
     same_dir = a[e1] == a[e2]  # inconsistent winding between the two faces
     rows = np.r_[e1, corner_next[e1]]
     cols = np.r_[np.where(same_dir, e2, corner_next[e2]), np.where(same_dir, corner_next[e2], e2)]
-
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
 
     graph = coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(nc, nc)).tocsr()
     ncomp, labels = connected_components(graph, directed=False)

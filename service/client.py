@@ -1,0 +1,169 @@
+"""A small Python client, so scripts need no hand-written multipart code.
+
+    from service.client import Client
+    with Client("http://127.0.0.1:8000") as c:
+        mesh_id = c.upload("bunny.obj")
+        views = c.render_many({"orbit": {"n": 24}, "width": 512}, mesh_id=mesh_id, progress=True)
+        views[0]["images"]["ao"]        # PNG bytes
+
+A render that names an unknown mesh id (another replica, or evicted) is retried once after re-uploading the
+mesh, when the client knows where it came from.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+MeshSource = str | Path | bytes | None
+BATCH_CHUNK = 8  # views per request in render_many: big enough to fill the pool, small enough for progress
+
+
+class ServiceError(RuntimeError):
+    def __init__(self, status: int, detail: Any) -> None:
+        self.status, self.detail = status, detail
+        msg = (
+            detail[0].get("msg")
+            if isinstance(detail, list) and detail and isinstance(detail[0], dict)
+            else detail
+        )
+        super().__init__(f"HTTP {status}: {msg}")
+
+
+def _file(mesh: MeshSource, name: str | None = None) -> tuple[str, bytes]:
+    if isinstance(mesh, bytes):
+        return name or "mesh", mesh
+    path = Path(str(mesh))
+    return path.name, path.read_bytes()
+
+
+class Client:
+    def __init__(
+        self,
+        url: str = "http://127.0.0.1:8000",
+        api_key: str | None = None,
+        timeout: float = 300,
+        http: httpx.Client | None = None,
+    ) -> None:
+        headers = {"X-API-Key": api_key} if api_key else {}
+        # `http` lets tests pass FastAPI's TestClient (an httpx.Client) instead of a network client.
+        self.http = http or httpx.Client(base_url=url.rstrip("/"), headers=headers, timeout=timeout)
+        self._sources: dict[str, tuple[tuple[str, bytes], dict[str, Any]]] = {}
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.http.close()
+
+    @staticmethod
+    def _check(r: httpx.Response) -> httpx.Response:
+        if r.status_code >= 400:
+            try:
+                detail = r.json().get("detail")
+            except ValueError:
+                detail = r.text
+            raise ServiceError(r.status_code, detail)
+        return r
+
+    # -- meshes ---------------------------------------------------------------------------------------
+    def upload(
+        self, mesh: MeshSource, name: str | None = None, normals: str = "auto", crease_angle_deg: float = 30.0
+    ) -> str:
+        f = _file(mesh, name)
+        form = {"normals": normals, "crease_angle_deg": str(crease_angle_deg)}
+        info = self._check(self.http.post("/v1/meshes", files={"mesh": f}, data=form)).json()
+        self._sources[info["mesh_id"]] = (f, form)
+        return info["mesh_id"]
+
+    def mesh_info(self, mesh_id: str) -> dict[str, Any]:
+        return self._check(self.http.get(f"/v1/meshes/{mesh_id}")).json()
+
+    def delete(self, mesh_id: str) -> None:
+        self._check(self.http.delete(f"/v1/meshes/{mesh_id}"))
+
+    # -- renders --------------------------------------------------------------------------------------
+    def _post_render(self, params: dict[str, Any], mesh: MeshSource, mesh_id: str | None) -> dict[str, Any]:
+        p = dict(params)
+        headers = {}
+        files = None
+        if mesh_id is not None:
+            p["mesh_id"] = mesh_id
+            headers["X-SSAO-Mesh-Id"] = mesh_id  # lets a load balancer keep a mesh on one replica
+        elif mesh is not None:
+            files = {"mesh": _file(mesh)}
+        r = self.http.post("/v1/render", data={"params": json.dumps(p)}, files=files, headers=headers)
+        if r.status_code == 404 and mesh_id in self._sources:
+            f, form = self._sources[mesh_id]
+            self._check(self.http.post("/v1/meshes", files={"mesh": f}, data=form, headers=headers))
+            r = self.http.post("/v1/render", data={"params": json.dumps(p)}, headers=headers)
+        body = self._check(r).json()
+        return body
+
+    @staticmethod
+    def _decode(result: dict[str, Any]) -> dict[str, Any]:
+        return {
+            "images": {k: base64.b64decode(v) for k, v in result["images"].items()},
+            "meta": result["meta"],
+        }
+
+    def render(
+        self, params: dict[str, Any] | None = None, mesh: MeshSource = None, mesh_id: str | None = None
+    ) -> dict[str, Any]:
+        """One view: {"images": {name: PNG bytes}, "meta": {...}}."""
+        body = self._post_render(params or {}, mesh, mesh_id)
+        if "results" in body:
+            raise ValueError("params describe a batch; use render_many")
+        return self._decode(body)
+
+    def render_many(
+        self,
+        params: dict[str, Any],
+        mesh: MeshSource = None,
+        mesh_id: str | None = None,
+        progress: bool = False,
+    ) -> list[dict[str, Any]]:
+        """Every view of `cameras` or `orbit` (or one view), in order. A mesh file is uploaded once."""
+        p = dict(params)
+        if mesh is not None and mesh_id is None and (p.get("cameras") or p.get("orbit")):
+            mesh_id = self.upload(mesh)
+            mesh = None
+        if p.get("orbit"):
+            # Sent as slices of the same orbit (`first`, `count`), so a long one shows progress.
+            orbit = dict(p.pop("orbit"))
+            n = int(orbit.get("n", 24))
+            total = n
+            chunks = [
+                {"orbit": {**orbit, "first": i, "count": min(BATCH_CHUNK, n - i)}}
+                for i in range(0, n, BATCH_CHUNK)
+            ]
+        elif p.get("cameras"):
+            cameras = p.pop("cameras")
+            total = len(cameras)
+            chunks = [{"cameras": cameras[i : i + BATCH_CHUNK]} for i in range(0, total, BATCH_CHUNK)]
+        else:
+            return [self.render(p, mesh, mesh_id)]
+        bar = None
+        if progress and total > BATCH_CHUNK:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, unit="view")
+        out: list[dict[str, Any]] = []
+        try:
+            for chunk in chunks:
+                body = self._post_render({**p, **chunk}, mesh, mesh_id)
+                results = body.get("results", [body])
+                out.extend(self._decode(r) for r in results)
+                if bar is not None:
+                    bar.update(len(results))
+        finally:
+            if bar is not None:
+                bar.close()
+        return out

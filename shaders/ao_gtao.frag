@@ -1,0 +1,108 @@
+#version 330 core
+// Ground-truth-based AO (Jimenez et al. 2016), following the structure of Intel's XeGTAO, reading only the
+// packed G-buffer. Estimates AO = 1/pi ∫ V_R(w) max(0, n·w) dw.
+//
+// The hemisphere is parametrised by slices: planes through the view vector v, at screen angle phi, with
+// theta the angle from v inside a slice (dw = |sin theta| dtheta dphi, phi in [0, pi)). In each slice two
+// horizons are searched, one on each side, as the largest cosine (to v) of the direction to a rebuilt
+// surface point, faded towards the lowest possible horizon by a distance falloff. With gamma the angle of
+// the normal projected into the slice and |n_p| its length, n·w = |n_p| cos(theta - gamma), and the visible
+// arc [h0, h1] integrates in closed form:
+//   ∫_0^{h} cos(theta - gamma) |sin theta| dtheta = (cos gamma + 2 h sin gamma - cos(2h - gamma)) / 4
+// so AO = mean over slices of |n_p| (a(h0) + a(h1)) (exactly 1 for an open point, for any normal).
+//
+// Thin-occluder compensation (XeGTAO's heuristic): the falloff distance scales the depth component of the
+// sample offset by (1 + thickness), so samples well in front of or behind the point (thin objects, other
+// surfaces) fade out sooner. Steps along a slice are distributed as s^power (power > 1 crowds them near
+// the centre, where the horizon matters most).
+//
+// Split of u_samples (= depth fetches): pairs = samples / 2 (one fetch on each side per step);
+// slices = 2^floor(log2(pairs) / 2), steps = pairs / slices: 8 -> 2x2, 16 -> 2x4, 32 -> 4x4, 64 -> 4x8.
+#include "packing.glsl"
+
+in vec3 v_far_ray;
+uniform sampler2D u_gbuffer;   // NEAREST, read with texelFetch
+uniform sampler2D u_noise;     // 4x4 rotation vectors in RG: the slice rotation per pixel
+uniform int u_samples;
+uniform float u_radius;        // world units
+uniform float u_falloff;       // fraction of R over which a sample's weight fades to zero (at R)
+uniform float u_thickness;     // thin-occluder compensation, >= 0
+uniform float u_power;         // sample distribution power
+uniform vec2 u_ndc_scale;
+uniform vec2 u_ndc_offset;
+uniform float u_far;
+out float f_ao;
+
+const float PI = 3.14159265358979;
+const float HALF_PI = 1.57079632679490;
+
+void main() {
+    ivec2 px = ivec2(gl_FragCoord.xy);
+    vec2 size = vec2(textureSize(u_gbuffer, 0));
+    ivec2 isize = ivec2(size);
+    vec4 t = texelFetch(u_gbuffer, px, 0);
+    if (is_background(t)) { f_ao = 1.0; return; }
+    vec3 p = texel_position(px, t, size, u_ndc_scale, u_ndc_offset, u_far);
+    vec3 n = unpack_normal(t);
+    vec3 v = normalize(-p);
+
+    int pairs = max(u_samples / 2, 1);
+    int slices = 1;
+    while (slices * slices * 4 <= pairs) slices *= 2;
+    int steps = max(pairs / slices, 1);
+
+    vec2 r = texelFetch(u_noise, px % 4, 0).rg * 2.0 - 1.0;
+    float slice_noise = fract(atan(r.y, r.x) / (2.0 * PI) + 1.0);
+    float step_noise = bayer4(px);
+
+    // Pixels per camera-space unit at the pixel's depth, per axis (the real projection).
+    vec2 ppu = u_ndc_scale * size * 0.5 / (-p.z);
+    float falloff_mul = -1.0 / max(u_falloff * u_radius, 1e-12);
+    float falloff_add = 1.0 / max(u_falloff, 1e-6);  // weight = saturate((R - dist) / (falloff R))
+
+    float visibility = 0.0;
+    for (int i = 0; i < slices; ++i) {
+        float phi = (float(i) + slice_noise) / float(slices) * PI;
+        vec3 dir = vec3(cos(phi), sin(phi), 0.0);      // camera-space direction of the screen line
+        vec2 omega = dir.xy * ppu * u_radius;           // texels from the pixel to R along the line
+        vec3 ortho = dir - dot(dir, v) * v;             // in the slice plane, perpendicular to v
+        vec3 axis = normalize(cross(ortho, v));         // the slice plane's normal
+        vec3 pn = n - axis * dot(n, axis);              // normal projected into the slice
+        float pn_len = length(pn);
+        float cos_n = clamp(dot(pn, v) / max(pn_len, 1e-12), 0.0, 1.0);
+        float gamma = sign(dot(ortho, pn)) * acos(cos_n);
+        float low0 = cos(gamma + HALF_PI);              // lowest horizon on the +omega side
+        float low1 = cos(gamma - HALF_PI);              // and on the -omega side
+        float hc0 = low0;
+        float hc1 = low1;
+        float min_s = 1.3 / max(length(omega), 1e-6);  // keep off the centre texel
+        for (int j = 0; j < steps; ++j) {
+            float s = (float(j) + fract(step_noise + float(i + j * slices) * 0.618034)) / float(steps);
+            s = pow(s, u_power) + min_s;
+            vec2 off = s * omega;
+            for (int side = 0; side < 2; ++side) {
+                ivec2 q = ivec2(floor(vec2(px) + 0.5 + (side == 0 ? off : -off)));
+                if (q == px || any(lessThan(q, ivec2(0))) || any(greaterThanEqual(q, isize))) continue;
+                vec4 ts = texelFetch(u_gbuffer, q, 0);
+                if (is_background(ts)) continue;
+                vec3 delta = texel_position(q, ts, size, u_ndc_scale, u_ndc_offset, u_far) - p;
+                float dist = length(delta);
+                if (dist < 1e-12) continue;
+                float shc = dot(delta / dist, v);
+                float fb = length(vec3(delta.xy, delta.z * (1.0 + u_thickness)));
+                float w = clamp(fb * falloff_mul + falloff_add, 0.0, 1.0);
+                if (side == 0) hc0 = max(hc0, mix(low0, shc, w));
+                else hc1 = max(hc1, mix(low1, shc, w));
+            }
+        }
+        float h0 = -acos(clamp(hc1, -1.0, 1.0));
+        float h1 = acos(clamp(hc0, -1.0, 1.0));
+        h0 = gamma + max(h0 - gamma, -HALF_PI);
+        h1 = gamma + min(h1 - gamma, HALF_PI);
+        float sin_g = sin(gamma);
+        float a0 = (cos_n + 2.0 * h0 * sin_g - cos(2.0 * h0 - gamma)) * 0.25;
+        float a1 = (cos_n + 2.0 * h1 * sin_g - cos(2.0 * h1 - gamma)) * 0.25;
+        visibility += pn_len * (a0 + a1);
+    }
+    f_ao = clamp(visibility / float(slices), 0.0, 1.0);
+}

@@ -1,0 +1,96 @@
+#version 330 core
+// Horizon-based AO (Bavoil & Sainz 2008), reading only the packed G-buffer, estimating the project's
+// quantity AO = 1/pi ∫ V_R(w) max(0, n·w) dw.
+//
+// Directions: D directions spread evenly in azimuth about the normal, rotated per pixel by the 4x4 noise
+// texture. Each is marched in screen space along its projected direction (steps jittered by a 4x4 Bayer
+// value) over the radius R projected at the pixel's depth, and the depth buffer gives the horizon: the
+// highest elevation h of a rebuilt surface point above the tangent plane, sin h = n·H/|H|.
+//
+// Per direction, closed form. In the half-plane of azimuth phi about n, the cosine-weighted measure is
+// cos(theta) sin(theta) dtheta dphi / pi (theta from n). Everything below the horizon elevation h is taken
+// as occluded (height-field assumption), so the visible part is theta < pi/2 - h, and
+//   ∫_0^{pi/2-h} cos sin dtheta = cos²(h)/2,   against   ∫_0^{pi/2} cos sin dtheta = 1/2:
+// the cosine-weighted visible fraction of the slice is cos²h = 1 - sin²h (not HBAO's 1 - sin h, which is
+// the uniformly weighted obscurance), and AO = mean over azimuths of 1 - sin²h. With distance falloff W the
+// occlusion is accumulated as HBAO's per-sample attenuation does: each time the horizon rises from s0 to s1
+// (sines), add W(r) (s1² - s0²); W = 1 within R gives exactly sin² of the horizon within R.
+//
+// Split of u_samples: D = 4 directions below 32 samples, 8 from 32 up; steps = samples / D.
+#include "packing.glsl"
+
+in vec3 v_far_ray;
+uniform sampler2D u_gbuffer;   // NEAREST, read with texelFetch
+uniform sampler2D u_noise;     // 4x4 rotation vectors in RG
+uniform int u_samples;
+uniform float u_radius;        // world units
+uniform float u_bias;          // tangent bias: sine of elevation ignored above the tangent plane
+uniform float u_falloff;       // W = 1 up to (1 - falloff) R, then linear to 0 at R
+uniform float u_power;         // step distribution: s = ((j + jitter)/steps)^power
+uniform vec2 u_ndc_scale;
+uniform vec2 u_ndc_offset;
+uniform float u_far;
+out float f_ao;
+
+const float PI = 3.14159265358979;
+
+void main() {
+    ivec2 px = ivec2(gl_FragCoord.xy);
+    vec2 size = vec2(textureSize(u_gbuffer, 0));
+    ivec2 isize = ivec2(size);
+    vec4 t = texelFetch(u_gbuffer, px, 0);
+    if (is_background(t)) { f_ao = 1.0; return; }
+    vec3 p = texel_position(px, t, size, u_ndc_scale, u_ndc_offset, u_far);
+    vec3 n = unpack_normal(t);
+
+    int dirs = u_samples >= 32 ? 8 : 4;
+    dirs = max(min(dirs, u_samples), 1);
+    int steps = max(u_samples / dirs, 1);
+
+    // Tangent frame (Duff et al. 2017, no singularity) and the per-pixel rotation.
+    float sgn = n.z >= 0.0 ? 1.0 : -1.0;
+    float a = -1.0 / (sgn + n.z);
+    float b = n.x * n.y * a;
+    vec3 tx = vec3(1.0 + sgn * n.x * n.x * a, sgn * b, -sgn * n.x);
+    vec3 ty = vec3(b, sgn + n.y * n.y * a, -n.y);
+    vec2 r = texelFetch(u_noise, px % 4, 0).rg * 2.0 - 1.0;
+    float rot = atan(r.y, r.x) / float(dirs);  // 16 distinct offsets within one direction's sector
+    float jitter = bayer4(px);
+
+    // Pixels per camera-space unit at the pixel's depth, per axis (the real projection).
+    vec2 ppu = u_ndc_scale * size * 0.5 / (-p.z);
+    float inv_falloff = 1.0 / max(u_falloff, 1e-4);
+    float inv_range = 1.0 / max(1.0 - u_bias, 1e-4);
+
+    float occlusion = 0.0;
+    for (int i = 0; i < dirs; ++i) {
+        float ang = rot + 2.0 * PI * float(i) / float(dirs);
+        vec3 tdir = cos(ang) * tx + sin(ang) * ty;
+        // Screen direction of tdir: derivative of the projection at p (texel units).
+        vec2 d = ppu * (tdir.xy - p.xy * tdir.z / p.z);
+        vec2 u = dot(d, d) > 1e-12 ? normalize(d) : vec2(cos(ang), sin(ang));
+        // March over R projected at the pixel's depth along u (the classic isotropic screen radius).
+        float len_px = u_radius / length(u / ppu);
+        float sin_max = 0.0;
+        float occ = 0.0;
+        for (int j = 0; j < steps; ++j) {
+            float s = pow((float(j) + fract(jitter + 0.618034 * float(j))) / float(steps), u_power);
+            vec2 off = u * (s * len_px + 1.0);  // at least one pixel away
+            ivec2 q = ivec2(floor(vec2(px) + 0.5 + off));
+            if (q == px || any(lessThan(q, ivec2(0))) || any(greaterThanEqual(q, isize))) continue;
+            vec4 ts = texelFetch(u_gbuffer, q, 0);
+            if (is_background(ts)) continue;
+            vec3 h = texel_position(q, ts, size, u_ndc_scale, u_ndc_offset, u_far) - p;
+            float dist = length(h);
+            if (dist >= u_radius || dist < 1e-12) continue;
+            float sin_h = clamp((dot(n, h) / dist - u_bias) * inv_range, 0.0, 1.0);
+            if (sin_h > sin_max) {
+                float w = clamp((1.0 - dist / u_radius) * inv_falloff, 0.0, 1.0);
+                occ += w * (sin_h * sin_h - sin_max * sin_max);
+                sin_max = sin_h;
+            }
+        }
+        occlusion += occ;
+    }
+    f_ao = clamp(1.0 - occlusion / float(dirs), 0.0, 1.0);
+}
