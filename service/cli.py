@@ -24,6 +24,7 @@ def _serve(args: argparse.Namespace) -> int:
         value = getattr(args, key)
         if value is not None:
             os.environ[f"SSAO_{key.upper()}"] = str(value)
+    from service.observability import logging_config
     from service.settings import Settings
 
     s = Settings()
@@ -33,6 +34,8 @@ def _serve(args: argparse.Namespace) -> int:
         host=s.host,
         port=s.port,
         log_level=s.log_level,
+        log_config=logging_config(s.log_level, s.log_json),
+        access_log=False,  # service.observability logs every request, with its request id
         timeout_graceful_shutdown=30,
     )
     return 0

@@ -26,11 +26,7 @@ BATCH_CHUNK = 8  # views per request in render_many: big enough to fill the pool
 class ServiceError(RuntimeError):
     def __init__(self, status: int, detail: Any) -> None:
         self.status, self.detail = status, detail
-        msg = (
-            detail[0].get("msg")
-            if isinstance(detail, list) and detail and isinstance(detail[0], dict)
-            else detail
-        )
+        msg = detail[0].get("msg") if isinstance(detail, list) and detail and isinstance(detail[0], dict) else detail
         super().__init__(f"HTTP {status}: {msg}")
 
 
@@ -141,8 +137,7 @@ class Client:
             n = int(orbit.get("n", 24))
             total = n
             chunks = [
-                {"orbit": {**orbit, "first": i, "count": min(BATCH_CHUNK, n - i)}}
-                for i in range(0, n, BATCH_CHUNK)
+                {"orbit": {**orbit, "first": i, "count": min(BATCH_CHUNK, n - i)}} for i in range(0, n, BATCH_CHUNK)
             ]
         elif p.get("cameras"):
             cameras = p.pop("cameras")

@@ -30,9 +30,7 @@ def output_arrays(result: RenderResult, outputs: tuple[str, ...]) -> dict[str, n
     return arrays
 
 
-def encode_outputs(
-    result: RenderResult, outputs: tuple[str, ...], compress_level: int = 1
-) -> dict[str, bytes]:
+def encode_outputs(result: RenderResult, outputs: tuple[str, ...], compress_level: int = 1) -> dict[str, bytes]:
     return {name: png(a, compress_level) for name, a in output_arrays(result, outputs).items()}
 
 

@@ -20,9 +20,7 @@ def render_local(params: dict[str, Any], mesh_path: str | None = None) -> list[d
     p = RenderParams.model_validate(params)
     if mesh_path:
         path = Path(mesh_path)
-        g = load_mesh(
-            path.read_bytes(), path.name, None, p.normals, p.crease_angle_deg, settings.max_triangles
-        )
+        g = load_mesh(path.read_bytes(), path.name, None, p.normals, p.crease_angle_deg, settings.max_triangles)
         resolved = Resolved(g, None, 0.0)
     else:
         sample = get_sample(p.sample or DEFAULT_SAMPLE)

@@ -36,9 +36,7 @@ def camera_specs(p: RenderParams, r: Resolved) -> list[tuple[str, Any]]:
     if r.sample is not None:
         s = r.sample
         return [("camera", _LookAt(s.eye, s.target, s.fov_y_deg))]
-    raise ApiError(
-        422, ["params", "camera"], "camera is required for an uploaded mesh (or give cameras/orbit)"
-    )
+    raise ApiError(422, ["params", "camera"], "camera is required for an uploaded mesh (or give cameras/orbit)")
 
 
 @dataclass

@@ -226,9 +226,7 @@ class Tracer:
             position[hit] = (1.0 - u - v) * corners[:, 0] + u * corners[:, 1] + v * corners[:, 2]
         return t, tri, normal, position
 
-    def first_hit(
-        self, origins: np.ndarray, directions: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def first_hit(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Closest hit per ray. (N,3) origins and directions (any non-zero length) ->
         t (N,) float32 distance along the normalised direction, inf on a miss; tri (N,) int64, -1 on a miss;
         geometric unit normal (N,3) float32 of the hit triangle by its winding (zeros on a miss), not flipped.

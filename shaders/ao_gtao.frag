@@ -9,7 +9,9 @@
 // the normal projected into the slice and |n_p| its length, n·w = |n_p| cos(theta - gamma), and the visible
 // arc [h0, h1] integrates in closed form:
 //   ∫_0^{h} cos(theta - gamma) |sin theta| dtheta = (cos gamma + 2 h sin gamma - cos(2h - gamma)) / 4
-// so AO = mean over slices of |n_p| (a(h0) + a(h1)) (exactly 1 for an open point, for any normal).
+// and AO = mean over slices of |n_p| (a(h0) + a(h1)). That mean is 1 for an open point only in the limit
+// of many slices; with few, it is divided by the same quadrature of the open hemisphere (h = gamma ± pi/2,
+// a(h0) + a(h1) = cos gamma + gamma sin gamma), so open surfaces come out exactly open.
 //
 // Thin-occluder compensation (XeGTAO's heuristic): the falloff distance scales the depth component of the
 // sample offset by (1 + thickness), so samples well in front of or behind the point (thin objects, other
@@ -25,7 +27,8 @@ uniform sampler2D u_gbuffer;   // NEAREST, read with texelFetch
 uniform sampler2D u_noise;     // 4x4 rotation vectors in RG: the slice rotation per pixel
 uniform int u_samples;
 uniform float u_radius;        // world units
-uniform float u_falloff;       // fraction of R over which a sample's weight fades to zero (at R)
+uniform float u_radius_scale;  // search radius = radius_scale * R (XeGTAO's radius multiplier)
+uniform float u_falloff;       // fraction of the search radius over which a sample's weight fades to 0
 uniform float u_thickness;     // thin-occluder compensation, >= 0
 uniform float u_power;         // sample distribution power
 uniform vec2 u_ndc_scale;
@@ -57,14 +60,16 @@ void main() {
 
     // Pixels per camera-space unit at the pixel's depth, per axis (the real projection).
     vec2 ppu = u_ndc_scale * size * 0.5 / (-p.z);
-    float falloff_mul = -1.0 / max(u_falloff * u_radius, 1e-12);
-    float falloff_add = 1.0 / max(u_falloff, 1e-6);  // weight = saturate((R - dist) / (falloff R))
+    float radius = u_radius * u_radius_scale;
+    float falloff_mul = -1.0 / max(u_falloff * radius, 1e-12);
+    float falloff_add = 1.0 / max(u_falloff, 1e-6);  // weight = saturate((r - dist) / (falloff r))
 
     float visibility = 0.0;
+    float open = 0.0;
     for (int i = 0; i < slices; ++i) {
         float phi = (float(i) + slice_noise) / float(slices) * PI;
         vec3 dir = vec3(cos(phi), sin(phi), 0.0);      // camera-space direction of the screen line
-        vec2 omega = dir.xy * ppu * u_radius;           // texels from the pixel to R along the line
+        vec2 omega = dir.xy * ppu * radius;             // texels from the pixel to the radius along the line
         vec3 ortho = dir - dot(dir, v) * v;             // in the slice plane, perpendicular to v
         vec3 axis = normalize(cross(ortho, v));         // the slice plane's normal
         vec3 pn = n - axis * dot(n, axis);              // normal projected into the slice
@@ -103,6 +108,7 @@ void main() {
         float a0 = (cos_n + 2.0 * h0 * sin_g - cos(2.0 * h0 - gamma)) * 0.25;
         float a1 = (cos_n + 2.0 * h1 * sin_g - cos(2.0 * h1 - gamma)) * 0.25;
         visibility += pn_len * (a0 + a1);
+        open += pn_len * (cos_n + gamma * sin_g);
     }
-    f_ao = clamp(visibility / float(slices), 0.0, 1.0);
+    f_ao = clamp(visibility / max(open, 1e-6), 0.0, 1.0);
 }

@@ -2,12 +2,13 @@
 // Horizon-based AO (Bavoil & Sainz 2008), reading only the packed G-buffer, estimating the project's
 // quantity AO = 1/pi ∫ V_R(w) max(0, n·w) dw.
 //
-// Directions: D directions spread evenly in azimuth about the normal, rotated per pixel by the 4x4 noise
-// texture. Each is marched in screen space along its projected direction (steps jittered by a 4x4 Bayer
-// value) over the radius R projected at the pixel's depth, and the depth buffer gives the horizon: the
-// highest elevation h of a rebuilt surface point above the tangent plane, sin h = n·H/|H|.
+// Directions: D screen-space directions, evenly spread and rotated per pixel by the 4x4 noise texture. Each
+// is marched over the radius projected at the pixel's depth (steps jittered by a 4x4 Bayer value), and the
+// rebuilt surface points give the horizon: the highest elevation h above the tangent plane, measured as in
+// the classic HBAO inside the plane of the march (eye, pixel, direction) from its cut through the tangent
+// plane: sin h = n_p·H/|H|, n_p the unit normal projected into that plane.
 //
-// Per direction, closed form. In the half-plane of azimuth phi about n, the cosine-weighted measure is
+// Per direction, closed form. Treating the direction as an azimuth about n, in the half-plane of azimuth phi, the cosine-weighted measure is
 // cos(theta) sin(theta) dtheta dphi / pi (theta from n). Everything below the horizon elevation h is taken
 // as occluded (height-field assumption), so the visible part is theta < pi/2 - h, and
 //   ∫_0^{pi/2-h} cos sin dtheta = cos²(h)/2,   against   ∫_0^{pi/2} cos sin dtheta = 1/2:
@@ -25,7 +26,8 @@ uniform sampler2D u_noise;     // 4x4 rotation vectors in RG
 uniform int u_samples;
 uniform float u_radius;        // world units
 uniform float u_bias;          // tangent bias: sine of elevation ignored above the tangent plane
-uniform float u_falloff;       // W = 1 up to (1 - falloff) R, then linear to 0 at R
+uniform float u_radius_scale;  // search radius r = radius_scale * R
+uniform float u_falloff;       // W = 1 up to (1 - falloff) r, then linear to 0 at r
 uniform float u_power;         // step distribution: s = ((j + jitter)/steps)^power
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
@@ -42,50 +44,51 @@ void main() {
     if (is_background(t)) { f_ao = 1.0; return; }
     vec3 p = texel_position(px, t, size, u_ndc_scale, u_ndc_offset, u_far);
     vec3 n = unpack_normal(t);
+    vec3 v = normalize(-p);
 
     int dirs = u_samples >= 32 ? 8 : 4;
     dirs = max(min(dirs, u_samples), 1);
     int steps = max(u_samples / dirs, 1);
 
-    // Tangent frame (Duff et al. 2017, no singularity) and the per-pixel rotation.
-    float sgn = n.z >= 0.0 ? 1.0 : -1.0;
-    float a = -1.0 / (sgn + n.z);
-    float b = n.x * n.y * a;
-    vec3 tx = vec3(1.0 + sgn * n.x * n.x * a, sgn * b, -sgn * n.x);
-    vec3 ty = vec3(b, sgn + n.y * n.y * a, -n.y);
+    // Per-pixel rotation of the direction set: 16 distinct offsets within one direction's sector.
     vec2 r = texelFetch(u_noise, px % 4, 0).rg * 2.0 - 1.0;
-    float rot = atan(r.y, r.x) / float(dirs);  // 16 distinct offsets within one direction's sector
+    float rot = atan(r.y, r.x) / float(dirs);
     float jitter = bayer4(px);
 
     // Pixels per camera-space unit at the pixel's depth, per axis (the real projection).
     vec2 ppu = u_ndc_scale * size * 0.5 / (-p.z);
+    float radius = u_radius * u_radius_scale;
     float inv_falloff = 1.0 / max(u_falloff, 1e-4);
     float inv_range = 1.0 / max(1.0 - u_bias, 1e-4);
 
     float occlusion = 0.0;
     for (int i = 0; i < dirs; ++i) {
         float ang = rot + 2.0 * PI * float(i) / float(dirs);
-        vec3 tdir = cos(ang) * tx + sin(ang) * ty;
-        // Screen direction of tdir: derivative of the projection at p (texel units).
-        vec2 d = ppu * (tdir.xy - p.xy * tdir.z / p.z);
-        vec2 u = dot(d, d) > 1e-12 ? normalize(d) : vec2(cos(ang), sin(ang));
-        // March over R projected at the pixel's depth along u (the classic isotropic screen radius).
-        float len_px = u_radius / length(u / ppu);
+        vec3 dir = vec3(cos(ang), sin(ang), 0.0);   // camera-space direction of the screen line
+        vec2 step_px = dir.xy * ppu * radius;        // texels from the pixel to the radius along it
+        // The samples lie in the plane through the eye, v and dir. The tangent line is that plane's cut
+        // through the tangent plane; elevations are measured from it inside the plane, against the
+        // normal projected into the plane (the classic HBAO's h - t).
+        vec3 axis = normalize(cross(dir, v));
+        vec3 pn = n - axis * dot(n, axis);
+        float pn_len = length(pn);
+        if (pn_len < 1e-4) continue;                 // the plane grazes the surface: nothing to see
+        pn /= pn_len;
         float sin_max = 0.0;
         float occ = 0.0;
         for (int j = 0; j < steps; ++j) {
             float s = pow((float(j) + fract(jitter + 0.618034 * float(j))) / float(steps), u_power);
-            vec2 off = u * (s * len_px + 1.0);  // at least one pixel away
+            vec2 off = s * step_px + normalize(step_px);  // at least one texel away
             ivec2 q = ivec2(floor(vec2(px) + 0.5 + off));
             if (q == px || any(lessThan(q, ivec2(0))) || any(greaterThanEqual(q, isize))) continue;
             vec4 ts = texelFetch(u_gbuffer, q, 0);
             if (is_background(ts)) continue;
             vec3 h = texel_position(q, ts, size, u_ndc_scale, u_ndc_offset, u_far) - p;
             float dist = length(h);
-            if (dist >= u_radius || dist < 1e-12) continue;
-            float sin_h = clamp((dot(n, h) / dist - u_bias) * inv_range, 0.0, 1.0);
+            if (dist >= radius || dist < 1e-12) continue;
+            float sin_h = clamp((dot(pn, h) / dist - u_bias) * inv_range, 0.0, 1.0);
             if (sin_h > sin_max) {
-                float w = clamp((1.0 - dist / u_radius) * inv_falloff, 0.0, 1.0);
+                float w = clamp((1.0 - dist / radius) * inv_falloff, 0.0, 1.0);
                 occ += w * (sin_h * sin_h - sin_max * sin_max);
                 sin_max = sin_h;
             }

@@ -245,6 +245,7 @@ BAD_MESHES: list[tuple[str, bytes, str, str]] = [
         "big.gltf",
         "bufferview 0 ends at byte",
     ),
+    ("gltf_meshopt_compressed", _gltf(extensionsRequired=["EXT_meshopt_compression"]), "c.gltf", "cannot decode"),
     ("gltf_version_1", _gltf(asset={"version": "1.0"}), "old.gltf", "unsupported gltf version"),
     ("gltf_not_an_object", b"[1, 2, 3]", "list.gltf", "top level is not an object"),
     ("ply_no_end_header", _PLY_HEAD.replace(b"end_header\n", b""), "head.ply", "no 'end_header'"),
@@ -297,6 +298,7 @@ GOOD_MESHES: list[tuple[str, bytes, str, str, int]] = [
     ("obj_one_degenerate_face", _TRI + b"v 2 0 0\nf 1 2 3\nf 1 2 4\n", "degenerate.obj", "obj", 1),
     ("obj_duplicate_vertices", _TRI + _TRI + b"f 1 2 3\nf 4 5 6\n", "dup.obj", "obj", 2),
     ("obj_unreferenced_nan_vertex", _TRI + b"v nan nan nan\nf 1 2 3\n", "nan-unused.obj", "obj", 1),
+    ("obj_inline_comments", b"v 0 0 0 # origin\nv 1 0 0\nv 0 1 0\nf 1 2 3 # the -1st face\n", "c.obj", "obj", 1),
     (
         "obj_crlf_and_quads",
         b"v 0 0 0\r\nv 1 0 0\r\nv 1 1 0\r\nv 0 1 0\r\nf 1 2 3 4\r\n",

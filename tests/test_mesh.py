@@ -16,6 +16,7 @@ from service.scene.mesh import (
     FORMATS,
     Geometry,
     MeshError,
+    content_id,
     detect_format,
     geometry_from_arrays,
     load_mesh,
@@ -131,9 +132,7 @@ def test_instanced_geometry_counts_once_per_node():
     scene = trimesh.Scene()
     box = trimesh.creation.box()
     for i in range(3):
-        scene.add_geometry(
-            box, geom_name="box", transform=trimesh.transformations.translation_matrix([0, 0, 3 * i])
-        )
+        scene.add_geometry(box, geom_name="box", transform=trimesh.transformations.translation_matrix([0, 0, 3 * i]))
     g = load_mesh(_b(scene.export(file_type="glb")), "inst.glb")
     assert g.triangles == 36
     assert g.bounds[1, 2] == pytest.approx(6.5)
@@ -145,9 +144,7 @@ def test_rotation_and_mirror_keep_normals_consistent_with_winding(normals):
     rot = trimesh.transformations.rotation_matrix(0.7, [1, 2, 3])
     mirror = np.diag([-1.0, 2.0, 1.0, 1.0])
     scene.add_geometry(SPHERE, geom_name="s1", transform=rot)
-    scene.add_geometry(
-        SPHERE, geom_name="s2", transform=mirror @ trimesh.transformations.translation_matrix([9, 0, 0])
-    )
+    scene.add_geometry(SPHERE, geom_name="s2", transform=mirror @ trimesh.transformations.translation_matrix([9, 0, 0]))
     g = load_mesh(_b(scene.export(file_type="glb")), "s.glb", normals=normals)
     assert_valid(g)
     fn = face_normals_of(g)
@@ -309,6 +306,14 @@ def test_content_id():
     assert geometry_from_arrays(BOX.vertices, BOX.faces, mesh_id="sample:box").mesh_id == "sample:box"
 
 
+@pytest.mark.parametrize("case", CASES)
+def test_content_id_without_parsing_matches_load(case):
+    filename, data = EXPORTS["box"][case]
+    for normals, crease in (("auto", 30.0), ("flat", 30), ("smooth", 45.0)):
+        expected = load_mesh(data, filename, normals=normals, crease_angle_deg=crease).mesh_id
+        assert content_id(data, filename, normals, crease) == expected
+
+
 def test_max_triangles():
     filename, data = EXPORTS["sphere"]["obj"]
     assert load_mesh(data, filename, max_triangles=1280).triangles == 1280
@@ -427,6 +432,11 @@ def test_arrays_validation():
         geometry_from_arrays(v, [[0, 1, 2]], vertex_normals=[[0, 0, 1]])
     g = geometry_from_arrays(v, [[0, 1, 2]], vertex_normals=[[0, 0, 2]] * 3)
     np.testing.assert_allclose(g.normals, [[0, 0, 1]] * 3)
+    # a non-finite vertex nobody references is harmless and does not reach the output
+    for mode in ("auto", "smooth", "flat"):
+        g = geometry_from_arrays([*v, [np.inf, 0, 0]], [[0, 1, 2]], normals=mode)
+        assert_valid(g)
+        assert len(g.vertices) == 3
 
 
 def _mutations(data: bytes, count: int, seed: str):

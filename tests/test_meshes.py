@@ -170,6 +170,7 @@ def test_cli_render_against_a_url(client, tmp_path, monkeypatch) -> None:
     from service.cli import main
 
     monkeypatch.setattr(client_module.httpx, "Client", lambda **kw: client)
+    monkeypatch.setattr(client_module.Client, "close", lambda self: None)  # the session's client stays open
     rc = main(
         [
             "render",

@@ -7,18 +7,22 @@ from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
 
 from service import __version__
 from service.api import errors, meshes, routes
 from service.api.limits import BodyLimit
 from service.api.schemas import RenderParams
 from service.mesh_cache import MeshCache
+from service.metrics import Metrics
+from service.observability import RequestContext
 from service.render.pool import RenderPool
 from service.settings import Settings, get_settings
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
+    metrics = Metrics()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -29,8 +33,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             start_timeout_s=settings.worker_start_timeout_s,
             mesh_cache=settings.worker_mesh_cache,
             lp_num_threads=settings.lp_num_threads,
+            on_event=metrics.on_pool_event,
         )
         app.state.pool = pool
+        metrics.bind(pool, app.state.mesh_cache)
         await pool.start()
         try:
             yield
@@ -45,10 +51,22 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.mesh_cache = MeshCache(settings.mesh_cache_bytes)
+    app.state.metrics = metrics
     errors.install(app)
     app.include_router(routes.router)
     app.include_router(meshes.router)
+    app.include_router(routes.ops)
+    # Middleware added last runs first: request id and metrics wrap everything, the 413 included.
     app.add_middleware(BodyLimit, max_bytes=settings.max_upload_bytes)
+    if settings.cors_origins:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_methods=["GET", "POST", "DELETE"],
+            allow_headers=["*"],
+            expose_headers=["X-Request-ID", "X-SSAO-Meta", "X-SSAO-Near", "X-SSAO-Far", "X-SSAO-Mesh-Id"],
+        )
+    app.add_middleware(RequestContext, metrics=metrics)
     _publish_params_schema(app)
     return app
 

@@ -37,9 +37,7 @@ def params_validation_error(exc: ValidationError, prefix: list[str | int]) -> Ap
         {"loc": [*prefix, *e["loc"]], "msg": e["msg"], "type": e["type"]}
         for e in exc.errors(include_url=False, include_context=False, include_input=False)
     ]
-    err = ApiError(
-        422, items[0]["loc"], "; ".join(f"{'.'.join(map(str, i['loc']))}: {i['msg']}" for i in items)
-    )
+    err = ApiError(422, items[0]["loc"], "; ".join(f"{'.'.join(map(str, i['loc']))}: {i['msg']}" for i in items))
     err.items = items  # type: ignore[attr-defined]
     return err
 
@@ -53,15 +51,11 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(PoolError)
     async def _pool_error(request: Request, exc: PoolError) -> JSONResponse:
         headers = {} if isinstance(exc, JobTimeout) else {"Retry-After": "1"}
-        return JSONResponse(
-            error_body(["pool"], str(exc), type(exc).__name__), status_code=exc.status, headers=headers
-        )
+        return JSONResponse(error_body(["pool"], str(exc), type(exc).__name__), status_code=exc.status, headers=headers)
 
     @app.exception_handler(RenderFailed)
     async def _render_failed(request: Request, exc: RenderFailed) -> JSONResponse:
-        return JSONResponse(
-            error_body(["render"], str(exc).splitlines()[0], "render_failed"), status_code=500
-        )
+        return JSONResponse(error_body(["render"], str(exc).splitlines()[0], "render_failed"), status_code=500)
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:

@@ -4,16 +4,17 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Form, Response
+from fastapi import APIRouter, Depends, Form, Response
 from pydantic import BaseModel, Field
 
 from service.api import render
 from service.api.errors import ApiError
 from service.api.routes import ERRORS, CacheDep, MeshFile, SettingsDep
+from service.api.security import require_api_key
 from service.mesh_cache import MeshCache
 from service.scene.mesh import Geometry
 
-router = APIRouter(prefix="/v1/meshes", tags=["meshes"])
+router = APIRouter(prefix="/v1/meshes", tags=["meshes"], dependencies=[Depends(require_api_key)])
 
 
 class MeshInfo(BaseModel):
@@ -49,9 +50,7 @@ def _unknown(mesh_id: str) -> ApiError:
     )
 
 
-@router.post(
-    "", status_code=201, response_model=MeshInfo, responses=ERRORS, summary="Upload and parse a mesh once"
-)
+@router.post("", status_code=201, response_model=MeshInfo, responses=ERRORS, summary="Upload and parse a mesh once")
 async def upload_mesh(
     settings: SettingsDep,
     cache: CacheDep,

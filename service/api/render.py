@@ -28,15 +28,11 @@ def check_limits(p: RenderParams, s: Settings) -> None:
         side = "width" if p.width > s.max_side else "height"
         raise ApiError(422, ["params", side], f"{side} {getattr(p, side)} exceeds SSAO_MAX_SIDE={s.max_side}")
     if p.width * p.height > s.max_pixels:
-        raise ApiError(
-            422, ["params", "width"], f"{p.width}x{p.height} pixels exceeds SSAO_MAX_PIXELS={s.max_pixels}"
-        )
+        raise ApiError(422, ["params", "width"], f"{p.width}x{p.height} pixels exceeds SSAO_MAX_PIXELS={s.max_pixels}")
     if p.samples is not None:
         limit = min(s.max_samples, METHODS[p.method].max_samples)
         if p.samples > limit:
-            raise ApiError(
-                422, ["params", "samples"], f"samples {p.samples} exceeds the limit {limit} for {p.method}"
-            )
+            raise ApiError(422, ["params", "samples"], f"samples {p.samples} exceeds the limit {limit} for {p.method}")
     n = len(p.cameras) if p.cameras else (len(p.orbit.views) if p.orbit else 1)
     if n > s.max_cameras:
         raise ApiError(
@@ -46,9 +42,7 @@ def check_limits(p: RenderParams, s: Settings) -> None:
         )
 
 
-async def resolve_geometry(
-    p: RenderParams, mesh: UploadFile | None, cache: MeshCache, s: Settings
-) -> Resolved:
+async def resolve_geometry(p: RenderParams, mesh: UploadFile | None, cache: MeshCache, s: Settings) -> Resolved:
     if mesh is not None and (p.sample is not None or p.mesh_id is not None):
         raise ApiError(
             422,
@@ -96,9 +90,7 @@ def mesh_data(g: Geometry) -> MeshData:
     return MeshData(g.mesh_id, g.vertices, g.normals, g.faces)
 
 
-async def run_jobs(
-    request: Request, pool: RenderPool, jobs: list[RenderJob], r: Resolved
-) -> list[dict[str, Any]]:
+async def run_jobs(request: Request, pool: RenderPool, jobs: list[RenderJob], r: Resolved) -> list[dict[str, Any]]:
     """Run every view on the pool at once (they spread over the workers); stop early if the client goes."""
     data = mesh_data(r.geometry)
     futures = [pool.submit(job, data) for job in jobs]
@@ -115,7 +107,11 @@ async def run_jobs(
             f.cancel()  # a job not yet taken by a worker frees its place in the queue
         if not gathered.done():
             gathered.cancel()
-    return [meta_and_images(job, pl, r, pool) for job, pl in zip(jobs, payloads, strict=True)]
+    metrics = request.app.state.metrics
+    results = [meta_and_images(job, pl, r, pool) for job, pl in zip(jobs, payloads, strict=True)]
+    for res in results:
+        metrics.observe_render(res["meta"]["method"], res["meta"]["timings_ms"])
+    return results
 
 
 async def _watch_disconnect(request: Request) -> None:

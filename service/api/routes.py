@@ -13,12 +13,14 @@ from service import planning
 from service.api import render
 from service.api.errors import ApiError, params_validation_error
 from service.api.schemas import BatchResponse, ErrorResponse, Health, Ready, RenderParams, RenderResponse
+from service.api.security import require_api_key
 from service.mesh_cache import MeshCache
 from service.render.pool import RenderPool
 from service.scene.samples import SampleName, get_sample
 from service.settings import Settings
 
-router = APIRouter()
+router = APIRouter(dependencies=[Depends(require_api_key)])
+ops = APIRouter(tags=["operations"])  # health, readiness, metrics: open, for orchestrators and scrapers
 
 PARAMS_DOC = (
     "JSON object (see the RenderParams schema): camera, width, height, radius, method, quality, samples, "
@@ -172,12 +174,12 @@ async def samples() -> dict[str, list[dict[str, Any]]]:
     return {"samples": out}
 
 
-@router.get("/healthz", response_model=Health, summary="The process is up")
+@ops.get("/healthz", response_model=Health, summary="The process is up")
 async def healthz() -> Health:
     return Health(status="ok")
 
 
-@router.get("/readyz", response_model=Ready, responses={503: {"model": Ready}}, summary="The pool is up")
+@ops.get("/readyz", response_model=Ready, responses={503: {"model": Ready}}, summary="The pool is up")
 async def readyz(pool: PoolDep) -> JSONResponse:
     info = next((w.info for w in pool.workers if w.info), {})
     body = Ready(
@@ -190,3 +192,10 @@ async def readyz(pool: PoolDep) -> JSONResponse:
         gl_version=str(info.get("gl_version", "")),
     )
     return JSONResponse(body.model_dump(), status_code=200 if pool.ready else 503)
+
+
+@ops.get("/metrics", response_class=Response, summary="Prometheus metrics")
+async def metrics(request: Request) -> Response:
+    from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+
+    return Response(generate_latest(request.app.state.metrics.registry), media_type=CONTENT_TYPE_LATEST)

@@ -85,9 +85,7 @@ class Orbit(BaseModel):
     @model_validator(mode="after")
     def _slice(self) -> Orbit:
         if self.first >= self.n or (self.count is not None and self.first + self.count > self.n):
-            raise ValueError(
-                f"views {self.first}..{self.first + (self.count or 1) - 1} are outside the {self.n}"
-            )
+            raise ValueError(f"views {self.first}..{self.first + (self.count or 1) - 1} are outside the {self.n}")
         return self
 
     @property
@@ -103,9 +101,7 @@ class RenderParams(BaseModel):
     orbit: Orbit | None = None
     width: int = Field(512, ge=1)
     height: int = Field(512, ge=1)
-    radius: Finite | None = Field(
-        None, gt=0, description="AO radius in world units; default 0.1 x bbox diagonal"
-    )
+    radius: Finite | None = Field(None, gt=0, description="AO radius in world units; default 0.1 x bbox diagonal")
     method: MethodName = "hemisphere"  # type: ignore[valid-type]
     quality: Quality | None = Field(None, description="preset naming a sample count; `samples` overrides")
     samples: int | None = Field(None, ge=1)

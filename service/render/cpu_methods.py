@@ -87,9 +87,7 @@ def rtao(tracers: TracerCache, job: RenderJob, gbuffer: np.ndarray, mesh: MeshDa
     return ao
 
 
-def reference(
-    tracers: TracerCache, job: RenderJob, gbuffer: np.ndarray, mesh: MeshData | None
-) -> np.ndarray:
+def reference(tracers: TracerCache, job: RenderJob, gbuffer: np.ndarray, mesh: MeshData | None) -> np.ndarray:
     if mesh is None:
         raise RuntimeError("reference needs the mesh arrays")
     cam = job.camera

@@ -81,7 +81,7 @@ HBAO = Method(
     shader="ao_hbao.frag",
     presets={"low": 8, "medium": 16, "high": 32, "ultra": 64},
     default_preset="medium",
-    params={"bias": 0.05, "falloff": 0.5, "power": 1.0},
+    params={"bias": 0.05, "radius_scale": 1.0, "falloff": 0.2, "power": 1.0},
     description="horizon-based AO (Bavoil & Sainz 2008), cosine-weighted: 1 - sin² of the horizon per "
     "direction; 4 directions below 32 samples, 8 from 32",
 )
@@ -91,7 +91,7 @@ GTAO = Method(
     shader="ao_gtao.frag",
     presets={"low": 8, "medium": 16, "high": 32, "ultra": 64},
     default_preset="medium",
-    params={"falloff": 0.6, "thickness": 0.0, "power": 2.0},
+    params={"radius_scale": 1.0, "falloff": 0.2, "thickness": 0.0, "power": 2.0},
     description="ground-truth-based AO (Jimenez et al. 2016, after XeGTAO): slices x 2 horizons, analytic "
     "cosine-weighted arc integral; slices x steps = 2x2, 2x4, 4x4, 4x8 for 8/16/32/64 samples",
 )

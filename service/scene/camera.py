@@ -97,9 +97,7 @@ def ndc_scale_offset(
     return scale, offset
 
 
-def projection(
-    scale: tuple[float, float], offset: tuple[float, float], near: float, far: float
-) -> np.ndarray:
+def projection(scale: tuple[float, float], offset: tuple[float, float], near: float, far: float) -> np.ndarray:
     """OpenGL projection whose x/y reproduce NDC = scale * xy/(-z) + offset exactly."""
     p = np.zeros((4, 4))
     p[0, 0], p[0, 2] = scale[0], -offset[0]

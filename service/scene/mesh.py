@@ -23,6 +23,7 @@ Normals (``normals=``):
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import io
 import json
 import re
@@ -42,6 +43,7 @@ __all__ = [
     "NORMAL_MODES",
     "Geometry",
     "MeshError",
+    "content_id",
     "detect_format",
     "geometry_from_arrays",
     "load_mesh",
@@ -100,9 +102,7 @@ def detect_format(data: bytes, filename: str | None = None) -> str:
         return ext if ext in candidates else candidates[0]
     if ext is not None:
         return ext
-    named = (
-        f"and the filename {filename!r} has no known extension" if filename else "and no filename was given"
-    )
+    named = f"and the filename {filename!r} has no known extension" if filename else "and no filename was given"
     raise MeshError(f"unrecognized mesh format: the content looks like none of {', '.join(FORMATS)} {named}")
 
 
@@ -127,8 +127,7 @@ def load_mesh(
     pre = _PRECHECKS[fmt](data)
     if max_triangles is not None and pre.min_triangles > max_triangles:
         raise MeshError(
-            f"{fmt}: the file declares {pre.min_triangles} faces, which exceeds the limit of "
-            f"{max_triangles} triangles"
+            f"{fmt}: the file declares {pre.min_triangles} faces, which exceeds the limit of {max_triangles} triangles"
         )
 
     scene = _trimesh_load(pre, fmt)
@@ -138,9 +137,7 @@ def load_mesh(
     if total == 0:
         raise MeshError(f"{fmt}: no triangles: the file contains no triangle faces")
     if max_triangles is not None and total > max_triangles:
-        raise MeshError(
-            f"{fmt}: mesh has {total} triangles, which exceeds the limit of {max_triangles} triangles"
-        )
+        raise MeshError(f"{fmt}: mesh has {total} triangles, which exceeds the limit of {max_triangles} triangles")
     if pre.check_truncation and total < pre.min_triangles:
         # the header promised more faces than the loader delivered: rows were lost
         raise MeshError(
@@ -158,16 +155,12 @@ def _content_id(data: bytes, fmt: str, mode: str, crease: float) -> str:
     return hashlib.sha256(f"{fmt}\0{mode}\0{crease!r}\0".encode() + data).hexdigest()
 
 
-def content_id(
-    data: bytes, filename: str | None = None, normals: str = "auto", crease_angle_deg: float = 30.0
-) -> str:
+def content_id(data: bytes, filename: str | None = None, normals: str = "auto", crease_angle_deg: float = 30.0) -> str:
     """The id :func:`load_mesh` would give these bytes, without parsing them (a cache key)."""
     data = _as_bytes(data)
     if not data:
         raise MeshError("empty file (0 bytes)")
-    return _content_id(
-        data, detect_format(data, filename), _check_mode(normals), _check_crease(crease_angle_deg)
-    )
+    return _content_id(data, detect_format(data, filename), _check_mode(normals), _check_crease(crease_angle_deg))
 
 
 def geometry_from_arrays(
@@ -350,6 +343,8 @@ def _precheck_obj(data: bytes) -> _Pre:
     _reject_binary("obj", text)
     if not _OBJ_LINE.search(text):
         raise MeshError("obj: no triangles: the file has no 'v' or 'f' lines (not a Wavefront OBJ file?)")
+    if _has_inline_comment(text):
+        text = re.sub(rb"#[^\n]*", b"", text)  # trimesh fails on `f 1 2 3  # note`
     if _OBJ_SUSPICIOUS.search(text) or _OBJ_SUSPICIOUS.match(b"\n" + text[:4096]):
         rewritten = _obj_scan(text)
         if rewritten is not None:
@@ -357,6 +352,23 @@ def _precheck_obj(data: bytes) -> _Pre:
     has_vn = text.startswith(b"vn") or b"\nvn " in text or b"\nvn\t" in text
     faces = text.count(b"\nf ") + text.startswith(b"f ")
     return _Pre(text, min_triangles=faces, obj_has_vn=has_vn)
+
+
+def _has_inline_comment(text: bytes) -> bool:
+    """Whether a '#' follows data on some line (whole-line comments are fine for trimesh)."""
+    pos, seen = text.find(b"#"), 0
+    while pos >= 0:
+        start = text.rfind(b"\n", 0, pos) + 1
+        if text[start:pos].strip():
+            return True
+        seen += 1
+        if seen > 10000:
+            return True  # comment-heavy file: stripping them all is cheaper than looking
+        end = text.find(b"\n", pos)
+        if end < 0:
+            return False
+        pos = text.find(b"#", end)
+    return False
 
 
 def _obj_scan(text: bytes) -> bytes | None:
@@ -391,8 +403,7 @@ def _obj_scan(text: bytes) -> bytes | None:
             return i
         if -i > so_far:
             raise MeshError(
-                f"obj: line {lineno}: relative {kind} index {i} out of range: "
-                f"only {so_far} {plural[what]} precede it"
+                f"obj: line {lineno}: relative {kind} index {i} out of range: only {so_far} {plural[what]} precede it"
             )
         return so_far + i + 1
 
@@ -516,8 +527,7 @@ def _precheck_stl(data: bytes) -> _Pre:
         return _Pre(text, min_triangles=lower.count(b"endfacet"), check_truncation=True)
     if n < 0:
         raise MeshError(
-            f"stl: truncated binary STL: {len(data)} bytes is shorter than the 84-byte header "
-            "(and it is not ASCII STL)"
+            f"stl: truncated binary STL: {len(data)} bytes is shorter than the 84-byte header (and it is not ASCII STL)"
         )
     raise MeshError(
         f"stl: binary STL size mismatch: the header says {n} triangles ({84 + 50 * n} bytes) but the "
@@ -529,6 +539,12 @@ def _precheck_stl(data: bytes) -> _Pre:
 
 _DATA_URI = re.compile(r"data:[^,]*;base64,", re.I)
 _GLTF_COMPONENT_BYTES = {5120: 1, 5121: 1, 5122: 2, 5123: 2, 5125: 4, 5126: 4}
+_BUFFERLESS_MIN_BYTES = 16 << 20
+# geometry compression trimesh cannot undo here: it would leave placeholder zeros, i.e. a mesh
+# of degenerate triangles, instead of failing
+_UNDECODABLE = {"EXT_meshopt_compression", "KHR_meshopt_compression"} | (
+    set() if importlib.util.find_spec("DracoPy") else {"KHR_draco_mesh_compression"}
+)
 _GLTF_TYPE_COMPONENTS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 
 
@@ -620,7 +636,10 @@ def _check_gltf_tree_inner(fmt: str, tree: dict, bin_len: int | None, upload: in
         b = view["buffer"]
         if not (0 <= b < len(sizes)):
             raise MeshError(f"{fmt}: bufferView {i} refers to missing buffer {b}")
-        end = int(view.get("byteOffset", 0)) + int(view["byteLength"])
+        offset, length = int(view.get("byteOffset", 0)), int(view["byteLength"])
+        if offset < 0 or length < 0:
+            raise MeshError(f"{fmt}: bufferView {i} has a negative byteOffset or byteLength")
+        end = offset + length
         if end > sizes[b]:
             raise MeshError(
                 f"{fmt}: bufferView {i} ends at byte {end} but buffer {b} holds only {sizes[b]} bytes "
@@ -629,13 +648,25 @@ def _check_gltf_tree_inner(fmt: str, tree: dict, bin_len: int | None, upload: in
     accessors = tree.get("accessors", [])
     for i, acc in enumerate(accessors):
         if "bufferView" not in acc:
-            # trimesh allocates zeros for these: never let the JSON choose an allocation size
-            size = int(acc["count"]) * _GLTF_TYPE_COMPONENTS.get(acc.get("type"), 16) * 8
-            if size > upload:
+            # trimesh allocates zeros for these (sparse accessors, extension placeholders): never
+            # let the JSON alone choose an allocation size
+            item = _GLTF_TYPE_COMPONENTS.get(acc.get("type"), 16) * _GLTF_COMPONENT_BYTES.get(
+                acc.get("componentType"), 8
+            )
+            size = int(acc["count"]) * item
+            if size > max(4 * upload, _BUFFERLESS_MIN_BYTES):
                 raise MeshError(
-                    f"{fmt}: accessor {i} declares {acc['count']} elements without a bufferView, "
-                    f"more data than the whole {upload}-byte file"
+                    f"{fmt}: accessor {i} declares {acc['count']} elements ({size} bytes) without a "
+                    f"bufferView, far more than the {upload}-byte file can describe"
                 )
+    used = set(tree.get("extensionsRequired") or ())
+    for mesh in tree.get("meshes", []):
+        for prim in mesh.get("primitives", []):
+            used.update(prim.get("extensions") or ())
+    if used & _UNDECODABLE:
+        raise MeshError(
+            f"{fmt}: geometry compressed with {', '.join(sorted(used & _UNDECODABLE))}, which this server cannot decode"
+        )
     tris = 0
     for mesh in tree.get("meshes", []):
         for prim in mesh.get("primitives", []):
@@ -786,8 +817,7 @@ def _check_indices(faces: np.ndarray, nv: int, label: str) -> None:
     if hi >= nv:
         i = int(np.argmax((faces >= nv).any(axis=1)))
         raise MeshError(
-            f"{label}: face index {hi} out of range: the mesh has {nv} vertices "
-            f"(face {i} is {faces[i].tolist()})"
+            f"{label}: face index {hi} out of range: the mesh has {nv} vertices (face {i} is {faces[i].tolist()})"
         )
 
 
@@ -952,7 +982,7 @@ def _crease(v: np.ndarray, f: np.ndarray, crease_deg: float):
     face_of_corner = np.repeat(np.arange(m), 3)
     sums = _accumulate(ncomp, labels, fn[face_of_corner] * weight[:, None])
     first = np.empty(ncomp, dtype=np.int64)
-    first[labels[::-1]] = np.arange(nc - 1, -1, -1)
+    first[labels] = np.arange(nc)  # some corner of each component: all sit on the same vertex
     normals = _unit_or(sums, 0.0)
     zero = ~np.isfinite(normals).all(axis=1) | ((normals * normals).sum(axis=1) < 0.5)
     if zero.any():

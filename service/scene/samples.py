@@ -57,9 +57,7 @@ def quad(corner: tuple[float, float, float], u: tuple[float, float, float], v: t
 
 def combine(parts: list[trimesh.Trimesh], name: str, normals: str = "smooth") -> Geometry:
     m = trimesh.util.concatenate(parts)
-    return geometry_from_arrays(
-        np.asarray(m.vertices), np.asarray(m.faces), normals=normals, mesh_id=f"sample:{name}"
-    )
+    return geometry_from_arrays(np.asarray(m.vertices), np.asarray(m.faces), normals=normals, mesh_id=f"sample:{name}")
 
 
 def _still_life() -> SampleScene:
@@ -69,9 +67,7 @@ def _still_life() -> SampleScene:
         box((0.7, 0.7, 0.7), (0.55, 0.35, -0.2)),
         sphere(0.45, (-0.6, 0.45, -0.8)),
         box((0.08, 1.4, 0.08), (-0.2, 0.7, 0.6)),
-        trimesh.creation.torus(0.35, 0.12, major_sections=48, minor_sections=24).apply_translation(
-            (-0.9, 0.12, 0.4)
-        ),
+        trimesh.creation.torus(0.35, 0.12, major_sections=48, minor_sections=24).apply_translation((-0.9, 0.12, 0.4)),
     ]
     return SampleScene("still-life", combine(parts, "still-life"), (2.6, 2.2, 3.2), (0, 0.5, -0.5), 45.0, 0.5)
 
