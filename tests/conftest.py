@@ -14,6 +14,7 @@ from service.render.job import MeshData, RenderJob, RenderResult
 from service.scene import camera as cam
 from service.scene.mesh import Geometry
 from service.settings import Settings
+from service.testing import ServerProcess, free_port  # noqa: F401  (re-exported for the tests)
 
 MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
 
@@ -105,66 +106,3 @@ def client() -> Iterator[TestClient]:
 def ao_float(result: RenderResult) -> np.ndarray:
     assert result.ao is not None
     return result.ao.astype(np.float64) / 255
-
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class ServerProcess:
-    """A real `ssao-service serve` on loopback, as a user runs it; stopped with SIGTERM (graceful)."""
-
-    def __init__(self, **settings: object) -> None:
-        import os
-        import subprocess
-        import sys
-
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        env = {**os.environ, "SSAO_HOST": "127.0.0.1", "SSAO_PORT": str(self.port), "SSAO_LOG_LEVEL": "warning"}
-        env.update({f"SSAO_{k.upper()}": str(v) for k, v in settings.items()})
-        exe = Path(sys.executable).with_name("ssao-service")
-        self.proc = subprocess.Popen(
-            [str(exe), "serve"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-        )
-
-    def wait_ready(self, timeout: float = 60.0) -> ServerProcess:
-        import time
-
-        import httpx
-
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"server exited early:\n{self.proc.stdout.read() if self.proc.stdout else ''}")
-            try:
-                if httpx.get(self.url + "/readyz", timeout=1).status_code == 200:
-                    return self
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.2)
-        self.stop()
-        raise RuntimeError("server did not become ready")
-
-    def stop(self, timeout: float = 30.0) -> int:
-        import signal
-        import subprocess
-
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        return self.proc.returncode
-
-    def __enter__(self) -> ServerProcess:
-        return self.wait_ready()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()

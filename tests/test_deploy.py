@@ -19,6 +19,7 @@ import subprocess
 import sys
 import sysconfig
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -214,6 +215,7 @@ def test_installed_wheel_renders(tmp_path: Path) -> None:
     """The image installs the package from a wheel (not editable): build one from exactly what the Dockerfile
     COPYs, install it apart from the checkout and render, so the GLSL files must come from the wheel."""
     src = tmp_path / "src"
+    src.mkdir()
     for stage, instr, args in dockerfile():
         if stage == "build" and instr == "COPY":
             *sources, _ = shlex.split(args)
@@ -243,15 +245,29 @@ def test_installed_wheel_renders(tmp_path: Path) -> None:
 # ---- the app's routes --------------------------------------------------------------------------------------
 
 
+Serves = Callable[[str, str], bool]
+
+
 @pytest.fixture(scope="module")
-def routes() -> set[str]:
+def serves() -> Serves:
+    """serves(method, path): the app routes that request (matched the way Starlette dispatches it). Creating
+    the app starts no worker: the pool lives in the lifespan."""
+    from starlette.routing import Match
+
     from service.api.app import create_app
 
-    return {getattr(r, "path", "") for r in create_app(Settings()).routes}
+    app = create_app(Settings())
+
+    def check(method: str, path: str) -> bool:
+        scope = {"type": "http", "method": method, "path": path, "root_path": "", "headers": [], "query_string": b""}
+        return any(r.matches(scope)[0] == Match.FULL for r in app.router.routes)
+
+    return check
 
 
-def test_health_routes_exist(routes: set[str]) -> None:
-    assert {"/healthz", "/readyz", "/v1/render"} <= routes
+def test_health_routes_exist(serves: Serves) -> None:
+    assert serves("GET", "/healthz") and serves("GET", "/readyz") and serves("POST", "/v1/render")
+    assert not serves("GET", "/no-such-route")
 
 
 # ---- compose -----------------------------------------------------------------------------------------------
@@ -280,7 +296,7 @@ def compose_config(*files: Path, profiles: tuple[str, ...] = ()) -> dict[str, An
     return json.loads(r.stdout)
 
 
-def test_compose_valid_and_agrees_with_code(routes: set[str]) -> None:
+def test_compose_valid_and_agrees_with_code(serves: Serves) -> None:
     cfg = compose_config(COMPOSE)
     assert set(cfg["services"]) == {"ssao", "nginx"}  # the gpu profile stays out unless asked for
     ssao = cfg["services"]["ssao"]
@@ -291,7 +307,7 @@ def test_compose_valid_and_agrees_with_code(routes: set[str]) -> None:
     assert ssao["deploy"]["replicas"] >= 2
     assert ssao["deploy"]["resources"]["limits"]["cpus"] and ssao["deploy"]["resources"]["limits"]["memory"]
     health = " ".join(ssao["healthcheck"]["test"])
-    assert f"127.0.0.1:{DEFAULT_PORT}/healthz" in health and "/healthz" in routes
+    assert f"127.0.0.1:{DEFAULT_PORT}/healthz" in health and serves("GET", "/healthz")
     assert not ssao.get("ports"), "replicas are reached through nginx; published ports would collide"
 
     nginx = cfg["services"]["nginx"]
@@ -425,7 +441,7 @@ def containers(doc: dict[str, Any]) -> list[dict[str, Any]]:
     return doc["spec"]["template"]["spec"]["containers"]
 
 
-def test_k8s_agrees_with_code(routes: set[str]) -> None:
+def test_k8s_agrees_with_code(serves: Serves) -> None:
     docs = {f"{d['kind']}/{d['metadata']['name']}": d for ds in k8s_docs().values() for d in ds}
     uid = effective("runtime", "USER")[-1].split(":")[0]
     for key in ("Deployment/ssao-service", "Deployment/ssao-service-gpu"):
@@ -439,7 +455,7 @@ def test_k8s_agrees_with_code(routes: set[str]) -> None:
         assert c["livenessProbe"]["httpGet"]["path"] == "/healthz"
         assert c["readinessProbe"]["httpGet"]["path"] == "/readyz"
         for probe in ("livenessProbe", "readinessProbe", "startupProbe"):
-            assert c[probe]["httpGet"]["path"] in routes
+            assert serves("GET", c[probe]["httpGet"]["path"])
             assert c[probe]["httpGet"]["port"] == "http"
         assert c["resources"]["requests"] and c["resources"]["limits"]
         # uvicorn drains for up to 30 s (service/cli.py) after the preStop pause.

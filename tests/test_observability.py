@@ -93,7 +93,7 @@ def test_server_logs_json_lines_with_the_request_id() -> None:
             headers={"X-Request-ID": "log-check-1"},
             timeout=60,
         )
-    out = s.proc.stdout.read() if s.proc.stdout else ""
+    out = s.output()
     records = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
     assert records, out
     mine = [r for r in records if r.get("request_id") == "log-check-1"]

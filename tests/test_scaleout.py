@@ -291,7 +291,8 @@ def test_scale_out_behind_nginx(cluster: Cluster) -> None:
             assert up.status_code == 201, up.text
             mesh_id = up.json()["mesh_id"]
             home = up.headers["x-upstream"].split(",")[-1].strip()
-            params = json.dumps({"width": 64, "height": 64, "mesh_id": mesh_id})
+            camera = {"eye": [3.0, 2.0, 4.0], "target": [0.0, 0.0, 0.0]}
+            params = json.dumps({"width": 64, "height": 64, "mesh_id": mesh_id, "camera": camera})
             hit = [render(c, url, key, params) for _ in range(3)]
             assert [(r.status, r.upstream) for r in hit] == [(200, home)] * 3, [r.body for r in hit]
             other = next(k for a, ks in by_backend.items() if a != home for k in ks)

@@ -1,0 +1,74 @@
+"""PNG encoding cost against size, per zlib level, for the three outputs at 512x512 and 1024x1024.
+
+python -m bench.png_levels            # prints a Markdown table; docs/performance.md quotes it
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+from service.encode import output_arrays, png
+from service.render.job import MeshData, RenderJob
+from service.render.pipeline import Pipeline, create_context
+from service.scene import views
+from service.scene.samples import get_sample
+
+
+def main() -> None:
+    ctx = create_context()
+    pipe = Pipeline(ctx)
+    sample = get_sample("still-life")
+    g = sample.geometry
+    rows = []
+    for size in (512, 1024):
+        spec = type(
+            "Spec",
+            (),
+            {
+                "eye": sample.eye,
+                "target": sample.target,
+                "up": (0, 1, 0),
+                "fov_y_deg": sample.fov_y_deg,
+                "intrinsics": None,
+                "camera_to_world": None,
+            },
+        )
+        cam = views.build(spec, g, size, size)
+        job = RenderJob(
+            g.mesh_id,
+            cam,
+            "hemisphere",
+            16,
+            sample.radius,
+            True,
+            ("ao", "normal", "depth"),
+            mesh=MeshData(g.mesh_id, g.vertices, g.normals, g.faces),
+        )
+        render_ms = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            res = pipe.render(job)
+            render_ms.append((time.perf_counter() - t0) * 1000)
+        arrays = output_arrays(res, job.outputs)
+        for level in (0, 1, 3, 6, 9):
+            ms, nbytes = 0.0, 0
+            for a in arrays.values():
+                times = []
+                for _ in range(5):
+                    t0 = time.perf_counter()
+                    data = png(a, level)
+                    times.append((time.perf_counter() - t0) * 1000)
+                ms += statistics.median(times)
+                nbytes += len(data)
+            rows.append((size, level, ms, nbytes, statistics.median(render_ms)))
+    print("| size | zlib level | encode ms (3 images, median of 5) | bytes (3 images) | render ms (median) |")
+    print("|---|---|---|---|---|")
+    for size, level, ms, nbytes, rms in rows:
+        print(f"| {size}² | {level} | {ms:.1f} | {nbytes:,} | {rms:.1f} |")
+    pipe.release()
+    ctx.release()
+
+
+if __name__ == "__main__":
+    main()

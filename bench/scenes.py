@@ -1,0 +1,226 @@
+"""The benchmark's scene set: procedural rooms and objects plus the shared real meshes on a ground plane,
+each with its cameras and an AO radius suited to it, and a fixed TRAINING / HELD-OUT split.
+
+The split. Parameters are tuned (bench/tune.py) on TRAINING views only; every number quoted as the
+accuracy of a method (docs/accuracy.md, method_table.json, the `auto` choice) is measured on HELD-OUT views.
+Each side holds the same kinds of difficulty, so tuning cannot win by specialising on one kind and the
+held-out views test it on geometry it never saw:
+
+| difficulty                          | training                      | held-out                        |
+|-------------------------------------|-------------------------------|---------------------------------|
+| planar creases                      | crease (two views), boxes     | room-corner, stairs             |
+| enclosed space, many creases        | slats (thin slats, wall)      | cornell (box room, two blocks)  |
+| depth discontinuity / thin occluder | slats                         | floating-box (far wall behind)  |
+| smooth curved contact               | sphere-floor, spot            | bunny (two views)               |
+| CAD part, sharp features            | fandisk                       | rocker-arm                      |
+| low-poly, smooth-shaded             | suzanne                       | teapot                          |
+
+Real meshes are read from ../shared/meshes beside the checkout (never copied), put upright on a ground
+box, and their radius is a fixed fraction of their own size (units differ per file).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from service.scene.mesh import Geometry, geometry_from_arrays, load_mesh
+from service.scene.samples import box, combine, quad, sphere
+
+MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "meshes"
+TRAINING = "training"
+HELD_OUT = "held-out"
+
+
+@dataclass(frozen=True)
+class View:
+    name: str
+    eye: tuple[float, float, float]
+    target: tuple[float, float, float]
+    fov_y_deg: float = 45.0
+    up: tuple[float, float, float] = (0.0, 1.0, 0.0)
+
+
+@dataclass(frozen=True)
+class BenchScene:
+    name: str
+    split: str
+    geometry: Geometry
+    radius: float
+    views: tuple[View, ...]
+
+
+@dataclass(frozen=True)
+class BenchView:
+    """One (scene, camera): the unit every measurement is made on."""
+
+    scene: BenchScene
+    view: View
+
+    @property
+    def name(self) -> str:
+        return f"{self.scene.name}/{self.view.name}"
+
+    @property
+    def split(self) -> str:
+        return self.scene.split
+
+
+# -- procedural ---------------------------------------------------------------------------------------
+
+
+def _floor(size: float = 8.0) -> trimesh.Trimesh:
+    return box((size, 0.1, size), (0, -0.05, 0))
+
+
+def _crease() -> BenchScene:
+    g = combine([_floor(), box((8, 3, 0.1), (0, 1.5, -2.05))], "bench-crease")
+    views = (
+        View("front", (0.3, 1.3, 1.6), (0, 0.3, -2.0), 50.0),
+        View("grazing", (1.8, 0.45, 1.2), (-0.5, 0.2, -2.0), 50.0),
+    )
+    return BenchScene("crease", TRAINING, g, 0.5, views)
+
+
+def _room_corner() -> BenchScene:
+    parts = [_floor(), box((8, 3, 0.1), (0, 1.5, -2.05)), box((0.1, 3, 8), (-2.05, 1.5, 0))]
+    g = combine(parts, "bench-room-corner")
+    return BenchScene("room-corner", HELD_OUT, g, 0.6, (View("corner", (0.6, 1.4, 0.8), (-2, 0.4, -2), 55.0),))
+
+
+def _boxes() -> BenchScene:
+    parts = [_floor()]
+    rng = np.random.default_rng(7)
+    for (sx, sy, sz), (cx, cz), angle in [
+        ((0.6, 0.6, 0.6), (0.0, 0.0), 10),
+        ((0.4, 0.9, 0.4), (0.55, -0.2), -25),
+        ((1.2, 0.25, 0.5), (-0.6, 0.5), 5),
+        ((0.3, 0.3, 0.3), (0.2, 0.65), 40),
+        ((0.5, 0.5, 0.5), (-0.8, -0.5), 0),
+    ]:
+        b = box((sx, sy, sz), (0, 0, 0))
+        b.apply_transform(trimesh.transformations.rotation_matrix(np.radians(angle), (0, 1, 0)))
+        b.apply_translation((cx, sy / 2 + float(rng.uniform(0, 1e-3)), cz))
+        parts.append(b)
+    g = combine(parts, "bench-boxes")
+    return BenchScene("boxes", TRAINING, g, 0.35, (View("above", (1.6, 1.7, 2.2), (0, 0.2, 0), 45.0),))
+
+
+def _stairs() -> BenchScene:
+    parts = [_floor()]
+    for i in range(6):
+        parts.append(box((1.4, 0.18 * (i + 1), 0.3), (0, 0.09 * (i + 1), -0.3 * i)))
+    parts.append(box((0.1, 1.8, 2.6), (0.75, 0.9, -0.75)))
+    g = combine(parts, "bench-stairs")
+    return BenchScene("stairs", HELD_OUT, g, 0.3, (View("side", (-2.0, 1.7, 1.9), (0, 0.5, -0.7), 45.0),))
+
+
+def _sphere_floor() -> BenchScene:
+    g = combine([_floor(), sphere(0.5, (0, 0.5, 0), subdivisions=5)], "bench-sphere-floor")
+    return BenchScene("sphere-floor", TRAINING, g, 0.5, (View("low", (1.3, 0.9, 1.5), (0, 0.3, 0), 45.0),))
+
+
+def _cornell() -> BenchScene:
+    s = 2.0
+    # One-sided quads meeting edge to edge (no overlapping wall slabs), facing into the room.
+    walls = [
+        quad((-1, 0, 1), (s, 0, 0), (0, 0, -s)),  # floor
+        quad((-1, s, -1), (s, 0, 0), (0, 0, s)),  # ceiling
+        quad((-1, 0, -1), (s, 0, 0), (0, s, 0)),  # back
+        quad((-1, 0, 1), (0, 0, -s), (0, s, 0)),  # left
+        quad((1, 0, -1), (0, 0, s), (0, s, 0)),  # right
+    ]
+    tall = box((0.6, 1.2, 0.6), (0, 0, 0))
+    tall.apply_transform(trimesh.transformations.rotation_matrix(np.radians(18), (0, 1, 0)))
+    tall.apply_translation((-0.35, 0.6, -0.3))
+    short = box((0.6, 0.6, 0.6), (0, 0, 0))
+    short.apply_transform(trimesh.transformations.rotation_matrix(np.radians(-17), (0, 1, 0)))
+    short.apply_translation((0.4, 0.3, 0.3))
+    g = combine([*walls, tall, short], "bench-cornell")
+    return BenchScene("cornell", HELD_OUT, g, 0.4, (View("front", (0, 1.0, 3.4), (0, 1.0, 0), 40.0),))
+
+
+def _slats() -> BenchScene:
+    parts = [_floor(), box((8, 3, 0.1), (0, 1.5, -1.05))]
+    for i in range(-4, 5):
+        parts.append(box((0.03, 1.6, 0.08), (0.25 * i, 0.8, -0.7)))
+    g = combine(parts, "bench-slats")
+    return BenchScene("slats", TRAINING, g, 0.4, (View("front", (0.5, 1.1, 1.6), (0, 0.6, -0.9), 50.0),))
+
+
+def _floating_box() -> BenchScene:
+    parts = [_floor(), box((8, 4, 0.1), (0, 2, -3.05)), box((0.8, 0.8, 0.8), (0.2, 1.1, -1.3))]
+    g = combine(parts, "bench-floating-box")
+    return BenchScene("floating-box", HELD_OUT, g, 0.5, (View("front", (0.8, 1.5, 1.4), (0, 1.0, -2.0), 45.0),))
+
+
+# -- real meshes on a ground plane --------------------------------------------------------------------
+
+# file, split, rotation (axis-angle degrees, applied first), radius as a fraction of the mesh's diagonal,
+# views as (name, azimuth deg, elevation deg, distance in mesh diagonals)
+_MESH_SCENES = [
+    ("spot.obj", TRAINING, ((0, 1, 0), 30), 0.12, [("three-quarter", 35, 25, 1.3)]),
+    ("fandisk.obj", TRAINING, ((1, 0, 0), -90), 0.1, [("above", 20, 40, 1.3)]),
+    ("suzanne.obj", TRAINING, ((0, 1, 0), 0), 0.12, [("front", 15, 15, 1.4)]),
+    ("stanford-bunny.obj", HELD_OUT, ((0, 1, 0), 0), 0.12, [("front", 20, 20, 1.2), ("back", 200, 35, 1.3)]),
+    ("teapot.obj", HELD_OUT, ((0, 1, 0), 0), 0.1, [("side", 30, 30, 1.2)]),
+    ("rocker-arm.obj", HELD_OUT, ((0, 1, 0), 0), 0.12, [("above", 60, 35, 1.3)]),
+]
+
+
+def mesh_path(filename: str) -> Path:
+    path = MESHES / filename
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing: the shared meshes must sit in ../shared/meshes")
+    return path
+
+
+def _mesh_scene(filename: str, split: str, rot, radius_frac: float, views) -> BenchScene:
+    g = load_mesh(mesh_path(filename).read_bytes(), filename)
+    axis, angle = rot
+    r = trimesh.transformations.rotation_matrix(np.radians(angle), axis)[:3, :3]
+    v = g.vertices.astype(np.float64) @ r.T
+    n = g.normals.astype(np.float64) @ r.T
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    size = float(np.linalg.norm(hi - lo))
+    centre = (lo + hi) / 2
+    v -= [centre[0], lo[1], centre[2]]  # centred over the origin, standing on y = 0
+    ground = combine([box((3 * size, 0.02 * size, 3 * size), (0, -0.01 * size, 0))], "ground")
+    geometry = geometry_from_arrays(
+        np.concatenate([v, ground.vertices]),
+        np.concatenate([g.faces, ground.faces + len(v)]),
+        normals="auto",
+        vertex_normals=np.concatenate([n, ground.normals]),
+        mesh_id=f"bench:{filename}",
+    )
+    height = float(hi[1] - lo[1])
+    target = (0.0, 0.4 * height, 0.0)
+    vs = []
+    for name, az, el, dist in views:
+        a, e = np.radians(az), np.radians(el)
+        d = dist * size
+        eye = (d * np.cos(e) * np.sin(a), target[1] + d * np.sin(e), d * np.cos(e) * np.cos(a))
+        vs.append(View(name, tuple(float(x) for x in eye), target, 40.0))
+    return BenchScene(Path(filename).stem, split, geometry, radius_frac * size, tuple(vs))
+
+
+@cache
+def scenes() -> tuple[BenchScene, ...]:
+    procedural = [_crease, _room_corner, _boxes, _stairs, _sphere_floor, _cornell, _slats, _floating_box]
+    return tuple(b() for b in procedural) + tuple(_mesh_scene(*spec) for spec in _MESH_SCENES)
+
+
+def bench_views(split: str | None = None, names: list[str] | None = None) -> list[BenchView]:
+    out = []
+    for s in scenes():
+        if split is not None and s.split != split:
+            continue
+        for v in s.views:
+            bv = BenchView(s, v)
+            if names is None or s.name in names or bv.name in names:
+                out.append(bv)
+    return out
