@@ -17,10 +17,10 @@ WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY service/ service/
 COPY shaders/ shaders/
-# A regular (not editable) install: the shaders travel inside the package as service.shaders.
+# A regular (not editable) install: the shaders travel inside the package as service.shaders. pip leaves
+# the .pyc files in place, so a read-only container starts without compiling anything.
 RUN pip install --no-cache-dir . \
- && python -c "import service.cli, service.api.app, moderngl, trimesh, embreex" \
- && find /opt/ssao -name '__pycache__' -type d -prune -exec rm -rf {} +
+ && python -c "import service.cli, service.api.app, moderngl, trimesh, embreex"
 
 # ---- base: Mesa EGL (llvmpipe), a non-root user, the venv ---------------------------------------------------
 FROM ${PYTHON_IMAGE} AS base

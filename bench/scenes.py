@@ -126,6 +126,8 @@ def _sphere_floor() -> BenchScene:
 
 def _cornell() -> BenchScene:
     s = 2.0
+    # The eye is a little off the room's symmetry plane: pixel centres exactly on a concave edge make the
+    # reference's origin lie on the other wall's plane (AO 0 there, a one-pixel black line).
     # One-sided quads meeting edge to edge (no overlapping wall slabs), facing into the room.
     walls = [
         quad((-1, 0, 1), (s, 0, 0), (0, 0, -s)),  # floor
@@ -141,7 +143,7 @@ def _cornell() -> BenchScene:
     short.apply_transform(trimesh.transformations.rotation_matrix(np.radians(-17), (0, 1, 0)))
     short.apply_translation((0.4, 0.3, 0.3))
     g = combine([*walls, tall, short], "bench-cornell")
-    return BenchScene("cornell", HELD_OUT, g, 0.4, (View("front", (0, 1.0, 3.4), (0, 1.0, 0), 40.0),))
+    return BenchScene("cornell", HELD_OUT, g, 0.4, (View("front", (0.013, 1.007, 3.4), (0, 1.0, 0), 40.0),))
 
 
 def _slats() -> BenchScene:
@@ -155,7 +157,7 @@ def _slats() -> BenchScene:
 def _floating_box() -> BenchScene:
     parts = [_floor(), box((8, 4, 0.1), (0, 2, -3.05)), box((0.8, 0.8, 0.8), (0.2, 1.1, -1.3))]
     g = combine(parts, "bench-floating-box")
-    return BenchScene("floating-box", HELD_OUT, g, 0.5, (View("front", (0.8, 1.5, 1.4), (0, 1.0, -2.0), 45.0),))
+    return BenchScene("floating-box", HELD_OUT, g, 0.5, (View("front", (1.2, 1.8, 2.6), (0, 0.9, -1.8), 45.0),))
 
 
 # -- real meshes on a ground plane --------------------------------------------------------------------
@@ -166,9 +168,9 @@ _MESH_SCENES = [
     ("spot.obj", TRAINING, ((0, 1, 0), 30), 0.12, [("three-quarter", 35, 25, 1.3)]),
     ("fandisk.obj", TRAINING, ((1, 0, 0), -90), 0.1, [("above", 20, 40, 1.3)]),
     ("suzanne.obj", TRAINING, ((0, 1, 0), 0), 0.12, [("front", 15, 15, 1.4)]),
-    ("stanford-bunny.obj", HELD_OUT, ((0, 1, 0), 0), 0.12, [("front", 20, 20, 1.2), ("back", 200, 35, 1.3)]),
-    ("teapot.obj", HELD_OUT, ((0, 1, 0), 0), 0.1, [("side", 30, 30, 1.2)]),
-    ("rocker-arm.obj", HELD_OUT, ((0, 1, 0), 0), 0.12, [("above", 60, 35, 1.3)]),
+    ("stanford-bunny.obj", HELD_OUT, ((0, 1, 0), 0), 0.12, [("front", 20, 20, 1.2), ("back", 200, 35, 1.45)]),
+    ("teapot.obj", HELD_OUT, ((0, 1, 0), 0), 0.1, [("side", 30, 30, 1.6)]),
+    ("rocker-arm.obj", HELD_OUT, ((0, 1, 0), 0), 0.12, [("above", 60, 35, 1.7)]),
 ]
 
 

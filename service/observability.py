@@ -54,6 +54,8 @@ def logging_config(level: str = "info", json_lines: bool = True) -> dict[str, An
             "uvicorn": {"handlers": ["default"], "level": level.upper(), "propagate": False},
             "uvicorn.error": {"level": level.upper()},
             "uvicorn.access": {"handlers": [], "level": "WARNING", "propagate": False},
+            # trimesh logs tracebacks for files we already answer with a clear 422.
+            "trimesh": {"handlers": ["default"], "level": "ERROR", "propagate": False},
         },
     }
 

@@ -51,9 +51,7 @@ def test_render_by_id_equals_render_by_upload_and_skips_the_gpu_upload(client) -
     by_file = client.post(
         "/v1/render", data={"params": json.dumps(params)}, files={"mesh": (path.name, path.read_bytes())}
     )
-    by_id = [
-        client.post("/v1/render", data={"params": json.dumps({**params, "mesh_id": mid})}) for _ in range(4)
-    ]
+    by_id = [client.post("/v1/render", data={"params": json.dumps({**params, "mesh_id": mid})}) for _ in range(4)]
     assert by_file.status_code == 200 and all(r.status_code == 200 for r in by_id)
     assert all(r.json()["images"] == by_file.json()["images"] for r in by_id)
     metas = [r.json()["meta"] for r in by_id]
@@ -93,29 +91,21 @@ def test_batch_of_cameras_answers_in_order(client) -> None:
         {"eye": [2.6, 2.2, 3.2], "target": [0, 0.5, -0.5]},
         {"eye": [-2.6, 1.5, 3.0], "target": [0, 0.5, -0.5]},
     ]
-    batch = client.post(
-        "/v1/render", data={"params": json.dumps({"cameras": cams, "width": 64, "height": 64})}
-    )
+    batch = client.post("/v1/render", data={"params": json.dumps({"cameras": cams, "width": 64, "height": 64})})
     assert batch.status_code == 200, batch.text
     results = batch.json()["results"]
     assert len(results) == 2
     for cam, res in zip(cams, results, strict=True):
-        single = client.post(
-            "/v1/render", data={"params": json.dumps({"camera": cam, "width": 64, "height": 64})}
-        )
+        single = client.post("/v1/render", data={"params": json.dumps({"camera": cam, "width": 64, "height": 64})})
         assert res["images"] == single.json()["images"]
-    one = client.post(
-        "/v1/render", data={"params": json.dumps({"cameras": cams[:1], "width": 16, "height": 16})}
-    )
+    one = client.post("/v1/render", data={"params": json.dumps({"cameras": cams[:1], "width": 16, "height": 16})})
     assert len(one.json()["results"]) == 1  # a batch is a batch even of one
 
 
 def test_orbit_views_and_slices(client) -> None:
     mid = _upload(client).json()["mesh_id"]
     base = {"mesh_id": mid, "width": 48, "height": 48}
-    full = client.post(
-        "/v1/render", data={"params": json.dumps({**base, "orbit": {"n": 6, "elevation_deg": 25}})}
-    )
+    full = client.post("/v1/render", data={"params": json.dumps({**base, "orbit": {"n": 6, "elevation_deg": 25}})})
     assert full.status_code == 200, full.text
     views = full.json()["results"]
     assert len(views) == 6
@@ -127,18 +117,14 @@ def test_orbit_views_and_slices(client) -> None:
         data={"params": json.dumps({**base, "orbit": {"n": 6, "elevation_deg": 25, "first": 2, "count": 3}})},
     )
     assert [r["images"] for r in part.json()["results"]] == [v["images"] for v in views[2:5]]
-    bad = client.post(
-        "/v1/render", data={"params": json.dumps({**base, "orbit": {"n": 6, "first": 5, "count": 3}})}
-    )
+    bad = client.post("/v1/render", data={"params": json.dumps({**base, "orbit": {"n": 6, "first": 5, "count": 3}})})
     assert bad.status_code == 422 and "outside" in bad.json()["detail"][0]["msg"]
     png = client.post("/v1/render/ao.png", data={"params": json.dumps({**base, "orbit": {"n": 2}})})
     assert png.status_code == 422
 
 
 def test_too_many_cameras(client) -> None:
-    r = client.post(
-        "/v1/render", data={"params": json.dumps({"orbit": {"n": 1000}, "width": 8, "height": 8})}
-    )
+    r = client.post("/v1/render", data={"params": json.dumps({"orbit": {"n": 1000}, "width": 8, "height": 8})})
     assert r.status_code == 422 and "SSAO_MAX_CAMERAS" in r.json()["detail"][0]["msg"]
 
 
@@ -151,9 +137,7 @@ def test_python_client(client) -> None:
     assert len(views) == 10 and all(v["images"]["ao"][:8] == b"\x89PNG\r\n\x1a\n" for v in views)
     # An id the server forgot is re-uploaded from the client's copy, once, transparently.
     c.delete(mid)
-    again = c.render(
-        {"camera": {"eye": [0, 0, 4], "target": [0, 0, 0]}, "width": 32, "height": 32}, mesh_id=mid
-    )
+    again = c.render({"camera": {"eye": [0, 0, 4], "target": [0, 0, 0]}, "width": 32, "height": 32}, mesh_id=mid)
     assert again["meta"]["mesh_id"] == mid
     with pytest.raises(ServiceError) as e:
         c.render({"width": 0})
@@ -195,3 +179,13 @@ def test_cli_render_against_a_url(client, tmp_path, monkeypatch) -> None:
         "000_normal.png",
     ]
     assert len(list(tmp_path.glob("*_ao.png"))) == 3
+
+
+def test_a_batch_larger_than_the_queue_is_admitted_whole() -> None:
+    from service.api.app import create_app
+
+    app = create_app(Settings(_env_file=None, workers=1, queue_size=1))
+    with TestClient(app) as c:
+        r = c.post("/v1/render", data={"params": json.dumps({"orbit": {"n": 12}, "width": 24, "height": 24})})
+        assert r.status_code == 200, r.text
+        assert len(r.json()["results"]) == 12

@@ -203,6 +203,7 @@ def cluster() -> Iterator[Cluster]:
 
 @dataclass
 class Result:
+    key: str | None
     status: int
     upstream: str  # the backend that answered: the last address nginx tried
     tried: int
@@ -218,7 +219,7 @@ def render(client: httpx.Client, url: str, mesh_key: str | None = None, params: 
     tried = [a.strip() for a in r.headers.get("x-upstream", "").split(",") if a.strip()]
     if r.status_code == 200:
         assert set(r.json()["images"]) >= {"ao", "normal", "depth"}
-    return Result(r.status_code, tried[-1] if tried else "", len(tried), dt, r.text[:300])
+    return Result(mesh_key, r.status_code, tried[-1] if tried else "", len(tried), dt, r.text[:300])
 
 
 def load(url: str, n: int, threads: int, keys: list[str | None] | None = None, on_each=None) -> list[Result]:
@@ -265,19 +266,19 @@ def test_scale_out_behind_nginx(cluster: Cluster) -> None:
     counts = Counter(r.upstream for r in spread)
     assert set(counts) == set(addrs), f"one backend got everything: {counts}"
 
-    # 2. Consistent hashing: every request with one X-SSAO-Mesh-Id reaches the same backend.
-    keys = [f"mesh-{i}" for i in range(8)]
-    hashed = load(url, 32, 4, keys=keys)
-    report("same key, same backend", hashed)
+    # 2. Consistent hashing: every request with one X-SSAO-Mesh-Id reaches the same backend. 32 keys, so
+    # both backends own some whatever the (random-port-dependent) hash ring looks like.
+    keys = [f"mesh-{i}" for i in range(32)]
+    hashed = load(url, 64, 4, keys=keys)
+    report("32 keys x 2", hashed)
     assert all(r.status == 200 for r in hashed), [r.body for r in hashed if r.status != 200][:3]
     owner: dict[str, set[str]] = {}
-    with httpx.Client(timeout=90) as c:
-        for k in keys:
-            owner[k] = {render(c, url, k).upstream for _ in range(3)}
-    print("key -> backend:", {k: sorted(v) for k, v in owner.items()})
-    assert all(len(v) == 1 for v in owner.values()), owner
-    by_backend = {a: [k for k, v in owner.items() if a in v] for a in addrs}
-    assert all(by_backend.values()), f"8 keys all hashed to one backend: {by_backend}"
+    for r in hashed:
+        owner.setdefault(r.key or "", set()).add(r.upstream)
+    assert all(len(v) == 1 for v in owner.values()), {k: v for k, v in owner.items() if len(v) > 1}
+    by_backend = {a: sorted(k for k, v in owner.items() if a in v) for a in addrs}
+    print("keys per backend:", {a: len(ks) for a, ks in by_backend.items()})
+    assert all(by_backend.values()), f"32 keys all hashed to one backend: {by_backend}"
 
     # 3. An uploaded mesh is cached where its key hashes, so renders naming it with that key find it.
     with httpx.Client(timeout=90) as c:

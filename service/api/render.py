@@ -91,10 +91,24 @@ def mesh_data(g: Geometry) -> MeshData:
 
 
 async def run_jobs(request: Request, pool: RenderPool, jobs: list[RenderJob], r: Resolved) -> list[dict[str, Any]]:
-    """Run every view on the pool at once (they spread over the workers); stop early if the client goes."""
+    """Run the views of one request; stop early if the client goes.
+
+    The first view is admitted like any request (or refused with 503); the rest of a batch follow it, at
+    most one per worker in flight, so a long batch neither bypasses the queue bound nor crowds out others."""
     data = mesh_data(r.geometry)
-    futures = [pool.submit(job, data) for job in jobs]
-    gathered = asyncio.gather(*futures)
+    window = asyncio.Semaphore(max(pool.size, 1))
+    first = pool.submit(jobs[0], data)
+    futures: list[asyncio.Future[dict[str, Any]]] = [first]
+
+    async def view(i: int, job: RenderJob) -> dict[str, Any]:
+        async with window:
+            fut = first if i == 0 else pool.submit(job, data, admitted=True)
+            if i:
+                futures.append(fut)
+            return await fut
+
+    tasks = [asyncio.ensure_future(view(i, job)) for i, job in enumerate(jobs)]
+    gathered = asyncio.gather(*tasks)
     watcher = asyncio.ensure_future(_watch_disconnect(request))
     try:
         done, _ = await asyncio.wait({gathered, watcher}, return_when=asyncio.FIRST_COMPLETED)
@@ -103,10 +117,10 @@ async def run_jobs(request: Request, pool: RenderPool, jobs: list[RenderJob], r:
         payloads = gathered.result()
     finally:
         watcher.cancel()
+        for t in tasks:  # one view failed or the client left: the others are not wanted any more
+            t.cancel()
         for f in futures:
             f.cancel()  # a job not yet taken by a worker frees its place in the queue
-        if not gathered.done():
-            gathered.cancel()
     metrics = request.app.state.metrics
     results = [meta_and_images(job, pl, r, pool) for job, pl in zip(jobs, payloads, strict=True)]
     for res in results:

@@ -238,12 +238,13 @@ class RenderPool:
         return not self._closing and self.alive == self.size
 
     # -- jobs -----------------------------------------------------------------------------------------
-    def _enqueue(self, item: _Item) -> asyncio.Future[dict[str, Any]]:
+    def _enqueue(self, item: _Item, admitted: bool = False) -> asyncio.Future[dict[str, Any]]:
         if self._closing or self._queue is None:
             raise PoolClosed("the render pool is not running")
-        # Jobs beyond one per idle worker wait in the queue; past its bound, refuse at once.
+        # Jobs beyond one per idle worker wait in the queue; past its bound, refuse at once. A later view
+        # of a batch whose first view was admitted is `admitted`: the batch is refused whole or not at all.
         waiting = self._queue.qsize() + self._busy - self.size
-        if waiting >= self.queue_size:
+        if not admitted and waiting >= self.queue_size:
             raise PoolFull(f"all {self.size} render workers are busy and {self.queue_size} jobs are queued")
         self._queue.put_nowait(item)
         return item.future
@@ -255,13 +256,14 @@ class RenderPool:
         *,
         return_arrays: bool = False,
         timeout_s: float | None = None,
+        admitted: bool = False,
     ) -> asyncio.Future[dict[str, Any]]:
         """Queue a job; the future resolves to the worker's payload or raises a PoolError/RenderFailed.
 
         Cancelling the future before a worker takes the job removes it (a client that went away)."""
         loop = asyncio.get_running_loop()
         deadline = time.monotonic() + (timeout_s or self.job_timeout_s)
-        return self._enqueue(_Item(job, mesh, loop.create_future(), deadline, return_arrays))
+        return self._enqueue(_Item(job, mesh, loop.create_future(), deadline, return_arrays), admitted)
 
     async def render(self, job: RenderJob, mesh: MeshData | None, **kw: Any) -> dict[str, Any]:
         fut = self.submit(job, mesh, **kw)
@@ -345,4 +347,8 @@ class RenderPool:
         self.restarts += 1
         self.on_event("worker_restart", {"worker": worker.index, "reason": why})
         await loop.run_in_executor(self._executor, worker.kill)
-        await loop.run_in_executor(self._executor, worker.start, self.start_timeout_s)
+        try:
+            await loop.run_in_executor(self._executor, worker.start, self.start_timeout_s)
+        except Exception as exc:  # the slot stays; the next job tries again
+            log.error("render worker failed to restart", extra={"worker": worker.index, "error": str(exc)})
+            raise WorkerLost(f"a render worker could not be restarted: {exc}") from None

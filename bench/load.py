@@ -1,0 +1,256 @@
+"""Throughput and latency under real load, against real `ssao-service serve` processes on loopback.
+
+    python -m bench.load            # ~6 minutes; prints Markdown tables and writes bench/load_results.json
+    python -m bench.load --quick    # shorter cells, fewer configurations
+
+Every cell is a bounded closed loop: C client threads render 512x512 views of the bunny for a fixed time,
+then stop by themselves. Cached: the mesh is uploaded once and named by id; uncached: every request uploads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+from service.testing import ServerProcess
+
+ROOT = Path(__file__).resolve().parents[1]
+BUNNY = ROOT.parent / "shared" / "meshes" / "stanford-bunny.obj"
+CAMERA = {"eye": [0.22, 0.2, 0.3], "target": [-0.017, 0.11, 0.0], "fov_y_deg": 40}
+VIEW = {"width": 512, "height": 512, "camera": CAMERA}
+
+
+def _percentile(xs: list[float], q: float) -> float:
+    if not xs:
+        return float("nan")
+    xs = sorted(xs)
+    k = min(len(xs) - 1, max(0, round(q / 100 * (len(xs) - 1))))
+    return xs[k]
+
+
+def run_cell(url: str, clients: int, seconds: float, cached: bool, mesh: bytes) -> dict[str, Any]:
+    mesh_id = None
+    if cached:
+        mesh_id = httpx.post(url + "/v1/meshes", files={"mesh": ("bunny.obj", mesh)}, timeout=120).json()["mesh_id"]
+        httpx.post(url + "/v1/render", data={"params": json.dumps({**VIEW, "mesh_id": mesh_id})}, timeout=120)
+    latencies: list[float] = []
+    statuses: dict[int, int] = {}
+    lock = threading.Lock()
+    end = time.monotonic() + seconds
+
+    def loop() -> None:
+        with httpx.Client(base_url=url, timeout=120) as http:
+            while time.monotonic() < end:
+                t0 = time.perf_counter()
+                if cached:
+                    r = http.post("/v1/render/ao.png", data={"params": json.dumps({**VIEW, "mesh_id": mesh_id})})
+                else:
+                    r = http.post(
+                        "/v1/render/ao.png", data={"params": json.dumps(VIEW)}, files={"mesh": ("bunny.obj", mesh)}
+                    )
+                dt = time.perf_counter() - t0
+                with lock:
+                    statuses[r.status_code] = statuses.get(r.status_code, 0) + 1
+                    if r.status_code == 200:
+                        latencies.append(dt)
+
+    t0 = time.monotonic()
+    threads = [threading.Thread(target=loop) for _ in range(clients)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    wall = time.monotonic() - t0
+    return {
+        "clients": clients,
+        "cached": cached,
+        "renders": len(latencies),
+        "renders_per_s": len(latencies) / wall,
+        "p50_ms": _percentile(latencies, 50) * 1000,
+        "p95_ms": _percentile(latencies, 95) * 1000,
+        "p99_ms": _percentile(latencies, 99) * 1000,
+        "statuses": statuses,
+    }
+
+
+def orbit_ratio(url: str, mesh: bytes, n: int = 24) -> dict[str, float]:
+    """End-to-end time per view: a 24-view orbit of a cached mesh against 24 separate uploads."""
+    params = {"width": 512, "height": 512}
+
+    def one_view(http: httpx.Client, i: int) -> str:
+        r = http.post(
+            "/v1/render",
+            data={"params": json.dumps({**params, "orbit": {"n": n, "first": i, "count": 1}})},
+            files={"mesh": ("bunny.obj", mesh)},
+        )
+        r.raise_for_status()
+        return r.json()["results"][0]["meta"]["mesh_id"]
+
+    with httpx.Client(base_url=url, timeout=300) as http:
+        t0 = time.perf_counter()
+        mid = http.post("/v1/meshes", files={"mesh": ("bunny.obj", mesh)}).json()["mesh_id"]
+        r = http.post("/v1/render", data={"params": json.dumps({**params, "mesh_id": mid, "orbit": {"n": n}})})
+        r.raise_for_status()
+        orbit_s = time.perf_counter() - t0
+        http.delete(f"/v1/meshes/{mid}")
+        # 24 requests each carrying the file: the server's content cache spares all but the first parse.
+        t0 = time.perf_counter()
+        for i in range(n):
+            one_view(http, i)
+        uploads_s = time.perf_counter() - t0
+        # The same with the cache defeated (deleted after each), as a server without one would behave.
+        t0 = time.perf_counter()
+        for i in range(n):
+            http.delete(f"/v1/meshes/{one_view(http, i)}")
+        reparsed_s = time.perf_counter() - t0
+    return {
+        "views": n,
+        "orbit_ms_per_view": orbit_s / n * 1000,
+        "uploads_ms_per_view": uploads_s / n * 1000,
+        "reparsed_ms_per_view": reparsed_s / n * 1000,
+        "ratio_uploads": uploads_s / orbit_s,
+        "ratio_reparsed": reparsed_s / orbit_s,
+    }
+
+
+def saturation(url: str, mesh: bytes) -> dict[str, float]:
+    """/healthz latency while the pool is saturated, and how fast excess requests get 503."""
+    heavy = {"width": 1024, "height": 1024, "samples": 64}
+    stop = threading.Event()
+    rejected: list[float] = []
+    accepted = 0
+
+    def load() -> None:
+        nonlocal accepted
+        with httpx.Client(base_url=url, timeout=300) as http:
+            while not stop.is_set():
+                t0 = time.perf_counter()
+                r = http.post("/v1/render/ao.png", data={"params": json.dumps(heavy)})
+                if r.status_code == 503:
+                    rejected.append(time.perf_counter() - t0)
+                    time.sleep(0.05)
+                else:
+                    accepted += 1
+
+    threads = [threading.Thread(target=load) for _ in range(8)]
+    for t in threads:
+        t.start()
+    time.sleep(2)
+    health = []
+    with httpx.Client(base_url=url, timeout=10) as http:
+        for _ in range(50):
+            t0 = time.perf_counter()
+            http.get("/healthz")
+            health.append(time.perf_counter() - t0)
+            time.sleep(0.05)
+    stop.set()
+    for t in threads:
+        t.join()
+    return {
+        "healthz_p50_ms": _percentile(health, 50) * 1000,
+        "healthz_p99_ms": _percentile(health, 99) * 1000,
+        "healthz_max_ms": max(health) * 1000,
+        "rejected": len(rejected),
+        "accepted": accepted,
+        "reject_p50_ms": _percentile(rejected, 50) * 1000,
+        "reject_p99_ms": _percentile(rejected, 99) * 1000,
+    }
+
+
+def machine() -> str:
+    model = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{model or platform.processor()}, {os.cpu_count()} cores, {platform.python_version()}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    seconds = 4.0 if args.quick else 8.0
+    mesh = BUNNY.read_bytes()
+    default_workers = max(1, (os.cpu_count() or 2) // 2)
+    results: dict[str, Any] = {"machine": machine(), "seconds_per_cell": seconds, "cells": [], "lp_threads": []}
+
+    # llvmpipe's own thread count, per worker: which gives the best throughput at 4 clients?
+    for workers in sorted({1, 2}):
+        for lp in (1, 2, 4) if not args.quick else (1, 2):
+            with ServerProcess(workers=workers, queue_size=32, lp_num_threads=lp) as s:
+                cell = run_cell(s.url, 4, seconds, True, mesh)
+                cell.update(workers=workers, lp_num_threads=lp)
+                results["lp_threads"].append(cell)
+                print(f"workers={workers} LP_NUM_THREADS={lp}: {cell['renders_per_s']:.2f} renders/s", flush=True)
+    best = max(results["lp_threads"], key=lambda c: c["renders_per_s"])
+    results["best_lp"] = {"workers": best["workers"], "lp_num_threads": best["lp_num_threads"]}
+
+    pools = sorted({1, 2, default_workers})
+    for workers in pools:
+        with ServerProcess(workers=workers, queue_size=32) as s:
+            for cached in (True, False):
+                for clients in (1, 2, 4, 8) if not args.quick else (1, 4):
+                    cell = run_cell(s.url, clients, seconds, cached, mesh)
+                    cell["workers"] = workers
+                    results["cells"].append(cell)
+                    print(
+                        f"workers={workers} cached={cached} clients={clients}: {cell['renders_per_s']:.2f}/s "
+                        f"p50 {cell['p50_ms']:.0f} ms p95 {cell['p95_ms']:.0f} ms",
+                        flush=True,
+                    )
+            if workers == default_workers:
+                results["orbit"] = orbit_ratio(s.url, mesh)
+                print("orbit:", results["orbit"], flush=True)
+    with ServerProcess(workers=default_workers, queue_size=2) as s:
+        results["saturation"] = saturation(s.url, mesh)
+        print("saturation:", results["saturation"], flush=True)
+
+    out = ROOT / "bench" / "load_results.json"
+    out.write_text(json.dumps(results, indent=2) + "\n")
+    print_tables(results)
+
+
+def print_tables(r: dict[str, Any]) -> None:
+    print(f"\nMachine: {r['machine']}; {r['seconds_per_cell']:g} s per cell; 512x512 AO PNG of the bunny.\n")
+    print("| workers | LP_NUM_THREADS | renders/s (4 clients, cached) | p50 ms |")
+    print("|---|---|---|---|")
+    for c in r["lp_threads"]:
+        print(f"| {c['workers']} | {c['lp_num_threads']} | {c['renders_per_s']:.2f} | {c['p50_ms']:.0f} |")
+    print("\n| workers | mesh | clients | renders/s | p50 ms | p95 ms | p99 ms | statuses |")
+    print("|---|---|---|---|---|---|---|---|")
+    for c in r["cells"]:
+        mesh = "cached (mesh_id)" if c["cached"] else "uploaded each time"
+        print(
+            f"| {c['workers']} | {mesh} | {c['clients']} | {c['renders_per_s']:.2f} | {c['p50_ms']:.0f} | "
+            f"{c['p95_ms']:.0f} | {c['p99_ms']:.0f} | {c['statuses']} |"
+        )
+    if "orbit" in r:
+        o = r["orbit"]
+        print(
+            f"\n24-view orbit of a cached mesh, one request: {o['orbit_ms_per_view']:.0f} ms/view; "
+            f"24 requests each uploading the file: {o['uploads_ms_per_view']:.0f} ms/view "
+            f"({o['ratio_uploads']:.2f}x); the same with every upload re-parsed: "
+            f"{o['reparsed_ms_per_view']:.0f} ms/view ({o['ratio_reparsed']:.2f}x)"
+        )
+    s = r["saturation"]
+    print(
+        f"\nSaturated pool: /healthz p50 {s['healthz_p50_ms']:.1f} ms, p99 {s['healthz_p99_ms']:.1f} ms, "
+        f"max {s['healthz_max_ms']:.1f} ms; {s['rejected']} excess requests got 503 in "
+        f"p50 {s['reject_p50_ms']:.1f} ms / p99 {s['reject_p99_ms']:.1f} ms"
+    )
+
+
+if __name__ == "__main__":
+    main()
