@@ -13,6 +13,7 @@ mesh, when the client knows where it came from.
 from __future__ import annotations
 
 import base64
+import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -49,6 +50,7 @@ class Client:
         # `http` lets tests pass FastAPI's TestClient (an httpx.Client) instead of a network client.
         self.http = http or httpx.Client(base_url=url.rstrip("/"), headers=headers, timeout=timeout)
         self._sources: dict[str, tuple[tuple[str, bytes], dict[str, Any]]] = {}
+        self._route: dict[str, str] = {}  # mesh id -> load-balancer key
 
     def __enter__(self) -> Client:
         return self
@@ -75,15 +77,23 @@ class Client:
     ) -> str:
         f = _file(mesh, name)
         form = {"normals": normals, "crease_angle_deg": str(crease_angle_deg)}
-        info = self._check(self.http.post("/v1/meshes", files={"mesh": f}, data=form)).json()
+        # Behind a load balancer hashing on X-SSAO-Mesh-Id, the upload and every later request about this
+        # mesh must carry the same key; the server's id is not known before the upload, so use the bytes'.
+        key = hashlib.sha256(f[1]).hexdigest()
+        r = self.http.post("/v1/meshes", files={"mesh": f}, data=form, headers={"X-SSAO-Mesh-Id": key})
+        info = self._check(r).json()
         self._sources[info["mesh_id"]] = (f, form)
+        self._route[info["mesh_id"]] = key
         return info["mesh_id"]
 
+    def _key(self, mesh_id: str) -> dict[str, str]:
+        return {"X-SSAO-Mesh-Id": self._route.get(mesh_id, mesh_id)}
+
     def mesh_info(self, mesh_id: str) -> dict[str, Any]:
-        return self._check(self.http.get(f"/v1/meshes/{mesh_id}")).json()
+        return self._check(self.http.get(f"/v1/meshes/{mesh_id}", headers=self._key(mesh_id))).json()
 
     def delete(self, mesh_id: str) -> None:
-        self._check(self.http.delete(f"/v1/meshes/{mesh_id}"))
+        self._check(self.http.delete(f"/v1/meshes/{mesh_id}", headers=self._key(mesh_id)))
 
     # -- renders --------------------------------------------------------------------------------------
     def _post_render(self, params: dict[str, Any], mesh: MeshSource, mesh_id: str | None) -> dict[str, Any]:
@@ -92,7 +102,7 @@ class Client:
         files = None
         if mesh_id is not None:
             p["mesh_id"] = mesh_id
-            headers["X-SSAO-Mesh-Id"] = mesh_id  # lets a load balancer keep a mesh on one replica
+            headers.update(self._key(mesh_id))  # lets a load balancer keep a mesh on one replica
         elif mesh is not None:
             files = {"mesh": _file(mesh)}
         r = self.http.post("/v1/render", data={"params": json.dumps(p)}, files=files, headers=headers)

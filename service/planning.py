@@ -62,7 +62,7 @@ def plan(p: RenderParams, r: Resolved, s: Settings) -> list[RenderJob]:
     jobs = []
     for field, spec in camera_specs(p, r):
         try:
-            camera: Camera = views.build(spec, r.geometry, p.width, p.height, p.near, p.far)
+            camera: Camera = views.build(spec, r.geometry, p.width, p.height, p.near, p.far, p.guard_band)
         except CameraError as exc:
             loc: list[str | int] = ["params", *field.split("."), *exc.field.split(".")[1:]]
             if exc.field in ("near", "far"):
@@ -78,6 +78,7 @@ def plan(p: RenderParams, r: Resolved, s: Settings) -> list[RenderJob]:
                 blur=p.blur,
                 outputs=tuple(p.outputs),
                 png_compress_level=s.png_compress_level,
+                crop=views.guard_pixels(p.width, p.height, p.guard_band),
             )
         )
     return jobs

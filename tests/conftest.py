@@ -106,3 +106,39 @@ def client() -> Iterator[TestClient]:
 def ao_float(result: RenderResult) -> np.ndarray:
     assert result.ao is not None
     return result.ao.astype(np.float64) / 255
+
+
+# -- process inspection (fault and soak tests): /proc only, no extra dependencies --------------------------
+def child_pids(pid: int) -> list[int]:
+    """Direct children of ``pid`` (Linux /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue  # gone meanwhile
+        # the command name (field 2) is in parentheses and may hold spaces: split after its last ')'
+        if int(text.rsplit(")", 1)[1].split()[1]) == pid:
+            out.append(int(stat.parent.name))
+    return sorted(out)
+
+
+def render_worker_pids(server_pid: int) -> list[int]:
+    """The render workers of a server: its spawned multiprocessing children (not the resource tracker)."""
+    pids = []
+    for pid in child_pids(server_pid):
+        try:
+            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"spawn_main" in cmdline:
+            pids.append(pid)
+    return pids
+
+
+def rss_bytes(pid: int) -> int:
+    """Resident memory of ``pid`` (VmRSS from /proc/PID/status)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) * 1024
+    raise AssertionError(f"no VmRSS for pid {pid}")

@@ -216,3 +216,23 @@ def test_health_and_readiness(client) -> None:
 def test_samples_are_listed(client) -> None:
     names = {s["name"] for s in client.get("/v1/samples").json()["samples"]}
     assert {"still-life", "cornell-box", "stairs", "crease"} <= names
+
+
+def test_guard_band_sees_occluders_just_off_screen(client) -> None:
+    # The crease sample's wall stands at z = -2; looking down at the floor before it, only the wall's foot is
+    # in the frame's top rows and most of it is just above: without a guard band those rows look too open.
+    cam = {"eye": [0, 1.0, -0.6], "target": [0, 0, -1.2], "fov_y_deg": 50}
+    base = {"sample": "crease", "camera": cam, "width": 64, "height": 64, "radius": 0.5, "blur": False}
+    plain = _post(client, base).json()
+    guarded = _post(client, {**base, "guard_band": 0.25}).json()
+    assert guarded["meta"]["width"] == 64 and guarded["meta"]["guard_band_px"] == [16, 16]
+    a = decode_png(base64.b64decode(plain["images"]["ao"])).astype(float)
+    b = decode_png(base64.b64decode(guarded["images"]["ao"])).astype(float)
+    assert b.shape == a.shape == (64, 64)
+    # Same G-buffer inside the frame (a wider frustum, same rays per pixel) ...
+    da = decode_png(base64.b64decode(plain["images"]["depth"])).astype(float) * plain["meta"]["far"]
+    db = decode_png(base64.b64decode(guarded["images"]["depth"])).astype(float) * guarded["meta"]["far"]
+    assert np.abs(da - db).max() / 65535 < 2 * max(plain["meta"]["far"], guarded["meta"]["far"]) / 65535
+    # ... and the top rows, nearest the unseen wall, are darker only with the guard band.
+    assert b[:4].mean() < a[:4].mean() - 20  # measured: 205 -> 163
+    assert abs(b[-8:].mean() - a[-8:].mean()) < 3  # far from any edge effect: unchanged

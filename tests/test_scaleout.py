@@ -286,20 +286,17 @@ def test_scale_out_behind_nginx(cluster: Cluster) -> None:
         up = c.post(
             f"{url}/v1/meshes", files={"mesh": ("cube.obj", CUBE_OBJ, "text/plain")}, headers={"X-SSAO-Mesh-Id": key}
         )
-        if up.status_code == 404 and "mesh" not in up.text:
-            print("POST /v1/meshes not served yet: mesh-affinity check not run")
-        else:
-            assert up.status_code == 201, up.text
-            mesh_id = up.json()["mesh_id"]
-            home = up.headers["x-upstream"].split(",")[-1].strip()
-            camera = {"eye": [3.0, 2.0, 4.0], "target": [0.0, 0.0, 0.0]}
-            params = json.dumps({"width": 64, "height": 64, "mesh_id": mesh_id, "camera": camera})
-            hit = [render(c, url, key, params) for _ in range(3)]
-            assert [(r.status, r.upstream) for r in hit] == [(200, home)] * 3, [r.body for r in hit]
-            other = next(k for a, ks in by_backend.items() if a != home for k in ks)
-            miss = render(c, url, other, params)
-            assert (miss.status, miss.upstream) == (404, next(a for a in addrs if a != home)), miss.body
-            print(f"mesh {mesh_id[:12]} uploaded with key {key!r}: 3/3 renders hit {home}; another key -> 404")
+        assert up.status_code == 201, up.text
+        mesh_id = up.json()["mesh_id"]
+        home = up.headers["x-upstream"].split(",")[-1].strip()
+        camera = {"eye": [3.0, 2.0, 4.0], "target": [0.0, 0.0, 0.0]}
+        params = json.dumps({"width": 64, "height": 64, "mesh_id": mesh_id, "camera": camera})
+        hit = [render(c, url, key, params) for _ in range(3)]
+        assert [(r.status, r.upstream) for r in hit] == [(200, home)] * 3, [r.body for r in hit]
+        other = next(k for a, ks in by_backend.items() if a != home for k in ks)
+        miss = render(c, url, other, params)
+        assert (miss.status, miss.upstream) == (404, next(a for a in addrs if a != home)), miss.body
+        print(f"mesh {mesh_id[:12]} uploaded with key {key!r}: 3/3 renders hit {home}; another key -> 404")
 
     # 4. SIGKILL one backend mid-run: nginx retries what it had sent there, so no request fails.
     victim_addr = addrs[0]

@@ -18,6 +18,7 @@ from service.planning import Resolved
 from service.render.job import MeshData, RenderJob
 from service.render.methods import METHODS
 from service.render.pool import RenderPool
+from service.scene import views
 from service.scene.mesh import Geometry, MeshError, content_id, load_mesh
 from service.scene.samples import DEFAULT_SAMPLE, get_sample
 from service.settings import Settings
@@ -27,6 +28,13 @@ def check_limits(p: RenderParams, s: Settings) -> None:
     if p.width > s.max_side or p.height > s.max_side:
         side = "width" if p.width > s.max_side else "height"
         raise ApiError(422, ["params", side], f"{side} {getattr(p, side)} exceeds SSAO_MAX_SIDE={s.max_side}")
+    gy, gx = views.guard_pixels(p.width, p.height, p.guard_band)
+    if (p.width + 2 * gx) * (p.height + 2 * gy) > s.max_pixels and p.width * p.height <= s.max_pixels:
+        raise ApiError(
+            422,
+            ["params", "guard_band"],
+            f"{p.width}x{p.height} pixels with a guard band of {gx}x{gy} exceeds SSAO_MAX_PIXELS={s.max_pixels}",
+        )
     if p.width * p.height > s.max_pixels:
         raise ApiError(422, ["params", "width"], f"{p.width}x{p.height} pixels exceeds SSAO_MAX_PIXELS={s.max_pixels}")
     if p.samples is not None:
@@ -137,8 +145,9 @@ def meta_and_images(job: RenderJob, payload: dict[str, Any], r: Resolved, pool: 
     c = job.camera
     timings = {"parse": r.parse_ms, "queue": payload.get("queue_ms", 0.0), **payload["timings_ms"]}
     meta = {
-        "width": c.width,
-        "height": c.height,
+        "width": c.width - 2 * job.crop[1],
+        "height": c.height - 2 * job.crop[0],
+        "guard_band_px": list(job.crop),
         "near": c.near,
         "far": c.far,
         "near_far_fitted": c.near_far_fitted,

@@ -106,6 +106,13 @@ class RenderParams(BaseModel):
     quality: Quality | None = Field(None, description="preset naming a sample count; `samples` overrides")
     samples: int | None = Field(None, ge=1)
     blur: bool = True
+    guard_band: Finite = Field(
+        0.0,
+        ge=0,
+        le=0.5,
+        description="extra frame on each side, as a fraction of the image, rendered so the AO sees occluders "
+        "just off screen, then cropped from the outputs",
+    )
     near: Finite | None = Field(None, gt=0)
     far: Finite | None = Field(None, gt=0)
     normals: Literal["auto", "smooth", "flat"] = "auto"

@@ -32,6 +32,7 @@ class RenderJob:
     mesh: MeshData | None = None  # None when the worker already holds this mesh
     png_compress_level: int = 1
     seed: int = 0
+    crop: tuple[int, int] = (0, 0)  # guard band (rows, columns) cut from each side before the outputs
 
 
 @dataclass
@@ -42,3 +43,18 @@ class RenderResult:
     ao: np.ndarray | None  # (H,W) uint8, 255 = open; None when AO was not asked for
     timings_ms: dict[str, float]
     mesh_uploaded: bool = False  # False when the worker's GPU already held the mesh
+
+
+def crop_result(result: RenderResult, crop: tuple[int, int]) -> RenderResult:
+    """The centre of a guard-banded render: what the client asked to see."""
+    gy, gx = crop
+    if not (gy or gx):
+        return result
+    h, w = result.gbuffer.shape[:2]
+    rows, cols = slice(gy, h - gy), slice(gx, w - gx)
+    return RenderResult(
+        gbuffer=result.gbuffer[rows, cols].copy(),
+        ao=None if result.ao is None else result.ao[rows, cols].copy(),
+        timings_ms=result.timings_ms,
+        mesh_uploaded=result.mesh_uploaded,
+    )

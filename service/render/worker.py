@@ -16,7 +16,7 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from service import encode
-from service.render.job import RenderJob
+from service.render.job import RenderJob, crop_result
 
 
 def gl_name_probe(ctx: Any) -> dict[str, int]:
@@ -33,7 +33,7 @@ def gl_name_probe(ctx: Any) -> dict[str, int]:
 
 
 def render_payload(pipeline: Any, job: RenderJob, return_arrays: bool = False) -> dict[str, Any]:
-    result = pipeline.render(job)
+    result = crop_result(pipeline.render(job), job.crop)
     t0 = time.perf_counter()
     payload: dict[str, Any] = {"timings_ms": dict(result.timings_ms)}
     if return_arrays:

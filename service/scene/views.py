@@ -34,6 +34,11 @@ def intrinsics(spec: Any, width: int, height: int) -> tuple[float, float, float,
     return cam.intrinsics_from_fov(float(fov), width, height)
 
 
+def guard_pixels(width: int, height: int, guard_band: float) -> tuple[int, int]:
+    """Extra pixels on each side (rows, columns) for a guard band given as a fraction of the image."""
+    return int(np.ceil(height * guard_band)), int(np.ceil(width * guard_band))
+
+
 def build(
     spec: Any,
     geometry: Geometry,
@@ -41,12 +46,18 @@ def build(
     height: int,
     near: float | None = None,
     far: float | None = None,
+    guard_band: float = 0.0,
 ) -> cam.Camera:
+    """The camera of a view. A guard band widens the frustum by whole pixels on every side (same focal
+    length, same rays through the visible pixels) so occluders just outside the frame are seen; the
+    outputs are its centre crop."""
+    fx, fy, cx, cy = intrinsics(spec, width, height)
+    gy, gx = guard_pixels(width, height, guard_band)
     return cam.build_camera(
         camera_to_world(spec),
-        width,
-        height,
-        intrinsics(spec, width, height),
+        width + 2 * gx,
+        height + 2 * gy,
+        (fx, fy, cx + gx, cy + gy),
         geometry.vertices,
         geometry.faces,
         near,
