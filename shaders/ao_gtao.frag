@@ -51,7 +51,7 @@ void main() {
 
     int pairs = max(u_samples / 2, 1);
     int slices = 1;
-    while (slices * slices * 4 <= pairs) slices *= 2;
+    while (slices * slices * 16 <= pairs) slices *= 2;
     int steps = max(pairs / slices, 1);
 
     vec2 r = texelFetch(u_noise, px % 4, 0).rg * 2.0 - 1.0;

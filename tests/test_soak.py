@@ -92,32 +92,34 @@ def test_a_thousand_renders_keep_memory_flat() -> None:
         done = [0, 0]
         errors: list[BaseException] = []
         snapshot: dict[str, dict[str, int]] = {}
-        warm = threading.Event()
-        go_on = threading.Event()
+        warm = threading.Barrier(3)  # both lanes pause after the warm-up while the main thread measures
+        resume = threading.Event()
 
         def lane(k: int) -> None:
             try:
                 with httpx.Client(base_url=s.url, timeout=60) as c:
                     for route, p in lanes[k]:
-                        if done[k] == WARMUP // 2 and not go_on.is_set():
-                            warm.set() if all(d >= WARMUP // 2 for d in done) else None
-                            go_on.wait(60)
+                        if done[k] == WARMUP // 2:
+                            warm.wait(120)
+                            resume.wait(120)
                         _check(route, p, c.post(route, data={"params": json.dumps(p)}))
                         done[k] += 1
             except BaseException as exc:
                 errors.append(exc)
-                warm.set()
-                go_on.set()
+                warm.abort()
 
         threads = [threading.Thread(target=lane, args=(k,), daemon=True) for k in range(2)]
         t0 = time.perf_counter()
         for t in threads:
             t.start()
-        # Both lanes pause after the warm-up; measure while the pool is idle, then let them run on.
-        assert warm.wait(120), "warm-up did not finish"
-        time.sleep(0.2)
-        snapshot["warm"] = _rss(s.proc.pid, workers)
-        go_on.set()
+        try:
+            warm.wait(180)
+            time.sleep(0.2)
+            snapshot["warm"] = _rss(s.proc.pid, workers)
+        except threading.BrokenBarrierError:
+            pass  # a lane failed: its error is raised below
+        finally:
+            resume.set()
         for t in threads:
             t.join(300)
             assert not t.is_alive(), "a client hung"
