@@ -87,9 +87,7 @@ def metrics(ao: np.ndarray, ref_ao: np.ndarray, mask: np.ndarray) -> dict[str, f
     """Errors of ao against ref_ao (both (H,W) in [0,1]) over mask; PSNR with a peak of 1."""
     e = ao[mask].astype(np.float64) - ref_ao[mask]
     mse = float(np.mean(e**2)) if e.size else float("nan")
-    _, ssim_map = structural_similarity(
-        ao.astype(np.float64), ref_ao.astype(np.float64), data_range=1.0, full=True
-    )
+    _, ssim_map = structural_similarity(ao.astype(np.float64), ref_ao.astype(np.float64), data_range=1.0, full=True)
     return {
         "mse": mse,
         "rmse": mse**0.5,

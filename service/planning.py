@@ -7,6 +7,7 @@ from typing import Any
 
 from service.api.errors import ApiError
 from service.api.schemas import RenderParams
+from service.render import auto
 from service.render.job import RenderJob
 from service.render.methods import METHODS
 from service.scene import views
@@ -55,9 +56,15 @@ class _LookAt:
     intrinsics: None = None
 
 
-def plan(p: RenderParams, r: Resolved, s: Settings) -> list[RenderJob]:
-    meth = METHODS[p.method]
-    samples = p.samples or (meth.presets[p.quality] if p.quality else meth.default_samples)
+def plan(p: RenderParams, r: Resolved, s: Settings, renderer: str | None = None) -> list[RenderJob]:
+    """``renderer``: the GL renderer of the workers, for method "auto" (its hardware class)."""
+    note = None
+    if p.method == "auto":
+        choice = auto.choose(p.target_psnr, renderer, p.blur)
+        meth, samples, note = METHODS[choice.method], choice.samples, choice.note
+    else:
+        meth = METHODS[p.method]
+        samples = p.samples or (meth.presets[p.quality] if p.quality else meth.default_samples)
     radius = p.radius or (r.sample.radius if r.sample else views.default_radius(r.geometry))
     jobs = []
     for field, spec in camera_specs(p, r):
@@ -72,13 +79,14 @@ def plan(p: RenderParams, r: Resolved, s: Settings) -> list[RenderJob]:
             RenderJob(
                 mesh_id=r.geometry.mesh_id,
                 camera=camera,
-                method=p.method,
+                method=meth.name,
                 samples=samples,
                 radius=radius,
-                blur=p.blur,
+                blur=p.blur and meth.blurred,
                 outputs=tuple(p.outputs),
                 png_compress_level=s.png_compress_level,
                 crop=views.guard_pixels(p.width, p.height, p.guard_band),
+                note=note,
             )
         )
     return jobs

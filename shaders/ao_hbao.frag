@@ -17,7 +17,9 @@
 // occlusion is accumulated as HBAO's per-sample attenuation does: each time the horizon rises from s0 to s1
 // (sines), add W(r) (s1² - s0²); W = 1 within R gives exactly sin² of the horizon within R.
 //
-// Split of u_samples: D = 4 directions below 32 samples, 8 from 32 up; steps = samples / D.
+// Split of u_samples: D = max(2, samples / 8) directions (opposite pairs), steps = samples / D: 8 -> 2x4,
+// 16 -> 2x8, 32 -> 4x8, 64 -> 8x8 (as for GTAO, a finer march beats more directions once the 4x4
+// rotation and the blur spread the directions over the noise tile).
 #include "packing.glsl"
 
 in vec3 v_far_ray;
@@ -46,8 +48,7 @@ void main() {
     vec3 n = unpack_normal(t);
     vec3 v = normalize(-p);
 
-    int dirs = u_samples >= 32 ? 8 : 4;
-    dirs = max(min(dirs, u_samples), 1);
+    int dirs = max(min(u_samples, 2), u_samples / 8);
     int steps = max(u_samples / dirs, 1);
 
     // Per-pixel rotation of the direction set: 16 distinct offsets within one direction's sector.

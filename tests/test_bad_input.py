@@ -9,6 +9,7 @@ that try to escape; image-size limits on the PNG routes.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
@@ -74,16 +75,21 @@ def test_bad_mesh_upload_is_a_422_naming_the_problem(client, case, data, filenam
     assert expected in err["msg"].lower(), err
 
 
-def test_pool_is_whole_after_the_corpus(client) -> None:
+@pytest.fixture(scope="module", autouse=True)
+def restarts_before(client) -> int:
+    return client.app.state.pool.restarts
+
+
+def test_pool_is_whole_after_the_corpus(client, restarts_before) -> None:
     _assert_ready(client)
-    assert client.app.state.pool.restarts == 0
+    assert client.app.state.pool.restarts == restarts_before
     r = _post(client, "/v1/render", SMALL, ("tri.obj", TRI_OBJ))
     assert r.status_code == 200, r.text
 
 
 # -- extensions that lie, filenames that try to escape --------------------------------------------------
 def test_a_valid_ply_named_obj_renders(client) -> None:
-    case, data, filename, fmt, triangles = next(g for g in GOOD_MESHES if g[0] == "ply_named_obj")
+    _, data, filename, _fmt, triangles = next(g for g in GOOD_MESHES if g[0] == "ply_named_obj")
     assert filename.endswith(".obj") and data.startswith(b"ply")
     r = _post(client, "/v1/render", SMALL, (filename, data))
     assert r.status_code == 200, r.text
@@ -92,38 +98,29 @@ def test_a_valid_ply_named_obj_renders(client) -> None:
     assert up.status_code == 201 and up.json()["triangles"] == triangles, up.text
 
 
-class _OpenAudit:
-    """Every path this process opens, renames or removes while active (sys audit hooks: the server code,
+_FS_EVENTS = {"open", "os.rename", "os.replace", "os.remove", "os.mkdir", "shutil.copyfile", "os.symlink"}
+_audit: dict = {"active": False, "installed": False, "events": []}
+
+
+def _audit_hook(event: str, args: tuple) -> None:
+    if _audit["active"] and event in _FS_EVENTS:
+        _audit["events"].extend((event, os.fsdecode(a)) for a in args if isinstance(a, str | bytes | os.PathLike))
+
+
+@contextlib.contextmanager
+def _recording_paths() -> Iterator[list[tuple[str, str]]]:
+    """Every path this process opens, renames or removes meanwhile (sys audit hooks: the server code,
     trimesh and the multipart parser all run in this process under TestClient; the render workers never
-    see a filename, only arrays). Hooks cannot be removed, so one is installed and switched on and off."""
-
-    events: list[tuple[str, str]] = []
-    active = False
-    installed = False
-
-    @classmethod
-    def hook(cls, event: str, args: tuple) -> None:
-        if not cls.active:
-            return
-        if event in {"open", "os.rename", "os.replace", "os.remove", "os.mkdir", "shutil.copyfile", "os.symlink"}:
-            for a in args:
-                if isinstance(a, str | bytes | os.PathLike):
-                    cls.events.append((event, os.fsdecode(a)))
-
-    @classmethod
-    def recording(cls) -> _OpenAudit:
-        if not cls.installed:
-            sys.addaudithook(cls.hook)
-            cls.installed = True
-        cls.events = []
-        return cls()
-
-    def __enter__(self) -> list[tuple[str, str]]:
-        type(self).active = True
-        return type(self).events
-
-    def __exit__(self, *exc: object) -> None:
-        type(self).active = False
+    see a filename, only arrays). A hook cannot be removed, so one is installed once and switched on/off."""
+    if not _audit["installed"]:
+        sys.addaudithook(_audit_hook)
+        _audit["installed"] = True
+    _audit["events"] = events = []
+    _audit["active"] = True
+    try:
+        yield events
+    finally:
+        _audit["active"] = False
 
 
 @pytest.mark.parametrize("route", ["/v1/render", "/v1/meshes"])
@@ -132,7 +129,7 @@ def test_hostile_filenames_render_and_nothing_is_written_under_them(client, rout
     names = ["../../tmp/pwned.obj", f"../../tmp/{token}.obj", "/etc/passwd", f"..\\..\\{token}.obj"]
     watched = [Path("/tmp/pwned.obj"), Path(f"/tmp/{token}.obj"), Path("/etc/passwd")]
     before = {p: (p.stat().st_mtime_ns, p.stat().st_size) if p.exists() else None for p in watched}
-    with _OpenAudit.recording() as events:
+    with _recording_paths() as events:
         with open(os.devnull, "rb"):
             pass
         assert ("open", os.devnull) in events, "the audit hook does not see opens"
@@ -323,27 +320,31 @@ def test_streamed_upload_over_the_limit_is_cut_off(limited, route, declare_lengt
     assert httpx.get(limited.url + "/readyz", timeout=5).status_code == 200
 
 
-def test_slow_client_streaming_past_the_limit_gets_413_before_it_finishes(limited) -> None:
-    # A body trickled in over time: the 413 must come once the limit is crossed, not when the body ends.
-    body = _Body(UPLOAD_LIMIT * 8)
-    answered_at: list[float] = []
+def test_slow_client_streaming_past_the_limit_is_cut_off_early(limited) -> None:
+    # A body trickled in (16 KiB every 20 ms, 4 MiB in all: 5 s to send): the server must answer once the
+    # limit is crossed and stop reading, not wait for the end of the body.
+    boundary = "ssaoslow"
+    sent = [0]
 
     def slow() -> Iterator[bytes]:
-        for chunk in body:
-            yield chunk[:16384]
-            time.sleep(0.05)
-            if answered_at:
-                return
+        head = f'--{boundary}\r\nContent-Disposition: form-data; name="mesh"; filename="s.obj"\r\n\r\n'.encode()
+        sent[0] += len(head)
+        yield head
+        for _ in range(256):
+            sent[0] += 16384
+            yield b"v 0 0 0\n" * 2048
+            time.sleep(0.02)
 
-    headers = {"content-type": f"multipart/form-data; boundary={body.boundary}"}
+    headers = {"content-type": f"multipart/form-data; boundary={boundary}"}
     t0 = time.perf_counter()
     try:
         r = httpx.post(limited.url + "/v1/meshes", content=slow(), headers=headers, timeout=30)
-        answered_at.append(time.perf_counter() - t0)
         _over_limit_413(r, None)
     except (httpx.WriteError, httpx.ReadError, httpx.RemoteProtocolError):
-        answered_at.append(time.perf_counter() - t0)
-    assert not body.finished, f"the server read the whole trickled body ({body.sent} bytes)"
+        pass
+    elapsed = time.perf_counter() - t0
+    assert sent[0] < 16 * UPLOAD_LIMIT, f"the server kept reading: {sent[0]} bytes sent"
+    assert elapsed < 2.5, f"cut off only after {elapsed:.2f} s"
 
 
 def test_too_many_triangles_is_a_422_naming_the_limit(limited) -> None:
@@ -363,4 +364,3 @@ def test_too_many_triangles_is_a_422_naming_the_limit(limited) -> None:
 def test_limited_server_is_still_ready(limited) -> None:
     ready = httpx.get(limited.url + "/readyz", timeout=5).json()
     assert ready["status"] == "ready" and ready["workers_alive"] == ready["workers"] == 1, ready
-

@@ -96,6 +96,8 @@ def _pid(client: TestClient, i: int = 0) -> int | None:
 
 
 def _assert_whole(client: TestClient) -> dict:
+    # A worker abandoned at a deadline is replaced just after the 504 goes out: give it that moment.
+    wait_until(lambda: client.get("/readyz").json()["busy"] == 0, what="the pool to settle")
     r = client.get("/readyz")
     body = r.json()
     assert r.status_code == 200 and body["workers_alive"] == body["workers"], body
@@ -135,8 +137,11 @@ def test_worker_killed_twice_in_one_job_is_a_503_not_a_500(solo) -> None:
     wait_until(lambda: _busy(solo), what="the heavy render to start")
     time.sleep(0.2)
     os.kill(pid0, signal.SIGKILL)
-    # The retry runs on the replacement; kill that one too, mid-render.
-    pid1 = wait_until(lambda: (p := _pid(solo)) not in (None, pid0) and p, what="the replacement worker")
+    # The retry runs on the replacement as soon as it is ready (its `info` is set from its "ready"
+    # message); kill that one too, mid-render.
+    worker = pool.workers[0]
+    pid1 = wait_until(lambda: (p := worker.info.get("pid")) not in (None, pid0) and p, what="the replacement")
+    wait_until(lambda: _busy(solo), what="the retry to start")
     time.sleep(0.3)
     os.kill(pid1, signal.SIGKILL)
     r = call.result(timeout=60)
@@ -198,10 +203,10 @@ def test_render_past_its_deadline_is_a_504_and_the_worker_is_replaced(hurried) -
     assert r.status_code == 504, r.text[:300]
     err = _error(r)
     assert err["loc"] == ["pool"] and "did not finish within 1 s" in err["msg"], err
-    # The answer comes at the deadline plus a worker restart, not after the ~9 s render.
-    assert elapsed < DEADLINE_S + 5, elapsed
-    assert pool.restarts == restarts0 + 1
-    assert _pid(hurried) not in (None, pid0)
+    # The answer comes at the deadline, not after the ~9 s render; the worker is replaced right after.
+    assert elapsed < DEADLINE_S + 2, elapsed
+    wait_until(lambda: pool.restarts == restarts0 + 1, what="the stuck worker to be replaced")
+    wait_until(lambda: _pid(hurried) not in (None, pid0), what="a new worker process")
     _assert_whole(hurried)
     assert hurried.post("/v1/render", data=_params(SMALL)).status_code == 200
 

@@ -21,6 +21,7 @@ from service.settings import Settings
 OPENAPI = Path(__file__).resolve().parents[1] / "openapi" / "openapi.json"
 MAX_EXAMPLES = 30
 CHECKS = [not_a_server_error, response_schema_conformance, status_code_conformance]
+ANSWERS: list[tuple[str, int]] = []  # (operation, status) of every call, for the last test
 
 schema = schemathesis.openapi.from_path(OPENAPI)
 
@@ -45,4 +46,12 @@ def app():
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.data_too_large],
 )
 def test_api_conforms_to_its_document(case, app) -> None:
-    case.call_and_validate(app=app, checks=CHECKS)
+    response = case.call_and_validate(app=app, checks=CHECKS)
+    ANSWERS.append((case.operation.label, response.status_code))
+
+
+def test_the_fuzzing_really_rendered() -> None:
+    # Generated params are mostly invalid, but an absent or empty one renders the sample scene: some of the
+    # calls above must have gone through the real pool, or the run proved nothing about the render routes.
+    rendered = {label for label, status in ANSWERS if status == 200 and "/v1/render" in label}
+    assert {"POST /v1/render", "POST /v1/render/{output}.png"} <= rendered, sorted(set(ANSWERS))

@@ -3,7 +3,8 @@ flat and the workers' GL objects where they started.
 
 Memory: VmRSS of the server and of each render worker after a warm-up of ``WARMUP`` renders and again at
 the end; the growth must stay under ``RSS_GROWTH_BOUND``. Measured on 2 cores / llvmpipe (48x48, the mix
-below, 1,000 renders): server +0.3 MiB, workers +0.0 / +0.1 MiB (see the report printed with -s).
+below, 1,000 renders in 7-9 s, three runs): server +0.2 .. +0.3 MiB; workers between -5.9 and +4.2 MiB
+(llvmpipe's thread arenas breathe), hence a 16 MiB bound.
 
 GL objects: the workers' ``stats`` probe (GL names a fresh object would get) before and after a few
 hundred renders, read through the pool of an in-process app.
@@ -11,7 +12,6 @@ hundred renders, read through the pool of an in-process app.
 
 from __future__ import annotations
 
-import itertools
 import json
 import threading
 import time
@@ -30,10 +30,10 @@ from tests.conftest import ServerProcess, render_worker_pids, rss_bytes
 
 pytestmark = pytest.mark.slow
 
+MiB = 1024 * 1024
 RENDERS = 1000
 WARMUP = 100
-RSS_GROWTH_BOUND = 25 * 1024 * 1024  # per process, after the warm-up
-MiB = 1024 * 1024
+RSS_GROWTH_BOUND = 16 * MiB  # per process, after the warm-up (measured: -6 .. +4.2 MiB, see above)
 
 CAMERA = {"eye": [2.0, 1.5, 2.5], "target": [0.0, 0.0, 0.0]}
 OUTPUT_SETS = [["ao"], ["normal"], ["depth"], ["ao", "normal"], ["ao", "normal", "depth"], ["normal", "depth"]]
@@ -55,14 +55,19 @@ def _requests(mesh_ids: list[str], n: int) -> Iterator[tuple[str, dict]]:
     """A deterministic mix: sample scenes and uploaded meshes by id, every method, blur on and off, output
     subsets, the JSON route and the PNG routes."""
     scenes = [{"sample": s.value} for s in SampleName] + [{"mesh_id": m, "camera": CAMERA} for m in mesh_ids]
-    combos = itertools.product(range(len(scenes)), METHOD_NAMES, (True, False), range(len(OUTPUT_SETS)))
-    for i, (si, method, blur, oi) in zip(range(n), itertools.cycle(combos), strict=False):
-        p = {**scenes[si], "width": 48, "height": 48, "method": method, "blur": blur}
-        p["width"] += i % 3  # a few sizes, so per-size state would show
-        if i % 7 == 0:
-            yield f"/v1/render/{OUTPUT_SETS[oi][0]}.png", p
+    for i in range(n):
+        outputs = OUTPUT_SETS[i % len(OUTPUT_SETS)]
+        p = {
+            **scenes[i % len(scenes)],
+            "width": 48 + i % 3,  # a few sizes, so per-size state would show
+            "height": 48,
+            "method": METHOD_NAMES[(i // len(scenes)) % len(METHOD_NAMES)],
+            "blur": i % 4 < 2,
+        }
+        if i % 11 == 3:
+            yield f"/v1/render/{outputs[0]}.png", p
         else:
-            yield "/v1/render", {**p, "outputs": OUTPUT_SETS[oi]}
+            yield "/v1/render", {**p, "outputs": outputs}
 
 
 def _check(route: str, p: dict, r: httpx.Response) -> None:
@@ -192,4 +197,7 @@ def test_gl_objects_return_to_their_baseline(monkeypatch) -> None:
         base, names = w["gl_names_baseline"], w["gl_names"]
         expected = {**base, "buffer": base["buffer"] + BUFFERS_PER_MESH * len(w["meshes"])}
         assert names == expected, f"worker {w['pid']} ({len(w['meshes'])} meshes cached): {names} vs {expected}"
-    print(f"\nGL names after {GL_RENDERS} renders: " + "; ".join(f"{w['gl_names']} ({len(w['meshes'])} meshes)" for w in after))
+    print(
+        f"\nGL names after {GL_RENDERS} renders: "
+        + "; ".join(f"{w['gl_names']} ({len(w['meshes'])} meshes)" for w in after)
+    )

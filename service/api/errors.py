@@ -10,6 +10,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from service.render.pool import JobTimeout, PoolError, RenderFailed
 
@@ -56,6 +57,14 @@ def install(app: FastAPI) -> None:
     @app.exception_handler(RenderFailed)
     async def _render_failed(request: Request, exc: RenderFailed) -> JSONResponse:
         return JSONResponse(error_body(["render"], str(exc).splitlines()[0], "render_failed"), status_code=500)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        # Starlette's own 400s (broken multipart), 404s and 405s, in the one error shape.
+        loc: list[str | int] = ["body"] if exc.status_code == 400 else ["path"]
+        return JSONResponse(
+            error_body(loc, str(exc.detail), "http_error"), status_code=exc.status_code, headers=exc.headers
+        )
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:

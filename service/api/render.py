@@ -86,7 +86,10 @@ async def parse_mesh(
         # Parsing is CPU work in Python: a thread keeps the event loop answering meanwhile.
         g = await run_in_threadpool(load_mesh, data, filename, None, normals, crease, s.max_triangles)
     except MeshError as exc:
-        raise ApiError(422, ["body", "mesh"], str(exc), "invalid_mesh") from None
+        msg = str(exc).replace(
+            f"limit of {s.max_triangles} triangles", f"limit of {s.max_triangles} triangles (SSAO_MAX_TRIANGLES)"
+        )
+        raise ApiError(422, ["body", "mesh"], msg, "invalid_mesh") from None
     cached = cache.get(g.mesh_id)
     if cached is not None:
         return cached
@@ -156,6 +159,7 @@ def meta_and_images(job: RenderJob, payload: dict[str, Any], r: Resolved, pool: 
         "method": job.method,
         "samples": job.samples,
         "blur": job.blur,
+        "note": job.note,
         "triangles": r.geometry.triangles,
         "mesh_id": r.geometry.mesh_id,
         "sample": r.sample.name if r.sample else None,

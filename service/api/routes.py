@@ -30,8 +30,10 @@ ERRORS: dict[int | str, dict[str, Any]] = {
     code: {"model": ErrorResponse, "description": why}
     for code, why in {
         400: "params is not valid JSON",
+        401: "SSAO_API_KEYS is set and X-API-Key is missing or wrong",
         404: "mesh_id unknown or evicted",
         413: "upload over SSAO_MAX_UPLOAD_BYTES",
+        415: "the body is not multipart/form-data",
         422: "a field or a limit is wrong; loc names it",
         503: "every worker busy and the queue full (Retry-After), or a worker lost",
         504: "the render passed the request deadline",
@@ -66,12 +68,26 @@ def parse_params(params: str | None) -> RenderParams:
         raise ApiError(
             400, ["params"], f"params is not valid JSON: {exc.msg} at position {exc.pos}", "json_invalid"
         ) from None
+    except (RecursionError, ValueError) as exc:  # absurd nesting, or an integer past Python's digit limit
+        raise ApiError(400, ["params"], f"params is not valid JSON: {str(exc)[:120]}", "json_invalid") from None
     if not isinstance(raw, dict):
         raise ApiError(422, ["params"], "params must be a JSON object", "object_type")
     try:
         return RenderParams.model_validate(raw)
     except ValidationError as exc:
         raise params_validation_error(exc, ["params"]) from None
+
+
+def _require_form(request: Request) -> None:
+    ctype = request.headers.get("content-type", "")
+    if ctype and not ctype.startswith(("multipart/form-data", "application/x-www-form-urlencoded")):
+        raise ApiError(
+            415,
+            ["header", "Content-Type"],
+            f"{ctype.split(';')[0]} is not accepted: send multipart/form-data with a `params` field "
+            "(a JSON string) and an optional `mesh` file",
+            "unsupported_media_type",
+        )
 
 
 async def _render(
@@ -83,6 +99,7 @@ async def _render(
     cache: MeshCache,
     outputs: list[str] | None = None,
 ) -> list[dict[str, Any]]:
+    _require_form(request)
     p = parse_params(params)
     if outputs is not None:
         if p.cameras or p.orbit:
@@ -94,7 +111,7 @@ async def _render(
         p = p.model_copy(update={"outputs": outputs})
     render.check_limits(p, settings)
     resolved = await render.resolve_geometry(p, mesh, cache, settings)
-    jobs = planning.plan(p, resolved, settings)
+    jobs = planning.plan(p, resolved, settings, renderer=pool.renderer)
     return await render.run_jobs(request, pool, jobs, resolved)
 
 

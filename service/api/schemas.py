@@ -20,7 +20,7 @@ def _finite(v: float) -> float:
 Finite = Annotated[float, AfterValidator(_finite)]
 Vec3 = tuple[Finite, Finite, Finite]
 Output = Literal["ao", "normal", "depth"]
-MethodName = Literal[tuple(METHODS)]  # type: ignore[valid-type]
+MethodName = Literal[(*METHODS, "auto")]  # type: ignore[valid-type]
 Quality = Literal["low", "medium", "high", "ultra"]
 
 
@@ -105,6 +105,9 @@ class RenderParams(BaseModel):
     method: MethodName = "hemisphere"  # type: ignore[valid-type]
     quality: Quality | None = Field(None, description="preset naming a sample count; `samples` overrides")
     samples: int | None = Field(None, ge=1)
+    target_psnr: Finite | None = Field(
+        None, gt=0, description='method "auto" only: held-out PSNR (dB) the chosen method must reach'
+    )
     blur: bool = True
     guard_band: Finite = Field(
         0.0,
@@ -123,6 +126,10 @@ class RenderParams(BaseModel):
 
     @model_validator(mode="after")
     def _consistent(self) -> RenderParams:
+        if self.method == "auto" and (self.samples is not None or self.quality is not None):
+            raise ValueError('method "auto" chooses the samples: give target_psnr, not samples or quality')
+        if self.target_psnr is not None and self.method != "auto":
+            raise ValueError('target_psnr applies to method "auto" only')
         if len(set(self.outputs)) != len(self.outputs):
             raise ValueError("outputs must not repeat a name")
         if sum(x is not None for x in (self.camera, self.cameras, self.orbit)) > 1:
@@ -146,6 +153,7 @@ class Meta(BaseModel):
     method: str
     samples: int
     blur: bool
+    note: str | None = Field(None, description='method "auto": what it chose and why')
     triangles: int
     mesh_id: str
     renderer: str

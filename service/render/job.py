@@ -33,6 +33,7 @@ class RenderJob:
     png_compress_level: int = 1
     seed: int = 0
     crop: tuple[int, int] = (0, 0)  # guard band (rows, columns) cut from each side before the outputs
+    note: str | None = None  # what planning chose and why (method "auto"), reported in meta
 
 
 @dataclass

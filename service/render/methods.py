@@ -72,7 +72,7 @@ HEMISPHERE = Method(
     shader="ao_hemisphere.frag",
     presets={"low": 8, "medium": 16, "high": 32, "ultra": 64},
     default_preset="medium",
-    params={"bias": 0.02, "kernel_min": 0.1, "kernel_power": 2.0, "range": 1.0},
+    params={"bias": 0.0, "kernel_min": 0.475, "kernel_power": 0.5, "range": 0.875},
     description="normal-oriented hemisphere kernel with a tiled rotation noise (Crytek/LearnOpenGL style)",
 )
 
@@ -81,9 +81,9 @@ HBAO = Method(
     shader="ao_hbao.frag",
     presets={"low": 8, "medium": 16, "high": 32, "ultra": 64},
     default_preset="medium",
-    params={"bias": 0.05, "radius_scale": 1.0, "falloff": 0.2, "power": 1.0},
+    params={"bias": 0.0, "radius_scale": 1.0, "falloff": 0.2375, "power": 0.75},
     description="horizon-based AO (Bavoil & Sainz 2008), cosine-weighted: 1 - sin² of the horizon per "
-    "direction; 4 directions below 32 samples, 8 from 32",
+    "direction; directions x steps = 2x4, 2x8, 4x8, 8x8 for 8/16/32/64 samples",
 )
 
 GTAO = Method(
@@ -91,9 +91,9 @@ GTAO = Method(
     shader="ao_gtao.frag",
     presets={"low": 8, "medium": 16, "high": 32, "ultra": 64},
     default_preset="medium",
-    params={"radius_scale": 1.0, "falloff": 0.2, "thickness": 0.0, "power": 2.0},
+    params={"radius_scale": 1.4375, "falloff": 0.3, "thickness": 0.5, "power": 1.25},
     description="ground-truth-based AO (Jimenez et al. 2016, after XeGTAO): slices x 2 horizons, analytic "
-    "cosine-weighted arc integral; slices x steps = 2x2, 2x4, 4x4, 4x8 for 8/16/32/64 samples",
+    "cosine-weighted arc integral; slices x steps a side = 1x4, 1x8, 2x8, 4x8 for 8/16/32/64 samples",
 )
 
 RTAO = Method(
@@ -101,7 +101,7 @@ RTAO = Method(
     shader=None,
     presets={"low": 4, "medium": 8, "high": 16, "ultra": 32},
     default_preset="medium",
-    params={"offset": 0.01},
+    params={"offset": 0.001},
     max_samples=256,
     description="ray-traced AO on the CPU (Embree) from G-buffer positions and normals, few rays, then the "
     "same depth-aware blur",

@@ -155,6 +155,7 @@ class _Item:
     return_arrays: bool = False
     control: tuple[Any, ...] | None = None  # a non-render message (stats, crash) instead of a job
     submitted: float = field(default_factory=time.monotonic)
+    started: bool = False  # a worker has taken it
 
 
 class RenderPool:
@@ -223,7 +224,10 @@ class RenderPool:
 
     @property
     def queued(self) -> int:
-        return self._queue.qsize() if self._queue else 0
+        # Items whose future is done (client gone, deadline passed) wait to be skipped: they hold no place.
+        if self._queue is None:
+            return 0
+        return sum(not item.future.done() for item in self._queue._queue)  # type: ignore[attr-defined]
 
     @property
     def busy(self) -> int:
@@ -243,7 +247,7 @@ class RenderPool:
             raise PoolClosed("the render pool is not running")
         # Jobs beyond one per idle worker wait in the queue; past its bound, refuse at once. A later view
         # of a batch whose first view was admitted is `admitted`: the batch is refused whole or not at all.
-        waiting = self._queue.qsize() + self._busy - self.size
+        waiting = self.queued + self._busy - self.size
         if not admitted and waiting >= self.queue_size:
             raise PoolFull(f"all {self.size} render workers are busy and {self.queue_size} jobs are queued")
         self._queue.put_nowait(item)
@@ -262,8 +266,23 @@ class RenderPool:
 
         Cancelling the future before a worker takes the job removes it (a client that went away)."""
         loop = asyncio.get_running_loop()
-        deadline = time.monotonic() + (timeout_s or self.job_timeout_s)
-        return self._enqueue(_Item(job, mesh, loop.create_future(), deadline, return_arrays), admitted)
+        timeout = timeout_s or self.job_timeout_s
+        item = _Item(job, mesh, loop.create_future(), time.monotonic() + timeout, return_arrays)
+        fut = self._enqueue(item, admitted)
+        # The request's answer is due at its deadline whatever the workers are doing: a queued job does not
+        # wait for a busy worker's own deadline first. (A running one is also abandoned by its slot.)
+        timer = loop.call_later(timeout, self._expire, item, timeout)
+        fut.add_done_callback(lambda _: timer.cancel())
+        return fut
+
+    @staticmethod
+    def _expire(item: _Item, timeout: float) -> None:
+        if item.future.done():
+            return
+        if item.started:
+            item.future.set_exception(JobTimeout(f"render did not finish within {timeout:g} s"))
+        else:
+            item.future.set_exception(JobTimeout("the request's deadline passed while it was queued"))
 
     async def render(self, job: RenderJob, mesh: MeshData | None, **kw: Any) -> dict[str, Any]:
         fut = self.submit(job, mesh, **kw)
@@ -295,6 +314,7 @@ class RenderPool:
             if time.monotonic() >= item.deadline:
                 item.future.set_exception(JobTimeout("the request's deadline passed while it was queued"))
                 continue
+            item.started = True
             self._busy += 1
             assert worker.lock is not None
             try:

@@ -1,0 +1,81 @@
+"""``method: "auto"``: the cheapest method and preset whose measured HELD-OUT PSNR meets a target.
+
+The measurements are ``method_table.json`` beside this file, written by ``python -m bench.accuracy``: per
+hardware class (software GL such as llvmpipe, or a GPU), each method/preset/blur with its time per frame
+at 512x512 and its PSNR against the ray-traced reference over the held-out scenes. The class in use is read
+from the GL renderer string; when the table has no entry for it, the software table is used and the note
+says so. Knows no GL and no HTTP: planning calls it with the renderer name it has.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import cache
+from importlib import resources
+from typing import Any
+
+SOFTWARE = "software"
+GPU = "gpu"
+SOFTWARE_RENDERERS = ("llvmpipe", "softpipe", "swrast", "swiftshader", "lavapipe", "software")
+# Without a target, auto aims at this held-out PSNR (dB): about the accuracy of the best screen-space
+# presets on the software table, see docs/accuracy.md.
+DEFAULT_TARGET_PSNR = 25.0
+
+
+UNKNOWN = "unknown"
+
+
+def hardware_class(renderer: str | None) -> str:
+    """'software' for a CPU rasteriser (llvmpipe, softpipe, ...), 'gpu' for anything else that names
+    itself, 'unknown' without a name (no worker has reported yet)."""
+    name = (renderer or "").strip().lower()
+    if not name or name == UNKNOWN:
+        return UNKNOWN
+    return SOFTWARE if any(s in name for s in SOFTWARE_RENDERERS) else GPU
+
+
+@cache
+def load_table() -> dict[str, Any]:
+    text = resources.files("service.render").joinpath("method_table.json").read_text(encoding="utf-8")
+    return json.loads(text)
+
+
+@dataclass(frozen=True)
+class Choice:
+    method: str
+    preset: str
+    samples: int
+    psnr: float
+    ms: float
+    hardware: str
+    note: str
+
+
+def choose(target_psnr: float | None, renderer: str | None, blur: bool = True) -> Choice:
+    table = load_table()
+    classes = table["classes"]
+    wanted = hardware_class(renderer)
+    used = wanted if wanted in classes else SOFTWARE
+    fallback = ""
+    if used != wanted:
+        fallback = (
+            " (GL renderer unknown: used the software table)"
+            if wanted == UNKNOWN
+            else f" (no {wanted} measurements in the table: used the {used} one)"
+        )
+    target = DEFAULT_TARGET_PSNR if target_psnr is None else float(target_psnr)
+    entries = [e for e in classes[used]["entries"] if bool(e["blur"]) == blur]
+    meeting = [e for e in entries if e["psnr"] >= target]
+    if meeting:
+        e = min(meeting, key=lambda e: (e["ms_512"], -e["psnr"]))
+        why = f"cheapest with held-out PSNR >= {target:g} dB"
+    else:
+        e = max(entries, key=lambda e: (e["psnr"], -e["ms_512"]))
+        why = f"nothing reaches {target:g} dB: the most accurate measured"
+    note = (
+        f"auto: {e['method']}/{e['preset']} ({e['samples']} samples, blur {'on' if blur else 'off'}): {why}; "
+        f"held-out PSNR {e['psnr']:.1f} dB, {e['ms_512']:.0f} ms per 512x512 frame on {used} GL "
+        f"({classes[used]['renderer']}){fallback}"
+    )
+    return Choice(e["method"], e["preset"], int(e["samples"]), float(e["psnr"]), float(e["ms_512"]), used, note)

@@ -1,0 +1,103 @@
+"""Every AO method at its default preset against the ray-traced reference on small bench views (128x128):
+an error bound per method and view, set from the measured value with a margin (measured x 1.25 + 0.005),
+so that a real regression fails; GTAO against the hemisphere on the held-out views; `auto` keeps its word.
+
+References come from bench/reference_cache.py (.cache/reference/); from a fresh clone they are computed
+here at REFERENCE_RAYS (a few seconds in all at this size).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import cache
+
+import numpy as np
+import pytest
+
+from bench import reference_cache
+from bench.common import ao_of, eval_mask, job_for, metrics
+from bench.scenes import HELD_OUT, bench_views
+from service.render import auto
+from service.render.methods import METHODS
+
+SIZE = 128
+REFERENCE_RAYS = 256
+VIEWS = ["crease/front", "sphere-floor/low", "cornell/front", "stanford-bunny/front"]
+METHODS_SCORED = ("hemisphere", "hbao", "gtao", "rtao")
+
+# RMSE measured at 128x128 with the tuned defaults (blur on), per method and view.
+MEASURED = {
+    "hemisphere": {
+        "crease/front": 0.0391,
+        "sphere-floor/low": 0.0457,
+        "cornell/front": 0.1212,
+        "stanford-bunny/front": 0.0640,
+    },
+    "hbao": {
+        "crease/front": 0.0375,
+        "sphere-floor/low": 0.1163,
+        "cornell/front": 0.1188,
+        "stanford-bunny/front": 0.0728,
+    },
+    "gtao": {
+        "crease/front": 0.0324,
+        "sphere-floor/low": 0.0643,
+        "cornell/front": 0.1036,
+        "stanford-bunny/front": 0.0507,
+    },
+    "rtao": {
+        "crease/front": 0.0106,
+        "sphere-floor/low": 0.0095,
+        "cornell/front": 0.0223,
+        "stanford-bunny/front": 0.0350,
+    },
+}
+
+
+def bound(measured: float) -> float:
+    return measured * 1.25 + 0.005
+
+
+@cache
+def _view(name: str):
+    (bv,) = bench_views(names=[name])
+    return bv
+
+
+def _scored(pipeline, name: str, method: str, **changes) -> dict[str, float]:
+    bv = _view(name)
+    job = dataclasses.replace(job_for(bv, SIZE, method), **changes)
+    ref = reference_cache.reference(bv.scene.geometry, job.camera, bv.scene.radius, REFERENCE_RAYS)
+    res = pipeline.render(job)
+    return metrics(ao_of(res), ref["ao"], eval_mask(res.gbuffer, ref, job.camera))
+
+
+@pytest.mark.parametrize("method", METHODS_SCORED)
+@pytest.mark.parametrize("view", VIEWS)
+def test_default_preset_within_its_error_bound(pipeline, method: str, view: str) -> None:
+    m = _scored(pipeline, view, method)
+    assert np.isfinite(m["rmse"]) and m["pixels"] > 2000
+    assert m["rmse"] <= bound(MEASURED[method][view]), (method, view, m["rmse"])
+
+
+def test_gtao_beats_hemisphere_on_held_out_views_at_comparable_time(pipeline) -> None:
+    mse = {"gtao": [], "hemisphere": []}
+    for bv in bench_views(HELD_OUT):
+        for method in mse:
+            mse[method].append(_scored(pipeline, bv.name, method)["mse"])
+    rmse = {k: float(np.mean(v)) ** 0.5 for k, v in mse.items()}
+    assert rmse["gtao"] < rmse["hemisphere"], rmse
+    # Comparable time: the same fetch count a pixel; measured frame times (method_table.json, 512x512).
+    entries = auto.load_table()["classes"][auto.SOFTWARE]["entries"]
+    ms = {
+        e["method"]: e["ms_512"]
+        for e in entries
+        if e["blur"] and e["preset"] == METHODS[e["method"]].default_preset and e["method"] in rmse
+    }
+    assert ms["gtao"] <= 1.25 * ms["hemisphere"], ms
+
+
+def test_rtao_converges_to_the_reference_with_rays(pipeline) -> None:
+    errs = [_scored(pipeline, "crease/front", "rtao", samples=n, blur=False)["rmse"] for n in (4, 16, 64)]
+    assert errs[0] > errs[1] > errs[2]
+    assert errs[2] < 0.03

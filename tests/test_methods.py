@@ -1,0 +1,233 @@
+"""The AO methods as units: registry and tuned defaults, determinism, no NaN or self-occlusion on open
+geometry, the CPU methods' plumbing (tracer cache, reference alignment), and `auto` (table, planning, API)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from service.api.schemas import RenderParams
+from service.raytrace import Tracer, reference_ao
+from service.render import auto, packing
+from service.render.cpu_methods import TracerCache
+from service.render.job import MeshData, RenderJob
+from service.render.methods import METHODS
+from service.scene import camera as cm
+from service.scene.mesh import geometry_from_arrays
+from service.scene.samples import box, combine, sphere
+from tests.conftest import ao_float, make_camera, render
+
+ROOT = Path(__file__).resolve().parents[1]
+ALL = tuple(METHODS)
+GL = tuple(m for m in METHODS if METHODS[m].shader is not None)
+
+
+def _crease():
+    return combine([box((6, 0.1, 6), (0, -0.05, 0)), box((6, 4, 0.1), (0, 2, -2.05))], "methods-crease")
+
+
+def test_registry_presets_and_tuned_defaults() -> None:
+    assert {"hemisphere", "hbao", "gtao", "rtao", "reference"} <= set(METHODS)
+    for m in METHODS.values():
+        assert set(m.presets) == {"low", "medium", "high", "ultra"}
+        assert list(m.presets.values()) == sorted(m.presets.values())
+        assert m.default_samples <= m.max_samples
+    # The defaults are what bench/tune.py chose (rerun it after changing a shader, then copy them over).
+    tuned = json.loads((ROOT / "bench" / "tuning_results.json").read_text())
+    for name in ("hemisphere", "hbao", "gtao", "rtao"):
+        assert METHODS[name].params == pytest.approx(tuned[name]["params"]), name
+    assert not METHODS["reference"].blurred
+
+
+@pytest.mark.parametrize("method", ALL)
+def test_same_request_gives_byte_identical_ao(pipeline, method: str) -> None:
+    g = _crease()
+    camera = make_camera(g, eye=(0.4, 1.5, 2.5), target=(0, 0.2, -2.0), width=96, height=80)
+    samples = 16 if method == "reference" else None
+    a = render(pipeline, g, camera, method=method, samples=samples, outputs=("ao",))
+    b = render(pipeline, g, camera, method=method, samples=samples, outputs=("ao",))
+    assert a.ao is not None and np.array_equal(a.ao, b.ao)
+    assert np.array_equal(a.gbuffer, b.gbuffer)
+    mask = packing.unpack_mask(a.gbuffer)
+    assert np.all(a.ao[~mask] == 255)
+    assert a.ao[mask].min() < 230  # the crease is there
+
+
+@pytest.mark.parametrize("method", ALL)
+@pytest.mark.parametrize("radius", [0.02, 3.0])
+def test_convex_object_is_open_and_has_no_nan(pipeline, method: str, radius: float) -> None:
+    """A lone sphere has AO 1 everywhere. A NaN in a shader reads back as 0 (or garbage) in the R8
+    target, self-occlusion as a dark patch: both fail here, at a tiny and a huge radius, head-on and
+    at the silhouette (normals perpendicular to the view)."""
+    g = combine([sphere(0.5, (0, 0, 0), subdivisions=5)], "methods-sphere")
+    camera = make_camera(g, eye=(0.0, 0.3, 2.0), target=(0, 0, 0), width=96, height=96)
+    res = render(
+        pipeline,
+        g,
+        camera,
+        method=method,
+        radius=radius,
+        blur=False,
+        outputs=("ao",),
+        samples=16 if method == "reference" else None,
+    )
+    from scipy.ndimage import binary_erosion
+
+    inner = binary_erosion(packing.unpack_mask(res.gbuffer), iterations=2)
+    ao = ao_float(res)
+    assert inner.sum() > 2000
+    assert ao[inner].min() >= (0.9 if METHODS[method].shader else 0.97), (method, radius, ao[inner].min())
+    if METHODS[method].shader is None:
+        job = RenderJob(
+            g.mesh_id,
+            camera,
+            method,
+            8,
+            radius,
+            False,
+            ("ao",),
+            mesh=MeshData(g.mesh_id, g.vertices, g.normals, g.faces),
+        )
+        raw = pipeline.cpu_methods[method](job, res.gbuffer, pipeline.mesh_data(g.mesh_id))
+        assert raw.dtype == np.float32 and np.all(np.isfinite(raw))
+
+
+@pytest.mark.parametrize("method", ["hbao", "gtao"])
+@pytest.mark.parametrize("elevation_deg", [45.0, 10.0])
+def test_flat_plane_is_open_at_every_angle(pipeline, method: str, elevation_deg: float) -> None:
+    q = np.array([[-100, 0, -100], [-100, 0, 100], [100, 0, 100], [100, 0, -100]], float)
+    g = geometry_from_arrays(q, np.array([[0, 1, 2], [0, 2, 3]]), normals="flat")
+    el = np.radians(elevation_deg)
+    camera = make_camera(g, eye=(0.0, 2 * np.sin(el), 2 * np.cos(el)), target=(0, 0, 0), width=160, height=120)
+    for blur in (False, True):
+        res = render(pipeline, g, camera, method=method, radius=0.5, blur=blur, outputs=("ao",))
+        mask = packing.unpack_mask(res.gbuffer)
+        assert ao_float(res)[mask].min() >= 0.98, (method, elevation_deg, blur)
+
+
+def test_reference_method_is_the_ray_traced_reference_on_the_gbuffer_pixels(pipeline) -> None:
+    g = _crease()
+    camera = make_camera(g, eye=(0.4, 1.5, 2.5), target=(0, 0.2, -2.0), width=64, height=48)
+    res = render(pipeline, g, camera, method="reference", samples=64, radius=0.5, blur=False, outputs=("ao",))
+    o, d = cm.pixel_rays_world(camera)
+    direct = reference_ao(Tracer(g.vertices, g.faces), o, d, 0.5, 64, seed=0)["ao"].reshape(48, 64)
+    mask = packing.unpack_mask(res.gbuffer)
+    expect = np.where(mask, np.clip(np.floor(direct * 255 + 0.5), 0, 255), 255)
+    assert np.array_equal(res.ao, expect.astype(np.uint8))
+
+
+def test_tracer_cache_is_bounded_and_reused() -> None:
+    cache = TracerCache(2)
+    meshes = []
+    for i in range(3):
+        g = combine([box((1, 1, 1), (i, 0, 0))], f"cache-{i}")
+        meshes.append(MeshData(g.mesh_id, g.vertices, g.normals, g.faces))
+    t0 = cache.get(meshes[0])
+    assert cache.get(meshes[0]) is t0
+    cache.get(meshes[1])
+    cache.get(meshes[0])  # most recently used: meshes[1] goes first
+    cache.get(meshes[2])
+    assert len(cache) == 2 and meshes[0].mesh_id in cache and meshes[1].mesh_id not in cache
+
+
+def test_rtao_lifts_origins_off_a_quantised_surface(pipeline) -> None:
+    """A far plane quantises depth coarsely; without the lift rebuilt points fall behind the surface and
+    read as occluded."""
+    q = np.array([[-50, 0, -50], [-50, 0, 50], [50, 0, 50], [50, 0, -50]], float)
+    g = geometry_from_arrays(q, np.array([[0, 1, 2], [0, 2, 3]]), normals="flat")
+    camera = make_camera(g, eye=(0.0, 1.0, 2.0), target=(0, 0, -3), width=96, height=64)
+    res = render(pipeline, g, camera, method="rtao", radius=0.5, blur=False, outputs=("ao",))
+    assert ao_float(res)[packing.unpack_mask(res.gbuffer)].min() == 1.0
+
+
+# -- auto ------------------------------------------------------------------------------------------------
+
+
+def _entries(blur: bool = True) -> list[dict]:
+    return [e for e in auto.load_table()["classes"][auto.SOFTWARE]["entries"] if e["blur"] == blur]
+
+
+def test_method_table_covers_every_method_and_preset() -> None:
+    table = auto.load_table()
+    assert auto.SOFTWARE in table["classes"]
+    keys = {(e["method"], e["preset"], e["blur"]) for e in _entries(True) + _entries(False)}
+    for name in ("hemisphere", "hbao", "gtao", "rtao"):
+        for preset in METHODS[name].presets:
+            assert {(name, preset, True), (name, preset, False)} <= keys
+    for e in _entries():
+        assert e["samples"] == METHODS[e["method"]].presets[e["preset"]]
+        assert e["ms_512"] > 0 and np.isfinite(e["psnr"])
+
+
+@pytest.mark.parametrize("blur", [True, False])
+def test_auto_picks_the_cheapest_entry_meeting_the_target(blur: bool) -> None:
+    entries = _entries(blur)
+    for target in sorted({e["psnr"] for e in entries})[::3]:
+        c = auto.choose(target, "llvmpipe (LLVM 15.0.6, 256 bits)", blur)
+        assert c.psnr >= target and c.hardware == auto.SOFTWARE
+        assert all(e["ms_512"] >= c.ms for e in entries if e["psnr"] >= target)
+        assert f"{c.method}/{c.preset}" in c.note
+    top = max(e["psnr"] for e in entries)
+    c = auto.choose(top + 10, "llvmpipe", blur)
+    assert c.psnr == top and "nothing reaches" in c.note
+
+
+def test_auto_hardware_class_and_fallback() -> None:
+    assert auto.hardware_class("llvmpipe (LLVM 15.0.6, 256 bits)") == auto.SOFTWARE
+    assert auto.hardware_class("softpipe") == auto.SOFTWARE
+    assert auto.hardware_class("NVIDIA H100 80GB HBM3/PCIe/SSE2") == auto.GPU
+    assert auto.hardware_class("unknown") == auto.UNKNOWN
+    if auto.GPU not in auto.load_table()["classes"]:
+        c = auto.choose(20.0, "NVIDIA H100 80GB HBM3/PCIe/SSE2")
+        assert c.hardware == auto.SOFTWARE and "no gpu measurements" in c.note
+
+
+def test_auto_in_the_schema_and_in_planning() -> None:
+    with pytest.raises(ValidationError):
+        RenderParams.model_validate({"method": "auto", "samples": 8})
+    with pytest.raises(ValidationError):
+        RenderParams.model_validate({"method": "gtao", "target_psnr": 30})
+    from service.planning import Resolved, plan
+    from service.scene.samples import get_sample
+    from service.settings import Settings
+
+    s = get_sample("crease")
+    p = RenderParams.model_validate(
+        {"method": "auto", "target_psnr": 22.0, "sample": "crease", "width": 32, "height": 32}
+    )
+    (job,) = plan(p, Resolved(s.geometry, s, 0.0), Settings(_env_file=None), renderer="llvmpipe")
+    c = auto.choose(22.0, "llvmpipe")
+    assert (job.method, job.samples) == (c.method, c.samples) and job.note == c.note
+    ref = RenderParams.model_validate({"method": "reference", "sample": "crease", "width": 32, "height": 32})
+    (rjob,) = plan(ref, Resolved(s.geometry, s, 0.0), Settings(_env_file=None))
+    assert rjob.blur is False  # the ground truth is never blurred
+
+
+def test_auto_through_the_api_reports_its_choice(client) -> None:
+    target = sorted(e["psnr"] for e in _entries())[len(_entries()) // 2]
+    params = {"method": "auto", "target_psnr": target, "sample": "crease", "width": 64, "height": 64}
+    r = client.post("/v1/render", data={"params": json.dumps(params)})
+    assert r.status_code == 200, r.text
+    meta = r.json()["meta"]
+    c = auto.choose(target, meta["renderer"])
+    assert meta["method"] == c.method and meta["samples"] == c.samples
+    assert meta["note"].startswith("auto: ") and c.psnr >= target
+
+
+def test_auto_pick_meets_its_target_when_measured(pipeline) -> None:
+    """The table's promise, checked live: the pick for a target reaches it on held-out views at 128x128
+    (within 1.5 dB: the table is measured at 512x512, where the same radius covers more pixels)."""
+    from tests.test_accuracy import _scored
+
+    for target in (20.0, 30.0):
+        c = auto.choose(target, pipeline.renderer)
+        mses = [
+            _scored(pipeline, name, c.method, samples=c.samples)["mse"]
+            for name in ("cornell/front", "stanford-bunny/front", "stairs/side", "teapot/side")
+        ]
+        psnr = 10 * np.log10(1 / np.mean(mses))
+        assert psnr >= target - 1.5, (c, psnr)
