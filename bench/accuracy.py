@@ -2,7 +2,7 @@
 reference; writes docs/accuracy.md, docs/speed_vs_accuracy.png and service/render/method_table.json
 (what `method: "auto"` chooses from).
 
-    python -m bench.accuracy           # the full run, about 12 minutes on 2 cores (references cached)
+    python -m bench.accuracy           # the full run: 8-10 minutes on 2 cores, cold reference cache included
     python -m bench.accuracy --quick   # fewer views and repeats: a smoke run, writes into /tmp
 
 What it does:
@@ -172,7 +172,7 @@ def plot(path: Path, table: list[dict], ref_ms: float) -> list[tuple[float, floa
     ax.set_ylabel("held-out PSNR against the ray-traced reference (dB)")
     ax.set_title("AO: speed against accuracy (presets l/m/h/u)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, ncol=2, loc="lower right")
+    ax.legend(fontsize=7, ncol=2, loc="upper left")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

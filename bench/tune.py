@@ -93,7 +93,8 @@ def tune(bench: Bench, method: str) -> dict:
     start_mse = f(start)
     grid = [dict(zip(names, vals, strict=True)) for vals in itertools.product(*(space[n] for n in names))]
     scored = sorted(((f(p), p) for p in grid), key=lambda t: t[0])
-    best_mse, best = scored[0]
+    # The previous defaults compete too (they may come from an earlier refinement off the grid).
+    best_mse, best = min(scored[0], (start_mse, start), key=lambda t: t[0])
     # Coordinate refinement: half a step towards each neighbour, steps halved every round.
     steps = {n: float(np.min(np.diff(space[n]))) / 2 if len(space[n]) > 1 else 0.0 for n in names}
     for _ in range(REFINE_ROUNDS):

@@ -75,9 +75,17 @@ def _render(args: argparse.Namespace) -> int:
         with Client(args.url, api_key=os.environ.get("SSAO_API_KEY")) as client:
             results = client.render_many(params, mesh=args.mesh, progress=True)
     else:
-        from service.local import render_local
+        from pydantic import ValidationError
 
-        results = render_local(params, args.mesh)
+        from service.api.errors import ApiError
+        from service.local import render_local
+        from service.scene.mesh import MeshError
+
+        try:
+            results = render_local(params, args.mesh)
+        except (ApiError, MeshError, ValidationError, OSError) as exc:
+            print(f"ssao-service render: {exc}", file=sys.stderr)
+            return 2
     for i, r in enumerate(results):
         stem = f"{i:03d}_" if len(results) > 1 else ""
         for name, data in r["images"].items():

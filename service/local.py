@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
 from service.api.schemas import RenderParams
-from service.planning import Resolved, plan
+from service.planning import Resolved, plan, view_meta
 from service.render.cpu_methods import register_cpu_methods
+from service.render.job import MeshData
 from service.render.pipeline import Pipeline, create_context
 from service.render.worker import render_payload
 from service.scene.mesh import load_mesh
@@ -25,40 +27,17 @@ def render_local(params: dict[str, Any], mesh_path: str | None = None) -> list[d
     else:
         sample = get_sample(p.sample or DEFAULT_SAMPLE)
         resolved = Resolved(sample.geometry, sample, 0.0)
-    jobs = plan(p, resolved, settings)
     ctx = create_context()
     pipeline = Pipeline(ctx)
     register_cpu_methods(pipeline)
+    jobs = plan(p, resolved, settings, renderer=pipeline.renderer)
     g = resolved.geometry
-    from service.render.job import MeshData
-
     mesh = MeshData(g.mesh_id, g.vertices, g.normals, g.faces)
     results = []
     try:
         for job in jobs:
-            import dataclasses
-
             payload = render_payload(pipeline, dataclasses.replace(job, mesh=mesh))
-            c = job.camera
-            results.append(
-                {
-                    "images": payload["images"],
-                    "meta": {
-                        "width": c.width,
-                        "height": c.height,
-                        "near": c.near,
-                        "far": c.far,
-                        "radius": job.radius,
-                        "method": job.method,
-                        "samples": job.samples,
-                        "blur": job.blur,
-                        "triangles": g.triangles,
-                        "mesh_id": g.mesh_id,
-                        "renderer": pipeline.renderer,
-                        "timings_ms": payload["timings_ms"],
-                    },
-                }
-            )
+            results.append({"images": payload["images"], "meta": view_meta(job, payload, resolved, pipeline.renderer)})
     finally:
         pipeline.release()
         ctx.release()

@@ -90,3 +90,30 @@ def plan(p: RenderParams, r: Resolved, s: Settings, renderer: str | None = None)
             )
         )
     return jobs
+
+
+def view_meta(job: RenderJob, payload: dict[str, Any], r: Resolved, renderer: str) -> dict[str, Any]:
+    """The metadata of one rendered view, as the API and the CLI report it."""
+    c = job.camera
+    return {
+        "width": c.width - 2 * job.crop[1],
+        "height": c.height - 2 * job.crop[0],
+        "guard_band_px": list(job.crop),
+        "near": c.near,
+        "far": c.far,
+        "near_far_fitted": c.near_far_fitted,
+        "visible": c.visible,
+        "radius": job.radius,
+        "method": job.method,
+        "samples": job.samples,
+        "blur": job.blur,
+        "note": job.note,
+        "triangles": r.geometry.triangles,
+        "mesh_id": r.geometry.mesh_id,
+        "sample": r.sample.name if r.sample else None,
+        "coverage": payload.get("coverage"),
+        "renderer": renderer,
+        "worker": payload.get("worker"),
+        "mesh_uploaded": payload.get("mesh_uploaded"),
+        "timings_ms": {"parse": r.parse_ms, "queue": payload.get("queue_ms", 0.0), **payload["timings_ms"]},
+    }

@@ -4,8 +4,8 @@
 //
 // The hemisphere is parametrised by slices: planes through the view vector v, at screen angle phi, with
 // theta the angle from v inside a slice (dw = |sin theta| dtheta dphi, phi in [0, pi)). In each slice two
-// horizons are searched, one on each side, as the largest cosine (to v) of the direction to a rebuilt
-// surface point, faded towards the lowest possible horizon by a distance falloff. With gamma the angle of
+// horizons are searched, one on each side: the largest cosine (to v) of the horizon each rebuilt surface
+// point implies, faded towards the lowest possible horizon by a distance falloff. With gamma the angle of
 // the normal projected into the slice and |n_p| its length, n·w = |n_p| cos(theta - gamma), and the visible
 // arc [h0, h1] integrates in closed form:
 //   ∫_0^{h} cos(theta - gamma) |sin theta| dtheta = (cos gamma + 2 h sin gamma - cos(2h - gamma)) / 4
@@ -38,10 +38,13 @@ out float f_ao;
 
 const float PI = 3.14159265358979;
 const float HALF_PI = 1.57079632679490;
-// Steps per side before slices are added. Measured (bench, 256², held-out RMSE at 16 samples): 1 slice x 8
-// steps 0.049 against 2 x 4 0.063 - with the per-pixel slice rotation and the blur, the 16 pixels of a
-// noise tile already cover 16 slice angles; what a pixel needs is a finer horizon search.
+// Steps per side before slices are added. While developing (bench views at 256², 16 samples) 1 slice x 8
+// steps had a clearly lower held-out RMSE than 2 x 4: with the per-pixel slice rotation and the blur, the
+// 16 pixels of a noise tile already cover 16 slice angles; what a pixel needs is a finer horizon search.
 const int MAX_STEPS = 8;
+// Floor of the projected normal's length when a sample's elevation is measured in its own plane:
+// 8-bit normals are off by up to ~0.004, which a plane grazing the surface would amplify by 1/|n_q|.
+const float MIN_PROJECTED_NORMAL = 0.1;
 
 void main() {
     ivec2 px = ivec2(gl_FragCoord.xy);
@@ -95,8 +98,20 @@ void main() {
                 if (is_background(ts)) continue;
                 vec3 delta = texel_position(q, ts, size, u_ndc_scale, u_ndc_offset, u_far) - p;
                 float dist = length(delta);
-                if (dist < 1e-12) continue;
-                float shc = dot(delta / dist, v);
+                if (dot(n, delta) <= 0.0) continue;  // below the tangent plane nothing occludes
+                // The texel centre lies up to half a texel off the slice plane; where the slice is
+                // oblique to the surface, its angle to v can put a sample lying on the surface above the
+                // slice's tangent line (planes and convex shapes would darken). So the sample's elevation
+                // e above the tangent line is measured in its own plane (eye, pixel, sample),
+                // sin e = n·d / (|d| |n_q|) with n_q the normal projected into that plane, and carried
+                // into the slice: horizon angle = tangent angle (gamma ± pi/2) -/+ e. |n_q| is floored
+                // (MIN_PROJECTED_NORMAL) so that the 8-bit normal's error is not amplified without bound.
+                vec3 a = cross(delta, v);
+                float a2 = max(dot(a, a), 1e-30);
+                float nq_len = sqrt(max(1.0 - dot(n, a) * dot(n, a) / a2, 0.0));
+                float e = asin(clamp(dot(n, delta) / (max(nq_len, MIN_PROJECTED_NORMAL) * dist), 0.0, 1.0));
+                float shc = side == 0 ? cos(max(gamma + HALF_PI - e, 0.0))
+                                      : cos(min(gamma - HALF_PI + e, 0.0));
                 float fb = length(vec3(delta.xy, delta.z * (1.0 + u_thickness)));
                 float w = clamp(fb * falloff_mul + falloff_add, 0.0, 1.0);
                 if (side == 0) hc0 = max(hc0, mix(low0, shc, w));

@@ -6,16 +6,21 @@
 // is marched over the radius projected at the pixel's depth (steps jittered by a 4x4 Bayer value), and the
 // rebuilt surface points give the horizon: the highest elevation h above the tangent plane, measured as in
 // the classic HBAO inside the plane of the march (eye, pixel, direction) from its cut through the tangent
-// plane: sin h = n_p·H/|H|, n_p the unit normal projected into that plane.
+// plane: sin h = n_p·H/|H|, n_p the unit normal projected into that plane - the plane of each sample
+// itself (eye, pixel, sample), as texel centres lie up to half a texel off the march's plane.
 //
-// Per direction, closed form. Treating the direction as an azimuth about n, in the half-plane of azimuth phi, the cosine-weighted measure is
-// cos(theta) sin(theta) dtheta dphi / pi (theta from n). Everything below the horizon elevation h is taken
-// as occluded (height-field assumption), so the visible part is theta < pi/2 - h, and
+// Per direction, closed form. Treating the direction as an azimuth about n: in the half-plane of azimuth
+// phi, the cosine-weighted measure is cos(theta) sin(theta) dtheta dphi / pi (theta from n). Everything
+// below the horizon elevation h is taken as occluded (height-field assumption), so the visible part is
+// theta < pi/2 - h, and
 //   ∫_0^{pi/2-h} cos sin dtheta = cos²(h)/2,   against   ∫_0^{pi/2} cos sin dtheta = 1/2:
 // the cosine-weighted visible fraction of the slice is cos²h = 1 - sin²h (not HBAO's 1 - sin h, which is
 // the uniformly weighted obscurance), and AO = mean over azimuths of 1 - sin²h. With distance falloff W the
 // occlusion is accumulated as HBAO's per-sample attenuation does: each time the horizon rises from s0 to s1
 // (sines), add W(r) (s1² - s0²); W = 1 within R gives exactly sin² of the horizon within R.
+// Directions are weighed by |n_p|, the length of the normal projected into their plane (as GTAO weighs its
+// slices): a plane that grazes the surface holds little of the cosine lobe, and its in-plane elevation,
+// measured against a nearly vanishing n_p, is ill-conditioned.
 //
 // Split of u_samples: D = max(2, samples / 8) directions (opposite pairs), steps = samples / D: 8 -> 2x4,
 // 16 -> 2x8, 32 -> 4x8, 64 -> 8x8 (as for GTAO, a finer march beats more directions once the 4x4
@@ -37,6 +42,7 @@ uniform float u_far;
 out float f_ao;
 
 const float PI = 3.14159265358979;
+const float MIN_PROJECTED_NORMAL = 0.1;  // see the elevation below
 
 void main() {
     ivec2 px = ivec2(gl_FragCoord.xy);
@@ -63,18 +69,17 @@ void main() {
     float inv_range = 1.0 / max(1.0 - u_bias, 1e-4);
 
     float occlusion = 0.0;
+    float weight = 0.0;
     for (int i = 0; i < dirs; ++i) {
         float ang = rot + 2.0 * PI * float(i) / float(dirs);
         vec3 dir = vec3(cos(ang), sin(ang), 0.0);   // camera-space direction of the screen line
         vec2 step_px = dir.xy * ppu * radius;        // texels from the pixel to the radius along it
-        // The samples lie in the plane through the eye, v and dir. The tangent line is that plane's cut
-        // through the tangent plane; elevations are measured from it inside the plane, against the
-        // normal projected into the plane (the classic HBAO's h - t).
+        // The march lies in the plane through the eye, v and dir; elevations are measured inside such a
+        // plane from its cut through the tangent plane (the classic HBAO's h - t).
         vec3 axis = normalize(cross(dir, v));
-        vec3 pn = n - axis * dot(n, axis);
-        float pn_len = length(pn);
+        float pn_len = length(n - axis * dot(n, axis));  // |n_p|
         if (pn_len < 1e-4) continue;                 // the plane grazes the surface: nothing to see
-        pn /= pn_len;
+        weight += pn_len;
         float sin_max = 0.0;
         float occ = 0.0;
         for (int j = 0; j < steps; ++j) {
@@ -86,15 +91,23 @@ void main() {
             if (is_background(ts)) continue;
             vec3 h = texel_position(q, ts, size, u_ndc_scale, u_ndc_offset, u_far) - p;
             float dist = length(h);
-            if (dist >= radius || dist < 1e-12) continue;
-            float sin_h = clamp((dot(pn, h) / dist - u_bias) * inv_range, 0.0, 1.0);
+            if (dist >= radius || dot(n, h) <= 0.0) continue;  // below the tangent plane nothing occludes
+            // The sample's own plane (eye, pixel, sample): texel centres lie up to half a texel off the
+            // march's plane, which would tilt the elevation badly where that plane grazes the surface.
+            // In it, sin h = n·H / (|H| |n_q|), n_q the normal projected into it; |n_q| is floored so that
+            // the 8-bit normal's error (~0.004) is not amplified without bound where the plane grazes.
+            vec3 a = cross(h, v);
+            float a2 = max(dot(a, a), 1e-30);
+            float nq_len = sqrt(max(1.0 - dot(n, a) * dot(n, a) / a2, 0.0));
+            float sin_h = dot(n, h) / (max(nq_len, MIN_PROJECTED_NORMAL) * dist);
+            sin_h = clamp((sin_h - u_bias) * inv_range, 0.0, 1.0);
             if (sin_h > sin_max) {
                 float w = clamp((1.0 - dist / radius) * inv_falloff, 0.0, 1.0);
                 occ += w * (sin_h * sin_h - sin_max * sin_max);
                 sin_max = sin_h;
             }
         }
-        occlusion += occ;
+        occlusion += pn_len * occ;
     }
-    f_ao = clamp(1.0 - occlusion / float(dirs), 0.0, 1.0);
+    f_ao = weight > 0.0 ? clamp(1.0 - occlusion / weight, 0.0, 1.0) : 1.0;
 }

@@ -59,8 +59,6 @@ def test_spot_gbuffer_matches_a_ray_cast(pipeline) -> None:
     n_cam = n_world @ camera.view[:3, :3].T
     decoded = packing.unpack_normal(tex).reshape(-1, 3)[idx]
     ang = np.degrees(np.arccos(np.clip((decoded * n_cam).sum(1), -1, 1)))
-    facing = (
-        n_cam[:, 2] > 0.25
-    )  # the packed normal rebuilds z >= 0; grazing normals are the stability suite's
+    facing = n_cam[:, 2] > 0.25  # the packed normal rebuilds z >= 0; grazing normals are the stability suite's
     assert np.median(ang[facing]) < 1.0
     assert np.percentile(ang[facing], 99) < 3.0

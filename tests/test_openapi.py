@@ -16,6 +16,18 @@ def test_exported_document_is_current() -> None:
 def test_document_publishes_the_params_schema() -> None:
     spec = json.loads(DEFAULT_PATH.read_text(encoding="utf-8"))
     params = spec["components"]["schemas"]["RenderParams"]
-    assert {"camera", "width", "height", "radius", "method", "samples", "blur", "near", "far", "normals",
-            "outputs", "sample"} <= set(params["properties"])
+    assert {
+        "camera",
+        "width",
+        "height",
+        "radius",
+        "method",
+        "samples",
+        "blur",
+        "near",
+        "far",
+        "normals",
+        "outputs",
+        "sample",
+    } <= set(params["properties"])
     assert "/v1/render" in spec["paths"] and "/v1/render/{output}.png" in spec["paths"]

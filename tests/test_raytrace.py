@@ -83,9 +83,7 @@ def _walls_ao_numeric(a_x: float, a_y: float = math.inf) -> float:
             s = min(s, a_y / -si)
         return s * s
 
-    val, _ = integrate.quad(
-        integrand, 0.0, 2 * math.pi, points=[math.pi / 2, math.pi, 1.5 * math.pi], limit=200
-    )
+    val, _ = integrate.quad(integrand, 0.0, 2 * math.pi, points=[math.pi / 2, math.pi, 1.5 * math.pi], limit=200)
     return val / (2 * math.pi)
 
 
@@ -334,9 +332,7 @@ def test_bad_inputs() -> None:
 # 5. first_hit against trimesh's intersector and a brute-force Möller-Trumbore
 
 
-def _brute_force_first_hit(
-    mesh: trimesh.Trimesh, o: np.ndarray, d: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def _brute_force_first_hit(mesh: trimesh.Trimesh, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Closest hit of every ray against every triangle (float64 Möller-Trumbore): independent of Embree."""
     d = d / np.linalg.norm(d, axis=1, keepdims=True)
     tri = mesh.triangles  # (F, 3, 3)
@@ -409,11 +405,7 @@ def _plain_mc(tracer: Tracer, p: np.ndarray, n: np.ndarray, radius: float, rays:
     t_axis, b_axis, n_axis = rt._frames(n / np.linalg.norm(n, axis=1, keepdims=True), np.zeros(len(p)))
     r = np.sqrt(u)
     local = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(1 - u)], axis=-1)
-    dirs = (
-        local[..., 0:1] * t_axis[:, None]
-        + local[..., 1:2] * b_axis[:, None]
-        + local[..., 2:3] * n_axis[:, None]
-    )
+    dirs = local[..., 0:1] * t_axis[:, None] + local[..., 1:2] * b_axis[:, None] + local[..., 2:3] * n_axis[:, None]
     origins = np.repeat(p + tracer.epsilon * n_axis, rays, axis=0)
     t, _, _ = tracer.first_hit(origins, dirs.reshape(-1, 3))
     return (t >= radius).reshape(len(p), rays).mean(axis=1)

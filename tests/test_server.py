@@ -23,8 +23,12 @@ def server():
 
 def _params(i: int) -> dict:
     # 16 distinct views of the sample scene, so a mix-up between requests would show.
-    return {"width": 96, "height": 80, "camera": {"eye": [2.6 - 0.2 * i, 2.2, 3.2], "target": [0, 0.5, -0.5]},
-            "samples": 8 + i}
+    return {
+        "width": 96,
+        "height": 80,
+        "camera": {"eye": [2.6 - 0.2 * i, 2.2, 3.2], "target": [0, 0.5, -0.5]},
+        "samples": 8 + i,
+    }
 
 
 def _render(url: str, i: int) -> tuple[bytes, bytes, bytes]:

@@ -14,7 +14,7 @@ from starlette.concurrency import run_in_threadpool
 from service.api.errors import ApiError
 from service.api.schemas import RenderParams
 from service.mesh_cache import MeshCache
-from service.planning import Resolved
+from service.planning import Resolved, view_meta
 from service.render.job import MeshData, RenderJob
 from service.render.methods import METHODS
 from service.render.pool import RenderPool
@@ -37,10 +37,19 @@ def check_limits(p: RenderParams, s: Settings) -> None:
         )
     if p.width * p.height > s.max_pixels:
         raise ApiError(422, ["params", "width"], f"{p.width}x{p.height} pixels exceeds SSAO_MAX_PIXELS={s.max_pixels}")
-    if p.samples is not None:
-        limit = min(s.max_samples, METHODS[p.method].max_samples)
+    if p.samples is not None and p.method in METHODS:
+        setting = (
+            ("SSAO_MAX_REFERENCE_RAYS", s.max_reference_rays)
+            if p.method == "reference"
+            else ("SSAO_MAX_SAMPLES", s.max_samples)
+        )
+        limit = min(setting[1], METHODS[p.method].max_samples)
         if p.samples > limit:
-            raise ApiError(422, ["params", "samples"], f"samples {p.samples} exceeds the limit {limit} for {p.method}")
+            raise ApiError(
+                422,
+                ["params", "samples"],
+                f"samples {p.samples} exceeds the limit {limit} for {p.method} ({setting[0]}={setting[1]})",
+            )
     n = len(p.cameras) if p.cameras else (len(p.orbit.views) if p.orbit else 1)
     if n > s.max_cameras:
         raise ApiError(
@@ -145,31 +154,7 @@ async def _watch_disconnect(request: Request) -> None:
 
 
 def meta_and_images(job: RenderJob, payload: dict[str, Any], r: Resolved, pool: RenderPool) -> dict[str, Any]:
-    c = job.camera
-    timings = {"parse": r.parse_ms, "queue": payload.get("queue_ms", 0.0), **payload["timings_ms"]}
-    meta = {
-        "width": c.width - 2 * job.crop[1],
-        "height": c.height - 2 * job.crop[0],
-        "guard_band_px": list(job.crop),
-        "near": c.near,
-        "far": c.far,
-        "near_far_fitted": c.near_far_fitted,
-        "visible": c.visible,
-        "radius": job.radius,
-        "method": job.method,
-        "samples": job.samples,
-        "blur": job.blur,
-        "note": job.note,
-        "triangles": r.geometry.triangles,
-        "mesh_id": r.geometry.mesh_id,
-        "sample": r.sample.name if r.sample else None,
-        "coverage": payload.get("coverage"),
-        "renderer": pool.renderer,
-        "worker": payload.get("worker"),
-        "mesh_uploaded": payload.get("mesh_uploaded"),
-        "timings_ms": timings,
-    }
-    return {"images": payload["images"], "meta": meta}
+    return {"images": payload["images"], "meta": view_meta(job, payload, r, pool.renderer)}
 
 
 def to_json(result: dict[str, Any]) -> dict[str, Any]:

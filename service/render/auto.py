@@ -20,7 +20,7 @@ GPU = "gpu"
 SOFTWARE_RENDERERS = ("llvmpipe", "softpipe", "swrast", "swiftshader", "lavapipe", "software")
 # Without a target, auto aims at this held-out PSNR (dB): about the accuracy of the best screen-space
 # presets on the software table, see docs/accuracy.md.
-DEFAULT_TARGET_PSNR = 25.0
+DEFAULT_TARGET_PSNR = 24.0
 
 
 UNKNOWN = "unknown"

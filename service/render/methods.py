@@ -91,7 +91,7 @@ GTAO = Method(
     shader="ao_gtao.frag",
     presets={"low": 8, "medium": 16, "high": 32, "ultra": 64},
     default_preset="medium",
-    params={"radius_scale": 1.4375, "falloff": 0.3, "thickness": 0.5, "power": 1.25},
+    params={"radius_scale": 1.1875, "falloff": 0.05, "thickness": 0.5, "power": 1.125},
     description="ground-truth-based AO (Jimenez et al. 2016, after XeGTAO): slices x 2 horizons, analytic "
     "cosine-weighted arc integral; slices x steps a side = 1x4, 1x8, 2x8, 4x8 for 8/16/32/64 samples",
 )
