@@ -15,7 +15,8 @@ from service.scene import views
 from service.scene.samples import get_sample
 
 
-def main() -> None:
+def measure() -> list[tuple[int, int, float, int, float]]:
+    """(size, zlib level, encode ms for the three images, their bytes, render ms) rows."""
     ctx = create_context()
     pipe = Pipeline(ctx)
     sample = get_sample("still-life")
@@ -62,12 +63,22 @@ def main() -> None:
                 ms += statistics.median(times)
                 nbytes += len(data)
             rows.append((size, level, ms, nbytes, statistics.median(render_ms)))
-    print("| size | zlib level | encode ms (3 images, median of 5) | bytes (3 images) | render ms (median) |")
-    print("|---|---|---|---|---|")
-    for size, level, ms, nbytes, rms in rows:
-        print(f"| {size}² | {level} | {ms:.1f} | {nbytes:,} | {rms:.1f} |")
     pipe.release()
     ctx.release()
+    return rows
+
+
+def table(rows: list[tuple[int, int, float, int, float]]) -> str:
+    out = [
+        "| size | zlib level | encode ms (ao + normal + depth, median of 5) | bytes (3 images) | render ms (median) |",
+        "|---|---|---|---|---|",
+    ]
+    out += [f"| {size}² | {level} | {ms:.1f} | {nbytes:,} | {rms:.1f} |" for size, level, ms, nbytes, rms in rows]
+    return "\n".join(out)
+
+
+def main() -> None:
+    print(table(measure()))
 
 
 if __name__ == "__main__":

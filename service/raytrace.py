@@ -42,6 +42,11 @@ CHUNK_RAYS = 1 << 18
 # scene sizes 1e-3..1e3): self-hits on 2-10% of points at 1e-8, none from 1e-7 (about 2 float32 ulps).
 # 2e-6 leaves a 20x margin while staying far below any useful AO radius.
 EPS_REL = 2e-6
+# reference_ao steps each AO origin back along its primary ray by BACKSTEP x the self-hit offset, so that a
+# hit exactly on another surface's plane (a concave edge) leaves it: the distance to that plane is the step
+# times the cosine between the ray and the plane's normal, so the step is a few offsets, for rays oblique
+# to it (measured on the cornell-box sample, symmetric view: 157 black pixels at 0, none at 1 or 4).
+BACKSTEP = 4.0
 
 _U64 = np.uint64
 _TWO_NEG_24 = np.float32(1.0 / (1 << 24))
@@ -323,9 +328,18 @@ def reference_ao(
     normal = camera_facing(normal, np.asarray(directions, dtype=np.float64))
     ao = np.ones(len(t), dtype=np.float32)
     if hit.any():
-        ao[hit] = tracer.ambient_occlusion(
-            position[hit], normal[hit], radius, rays, seed, point_ids=np.flatnonzero(hit)
-        )
+        # The AO origin steps back along the primary ray (towards the camera) as well as off the surface along
+        # its normal (in ambient_occlusion). A pixel centre can land exactly on a concave edge or at the foot of
+        # another surface (a T-junction): the hit then also lies on that other surface's plane, the normal
+        # offset leaves the origin on it, and Embree reports hits at t ~ 0 on it for rays leaving it as well as
+        # for rays entering it: AO 0, the one-pixel black lines along the edges of a symmetric view. The
+        # primary ray's segment before the hit is free of geometry (it is how the camera sees the point), so a
+        # step back along it puts the origin in free space, strictly on the visible side of every surface
+        # through the hit point. The step (BACKSTEP x the self-hit offset) moves the origin by a few millionths
+        # of the scene's size, far below any AO radius.
+        unit = _unit(directions, "directions")[hit]
+        origin = position[hit] - (BACKSTEP * tracer.epsilon) * unit
+        ao[hit] = tracer.ambient_occlusion(origin, normal[hit], radius, rays, seed, point_ids=np.flatnonzero(hit))
     return {
         "ao": ao,
         "hit": hit,
