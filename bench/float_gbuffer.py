@@ -58,6 +58,8 @@ class FloatGBufferPipeline(Pipeline):
     def render(self, job: RenderJob) -> RenderResult:
         """Pipeline.render with an RGBA32F G-buffer; the G-buffer comes back packed (NumPy twin) so that
         the benchmark scores it like the service's."""
+        if job.normal_encoding != "camera":  # its repacking below assumes camera-space normals
+            raise ValueError("the float G-buffer variant supports normal_encoding 'camera' only")
         cam = job.camera
         w, h = cam.width, cam.height
         ctx = self.ctx

@@ -24,7 +24,11 @@ def output_arrays(result: RenderResult, outputs: tuple[str, ...]) -> dict[str, n
         assert result.ao is not None
         arrays["ao"] = result.ao
     if "normal" in outputs:
-        arrays["normal"] = packing.normal_image(result.gbuffer)
+        arrays["normal"] = (
+            packing.normal_image(result.gbuffer)
+            if result.to_eye is None
+            else packing.normal_image_view(result.gbuffer, result.to_eye)
+        )
     if "depth" in outputs:
         arrays["depth"] = packing.depth_image(result.gbuffer).astype(np.uint16)
     return arrays

@@ -87,6 +87,8 @@ def plan(p: RenderParams, r: Resolved, s: Settings, renderer: str | None = None)
                 png_compress_level=s.png_compress_level,
                 crop=views.guard_pixels(p.width, p.height, p.guard_band),
                 note=note,
+                params={} if p.thickness is None else {"thickness": p.thickness},
+                normal_encoding=p.normal_encoding,
             )
         )
     return jobs
@@ -107,6 +109,8 @@ def view_meta(job: RenderJob, payload: dict[str, Any], r: Resolved, renderer: st
         "method": job.method,
         "samples": job.samples,
         "blur": job.blur,
+        "normal_encoding": job.normal_encoding,
+        "params": {**METHODS[job.method].params, **job.params},
         "note": job.note,
         "triangles": r.geometry.triangles,
         "mesh_id": r.geometry.mesh_id,

@@ -34,6 +34,7 @@ uniform float u_power;         // sample distribution power
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
+uniform int u_normal_encoding;  // how the G-buffer holds normals: 0 camera, 1 view (packing.glsl)
 out float f_ao;
 
 const float PI = 3.14159265358979;
@@ -53,7 +54,7 @@ void main() {
     vec4 t = texelFetch(u_gbuffer, px, 0);
     if (is_background(t)) { f_ao = 1.0; return; }
     vec3 p = texel_position(px, t, size, u_ndc_scale, u_ndc_offset, u_far);
-    vec3 n = unpack_normal(t);
+    vec3 n = gbuffer_normal(t, px, size, u_ndc_scale, u_ndc_offset, u_normal_encoding);
     vec3 v = normalize(-p);
 
     int pairs = max(u_samples / 2, 1);

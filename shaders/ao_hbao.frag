@@ -39,6 +39,7 @@ uniform float u_power;         // step distribution: s = ((j + jitter)/steps)^po
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
+uniform int u_normal_encoding;  // how the G-buffer holds normals: 0 camera, 1 view (packing.glsl)
 out float f_ao;
 
 const float PI = 3.14159265358979;
@@ -51,7 +52,7 @@ void main() {
     vec4 t = texelFetch(u_gbuffer, px, 0);
     if (is_background(t)) { f_ao = 1.0; return; }
     vec3 p = texel_position(px, t, size, u_ndc_scale, u_ndc_offset, u_far);
-    vec3 n = unpack_normal(t);
+    vec3 n = gbuffer_normal(t, px, size, u_ndc_scale, u_ndc_offset, u_normal_encoding);
     vec3 v = normalize(-p);
 
     int dirs = max(min(u_samples, 2), u_samples / 8);

@@ -19,6 +19,7 @@ uniform float u_range;         // range check: the occluding surface must lie wi
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
+uniform int u_normal_encoding;  // how the G-buffer holds normals: 0 camera, 1 view (packing.glsl)
 out float f_ao;
 
 void main() {
@@ -27,7 +28,7 @@ void main() {
     vec4 t = texelFetch(u_gbuffer, px, 0);
     if (is_background(t)) { f_ao = 1.0; return; }
     vec3 p = v_far_ray * unpack_depth01(t);
-    vec3 n = unpack_normal(t);
+    vec3 n = gbuffer_normal(t, px, size, u_ndc_scale, u_ndc_offset, u_normal_encoding);
 
     vec2 r = texelFetch(u_noise, px % 4, 0).rg * 2.0 - 1.0;
     vec3 rnd = vec3(r, 0.0);

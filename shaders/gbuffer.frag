@@ -3,6 +3,10 @@
 in vec3 v_pos;
 in vec3 v_normal;
 uniform float u_far;
+uniform int u_normal_encoding;  // 0 = camera (normal.png's contract), 1 = view-ray-relative (packing.glsl)
+uniform vec2 u_size;            // target size in texels, and the projection's NDC scale/offset: the
+uniform vec2 u_ndc_scale;       // pixel's ray, for the view encoding
+uniform vec2 u_ndc_offset;
 out vec4 f_gbuffer;
 
 void main() {
@@ -12,5 +16,10 @@ void main() {
     n = len > 1e-6 ? n / len : normalize(cross(dFdx(v_pos), dFdy(v_pos)));
     // Winding is not trusted (inverted or mixed meshes are common): face the viewer.
     if (dot(n, v_pos) > 0.0) n = -n;
-    f_gbuffer = pack_gbuffer(n, -v_pos.z / u_far);
+    if (u_normal_encoding == 1) {
+        vec3 to_eye = pixel_to_eye(floor(gl_FragCoord.xy), u_size, u_ndc_scale, u_ndc_offset);
+        f_gbuffer = pack_gbuffer_view(n, -v_pos.z / u_far, to_eye);
+    } else {
+        f_gbuffer = pack_gbuffer(n, -v_pos.z / u_far);
+    }
 }

@@ -58,3 +58,40 @@ float bayer4(ivec2 q) {
     int j = (((m.x >> 1) & 1) ^ ((m.y >> 1) & 1)) * 2 + ((m.y >> 1) & 1);
     return (float(i * 4 + j) + 0.5) / 16.0;
 }
+
+// -- View-ray-relative normal encoding (request option normal_encoding "view"; NumPy twin: packing.py's
+// view_frame / pack_view / unpack_normal_view). The camera encoding above rebuilds z >= 0, but perspective
+// makes visible normals with n.z < 0 (a surface near the screen edge, turned away from the optical axis
+// yet towards the eye): those come back mirrored. A normal always faces the eye along its own pixel's ray,
+// so expressed in a frame whose z axis is that ray (towards the eye) its z is >= 0: the same 4 bytes hold
+// it, rebuilt exactly as above, and rotated back after unpacking. In the frame of the image centre's ray
+// this is the camera encoding.
+
+// Unit vector from the surface to the eye along the ray through the centre of texel `px` (camera space).
+vec3 pixel_to_eye(vec2 px, vec2 size, vec2 ndc_scale, vec2 ndc_offset) {
+    return -normalize(far_ray(px, size, ndc_scale, ndc_offset, 1.0));
+}
+
+// Orthonormal frame (columns t, b, r) with third axis r = to_eye: the rotation taking camera z to r about
+// z x r (Duff et al. 2017, "Building an Orthonormal Basis, Revisited"; r.z > 0 for every pixel ray, the
+// sign branch only keeps it total).
+mat3 view_frame(vec3 r) {
+    float s = r.z >= 0.0 ? 1.0 : -1.0;
+    float a = -1.0 / (s + r.z);
+    float b = r.x * r.y * a;
+    return mat3(vec3(1.0 + s * r.x * r.x * a, s * b, -s * r.x), vec3(b, s + r.y * r.y * a, -r.y), r);
+}
+
+vec4 pack_gbuffer_view(vec3 n, float depth_over_far, vec3 to_eye) {
+    return pack_gbuffer(transpose(view_frame(to_eye)) * n, depth_over_far);
+}
+
+vec3 unpack_normal_view(vec4 t, vec3 to_eye) {
+    return normalize(view_frame(to_eye) * unpack_normal(t));
+}
+
+// The camera-space normal of texel `px` under either encoding (0 = camera, 1 = view).
+vec3 gbuffer_normal(vec4 t, ivec2 px, vec2 size, vec2 ndc_scale, vec2 ndc_offset, int encoding) {
+    if (encoding == 1) return unpack_normal_view(t, pixel_to_eye(vec2(px), size, ndc_scale, ndc_offset));
+    return unpack_normal(t);
+}

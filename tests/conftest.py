@@ -72,6 +72,7 @@ def render(
     radius: float = 0.5,
     blur: bool = True,
     outputs: tuple[str, ...] = ("ao", "normal", "depth"),
+    normal_encoding: str = "camera",
     **params: float,
 ) -> RenderResult:
     from service.render.methods import METHODS
@@ -86,6 +87,7 @@ def render(
         outputs=outputs,
         params=dict(params),
         mesh=MeshData(geometry.mesh_id, geometry.vertices, geometry.normals, geometry.faces),
+        normal_encoding=normal_encoding,
     )
     return pipeline.render(job)
 

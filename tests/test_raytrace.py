@@ -228,37 +228,28 @@ def test_reference_ao_through_camera_rays() -> None:
 
 
 @pytest.mark.parametrize(
-    ("eye", "target", "normal"),
-    [
-        # on the wall x=0, at its edge with the floor: the hit is on a triangle's edge (cornell-box lines)
-        ((1.5, 0.3, 1.2), (0.0, 0.25, 0.0), (1.0, 0.0, 0.0)),
-        # on the floor at the foot of the wall: the hit is inside a floor triangle, on the wall's plane
-        ((1.5, 0.3, 1.2), (0.0, -0.25, 0.0), (0.0, 0.0, 1.0)),
-        # the same foot with the ray coming down steeply
-        ((0.4, 0.1, 3.0), (0.0, 0.2, 0.0), (0.0, 0.0, 1.0)),
-    ],
+    ("floor_under_wall", "eye", "y"),
+    [(False, (1, 0.5, 1), 0.5), (False, (2, 0.5, 0.25), 0.0), (True, (0.25, 0.5, 2), 0.25), (True, (1, 0.5, 1), -0.5)],
 )
-def test_pixel_centre_exactly_on_a_concave_edge(eye, target, normal) -> None:
-    """A primary ray that hits exactly where two surfaces meet (a pixel centre on a concave edge in a
-    symmetric view) gets the AO of the edge as its limit from either face, not 0: the AO origin steps back
-    towards the camera, off the other surface's plane, where a normal offset alone left it on that plane
-    and every ray leaving it hit it at t ~ 0."""
+def test_pixel_centre_exactly_on_a_concave_edge(floor_under_wall: bool, eye, y: float) -> None:
+    """A primary ray that hits exactly where two surfaces meet (a pixel centre on a concave edge: the
+    one-pixel black diagonals of the symmetric cornell-box view) gets the edge's AO as the limit from either
+    face, not 0. Floor z=0 and wall x=0 meet along the y axis, either edge to edge (the hit is on a
+    triangle's edge) or with the floor running on under the wall (a T-junction: the hit is inside a floor
+    triangle, on the wall's plane)."""
     radius, rays, count = 0.5, 64, 200
-    floor = _quad([0, -2, 0], [2, 0, 0], [0, 4, 0])  # z = 0, x in [0, 2]
-    wall = _quad([0, -2, 0], [0, 4, 0], [0, 0, 2])  # x = 0, edge with the floor along the y axis
-    # the wall's lower edge at z = 0 is the floor's edge at x = 0 only on the first case's quad split: give
-    # the floor a vertex row on the edge by splitting it along x too, so both cases hit what they say
+    floor = _quad([-2.0 if floor_under_wall else 0.0, -2, 0], [4.0 if floor_under_wall else 2.0, 0, 0], [0, 4, 0])
+    wall = _quad([0, -2, 0], [0, 4, 0], [0, 0, 2])
     tracer = Tracer(*_merge(floor, wall))
-    eye, target = np.asarray(eye, dtype=np.float64), np.asarray(target, dtype=np.float64)
-    target = target + [0.0, 0.0, 0.0]
-    if normal[0] == 0.0:  # a point on the floor at the foot: x = 0 exactly, z = 0 exactly
-        target = np.array([0.0, target[1], 0.0])
-    else:  # a point on the wall at its foot
-        target = np.array([0.0, target[1], 0.0])
-    origins = np.tile(eye, (count, 1))
-    out = reference_ao(tracer, origins, np.tile(target - eye, (count, 1)), radius, rays)
+    eye = np.asarray(eye, dtype=np.float64)
+    target = np.array([0.0, y, 0.0])
+    out = reference_ao(tracer, np.tile(eye, (count, 1)), np.tile(target - eye, (count, 1)), radius, rays)
     assert out["hit"].all()
-    assert np.array_equal(out["position"], np.tile(target.astype(np.float32), (count, 1)))  # exactly on the edge
+    assert np.all(out["position"][:, [0, 2]] == 0.0)  # exactly on the edge (these rays were picked for that)
+    # The cause: offset along its own normal only, the origin stays on the other surface's plane, and rays
+    # leaving that plane hit it at t ~ 0 as well as rays entering it: occluded in every direction.
+    lifted = out["position"].astype(np.float64)
+    assert tracer.ambient_occlusion(lifted, out["normal"], radius, rays).max() == 0.0
     # Floor and wall at right angles: from either face the limit at the edge is the one-wall value at d = 0.
     _check_mean(out["ao"], _wall_ao_exact(0.0), rays)
 

@@ -116,6 +116,19 @@ class RenderParams(BaseModel):
         description="extra frame on each side, as a fraction of the image, rendered so the AO sees occluders "
         "just off screen, then cropped from the outputs",
     )
+    thickness: Finite | None = Field(
+        None,
+        ge=0,
+        le=10,
+        description='method "gtao" only: thin-occluder compensation (0 = off; default: the tuned value); larger '
+        "values fade samples far in front of or behind the point sooner, against haloing behind thin objects",
+    )
+    normal_encoding: Literal["camera", "view"] = Field(
+        "camera",
+        description="how the G-buffer packs normals: camera-space x, y (z rebuilt >= 0) or relative to each "
+        "pixel's view ray, which also keeps normals that face away from the optical axis; normal.png is "
+        "camera space either way",
+    )
     near: Finite | None = Field(None, gt=0)
     far: Finite | None = Field(None, gt=0)
     normals: Literal["auto", "smooth", "flat"] = "auto"
@@ -130,6 +143,8 @@ class RenderParams(BaseModel):
             raise ValueError('method "auto" chooses the samples: give target_psnr, not samples or quality')
         if self.target_psnr is not None and self.method != "auto":
             raise ValueError('target_psnr applies to method "auto" only')
+        if self.thickness is not None and self.method != "gtao":
+            raise ValueError('thickness applies to method "gtao" only')
         if len(set(self.outputs)) != len(self.outputs):
             raise ValueError("outputs must not repeat a name")
         if sum(x is not None for x in (self.camera, self.cameras, self.orbit)) > 1:

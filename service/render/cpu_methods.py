@@ -59,7 +59,10 @@ def gbuffer_surface(job: RenderJob, gbuffer: np.ndarray) -> tuple[np.ndarray, np
     cam = job.camera
     mask = packing.unpack_mask(gbuffer)
     pos = packing.reconstruct_positions(gbuffer, cam.far, cam.scale, cam.offset)[mask]
-    nrm = packing.unpack_normal(gbuffer)[mask]
+    to_eye = None
+    if job.normal_encoding == "view":
+        to_eye = packing.pixel_to_eye(cam.width, cam.height, cam.scale, cam.offset)
+    nrm = packing.unpack_normal_encoded(gbuffer, job.normal_encoding, to_eye)[mask]
     c2w = cam.camera_to_world
     return mask, pos @ c2w[:3, :3].T + c2w[:3, 3], nrm @ c2w[:3, :3].T
 

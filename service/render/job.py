@@ -34,6 +34,7 @@ class RenderJob:
     seed: int = 0
     crop: tuple[int, int] = (0, 0)  # guard band (rows, columns) cut from each side before the outputs
     note: str | None = None  # what planning chose and why (method "auto"), reported in meta
+    normal_encoding: str = "camera"  # how the G-buffer holds normals: "camera" or "view" (render/packing.py)
 
 
 @dataclass
@@ -44,6 +45,9 @@ class RenderResult:
     ao: np.ndarray | None  # (H,W) uint8, 255 = open; None when AO was not asked for
     timings_ms: dict[str, float]
     mesh_uploaded: bool = False  # False when the worker's GPU already held the mesh
+    # (H,W,3) unit vectors to the eye per pixel when the G-buffer's normals are view-encoded, else None:
+    # what decoding them needs (packing.unpack_normal_view), cropped with the G-buffer.
+    to_eye: np.ndarray | None = None
 
 
 def crop_result(result: RenderResult, crop: tuple[int, int]) -> RenderResult:
@@ -58,4 +62,5 @@ def crop_result(result: RenderResult, crop: tuple[int, int]) -> RenderResult:
         ao=None if result.ao is None else result.ao[rows, cols].copy(),
         timings_ms=result.timings_ms,
         mesh_uploaded=result.mesh_uploaded,
+        to_eye=None if result.to_eye is None else result.to_eye[rows, cols].copy(),
     )

@@ -4,6 +4,11 @@ Texel layout (one RGBA8 target, 4 bytes a pixel):
   R, G  camera-space normal x, y as n*0.5+0.5, 8 bits each; z is rebuilt as +sqrt(1-x²-y²) (faces the camera)
   B, A  linear view depth / far quantised to 16 bits, high byte in B, low byte in A
 Background is (128, 128, 255, 255): depth code 65535, which no surface is given.
+
+Normal encodings (request option ``normal_encoding``): ``camera`` (above, the default) or ``view``: R, G hold
+x, y of the normal in a per-pixel frame whose z axis points from the surface to the eye along the pixel's
+ray (:func:`view_frame`), so normals with camera-space z < 0, which perspective makes visible near the
+image edges, survive; the decoded normal is rotated back to camera space (normal.png stays camera space).
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 DEPTH_LEVELS = 65535
+NORMAL_ENCODINGS = ("camera", "view")
 BACKGROUND_CODE = 65535  # the clear value; surfaces quantise to at most 65534
 BACKGROUND_TEXEL = np.array([128, 128, 255, 255], dtype=np.uint8)
 
@@ -91,3 +97,62 @@ def normal_image(texels: np.ndarray) -> np.ndarray:
 def depth_image(texels: np.ndarray) -> np.ndarray:
     """uint16 depth image as served: value/65535*far = view depth; background 65535."""
     return unpack_code(texels)
+
+
+# -- view-ray-relative normal encoding (shaders/packing.glsl: pixel_to_eye, view_frame, pack_gbuffer_view,
+# unpack_normal_view) -----------------------------------------------------------------------------------
+
+
+def pixel_to_eye(width: int, height: int, scale: tuple[float, float], offset: tuple[float, float]) -> np.ndarray:
+    """(H, W, 3) unit camera-space vectors from the surface to the eye along each pixel's ray (row 0 at the
+    top): the z axis of the view encoding's frame."""
+    rays = view_rays(width, height, scale, offset)
+    return -rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+
+
+def view_frame(to_eye: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) orthonormal frames whose columns are t, b, r with r = ``to_eye`` (unit): the rotation taking
+    camera z to r about z x r (Duff et al. 2017); at the image centre's ray (r = z) it is the identity."""
+    r = np.asarray(to_eye, dtype=np.float64)
+    x, y, z = r[..., 0], r[..., 1], r[..., 2]
+    s = np.where(z >= 0.0, 1.0, -1.0)
+    a = -1.0 / (s + z)
+    b = x * y * a
+    t = np.stack([1.0 + s * x * x * a, s * b, -s * x], axis=-1)
+    bt = np.stack([b, s + y * y * a, -y], axis=-1)
+    return np.stack([t, bt, r], axis=-1)
+
+
+def pack_view(normal: np.ndarray, depth: np.ndarray, far: float, to_eye: np.ndarray) -> np.ndarray:
+    """:func:`pack` with the normal expressed in its pixel's view frame (``normal_encoding`` "view")."""
+    local = np.einsum("...ji,...j->...i", view_frame(to_eye), np.asarray(normal, dtype=np.float64))
+    return pack(local, depth, far)
+
+
+def unpack_normal_view(texels: np.ndarray, to_eye: np.ndarray) -> np.ndarray:
+    """Camera-space unit normals from view-encoded texels: the frame's z rebuilt >= 0, rotated back."""
+    n = np.einsum("...ij,...j->...i", view_frame(to_eye), unpack_normal(texels))
+    return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+
+
+def unpack_normal_encoded(texels: np.ndarray, encoding: str, to_eye: np.ndarray | None = None) -> np.ndarray:
+    """Camera-space unit normals under either encoding (``to_eye`` is needed for "view")."""
+    if encoding == "camera":
+        return unpack_normal(texels)
+    if encoding == "view":
+        if to_eye is None:
+            raise ValueError("the view encoding needs each pixel's to_eye vector")
+        return unpack_normal_view(texels, to_eye)
+    raise ValueError(f"unknown normal encoding {encoding!r}: expected one of {', '.join(NORMAL_ENCODINGS)}")
+
+
+def normal_image_view(texels: np.ndarray, to_eye: np.ndarray) -> np.ndarray:
+    """:func:`normal_image` of a view-encoded G-buffer: the same camera-space rgb = n*0.5+0.5 (z may now be
+    < 0, blue < 128), alpha 255 on the surface, 0 on background."""
+    n = unpack_normal_view(texels, to_eye)
+    rgb = np.clip(np.floor((n * 0.5 + 0.5) * 255 + 0.5), 0, 255).astype(np.uint8)
+    mask = unpack_mask(texels)
+    out = np.zeros((*mask.shape, 4), dtype=np.uint8)
+    out[..., :3] = np.where(mask[..., None], rgb, 0)
+    out[..., 3] = np.where(mask, 255, 0)
+    return out

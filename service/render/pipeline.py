@@ -17,6 +17,7 @@ import moderngl
 import numpy as np
 
 from service.render import methods as m
+from service.render import packing
 from service.render.job import MeshData, RenderJob, RenderResult
 from service.render.shaders import INCLUDES, read_shader
 
@@ -24,6 +25,8 @@ from service.render.shaders import INCLUDES, read_shader
 _CLEAR = (128 / 255, 128 / 255, 1.0, 1.0)
 BLUR_TAPS = 4
 BLUR_SHARPNESS = 400.0  # relative depth difference of 5% gives weight exp(-1)
+# u_normal_encoding of the G-buffer and AO shaders (shaders/packing.glsl: gbuffer_normal).
+_NORMAL_ENCODING_CODES = {"camera": 0, "view": 1}
 
 
 class RenderError(RuntimeError):
@@ -162,6 +165,15 @@ class Pipeline:
             prog["u_view"].write(cam.view.T.astype("f4").tobytes())
             prog["u_proj"].write(cam.proj.T.astype("f4").tobytes())
             prog["u_far"].value = cam.far
+            _set_uniforms(
+                prog,
+                {
+                    "u_normal_encoding": _NORMAL_ENCODING_CODES[job.normal_encoding],
+                    "u_size": (float(w), float(h)),
+                    "u_ndc_scale": cam.scale,
+                    "u_ndc_offset": cam.offset,
+                },
+            )
             if cam.visible:
                 gm.vao.render(moderngl.TRIANGLES)
             ctx.disable(moderngl.DEPTH_TEST)
@@ -179,7 +191,10 @@ class Pipeline:
             if ao_tex is not None:
                 ao = np.frombuffer(ao_tex.read(alignment=1), dtype=np.uint8).reshape(h, w)[::-1].copy()
             lap("readback")
-            return RenderResult(gbuffer=gbuf, ao=ao, timings_ms=timings, mesh_uploaded=uploaded)
+            to_eye = None
+            if job.normal_encoding == "view":
+                to_eye = packing.pixel_to_eye(w, h, cam.scale, cam.offset)
+            return RenderResult(gbuffer=gbuf, ao=ao, timings_ms=timings, mesh_uploaded=uploaded, to_eye=to_eye)
         finally:
             for obj in reversed(owned):
                 obj.release()
@@ -216,6 +231,7 @@ class Pipeline:
             "u_far": cam.far,
             "u_ndc_scale": cam.scale,
             "u_ndc_offset": cam.offset,
+            "u_normal_encoding": _NORMAL_ENCODING_CODES[job.normal_encoding],
             **{f"u_{k}": v for k, v in {**meth.params, **job.params}.items()},
         }
         _set_uniforms(prog, uniforms)

@@ -1,0 +1,641 @@
+"""The stability suite's hard cases (bench/stability_scenes.py), rendered small and held to bounds.
+
+Each case measures every method against the ray-traced reference on the case's scene (bench/stability.py's
+Runner, here at 80x80 pixels and 96 reference rays; references are cached on disk by bench/reference_cache.py
+but a cold cache only costs time). A bound is the value measured on this implementation (llvmpipe; MEASURED
+below) times 1.25 plus 0.01, so a regression breaks it and driver-level differences do not. Properties that
+hold exactly are asserted exactly: scale invariance at power-of-two scales, determinism of every method
+through the API, empty images. docs/stability.md has the full-size numbers and pictures.
+
+To re-measure after a deliberate change: ``python -m tests.test_stability`` prints MEASURED afresh.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+from typing import Any
+
+import numpy as np
+import pytest
+
+import service.raytrace as rt
+from bench import stability as B
+from bench import stability_scenes as S
+from bench.common import eval_mask
+from service.encode import decode_png
+from service.render import packing
+from service.scene import camera as cm
+
+SIZE = 80
+RAYS = 96
+SCALE_SIZE = 96
+NORMALS_SIZE = 128  # the pixels with n_z < 0 are thin bands at the balls' and pillars' edges
+
+
+def bound(measured: float) -> float:
+    return 1.25 * measured + 0.01
+
+
+# Measured with `python -m tests.test_stability` (llvmpipe, 80x80, 96 rays): RMSE per case key and method.
+MEASURED: dict[str, dict[str, float]] = {
+    "creases/corner": {"hemisphere": 0.0479, "hbao": 0.0559, "gtao": 0.0391, "rtao": 0.0223},
+    "creases/wall-behind": {"hemisphere": 0.0589, "hbao": 0.0593, "gtao": 0.0509, "rtao": 0.0124},
+    "creases/wall-behind strip": {"hemisphere": 0.0762, "hbao": 0.0762, "gtao": 0.0762, "rtao": 0.0121},
+    "thin/fence": {"hemisphere": 0.044, "hbao": 0.0552, "gtao": 0.0441, "rtao": 0.0212},
+    "thin/gtao thickness": {"0": 0.1593, "0.5": 0.0441, "2": 0.0653},
+    "discontinuity": {"hemisphere": 0.0404, "hbao": 0.0409, "gtao": 0.0329, "rtao": 0.0185},
+    "discontinuity halo": {"hemisphere": 0.101, "hbao": 0.0926, "gtao": 0.078, "rtao": 0.0318},
+    "grazing/5deg": {"hemisphere": 0.0319, "hbao": 0.0249, "gtao": 0.0272, "rtao": 0.006},
+    "grazing/5deg open min": {"hemisphere": 0.953, "hbao": 0.984, "gtao": 0.992, "rtao": 0.988},
+    "grazing/10deg": {"hemisphere": 0.024, "hbao": 0.0298, "gtao": 0.0253, "rtao": 0.0109},
+    "grazing/10deg open min": {"hemisphere": 1.0, "hbao": 1.0, "gtao": 1.0, "rtao": 1.0},
+    "screen-edge/guard 0": {"hemisphere": 0.116, "hbao": 0.0994, "gtao": 0.0941, "rtao": 0.0117},
+    "screen-edge/guard 0 border": {"hemisphere": 0.1354, "hbao": 0.1226, "gtao": 0.1025, "rtao": 0.0186},
+    "screen-edge/guard 0.25": {"hemisphere": 0.0441, "hbao": 0.0535, "gtao": 0.035, "rtao": 0.0112},
+    "screen-edge/guard 0.25 border": {"hemisphere": 0.0644, "hbao": 0.0869, "gtao": 0.0535, "rtao": 0.0179},
+    "depth/0.1": {"hemisphere": 0.129, "hbao": 0.137, "gtao": 0.1383, "rtao": 0.1117},
+    "depth/0.1 far x10": {"hemisphere": 0.1378, "hbao": 0.1322, "gtao": 0.2739},
+    "depth/1": {"hemisphere": 0.0508, "hbao": 0.0716, "gtao": 0.0698, "rtao": 0.0476},
+    "depth/1 far x10": {"hemisphere": 0.0699, "hbao": 0.0806, "gtao": 0.0842},
+    "depth/10": {"hemisphere": 0.0632, "hbao": 0.0789, "gtao": 0.0785, "rtao": 0.0488},
+    "depth/10 far x10": {"hemisphere": 0.0631, "hbao": 0.0802, "gtao": 0.0795},
+    "depth/100": {"hemisphere": 0.0863, "hbao": 0.1096, "gtao": 0.1127, "rtao": 0.0598},
+    "depth/100 far x10": {"hemisphere": 0.0863, "hbao": 0.1096, "gtao": 0.1128},
+    "depth/1000": {"hemisphere": 0.0892, "hbao": 0.1067, "gtao": 0.1041, "rtao": 0.0649},
+    "depth/1000 far x10": {"hemisphere": 0.0892, "hbao": 0.1067, "gtao": 0.1041},
+    "normals/fov90 camera": {"hemisphere": 0.0424, "hbao": 0.0931, "gtao": 0.0706, "rtao": 0.0137},
+    "normals/fov90 camera n_z<0": {"percent": 0.18, "max deg": 26.87, "rtao rmse": 0.0432},
+    "normals/fov90 view": {"hemisphere": 0.0423, "hbao": 0.0931, "gtao": 0.0708, "rtao": 0.0135},
+    "normals/fov90 view n_z<0": {"percent": 0.18, "max deg": 0.42, "rtao rmse": 0.0219},
+    "normals/fov120 camera": {"hemisphere": 0.0206, "hbao": 0.0542, "gtao": 0.0361, "rtao": 0.0135},
+    "normals/fov120 camera n_z<0": {"percent": 0.09, "max deg": 6.98, "rtao rmse": 0.0495},
+    "normals/fov120 view": {"hemisphere": 0.0204, "hbao": 0.0541, "gtao": 0.0362, "rtao": 0.0134},
+    "normals/fov120 view n_z<0": {"percent": 0.09, "max deg": 0.41, "rtao rmse": 0.0373},
+    "faceting/suzanne flat": {"hemisphere": 0.08, "hbao": 0.0662, "gtao": 0.0604, "rtao": 0.0461},
+    "faceting/suzanne smooth": {"hemisphere": 0.0857, "hbao": 0.0685, "gtao": 0.0636, "rtao": 0.049},
+    "faceting/icosphere flat": {"hemisphere": 0.0557, "hbao": 0.1011, "gtao": 0.0965, "rtao": 0.008},
+    "faceting/icosphere smooth": {"hemisphere": 0.0556, "hbao": 0.1011, "gtao": 0.0966, "rtao": 0.0096},
+    "bad/degenerate": {"hemisphere": 0.0379, "hbao": 0.0701, "gtao": 0.0597, "rtao": 0.0189},
+    "bad/duplicated": {"hemisphere": 0.038, "hbao": 0.0701, "gtao": 0.0597, "rtao": 0.0191},
+    "bad/inverted": {"hemisphere": 0.038, "hbao": 0.0701, "gtao": 0.0597, "rtao": 0.0189},
+    "bad/mixed-winding": {"hemisphere": 0.0379, "hbao": 0.0701, "gtao": 0.0598, "rtao": 0.0191},
+    "bad/open": {"hemisphere": 0.0597, "hbao": 0.0757, "gtao": 0.0529, "rtao": 0.0227},
+    "bad/non-manifold": {"hemisphere": 0.1303, "hbao": 0.1292, "gtao": 0.0946, "rtao": 0.024},
+    "bad/zero-normals": {"hemisphere": 0.0527, "hbao": 0.0764, "gtao": 0.0734, "rtao": 0.0734},
+    "cameras/inside": {"hemisphere": 0.384, "hbao": 0.3343, "gtao": 0.2876, "rtao": 0.0233},
+    "cameras/near-cut": {"hemisphere": 0.0431, "hbao": 0.0533, "gtao": 0.0449, "rtao": 0.0554},
+    "cameras/fov1": {"hemisphere": 0.0752, "hbao": 0.0871, "gtao": 0.0807, "rtao": 0.054},
+    "cameras/fov170": {"hemisphere": 0.0249, "hbao": 0.0338, "gtao": 0.1286, "rtao": 0.0605},
+    "cameras/fov170 view": {"hemisphere": 0.0873, "hbao": 0.0328, "gtao": 0.1286, "rtao": 0.0102},
+    "cameras/wide-2048x8": {"hemisphere": 0.1316, "hbao": 0.135, "gtao": 0.135, "rtao": 0.0129},
+    "cameras/tall-8x2048": {"hemisphere": 0.0977, "hbao": 0.0932, "gtao": 0.0899, "rtao": 0.0065},
+    "temporal/flicker": {"hemisphere": 0.757, "hbao": 0.549, "gtao": 0.742, "rtao": 0.937},
+}
+
+
+def _rmse(scores: dict[str, dict[str, float]]) -> dict[str, float]:
+    return {k: round(v["rmse"], 4) for k, v in scores.items()}
+
+
+# -- measurements (shared by the tests and by the re-measuring entry point) ------------------------------
+
+
+def measure_creases(r: B.Runner) -> dict[str, dict[str, float]]:
+    case = S.creases()
+    out = {}
+    for shot in case.shots:
+        _, pos = r.hits(case, r.camera(case, shot))
+        sc = B.run_methods(r, case, shot, {"strip": pos[..., 0] < -2.0 + case.radius})
+        out[f"creases/{shot.name}"] = _rmse({m: sc.scores[m] for m in B.METHOD_ORDER})
+        if shot.name == "wall-behind":
+            out["creases/wall-behind strip"] = _rmse({m: sc.scores[f"{m}/strip"] for m in B.METHOD_ORDER})
+    return out
+
+
+def measure_thin(r: B.Runner) -> dict[str, dict[str, float]]:
+    case = S.thin()
+    shot = case.shots[0]
+    sc = B.run_methods(r, case, shot)
+    out = {"thin/fence": _rmse({m: sc.scores[m] for m in B.METHOD_ORDER})}
+    th = {}
+    for t in (0.0, 0.5, 2.0):
+        fr = r.shoot(case, shot, "gtao", params={"thickness": t})
+        th[f"{t:g}"] = B.score(fr.ao, sc.ref["ao"], sc.mask)
+    out["thin/gtao thickness"] = _rmse(th)
+    return out
+
+
+def measure_discontinuity(r: B.Runner) -> dict[str, dict[str, float]]:
+    case = S.discontinuity()
+    shot = case.shots[0]
+    box = r.part_mask(case, r.camera(case, shot), "box")
+    band = B.ndimage.binary_dilation(box, iterations=3) & ~box
+    sc = B.run_methods(r, case, shot, {"halo": band})
+    return {
+        "discontinuity": _rmse({m: sc.scores[m] for m in B.METHOD_ORDER}),
+        "discontinuity halo": _rmse({m: sc.scores[f"{m}/halo"] for m in B.METHOD_ORDER}),
+    }
+
+
+def measure_grazing(r: B.Runner) -> dict[str, dict[str, float]]:
+    case = S.grazing()
+    out = {}
+    for shot in case.shots:
+        open_plane, _ = B.grazing_regions(r, case, r.camera(case, shot))  # truth 1, away from the box's halo
+        sc = B.run_methods(r, case, shot)
+        out[f"grazing/{shot.name}"] = _rmse({m: sc.scores[m] for m in B.METHOD_ORDER})
+        out[f"grazing/{shot.name} open min"] = {
+            m: round(float(sc.frames[m].ao[sc.mask & open_plane].min()), 3) for m in B.METHOD_ORDER
+        }
+    return out
+
+
+def measure_screen_edge(r: B.Runner) -> dict[str, dict[str, float]]:
+    case = S.screen_edge()
+    shot = case.shots[0]
+    base = {m: r.shoot(case, shot, m) for m in B.METHOD_ORDER}
+    cam = base["gtao"].camera
+    ref = r.reference(case, cam)
+    mask = eval_mask(base["gtao"].result.gbuffer, ref, cam)
+    k = max(1, round(B.EDGE_STRIP * r.size))
+    border = np.ones(mask.shape, dtype=bool)
+    border[k:-k, k:-k] = False
+    out = {}
+    for gb in (0.0, 0.25):
+        frames = base if gb == 0 else {m: r.shoot(case, shot, m, guard_band=gb) for m in B.METHOD_ORDER}
+        out[f"screen-edge/guard {gb:g}"] = _rmse({m: B.score(f.ao, ref["ao"], mask) for m, f in frames.items()})
+        out[f"screen-edge/guard {gb:g} border"] = _rmse(
+            {m: B.score(f.ao, ref["ao"], mask & border) for m, f in frames.items()}
+        )
+    return out
+
+
+def measure_depth(r: B.Runner) -> dict[str, dict[str, float]]:
+    case = S.depth_precision()
+    shot = case.shots[0]
+    near = r.camera(case, shot, near=B.NEAR_FOR_DEPTH)
+    coarse = r.camera(case, shot, near=B.NEAR_FOR_DEPTH, far=10 * near.far)
+    out = {}
+    for d in S.DEPTH_DISTANCES:
+        radius = S.depth_radius(d)
+        part = r.part_mask(case, near, f"{d:g}")
+        ref = r.reference(case, near, radius)
+        common = eval_mask(r.render(r.job(case, near, "gtao", radius=radius)).result.gbuffer, ref, near) & part
+        out[f"depth/{d:g}"] = _rmse(
+            {m: B.score(r.render(r.job(case, near, m, radius=radius)).ao, ref["ao"], common) for m in B.METHOD_ORDER}
+        )
+        out[f"depth/{d:g} far x10"] = _rmse(
+            {m: B.score(r.render(r.job(case, coarse, m, radius=radius)).ao, ref["ao"], common) for m in B.GL_METHODS}
+        )
+    return out
+
+
+def measure_normals(r: B.Runner) -> dict[str, dict[str, float]]:
+    case = S.wide_normals()
+    out = {}
+    wide = B.Runner(r.pipeline, size=NORMALS_SIZE, rays=r.rays, use_cache=r.use_cache)  # n_z < 0: thin bands
+    for shot in case.shots:
+        r = wide
+        cam = r.camera(case, shot)
+        truth = r.true_normals(case, cam)
+        ref = r.reference(case, cam)
+        mask = None
+        for enc in ("camera", "view"):
+            frames = {m: r.shoot(case, shot, m, normal_encoding=enc) for m in B.METHOD_ORDER}
+            if mask is None:
+                mask = eval_mask(frames["gtao"].result.gbuffer, ref, cam)
+            out[f"normals/{shot.name} {enc}"] = _rmse({m: B.score(f.ao, ref["ao"], mask) for m, f in frames.items()})
+            res = frames["gtao"].result
+            dec = packing.unpack_normal_encoded(res.gbuffer, enc, res.to_eye)
+            behind = mask & (truth[..., 2] < 0)
+            ang = B._angles(dec, truth, behind)
+            out[f"normals/{shot.name} {enc} n_z<0"] = {
+                "percent": round(float(100 * behind.sum() / mask.sum()), 2),
+                "max deg": round(float(ang.max()), 2),
+                "rtao rmse": round(B.score(frames["rtao"].ao, ref["ao"], behind)["rmse"], 4),
+            }
+    for model in ("suzanne", "icosphere"):
+        for normals in ("flat", "smooth"):
+            c = S.faceting(model, normals)
+            sc = B.run_methods(wide, c, c.shots[0])
+            out[f"faceting/{model} {normals}"] = _rmse({m: sc.scores[m] for m in B.METHOD_ORDER})
+    return out
+
+
+def measure_bad_geometry(r: B.Runner) -> dict[str, dict[str, float]]:
+    out = {}
+    for kind in S.BAD_GEOMETRY:
+        case = S.bad_geometry(kind)
+        sc = B.run_methods(r, case, case.shots[0], outputs=("ao", "normal", "depth"))
+        assert all(B.decoded_outputs_finite(f.result) for f in sc.frames.values()), kind
+        out[f"bad/{kind}"] = _rmse({m: sc.scores[m] for m in B.METHOD_ORDER})
+    return out
+
+
+def measure_cameras(r: B.Runner) -> dict[str, dict[str, float]]:
+    case = S.cameras()
+    out = {}
+    for shot in case.shots:
+        if shot.name in S.EMPTY_SHOTS:
+            continue
+        frames = {m: r.shoot(case, shot, m, outputs=("ao", "normal", "depth")) for m in B.METHOD_ORDER}
+        assert all(B.decoded_outputs_finite(f.result) for f in frames.values()), shot.name
+        cam = frames["gtao"].camera
+        ref = r.reference(case, cam)
+        mask = eval_mask(frames["gtao"].result.gbuffer, ref, cam)
+        out[f"cameras/{shot.name}"] = _rmse({m: B.score(f.ao, ref["ao"], mask) for m, f in frames.items()})
+        if shot.name == "fov170":  # many normals with camera-space z < 0 here: the view encoding keeps them
+            view = {m: r.shoot(case, shot, m, normal_encoding="view") for m in B.METHOD_ORDER}
+            out["cameras/fov170 view"] = _rmse({m: B.score(f.ao, ref["ao"], mask) for m, f in view.items()})
+    return out
+
+
+def measure_temporal(r: B.Runner, frames_n: int = 6) -> dict[str, dict[str, float]]:
+    case = S.orbit(frames_n)
+    per: dict[str, list[np.ndarray]] = {m: [] for m in B.METHOD_ORDER}
+    refs, masks = [], []
+    for shot in case.shots:
+        frames = {m: r.shoot(case, shot, m) for m in B.METHOD_ORDER}
+        cam = frames["gtao"].camera
+        ref = r.reference(case, cam)
+        refs.append(ref["ao"].astype(np.float64))
+        masks.append(eval_mask(frames["gtao"].result.gbuffer, ref, cam))
+        for m in B.METHOD_ORDER:
+            per[m].append(frames[m].ao)
+    return {"temporal/flicker": {m: round(B.flicker(per[m], refs, masks)["ratio"], 3) for m in B.METHOD_ORDER}}
+
+
+MEASURES = (
+    measure_creases,
+    measure_thin,
+    measure_discontinuity,
+    measure_grazing,
+    measure_screen_edge,
+    measure_depth,
+    measure_normals,
+    measure_bad_geometry,
+    measure_cameras,
+    measure_temporal,
+)
+
+
+# -- fixtures -------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def runner(pipeline) -> B.Runner:
+    return B.Runner(pipeline, size=SIZE, rays=RAYS)
+
+
+@pytest.fixture(scope="module")
+def measured(runner) -> dict[str, dict[str, float]]:
+    """Every case measured once for the module (the tests below check their part of it)."""
+    out: dict[str, dict[str, float]] = {}
+    for fn in MEASURES:
+        out.update(fn(runner))
+    return out
+
+
+def _check_rmse(measured: dict, key: str) -> None:
+    for m, v in measured[key].items():
+        assert v == v, (key, m, "no pixels scored")
+        assert v <= bound(MEASURED[key][m]), (key, m, v, MEASURED[key][m])
+
+
+# -- the cases ------------------------------------------------------------------------------------------
+
+
+def test_creases_and_corners(measured) -> None:
+    for key in ("creases/corner", "creases/wall-behind", "creases/wall-behind strip"):
+        _check_rmse(measured, key)
+    # the floor strip whose occluder stands behind the camera: only the ray tracer sees it
+    strip = measured["creases/wall-behind strip"]
+    assert strip["rtao"] < 0.25 * min(strip[m] for m in B.GL_METHODS)
+
+
+def test_thin_occluders_and_the_thickness_mitigation(measured) -> None:
+    _check_rmse(measured, "thin/fence")
+    _check_rmse(measured, "thin/gtao thickness")
+    th = measured["thin/gtao thickness"]
+    assert th["0"] > 2.5 * th["0.5"]  # without the compensation the wall behind the fence goes dark
+
+
+def test_depth_discontinuity_halos(measured) -> None:
+    _check_rmse(measured, "discontinuity")
+    _check_rmse(measured, "discontinuity halo")
+
+
+def test_grazing_angles(measured) -> None:
+    for deg in ("5deg", "10deg"):
+        _check_rmse(measured, f"grazing/{deg}")
+        low = measured[f"grazing/{deg} open min"]
+        for m in B.METHOD_ORDER:  # the open plane (truth 1) stays open: no acne
+            assert low[m] >= MEASURED[f"grazing/{deg} open min"][m] - 0.05, (deg, m, low[m])
+
+
+def test_screen_edges_and_the_guard_band(measured) -> None:
+    for key in ("guard 0", "guard 0 border", "guard 0.25", "guard 0.25 border"):
+        _check_rmse(measured, f"screen-edge/{key}")
+    before, after = measured["screen-edge/guard 0 border"], measured["screen-edge/guard 0.25 border"]
+    for m in B.GL_METHODS:
+        assert after[m] < 0.8 * before[m], (m, before[m], after[m])  # the guard band helps every one
+
+
+def test_depth_precision(measured, runner) -> None:
+    for d in S.DEPTH_DISTANCES:
+        _check_rmse(measured, f"depth/{d:g}")
+        _check_rmse(measured, f"depth/{d:g} far x10")
+    # Where the depth step far/65535 reaches R (the cluster at 1 under far x 10), precision shows.
+    assert measured["depth/1 far x10"]["gtao"] > measured["depth/1"]["gtao"] + 0.005
+    # The fitted near (floored at far/10^4) clips the nearest cluster; an explicit near draws it.
+    case = S.depth_precision()
+    part = runner.part_mask(case, runner.camera(case, case.shots[0]), "0.1")
+    fitted = runner.shoot(case, case.shots[0], "gtao").result.gbuffer
+    explicit = runner.render(runner.job(case, runner.camera(case, case.shots[0], near=0.05), "gtao")).result.gbuffer
+    assert packing.unpack_mask(fitted)[part].mean() < 0.1
+    assert packing.unpack_mask(explicit)[part].mean() > 0.9
+
+
+def test_wide_fov_normals_and_the_view_encoding(measured) -> None:
+    for fov in ("fov90", "fov120"):
+        for enc in ("camera", "view"):
+            _check_rmse(measured, f"normals/{fov} {enc}")
+        cam_nz, view_nz = measured[f"normals/{fov} camera n_z<0"], measured[f"normals/{fov} view n_z<0"]
+        assert cam_nz["percent"] > 0.05  # the case provokes it (in thin bands: 0.1-0.2% of the pixels)
+        assert cam_nz["max deg"] > 5.0  # the camera encoding mirrors those normals (measured 7-27 degrees)
+        assert view_nz["max deg"] < 1.5  # the view encoding keeps them (measured 0.4)
+        assert view_nz["rtao rmse"] < cam_nz["rtao rmse"]  # and the ray tracer, which follows n, gains
+
+
+def test_low_poly_faceting(measured) -> None:
+    for model in ("suzanne", "icosphere"):
+        for normals in ("flat", "smooth"):
+            _check_rmse(measured, f"faceting/{model} {normals}")
+
+
+@pytest.mark.parametrize("kind", S.BAD_GEOMETRY)
+def test_bad_geometry_that_is_still_a_mesh(measured, kind: str) -> None:
+    _check_rmse(measured, f"bad/{kind}")  # (and no NaN or infinity: measure_bad_geometry asserts it)
+
+
+def test_bad_geometry_through_the_api(client) -> None:
+    cam = {"eye": [1.6, 1.3, 1.9], "target": [0.0, 0.3, -0.2]}
+    for kind in S.BAD_GEOMETRY:
+        params = {"camera": cam, "width": 48, "height": 40, "method": "gtao"}
+        r = client.post(
+            "/v1/render",
+            files={"mesh": (f"{kind}.obj", S.bad_obj(kind))},
+            data={"params": json.dumps(params)},
+        )
+        assert r.status_code == 200, (kind, r.text)
+        _check_images(r.json(), 48, 40)
+
+
+def test_cameras(measured) -> None:
+    for shot in S.cameras().shots:
+        if shot.name not in S.EMPTY_SHOTS:
+            _check_rmse(measured, f"cameras/{shot.name}")
+    _check_rmse(measured, "cameras/fov170 view")
+    # at fov 170 the camera packing mirrors many normals; rtao, which casts about them, needs the view one
+    assert measured["cameras/fov170 view"]["rtao"] < 0.5 * measured["cameras/fov170"]["rtao"]
+
+
+def _check_images(body: dict[str, Any], width: int, height: int) -> dict[str, np.ndarray]:
+    """Decode a /v1/render answer: sizes, consistency of the three images, finite metadata."""
+    imgs = {k: decode_png(base64.b64decode(v)) for k, v in body["images"].items()}
+    meta = body["meta"]
+    for key in ("near", "far", "radius"):
+        assert np.isfinite(meta[key]), key
+    assert all(np.isfinite(v) for v in meta["timings_ms"].values())
+    ao, nrm, depth = imgs["ao"], imgs["normal"], imgs["depth"]
+    assert ao.shape == (height, width) and nrm.shape == (height, width, 4) and depth.shape == (height, width)
+    bg = depth == 65535
+    assert np.all(ao[bg] == 255) and np.all(nrm[..., 3][bg] == 0) and np.all(nrm[..., 3][~bg] == 255)
+    n = nrm[..., :3].astype(np.float64)[~bg] / 255 * 2 - 1
+    assert np.all(np.abs(np.linalg.norm(n, axis=-1) - 1) < 0.02)  # unit normals: nothing NaN-born
+    return imgs
+
+
+@pytest.mark.parametrize("shot", S.EMPTY_SHOTS)
+@pytest.mark.parametrize("method", ["hemisphere", "hbao", "gtao", "rtao", "reference"])
+def test_empty_views_are_empty_images_not_errors(client, shot: str, method: str) -> None:
+    s = S.cameras().shot(shot)
+    params = {
+        "sample": "still-life",
+        "camera": {"eye": list(s.eye), "target": list(s.target), "fov_y_deg": s.fov_y_deg},
+        "width": 40,
+        "height": 24,
+        "method": method,
+        "guard_band": 0.1,
+    }
+    r = client.post("/v1/render", data={"params": json.dumps(params)})
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["meta"]["visible"] is False
+    imgs = _check_images(body, 40, 24)
+    assert np.all(imgs["ao"] == 255) and np.all(imgs["depth"] == 65535) and np.all(imgs["normal"] == 0)
+
+
+@pytest.mark.parametrize("size", [(2048, 8), (8, 2048), (1, 1)])
+def test_extreme_aspect_ratios_through_the_api(client, size: tuple[int, int]) -> None:
+    s = still_life_shot()
+    w, h = size
+    params = {
+        "sample": "still-life",
+        "camera": {"eye": list(s.eye), "target": list(s.target), "fov_y_deg": 1.0 if w > h else 90.0},
+        "width": w,
+        "height": h,
+        "method": "gtao",
+    }
+    r = client.post("/v1/render", data={"params": json.dumps(params)})
+    assert r.status_code == 200, r.text
+    _check_images(r.json(), w, h)
+
+
+def still_life_shot() -> S.Shot:
+    """The still-life sample's own camera (the cameras case's near-cut shot, less its near plane)."""
+    return S.cameras().shot("near-cut")
+
+
+def test_temporal_flicker(measured) -> None:
+    flick = measured["temporal/flicker"]
+    for m in B.METHOD_ORDER:
+        assert flick[m] <= bound(MEASURED["temporal/flicker"][m]), (m, flick[m])
+
+
+@pytest.mark.parametrize("method", ["hemisphere", "hbao", "gtao", "rtao", "reference", "auto"])
+def test_same_request_gives_byte_identical_images(client, method: str) -> None:
+    """The noise is fixed to the screen and every method deterministic: the same view asked for four times
+    in a batch (fed one view per worker, so both worker processes of this client's pool render it) and
+    again in a second request gives the same bytes in every image."""
+    s = still_life_shot()
+    cam = {"eye": list(s.eye), "target": list(s.target), "fov_y_deg": s.fov_y_deg}
+    params: dict[str, Any] = {"sample": "still-life", "cameras": [cam] * 4, "width": 56, "height": 48}
+    params["method"] = method
+    if method == "reference":
+        params["samples"] = 32
+    results = []
+    for _ in range(2):
+        r = client.post("/v1/render", data={"params": json.dumps(params)})
+        assert r.status_code == 200, r.text
+        results += r.json()["results"]
+    assert len({res["meta"]["worker"] for res in results}) == 2  # both processes took part
+    for res in results[1:]:
+        assert res["images"] == results[0]["images"], method
+
+
+# -- scale ----------------------------------------------------------------------------------------------
+
+
+def _scaled(runner_: B.Runner, scale: float, method: str) -> Any:
+    c = S.scaled_still_life(scale)
+    kw = {"samples": 32} if method == "reference" else {}
+    return runner_.shoot(c, c.shots[0], method, outputs=("ao", "normal", "depth"), **kw).result
+
+
+@pytest.mark.parametrize("method", ["hemisphere", "hbao", "gtao", "rtao", "reference"])
+def test_scale_invariance(pipeline, method: str) -> None:
+    """The still-life at 2^-10 and 2^13 times its size (camera and radius scaled with it) gives the very
+    same bytes in every output: multiplying by a power of two only shifts exponents, so every float
+    operation of the pipeline (float64 camera fitting, float32 GL, Embree's float32 traversal) rounds
+    exactly as at scale 1. At 1e-3 and 1e4 the vertices themselves round differently in float32 (relative
+    6e-8), so exact equality cannot be promised: a texel's depth code can move by one step, a pixel centre
+    on a triangle edge or a ray grazing one can flip. Measured here (96x96): identical AO bytes, G-buffer
+    bytes different on 0.15-0.22% of the texels (depth codes, by one); at 256x256 (docs/stability.md) AO
+    within one code on at most 0.02% of the pixels, the reference's on one pixel. Bound: AO bytes differ on
+    at most 0.2% of the pixels (by at most one code but for the reference, whose primary hit may change),
+    G-buffer bytes on at most 0.5% of the texels, depth codes by at most one."""
+    r = B.Runner(pipeline, size=SCALE_SIZE)
+    base = _scaled(r, 1.0, method)
+    for s in (2.0**-10, 2.0**13):
+        res = _scaled(r, s, method)
+        assert np.array_equal(res.ao, base.ao), s
+        assert np.array_equal(res.gbuffer, base.gbuffer), s  # normal.png and depth.png are decoded from it
+    for s in (1e-3, 1e4):
+        res = _scaled(r, s, method)
+        d = np.abs(res.ao.astype(int) - base.ao.astype(int))
+        g = np.any(res.gbuffer != base.gbuffer, axis=-1)
+        code = np.abs(packing.unpack_code(res.gbuffer).astype(int) - packing.unpack_code(base.gbuffer).astype(int))
+        assert np.mean(d > 0) <= 0.002, (s, np.mean(d > 0))
+        if method != "reference":
+            assert d.max() <= 1, (s, d.max())
+        assert g.mean() <= 0.005 and code[packing.unpack_mask(base.gbuffer)].max() <= 1, (s, g.mean())
+
+
+def test_scale_invariance_through_the_api_with_the_default_radius(client) -> None:
+    """Uploaded at three scales with no radius given: the default radius (a tenth of the bounding box's
+    diagonal) scales with the mesh, and the AO, normal and depth images are the same bytes."""
+    case = S.scaled_still_life(1.0)
+    v, f = case.geometry.vertices.astype(np.float64), case.geometry.faces
+    shot = case.shots[0]
+    images = []
+    for s in (1.0, 2.0**-10, 2.0**13):
+        lines = [f"v {float(x) * s!r} {float(y) * s!r} {float(z) * s!r}" for x, y, z in v]
+        obj = "\n".join([*lines, *(f"f {a + 1} {b + 1} {c + 1}" for a, b, c in f)])
+        cam = {"eye": [x * s for x in shot.eye], "target": [x * s for x in shot.target], "fov_y_deg": shot.fov_y_deg}
+        params = {"camera": cam, "width": 48, "height": 48, "method": "gtao", "normals": "smooth"}
+        r = client.post("/v1/render", files={"mesh": ("s.obj", obj.encode())}, data={"params": json.dumps(params)})
+        assert r.status_code == 200, r.text
+        images.append(r.json()["images"])
+    assert images[1] == images[0] and images[2] == images[0]
+
+
+# -- the reference's concave edges ----------------------------------------------------------------------
+
+
+def test_reference_has_no_black_lines_on_the_cornell_box_edges(runner, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The symmetric cornell-box view puts pixel centres exactly on the room's edges (the image
+    diagonals); the reference gave them AO 0. Its origin now steps back towards the camera
+    (service/raytrace.py, BACKSTEP); without the step the lines come back, so this test sees them."""
+    from service.scene.samples import get_sample
+
+    s = get_sample("cornell-box")
+    w = 64
+    cam = cm.build_camera(
+        cm.look_at(s.eye, s.target, (0, 1, 0)),
+        w,
+        w,
+        cm.intrinsics_from_fov(s.fov_y_deg, w, w),
+        s.geometry.vertices,
+        s.geometry.faces,
+    )
+    o, d = cm.pixel_rays_world(cam)
+    tracer = rt.Tracer(s.geometry.vertices, s.geometry.faces)
+    ao = rt.reference_ao(tracer, o, d, s.radius, 64)["ao"]
+    assert ao.min() > 0.2  # measured 0.27: the darkest pixels are the room's corners
+    monkeypatch.setattr(rt, "BACKSTEP", 0.0)
+    assert (rt.reference_ao(tracer, o, d, s.radius, 64)["ao"] < 0.1).sum() > 20  # measured 48
+
+
+if __name__ == "__main__":  # re-measure: prints MEASURED for this file
+    from service.render.cpu_methods import register_cpu_methods
+    from service.render.pipeline import Pipeline, create_context
+
+    ctx = create_context()
+    p = Pipeline(ctx)
+    register_cpu_methods(p)
+    r = B.Runner(p, size=SIZE, rays=RAYS)
+    values: dict[str, dict[str, float]] = {}
+    for fn in MEASURES:
+        values.update(fn(r))
+    print("MEASURED: dict[str, dict[str, float]] = {")
+    for k, v in values.items():
+        print(f"    {k!r}: {v!r},")
+    print("}")
+
+
+def test_new_options_are_validated_and_reported(client) -> None:
+    base = {"sample": "still-life", "width": 32, "height": 24}
+    for bad, loc in (
+        ({"method": "hbao", "thickness": 1.0}, "thickness applies"),
+        ({"method": "gtao", "thickness": -1}, "greater than or equal to 0"),
+        ({"method": "gtao", "thickness": 11}, "less than or equal to 10"),
+        ({"normal_encoding": "spherical"}, "'camera' or 'view'"),
+    ):
+        r = client.post("/v1/render", data={"params": json.dumps({**base, **bad})})
+        assert r.status_code == 422 and loc in r.text, (bad, r.text)
+    r = client.post(
+        "/v1/render",
+        data={"params": json.dumps({**base, "method": "gtao", "thickness": 2.0, "normal_encoding": "view"})},
+    )
+    assert r.status_code == 200, r.text
+    meta = r.json()["meta"]
+    assert meta["normal_encoding"] == "view" and meta["params"]["thickness"] == 2.0
+
+
+def test_normal_png_is_camera_space_under_either_encoding(client) -> None:
+    """normal.png stays camera-space n*0.5+0.5 with the view encoding: the same image as the camera
+    encoding's wherever that one is exact, and only the view one shows normals with z < 0 (blue < 128)."""
+    s = S.wide_normals()
+    shot = s.shot("fov120")
+    imgs = {}
+    for enc in ("camera", "view"):
+        params = {
+            "camera": {"eye": list(shot.eye), "target": list(shot.target), "fov_y_deg": shot.fov_y_deg},
+            "width": 160,
+            "height": 120,
+            "method": "hemisphere",
+            "normal_encoding": enc,
+        }
+        obj = _obj(s.geometry.vertices, s.geometry.faces)
+        r = client.post("/v1/render", files={"mesh": ("n.obj", obj)}, data={"params": json.dumps(params)})
+        assert r.status_code == 200, r.text
+        imgs[enc] = _check_images(r.json(), 160, 120)
+    cam_n, view_n = imgs["camera"]["normal"].astype(int), imgs["view"]["normal"].astype(int)
+    assert np.array_equal(imgs["camera"]["depth"], imgs["view"]["depth"])
+    surface = cam_n[..., 3] == 255
+    # where the normal's camera-space z >= 0.2 both encodings are exact up to their 8-bit rounding (in two
+    # different frames, through z rebuilt from x, y): measured at most 5 codes apart, 99% within 2
+    exact = surface & (view_n[..., 2] >= 128 + 26)
+    diff = np.abs(cam_n[..., :3] - view_n[..., :3]).max(axis=-1)[exact]
+    assert np.percentile(diff, 99) <= 2 and diff.max() <= 6
+    # normals with z < 0: the camera encoding rebuilds z >= 0 (blue >= 128), the view encoding keeps them
+    away = surface & (view_n[..., 2] < 128 - 13)  # z < -0.1
+    assert cam_n[..., 2][surface].min() >= 128 and away.sum() > 10
+    assert np.all(cam_n[..., 2][away] > 128)  # mirrored: z > 0 where it is < -0.1
+
+
+def _obj(v: np.ndarray, f: np.ndarray) -> bytes:
+    lines = [f"v {float(x)!r} {float(y)!r} {float(z)!r}" for x, y, z in v]
+    return "\n".join([*lines, *(f"f {a + 1} {b + 1} {c + 1}" for a, b, c in f)]).encode()
