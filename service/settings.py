@@ -40,7 +40,14 @@ class Settings(BaseSettings):
     queue_size: int = Field(8, ge=1, description="jobs waiting beyond those being rendered; more answer 503")
     request_timeout_s: float = Field(60.0, gt=0, description="deadline of one render job; past it 504")
     worker_start_timeout_s: float = Field(60.0, gt=0)
-    lp_num_threads: int | None = Field(None, ge=1, description="LP_NUM_THREADS for llvmpipe in workers")
+    lp_num_threads: int | None = Field(
+        None, ge=1, description="LP_NUM_THREADS for llvmpipe in each worker; default: usable cores / workers"
+    )
+
+    def llvmpipe_threads(self) -> int:
+        # The cores split between the workers: one worker uses them all for one frame, N workers do not
+        # oversubscribe them (docs/performance.md measured both). Ignored by GPU drivers.
+        return self.lp_num_threads or max(1, available_cpus() // self.workers)
 
     max_upload_bytes: int = Field(64 * 1024 * 1024, ge=1024, description="largest mesh upload")
     max_triangles: int = Field(2_000_000, ge=1)

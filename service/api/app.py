@@ -32,7 +32,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             job_timeout_s=settings.request_timeout_s,
             start_timeout_s=settings.worker_start_timeout_s,
             mesh_cache=settings.worker_mesh_cache,
-            lp_num_threads=settings.lp_num_threads,
+            lp_num_threads=settings.llvmpipe_threads(),
             on_event=metrics.on_pool_event,
         )
         app.state.pool = pool
