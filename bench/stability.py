@@ -213,16 +213,7 @@ class Runner:
         out = np.full((len(t), 3), np.nan)
         if hit.any():
             p = o[hit] + d[hit] * t[hit, None]
-            f = g.faces[tri[hit]]
-            a, b, c = (g.vertices[f[:, k]].astype(np.float64) for k in range(3))
-            v0, v1, v2 = b - a, c - a, p - a
-            d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
-            d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
-            den = d00 * d11 - d01 * d01
-            bv = (d11 * d20 - d01 * d21) / den
-            bw = (d00 * d21 - d01 * d20) / den
-            bc = np.stack([1 - bv - bw, bv, bw], axis=1)
-            n = (g.normals[f].astype(np.float64) * bc[:, :, None]).sum(1)
+            n = self.tracer(case).interpolate(g.normals, p, tri[hit])
             n /= np.linalg.norm(n, axis=1, keepdims=True)
             out[hit] = camera_facing(n, d[hit]) @ camera.view[:3, :3].T
         return out.reshape(camera.height, camera.width, 3)

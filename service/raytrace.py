@@ -231,6 +231,20 @@ class Tracer:
             position[hit] = (1.0 - u - v) * corners[:, 0] + u * corners[:, 1] + v * corners[:, 2]
         return t, tri, normal, position
 
+    def interpolate(self, values: np.ndarray, points: np.ndarray, tri: np.ndarray) -> np.ndarray:
+        """Per-vertex ``values`` (V, k) interpolated at hit ``points`` (N, 3) on triangles ``tri`` (N,), by the
+        barycentric weights of each point in its triangle (float64)."""
+        f = self.faces[tri]
+        a, b, c = (self.vertices[f[:, k]].astype(np.float64) for k in range(3))
+        v0, v1, v2 = b - a, c - a, np.asarray(points, dtype=np.float64) - a
+        d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
+        d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
+        den = d00 * d11 - d01 * d01
+        bv = (d11 * d20 - d01 * d21) / den
+        bw = (d00 * d21 - d01 * d20) / den
+        weights = np.stack([1 - bv - bw, bv, bw], axis=1)
+        return (np.asarray(values, dtype=np.float64)[f] * weights[:, :, None]).sum(1)
+
     def first_hit(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Closest hit per ray. (N,3) origins and directions (any non-zero length) ->
         t (N,) float32 distance along the normalised direction, inf on a miss; tri (N,) int64, -1 on a miss;

@@ -12,16 +12,6 @@ from service.scene.mesh import load_mesh
 from tests.conftest import make_camera, render, shared_mesh
 
 
-def _barycentric(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    v0, v1, v2 = b - a, c - a, p - a
-    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
-    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
-    den = d00 * d11 - d01 * d01
-    v = (d11 * d20 - d01 * d21) / den
-    w = (d00 * d21 - d01 * d20) / den
-    return np.stack([1 - v - w, v, w], axis=1)
-
-
 def test_spot_gbuffer_matches_a_ray_cast(pipeline) -> None:
     path = shared_mesh("spot.obj")
     g = load_mesh(path.read_bytes(), path.name)
@@ -52,9 +42,7 @@ def test_spot_gbuffer_matches_a_ray_cast(pipeline) -> None:
     # Normals: the same interpolated vertex normals, computed independently from the hit's barycentrics.
     idx = np.flatnonzero(interior.ravel())
     p = origins[idx] + dirs[idx] * t[idx, None]
-    f = g.faces[tri[idx]]
-    bc = _barycentric(p, *(g.vertices[f[:, k]].astype(np.float64) for k in range(3)))
-    n_world = (g.normals[f] * bc[:, :, None]).sum(1)
+    n_world = tracer.interpolate(g.normals, p, tri[idx])
     n_world = camera_facing(n_world / np.linalg.norm(n_world, axis=1, keepdims=True), dirs[idx])
     n_cam = n_world @ camera.view[:3, :3].T
     decoded = packing.unpack_normal(tex).reshape(-1, 3)[idx]
