@@ -153,7 +153,6 @@ class _Item:
     future: asyncio.Future[dict[str, Any]]
     deadline: float
     return_arrays: bool = False
-    control: tuple[Any, ...] | None = None  # a non-render message (stats, crash) instead of a job
     submitted: float = field(default_factory=time.monotonic)
     started: bool = False  # a worker has taken it
 

@@ -96,8 +96,6 @@ def main(conn: Connection, config: dict[str, Any]) -> None:
                         },
                     )
                 )
-            elif kind == "crash":  # used by tests: a worker dying mid-job
-                os._exit(3)
             else:
                 conn.send(("error", "protocol", f"unknown message {kind!r}"))
         except MeshNotCached as exc:
