@@ -17,6 +17,23 @@ def _vec3(text: str) -> tuple[float, float, float]:
     return parts[0], parts[1], parts[2]
 
 
+VECTOR_FLAGS = ("--eye", "--target", "--up")
+
+
+def _join_vectors(argv: list[str]) -> list[str]:
+    """`--target -0.1,0,0` reads to argparse like an unknown option; pass it as `--target=-0.1,0,0`."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        if argv[i] in VECTOR_FLAGS and i + 1 < len(argv) and argv[i + 1].startswith("-"):
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -141,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     o.add_argument("--output", default="openapi/openapi.json")
     o.set_defaults(func=_openapi)
 
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_join_vectors(sys.argv[1:] if argv is None else argv))
     return int(args.func(args))
 
 

@@ -189,3 +189,31 @@ def test_a_batch_larger_than_the_queue_is_admitted_whole() -> None:
         r = c.post("/v1/render", data={"params": json.dumps({"orbit": {"n": 12}, "width": 24, "height": 24})})
         assert r.status_code == 200, r.text
         assert len(r.json()["results"]) == 12
+
+
+def test_cli_render_in_process_takes_negative_vectors(tmp_path) -> None:
+    from service.cli import main
+
+    out = tmp_path / "out"
+    # suzanne.obj sits around (-2.5, 1.25, 4.1): negative coordinates, as real files have.
+    rc = main(
+        [
+            "render",
+            str(shared_mesh("suzanne.obj")),
+            "--eye",
+            "-2.5,1.5,8.5",
+            "--target",
+            "-2.49,1.25,4.1",
+            "--width",
+            "32",
+            "--height",
+            "24",
+            "--out-dir",
+            str(out),
+        ]
+    )
+    assert rc == 0
+    meta = json.loads((out / "meta.json").read_text())
+    assert (meta["width"], meta["height"]) == (32, 24) and meta["visible"]
+    assert decode_png((out / "ao.png").read_bytes()).shape == (24, 32)
+    assert main(["render", "/nonexistent.obj", "--eye", "1,1,1", "--out-dir", str(out)]) == 2
