@@ -129,6 +129,13 @@ class Pipeline:
 
     # -- a frame --------------------------------------------------------------------------------------
     def render(self, job: RenderJob) -> RenderResult:
+        # Make this pipeline's context current for the frame (and restore the previous one after): a
+        # thread may hold several contexts, e.g. the CLI's in-process renderer beside another, and GL calls
+        # go to whichever is current.
+        with self.ctx:
+            return self._render(job)
+
+    def _render(self, job: RenderJob) -> RenderResult:
         cam = job.camera
         w, h = cam.width, cam.height
         ctx = self.ctx
@@ -269,8 +276,9 @@ class Pipeline:
         return src
 
     def release(self) -> None:
-        for gm in self._meshes.values():
-            gm.release()
+        with self.ctx:
+            for gm in self._meshes.values():
+                gm.release()
         self._meshes.clear()
         self._mesh_data.clear()
 
