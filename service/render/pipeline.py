@@ -86,7 +86,8 @@ class Pipeline:
 
     @property
     def renderer(self) -> str:
-        return str(self.ctx.info.get("GL_RENDERER", "unknown"))
+        with self.ctx:
+            return str(self.ctx.info.get("GL_RENDERER", "unknown"))
 
     def cached_meshes(self) -> list[str]:
         return list(self._meshes)

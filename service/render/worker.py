@@ -22,13 +22,14 @@ from service.render.job import RenderJob, crop_result
 def gl_name_probe(ctx: Any) -> dict[str, int]:
     """GL names a fresh object of each kind would get. Drivers hand out the lowest free name, so a name
     that creeps up across requests means objects were leaked."""
-    tex = ctx.texture((1, 1), 4)
-    buf = ctx.buffer(reserve=4)
-    rb = ctx.renderbuffer((1, 1))
-    fbo = ctx.framebuffer([tex])
-    names = {"texture": tex.glo, "buffer": buf.glo, "renderbuffer": rb.glo, "framebuffer": fbo.glo}
-    for obj in (fbo, rb, buf, tex):
-        obj.release()
+    with ctx:  # current for these calls, as the pipeline makes it for a frame
+        tex = ctx.texture((1, 1), 4)
+        buf = ctx.buffer(reserve=4)
+        rb = ctx.renderbuffer((1, 1))
+        fbo = ctx.framebuffer([tex])
+        names = {"texture": tex.glo, "buffer": buf.glo, "renderbuffer": rb.glo, "framebuffer": fbo.glo}
+        for obj in (fbo, rb, buf, tex):
+            obj.release()
     return names
 
 
