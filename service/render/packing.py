@@ -85,9 +85,12 @@ def reconstruct_positions(
 
 def normal_image(texels: np.ndarray) -> np.ndarray:
     """RGBA uint8 normal image as served: rgb = rebuilt n*0.5+0.5, alpha 255 on surface, 0 on background."""
-    n = unpack_normal(texels)
+    return _served_normals(unpack_normal(texels), unpack_mask(texels))
+
+
+def _served_normals(n: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Camera-space unit normals -> the served RGBA: n*0.5+0.5 in 8 bits, alpha 255 where ``mask``."""
     rgb = np.clip(np.floor((n * 0.5 + 0.5) * 255 + 0.5), 0, 255).astype(np.uint8)
-    mask = unpack_mask(texels)
     out = np.zeros((*mask.shape, 4), dtype=np.uint8)
     out[..., :3] = np.where(mask[..., None], rgb, 0)
     out[..., 3] = np.where(mask, 255, 0)
@@ -149,10 +152,4 @@ def unpack_normal_encoded(texels: np.ndarray, encoding: str, to_eye: np.ndarray 
 def normal_image_view(texels: np.ndarray, to_eye: np.ndarray) -> np.ndarray:
     """:func:`normal_image` of a view-encoded G-buffer: the same camera-space rgb = n*0.5+0.5 (z may now be
     < 0, blue < 128), alpha 255 on the surface, 0 on background."""
-    n = unpack_normal_view(texels, to_eye)
-    rgb = np.clip(np.floor((n * 0.5 + 0.5) * 255 + 0.5), 0, 255).astype(np.uint8)
-    mask = unpack_mask(texels)
-    out = np.zeros((*mask.shape, 4), dtype=np.uint8)
-    out[..., :3] = np.where(mask[..., None], rgb, 0)
-    out[..., 3] = np.where(mask, 255, 0)
-    return out
+    return _served_normals(unpack_normal_view(texels, to_eye), unpack_mask(texels))
