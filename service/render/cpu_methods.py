@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from service.render import packing, ray_kernels
+from service.render import embree_native, packing, ray_kernels
 from service.render.job import MeshData, RenderJob
 from service.render.methods import METHODS
 from service.render.raytrace import BACKSTEP, Tracer, reference_ao
@@ -239,6 +239,7 @@ def reference(
 
 def register_cpu_methods(pipeline: Any) -> None:
     ray_kernels.warm_up()  # compile or load the kernels now, not in the first rtao request
+    embree_native.warm_up()
     tracers = TracerCache(getattr(pipeline, "mesh_cache_size", 8))
     pipeline.cpu_methods["rtao"] = lambda job, gbuf, mesh, tri=None: rtao(tracers, job, gbuf, mesh, tri)
     pipeline.cpu_methods["reference"] = lambda job, gbuf, mesh, tri=None: reference(tracers, job, gbuf, mesh, tri)

@@ -22,6 +22,11 @@ embreex facts this module relies on (measured with embreex 4.4.0.post1, checked 
 - ``run`` releases the GIL while tracing: a Python thread keeps running during a run() call, and on a 2-core
   Xeon ambient_occlusion went from 11.1 to 20.5 Mrays/s (64 rays a point; 14.0 -> 26.2 at 256) with two
   threads, so chunks go to a thread pool. Direction generation is ~15 ns a ray, tracing ~60 ns.
+
+Where its library can be called directly (service/render/embree_native.py, the usual case), the scene is built
+there (its TriangleMesh's Python-level copy was 105 of the 130 ms of the bunny's scene) and ambient_occlusion
+makes, traces and counts the rays in one compiled loop, with the same answers bit for bit; closest hits still
+go through embreex.
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from embreex import mesh_construction, rtcore_scene
 
-from service.render import ray_kernels
+from service.render import embree_native, ray_kernels
 from service.settings import available_cpus
 
 # Rays per traced batch: bounds memory (about 100 bytes a ray of temporaries) while keeping embreex's
@@ -226,36 +231,47 @@ class Tracer:
     are read-only during traversal)."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
-        v = np.asarray(vertices, dtype=np.float64)
+        v = np.asarray(vertices)
         f = np.asarray(faces)
         if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
             raise ValueError("vertices must be (V, 3) and faces (F, 3)")
-        if not np.all(np.isfinite(v)):
+        if not np.isfinite(v).all():
             raise ValueError("vertices must be finite")
         if f.size and (f.min() < 0 or f.max() >= len(v)):
             raise ValueError("face index out of range")
         self.vertices = np.ascontiguousarray(v, dtype=np.float32)
         self.faces = np.ascontiguousarray(f, dtype=np.int32)
-        # Unit normals in float64 from the float32 vertices Embree sees: same winding convention as Embree's
-        # Ng and trimesh's face_normals ((v1-v0) x (v2-v0)); zero for degenerate faces (never hit).
-        tri = self.vertices.astype(np.float64)[self.faces]
-        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        length = np.linalg.norm(cross, axis=1, keepdims=True)
-        self.face_normals = np.divide(cross, length, out=np.zeros_like(cross), where=length > 0)
+        self._face_normals: np.ndarray | None = None
         if len(v):
             diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
             self.scale = max(diag, float(np.abs(v).max()), np.finfo(np.float32).tiny)
         else:
             self.scale = 1.0
         self.epsilon = EPS_REL * self.scale
-        self._scene: rtcore_scene.EmbreeScene | None = None
+        self._scene: embree_native.NativeScene | rtcore_scene.EmbreeScene | None = None
         if len(self.faces):
-            self._scene = rtcore_scene.EmbreeScene()
-            mesh_construction.TriangleMesh(self._scene, self.vertices, self.faces)
-            # embreex commits the scene lazily on the first run(); do it here, single-threaded, so that
-            # concurrent first queries from the pool cannot race on the commit.
-            one = np.zeros((1, 3), dtype=np.float32)
-            self._scene.run(one, one + np.float32([0, 0, 1]), query="OCCLUDED")
+            if embree_native.available():
+                # Embree's own buffers and a compiled ray loop (embree_native: the bunny's scene 130 -> 25 ms)
+                self._scene = embree_native.NativeScene(self.vertices, self.faces)
+            else:
+                self._scene = rtcore_scene.EmbreeScene()
+                mesh_construction.TriangleMesh(self._scene, self.vertices, self.faces)
+                # embreex commits the scene lazily on the first run(); do it here, single-threaded, so that
+                # concurrent first queries from the pool cannot race on the commit.
+                one = np.zeros((1, 3), dtype=np.float32)
+                self._scene.run(one, one + np.float32([0, 0, 1]), query="OCCLUDED")
+
+    @property
+    def face_normals(self) -> np.ndarray:
+        """(F, 3) unit normals in float64 from the float32 vertices Embree sees: same winding convention as
+        Embree's Ng and trimesh's face_normals ((v1-v0) x (v2-v0)); zero for degenerate faces (never hit).
+        Made on first use: AO queries (bakes) never need them."""
+        if self._face_normals is None:
+            tri = self.vertices.astype(np.float64)[self.faces]
+            cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            length = np.linalg.norm(cross, axis=1, keepdims=True)
+            self._face_normals = np.divide(cross, length, out=np.zeros_like(cross), where=length > 0)
+        return self._face_normals
 
     # -- primary rays ---------------------------------------------------------------------------------
 
@@ -370,13 +386,22 @@ class Tracer:
         key = _seed_key(seed)
         ids64 = ids.astype(np.int64, copy=False)
 
+        # The fused loop, unless bent normals need every ray's direction (or a caller swapped the scene).
+        native = scene if isinstance(scene, embree_native.NativeScene) and bent_out is None else None
+
         def work(s: int, e: int) -> None:
-            m = (e - s) * rays
-            orig, dirs = _BUFFERS.get(m)
             ray_kernels.point_randoms(ids64, key, s, e, shift, angle)
             # sin/cos by NumPy (vectorised float32), not in the kernel: libm's would differ in the last bit
             np.cos(angle[s:e], out=cos_a[s:e])
             np.sin(angle[s:e], out=sin_a[s:e])
+            if native is not None:
+                # Made, traced and counted in one compiled loop, a few points at a time (embree_native).
+                native.occlusion_ao(
+                    p, n_rows, self.epsilon, shift, cos_a, sin_a, base_u, cos_phi, sin_phi, radius, s, e, ao
+                )
+                return
+            m = (e - s) * rays
+            orig, dirs = _BUFFERS.get(m)
             # Origins off the surface along the normal (self-hit avoidance), in float64 before the float32 cast.
             ray_kernels.occlusion_rays(
                 p, n_rows, self.epsilon, shift, cos_a, sin_a, base_u, cos_phi, sin_phi, s, e, orig, dirs

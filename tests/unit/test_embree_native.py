@@ -1,0 +1,128 @@
+"""Embree called directly (service/render/embree_native.py) against embreex, which it replaces for occlusion
+queries: the same answer ray for ray and the same AO bit for bit, the fallback when it is switched off."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from embreex import mesh_construction, rtcore_scene
+
+import service.render.raytrace as rt
+from service.render import embree_native
+
+
+def _scene() -> tuple[np.ndarray, np.ndarray]:
+    """Spheres, boxes and a floor whose triangles meet edge to edge and in T-junctions."""
+    parts = [
+        trimesh.creation.icosphere(subdivisions=3),
+        trimesh.creation.box((0.6, 1.4, 0.6)).apply_translation((1.1, 0.2, 0.0)),
+        trimesh.creation.box((4.0, 0.1, 4.0)).apply_translation((0.0, -1.05, 0.0)),
+        trimesh.creation.icosphere(subdivisions=1, radius=0.3).apply_translation((-1.0, -0.7, 0.6)),
+    ]
+    m = trimesh.util.concatenate(parts)
+    return np.asarray(m.vertices), np.asarray(m.faces)
+
+
+def _embreex(v: np.ndarray, f: np.ndarray) -> rtcore_scene.EmbreeScene:
+    scene = rtcore_scene.EmbreeScene()
+    mesh_construction.TriangleMesh(scene, v.astype(np.float32), f.astype(np.int32))
+    return scene
+
+
+def _rays(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    o = rng.uniform(-2, 2, (n, 3)).astype(np.float32)
+    o[: n // 4] = 0.0  # from inside a sphere: every ray occluded
+    o[n // 4 : n // 4 + 64] = [1.1, 0.2, 0.3]  # on a box face
+    d = rng.normal(size=(n, 3))
+    d[:8] = [[1, 0, 0], [0, 1, 0], [0, 0, 1], [-1, 0, 0], [0, -1, 0], [0, 0, -1], [1, 1, 0], [0, 1e-30, 1]]
+    d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+    t = rng.uniform(0.0, 3.0, n).astype(np.float32)
+    t[-5:] = [0.0, 1e-30, 1e37, np.inf, 0.5]
+    return o, d, t
+
+
+def test_the_library_is_found_and_is_embree_4() -> None:
+    assert embree_native.available(), embree_native.unavailable_reason()
+    v, f = _scene()
+    assert isinstance(rt.Tracer(v, f)._scene, embree_native.NativeScene)
+
+
+@pytest.mark.parametrize("n", [1, 7, 8, 9, 5003])  # packets of eight, the last one partly masked off
+def test_occlusion_answers_as_embreex_does_ray_for_ray(n: int) -> None:
+    v, f = _scene()
+    rng = np.random.default_rng(n)
+    o, d, t = _rays(rng, max(n, 80))
+    o, d, t = o[-n:], d[-n:], t[-n:]
+    native = embree_native.NativeScene(v.astype(np.float32), f.astype(np.int32))
+    got = native.run(o, d, dists=t, query="OCCLUDED")
+    want = _embreex(v, f).run(o, d, dists=t, query="OCCLUDED")
+    assert got.dtype == np.int32 and np.array_equal(got, want)
+    if n > 1000:
+        assert 0.2 < (got == 0).mean() < 0.9  # both answers occur
+    # no dists: unbounded, as embreex's default
+    assert np.array_equal(native.run(o, d, query="OCCLUDED"), _embreex(v, f).run(o, d, query="OCCLUDED"))
+
+
+def test_closest_hits_go_to_embreex() -> None:
+    v, f = _scene()
+    rng = np.random.default_rng(1)
+    o, d, _ = _rays(rng, 500)
+    got = embree_native.NativeScene(v.astype(np.float32), f.astype(np.int32)).run(o, d, output=True)
+    want = _embreex(v, f).run(o, d, output=True)
+    for k in ("primID", "geomID", "tfar", "u", "v", "Ng"):
+        assert np.array_equal(got[k], want[k]), k
+
+
+def _tracer_without_native(monkeypatch: pytest.MonkeyPatch, v: np.ndarray, f: np.ndarray) -> rt.Tracer:
+    with monkeypatch.context() as m:
+        m.setattr(embree_native, "available", lambda: False)
+        tracer = rt.Tracer(v, f)
+    assert isinstance(tracer._scene, rtcore_scene.EmbreeScene)
+    return tracer
+
+
+@pytest.mark.parametrize("rays", [1, 5, 8, 64, 300])
+def test_ambient_occlusion_is_embreex_s_bit_for_bit(monkeypatch: pytest.MonkeyPatch, rays: int) -> None:
+    """The fused loop (rays made, traced and counted a batch at a time) against rays made into buffers and
+    traced by embreex: the same AO, and the same bent normals (those still go through buffers)."""
+    v, f = _scene()
+    mesh = trimesh.Trimesh(v, f, process=False)
+    p, fi = trimesh.sample.sample_surface(mesh, 2000, seed=rays)
+    n = mesh.face_normals[fi]
+    native, plain = rt.Tracer(v, f), _tracer_without_native(monkeypatch, v, f)
+    p = p + native.epsilon * n
+    ids = np.random.default_rng(rays).permutation(4000)[:2000]
+    a = native.ambient_occlusion(p, n, 0.7, rays, seed=4, point_ids=ids)
+    b = plain.ambient_occlusion(p, n, 0.7, rays, seed=4, point_ids=ids)
+    assert a.tobytes() == b.tobytes() and 0.3 < a.mean() < 0.99
+    a2, bent_a = native.ambient_occlusion(p, n, 0.7, rays, seed=4, point_ids=ids, bent=True)
+    b2, bent_b = plain.ambient_occlusion(p, n, 0.7, rays, seed=4, point_ids=ids, bent=True)
+    assert a2.tobytes() == a.tobytes() == b2.tobytes() and bent_a.tobytes() == bent_b.tobytes()
+
+
+def test_switched_off_by_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(embree_native, "_LOADED", False)
+    monkeypatch.setattr(embree_native, "_LIB", None)
+    monkeypatch.setattr(embree_native, "_WHY", None)
+    monkeypatch.setenv("SSAO_EMBREE_NATIVE", "0")
+    assert not embree_native.available()
+    assert embree_native.unavailable_reason() == "SSAO_EMBREE_NATIVE is off"
+    v, f = _scene()
+    assert isinstance(rt.Tracer(v, f)._scene, rtcore_scene.EmbreeScene)
+    with pytest.raises(RuntimeError, match="unavailable"):
+        embree_native.NativeScene(v.astype(np.float32), f.astype(np.int32))
+
+
+def test_a_library_that_is_not_embree_4_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    import ctypes.util
+
+    monkeypatch.setattr(embree_native, "_LOADED", False)
+    monkeypatch.setattr(embree_native, "_LIB", None)
+    monkeypatch.setattr(embree_native, "_WHY", None)
+    monkeypatch.delenv("SSAO_EMBREE_NATIVE", raising=False)
+    libc = ctypes.util.find_library("c")
+    assert libc
+    monkeypatch.setattr(embree_native, "_candidates", lambda: [libc])
+    assert not embree_native.available()
+    assert "rtcNewDevice" in (embree_native.unavailable_reason() or "")
