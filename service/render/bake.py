@@ -21,12 +21,15 @@ distance against R and on normal agreement) trades the noise of few rays for a l
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from service.render import bake_kernels
 from service.render.bake_texture import denoise_texels, dilate, texel_points
 from service.render.raytrace import BACKSTEP, EPS_REL, Tracer
 from service.scene import normals as normals_module
@@ -110,16 +113,54 @@ def _trace(
     ids: np.ndarray,
     opts: BakeOptions,
     on_chunk: Callable[[int], None],
+    order: np.ndarray | None = None,
 ) -> np.ndarray:
-    """AO at points in chunks (results do not depend on the chunking: each point's pattern is keyed on its id)."""
+    """AO at points in chunks (results do not depend on the chunking: each point's pattern is keyed on its id),
+    traced in ``order`` when given (a permutation of the points; the values do not depend on it either)."""
     out = np.empty(len(points), dtype=np.float32)
     for s in range(0, len(points), CHUNK_POINTS):
         e = min(len(points), s + CHUNK_POINTS)
-        out[s:e] = tracer.ambient_occlusion(
-            points[s:e], normals[s:e], opts.radius, opts.samples, opts.seed, point_ids=ids[s:e]
+        sel = slice(s, e) if order is None else order[s:e]
+        out[sel] = tracer.ambient_occlusion(
+            points[sel], normals[sel], opts.radius, opts.samples, opts.seed, point_ids=ids[sel]
         )
         on_chunk(e - s)
     return out
+
+
+class PreparedScenes:
+    """What a per-vertex bake prepares before its first ray, kept for the next bakes of the same mesh (the
+    bake worker holds one): the Embree scene (with or without the ground, whose size follows R) and the AO
+    points. The last ``size`` meshes, and no more than ``max_triangles`` triangles of scenes beyond the newest
+    one (Embree's BVH is ~100 bytes a triangle)."""
+
+    def __init__(self, size: int = 4, max_triangles: int = 4_000_000) -> None:
+        self.size, self.max_triangles = max(int(size), 1), int(max_triangles)
+        self._tracers: OrderedDict[tuple[str, bool, float | None], Tracer] = OrderedDict()
+        self._points: OrderedDict[str, VertexPoints] = OrderedDict()
+
+    def tracer(self, source: BakeSource, radius: float, ground: bool) -> tuple[Tracer, bool]:
+        k = (source.key, bool(ground), float(radius) if ground else None)
+        hit = self._tracers.get(k)
+        if hit is not None:
+            self._tracers.move_to_end(k)
+            return hit, True
+        tracer = self._tracers[k] = build_tracer(source, radius, ground)
+        while len(self._tracers) > 1 and (
+            len(self._tracers) > self.size or sum(len(t.faces) for t in self._tracers.values()) > self.max_triangles
+        ):
+            self._tracers.popitem(last=False)
+        return tracer, False
+
+    def vertex_points(self, source: BakeSource) -> tuple[VertexPoints, bool]:
+        hit = self._points.get(source.key)
+        if hit is not None:
+            self._points.move_to_end(source.key)
+            return hit, True
+        pts = self._points[source.key] = vertex_points(source)
+        while len(self._points) > self.size:
+            self._points.popitem(last=False)
+        return pts, False
 
 
 # --------------------------------------------------------------------------------------------------
@@ -128,14 +169,8 @@ def _trace(
 
 
 def corner_angles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F, 3) interior angle at each face corner."""
-    p = vertices[faces]
-    out = np.empty(faces.shape, dtype=np.float64)
-    for k in range(3):
-        a = p[:, (k + 1) % 3] - p[:, k]
-        b = p[:, (k + 2) % 3] - p[:, k]
-        out[:, k] = np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), (a * b).sum(axis=1))
-    return out
+    """(F, 3) interior angle at each face corner (compiled: bake_kernels.corner_angles)."""
+    return bake_kernels.corner_angles(vertices, faces)
 
 
 @dataclass
@@ -147,36 +182,36 @@ class VertexPoints:
     corner_point: np.ndarray  # (F*3,) point of each face corner
     weights: np.ndarray  # (F*3,) corner angle
     free: np.ndarray  # (P, 3) direction into free space (mean normal of the welded vertex), for the origin
+    order: np.ndarray  # (P,) the order to trace them in (bake_kernels.morton_order); ids stay 0..P-1
 
 
 def mean_corner_normals(
-    source: BakeSource, welded: np.ndarray | None = None, angles: np.ndarray | None = None
+    source: BakeSource, welded: tuple[np.ndarray, int] | None = None, angles: np.ndarray | None = None
 ) -> np.ndarray:
     """(F, 3, 3) at each corner, the unit angle-weighted mean of every corner normal at its welded position.
     At a crease the corner normal belongs to one face; an origin moved along it stays in the plane of the
     other face (a concave edge: Embree then reports hits at t ~ 0 and the point reads black, as the cube's
     inward-wound corners did). The mean points into the free wedge between the faces, so a small step along
     it leaves every plane through the point (the bake's counterpart of reference_ao's step back along the
-    primary ray)."""
+    primary ray). ``welded``: weld_ids of the vertices, ``angles``: corner_angles, when already known."""
     v, f = source.vertices, source.faces
-    if welded is None:
-        welded = weld_ids(v)
+    ids, count = weld_ids(v) if welded is None else welded
     if angles is None:
         angles = corner_angles(v, f)
-    wid = welded[f.reshape(-1)]
-    weights = angles.reshape(-1, 1) * source.corner_normals.reshape(-1, 3)
-    sums = np.stack([np.bincount(wid, weights=weights[:, k], minlength=len(v)) for k in range(3)], axis=1)
-    mean = sums[wid]
-    length = np.linalg.norm(mean, axis=1, keepdims=True)
     own = source.corner_normals.reshape(-1, 3)
-    return np.where(length > 1e-9, mean / np.maximum(length, 1e-300), own).reshape((*f.shape, 3))
+    mean = bake_kernels.mean_normals(ids[f.reshape(-1)], count, angles.reshape(-1), own)
+    return mean.reshape((*f.shape, 3))
 
 
-def weld_ids(vertices: np.ndarray) -> np.ndarray:
-    """(V,) an id per distinct float32 position (the welding load_mesh does), ordered by position hash, so
-    ids do not depend on the file's vertex order."""
-    _, welded = normals_module._weld(vertices, np.arange(len(vertices), dtype=np.int64)[:, None])
-    return welded.reshape(-1)
+def weld_ids(vertices: np.ndarray) -> tuple[np.ndarray, int]:
+    """(V,) an id per distinct float32 position (the welding load_mesh does: normals._weld, its twin), ordered
+    by position hash, so ids do not depend on the file's vertex order; and how many there are."""
+    key, h = normals_module.weld_hash(vertices)
+    first, inverse = bake_kernels.unique_first(h)
+    if not bake_kernels.rows_agree(first, inverse, key.view(np.uint32)):  # a collision: sort the exact rows
+        rows = key.view(np.dtype((np.void, key.dtype.itemsize * 3))).ravel()
+        _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
+    return inverse.reshape(-1), len(first)
 
 
 _MIX = (np.uint64(0x9E3779B97F4A7C15), np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB))
@@ -185,25 +220,28 @@ _MIX = (np.uint64(0x9E3779B97F4A7C15), np.uint64(0xBF58476D1CE4E5B9), np.uint64(
 def vertex_points(source: BakeSource) -> VertexPoints:
     v, f = source.vertices, source.faces
     welded = weld_ids(v)
-    wid = welded[f.reshape(-1)].astype(np.uint64)
+    flat = f.reshape(-1)
+    wid = welded[0][flat].astype(np.uint64)
     nrm = source.corner_normals.reshape(-1, 3)
     nbits = np.ascontiguousarray(nrm.astype(np.float32)).view(np.uint32).astype(np.uint64)
-    # One 64-bit key per (welded position, normal): sorting it is ~10x faster than sorting 32-byte rows (the
-    # bunny: 0.3 -> 0.03 s); a collision is detected below and falls back to the exact rows.
+    # One 64-bit key per (welded position, normal): finding the distinct ones by hash is ~10x faster than
+    # sorting 32-byte rows (the bunny: 0.3 -> 0.03 s with np.unique; bake_kernels.unique_first halves that
+    # again); a collision is detected below and falls back to the exact rows.
     key = wid * _MIX[0] ^ (nbits[:, 0] | (nbits[:, 1] << np.uint64(32))) * _MIX[1] ^ nbits[:, 2] * _MIX[2]
-    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    if not (np.array_equal(wid[first][inverse], wid) and np.array_equal(nbits[first][inverse], nbits)):
+    first, inverse = bake_kernels.unique_first(key)
+    if not (bake_kernels.rows_agree(first, inverse, wid[:, None]) and bake_kernels.rows_agree(first, inverse, nbits)):
         rows = np.ascontiguousarray(np.column_stack([wid, nbits])).view(np.dtype((np.void, 32))).ravel()
         _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
         inverse = inverse.reshape(-1)
     angles = corner_angles(v, f)
+    positions = v[flat[first]]
     return VertexPoints(
-        positions=v[f.reshape(-1)[first]],
+        positions=positions,
         normals=nrm[first],
         corner_point=inverse,
         weights=angles.reshape(-1),
         free=mean_corner_normals(source, welded, angles).reshape(-1, 3)[first],
+        order=bake_kernels.morton_order(positions),
     )
 
 
@@ -249,6 +287,28 @@ def denoise_points(
 # --------------------------------------------------------------------------------------------------
 
 
+def _prepare(
+    source: BakeSource, opts: BakeOptions, want_vertex: bool, prepared: PreparedScenes | None
+) -> tuple[Tracer, VertexPoints | None, bool]:
+    """The Embree scene and, for a per-vertex bake, the AO points (both from ``prepared`` when it holds them),
+    the scene built on a thread of its own meanwhile: Embree's build and these compiled loops release the GIL
+    (the bunny: 81 -> 54 ms for both, 2 cores). Also whether both were cached."""
+
+    def scene() -> tuple[Tracer, bool]:
+        if prepared is None:
+            return build_tracer(source, opts.radius, opts.ground), False
+        return prepared.tracer(source, opts.radius, opts.ground)
+
+    if not want_vertex:
+        tracer, hit = scene()
+        return tracer, None, hit
+    with ThreadPoolExecutor(1, thread_name_prefix="bake-scene") as pool:
+        pending = pool.submit(scene)
+        pts, pts_hit = (vertex_points(source), False) if prepared is None else prepared.vertex_points(source)
+        tracer, hit = pending.result()
+    return tracer, pts, hit and pts_hit
+
+
 class Progress:
     """Overall progress from the rays traced so far; preparation and encoding take small fixed slices."""
 
@@ -284,9 +344,10 @@ def bake_arrays(
     face_map_fn: Callable[[np.ndarray, int], np.ndarray] | None,
     report: ProgressFn | None = None,
     cancelled: Callable[[], bool] | None = None,
+    prepared: PreparedScenes | None = None,
 ) -> BakeArrays:
     """Compute the asked outputs. ``corner_uv`` and ``face_map_fn`` (UvRasterizer.face_map, or coverage_numpy)
-    are needed for a texture."""
+    are needed for a texture. ``prepared``: scenes and AO points kept from earlier bakes (none: built here)."""
     report = report or (lambda stage, f: None)
     cancelled = cancelled or (lambda: False)
     out = BakeArrays()
@@ -303,8 +364,7 @@ def bake_arrays(
     want_texture = "texture" in opts.outputs
     prog = Progress(report, cancelled, 0, opts.samples)
     prog.at("prepare", 0.0)
-    tracer = build_tracer(source, opts.radius, opts.ground)
-    pts = vertex_points(source) if want_vertex else None
+    tracer, pts, out.info["scene_cached"] = _prepare(source, opts, want_vertex, prepared)
     lap("scene")
     face_map = None
     index = pos = nrm = free = None
@@ -319,9 +379,9 @@ def bake_arrays(
     prog.at("trace")
     if pts is not None:
         step = BACKSTEP * tracer.epsilon
-        ao_pts = _trace(
-            tracer, pts.positions + step * pts.free, pts.normals, np.arange(len(pts.positions)), opts, prog.points
-        )
+        origins = pts.positions + step * pts.free
+        ids = np.arange(len(pts.positions))
+        ao_pts = _trace(tracer, origins, pts.normals, ids, opts, prog.points, pts.order)
         lap("trace_vertex")
         if opts.denoise:
             i, j = point_neighbours(source, pts)

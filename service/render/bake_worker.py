@@ -7,7 +7,8 @@ Protocol over a duplex multiprocessing Connection (pickled tuples):
   worker -> ("progress", stage, fraction)*  then ("ok", payload) | ("cancelled",) | ("error", kind, message)
   parent -> ("cancel",)   at any time during a bake: seen between trace chunks (a few tenths of a second)
   parent -> ("stop",)     worker exits
-The GL context (for the UV raster) is made on the first texture bake and kept; Embree scenes are built per bake.
+The GL context (for the UV raster) is made on the first texture bake and kept, and so are the last meshes'
+Embree scenes and per-vertex AO points (bake.PreparedScenes): a second bake of a mesh_id traces at once.
 """
 
 from __future__ import annotations
@@ -59,12 +60,14 @@ class BakeTimedOut(RuntimeError):
 
 
 class BakeContext:
-    """What a bake process keeps between bakes: the GL context and rasteriser (lazily), the atlases."""
+    """What a bake process keeps between bakes: the GL context and rasteriser (lazily), the atlases, the
+    Embree scenes and AO points."""
 
     def __init__(self) -> None:
         from service.scene.atlas import AtlasCache
 
         self.atlases = AtlasCache()
+        self.scenes = bake_module.PreparedScenes()
         self._ctx: Any = None
         self._raster: UvRasterizer | None = None
         self.renderer = ""
@@ -115,7 +118,7 @@ def run_bake(
             corner_uv, generated = atlas.corner_uv, True
             info.update(uv="generated", charts=atlas.charts, atlas_cached=hit)
     face_map_fn = state.rasterizer().face_map if corner_uv is not None else None
-    arrays = bake_module.bake_arrays(src, opts, corner_uv, face_map_fn, report, cancelled)
+    arrays = bake_module.bake_arrays(src, opts, corner_uv, face_map_fn, report, cancelled, state.scenes)
     timings.update(arrays.timings_ms)
     info.update(arrays.info)
     t0 = time.perf_counter()
@@ -172,6 +175,11 @@ def main(conn: Connection, config: dict[str, Any]) -> None:
         # soaks up idle time instead of queueing renders behind it.
         os.nice(int(config.get("nice", 10)))
     try:
+        from service.render import bake_kernels, embree_native
+
+        # Compile (or load from Numba's cache) the loops now, not in the first bake.
+        bake_kernels.warm_up()
+        embree_native.warm_up()
         state = BakeContext()
     except Exception as exc:
         conn.send(("failed", f"{type(exc).__name__}: {exc}"))
