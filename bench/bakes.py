@@ -4,13 +4,16 @@ interleaved in one run), render latency while a bake runs, and the pictures of d
     python -m bench.bakes                 # everything; rewrites the tables in docs/bakes.md, docs/bakes/*.png
     python -m bench.bakes --skip-latency  # without the two servers
 
-pymeshlab is a bench-only extra (pip install -e ".[bench]"), not a dependency of the service.
+pymeshlab is a bench-only extra (pip install -e ".[bench]"), not a dependency of the service. xatlas atlases
+(46 s for the bunny) are kept under .cache/atlas/ (git-ignored) by the mesh's bytes and the texture size.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import os
 import statistics
 import time
 from pathlib import Path
@@ -23,7 +26,7 @@ from PIL import Image
 from service.render import bake as bk
 from service.render.bake_texture import UvRasterizer
 from service.render.raytrace import Tracer, reference_ao
-from service.scene.atlas import generate_atlas
+from service.scene import atlas as atlas_module
 from service.scene.bake_source import BakeSource, load_bake_source, source_from_arrays
 from service.scene.views import default_radius
 
@@ -34,6 +37,7 @@ PICTURES = DOCS / "bakes"
 REFERENCE_RAYS = 2048
 BACKGROUND = 0.45  # the pictures' background gray, so a white (open) surface stands out
 START, END = "<!-- bench.bakes:start -->", "<!-- bench.bakes:end -->"
+ATLAS_CACHE = ROOT / ".cache" / "atlas"
 
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
@@ -79,9 +83,38 @@ def shared(name: str) -> BakeSource:
     return load_bake_source(path.read_bytes(), path.name)
 
 
-def vertex(src: BakeSource, samples: int, radius: float, seed: int = 0, ground: bool = False) -> bk.BakeArrays:
+def vertex(
+    src: BakeSource,
+    samples: int,
+    radius: float,
+    seed: int = 0,
+    ground: bool = False,
+    prepared: bk.PreparedScenes | None = None,
+) -> bk.BakeArrays:
+    """A per-vertex bake from the parsed mesh: the Embree scene, the AO points (welding), the rays and the
+    per-vertex values; ``prepared`` keeps the first two between calls (the bake worker's cache)."""
     opts = bk.BakeOptions(outputs=("vertex",), samples=samples, radius=radius, seed=seed, ground=ground)
-    return bk.bake_arrays(src, opts, None, None)
+    return bk.bake_arrays(src, opts, None, None, prepared=prepared)
+
+
+def generate_atlas(vertices: np.ndarray, faces: np.ndarray, size: int) -> tuple[atlas_module.Atlas, bool]:
+    """xatlas, or its atlas of these exact vertices, faces and size from an earlier run (.cache/atlas/); and
+    whether it came from there."""
+    import xatlas
+
+    h = hashlib.sha256(f"{getattr(xatlas, '__version__', '')}:{atlas_module.PADDING_TEXELS}:{size}:".encode())
+    for a in (np.ascontiguousarray(vertices, np.float32), np.ascontiguousarray(faces, np.uint32)):
+        h.update(a.tobytes())
+    path = ATLAS_CACHE / f"{h.hexdigest()}.npz"
+    if path.is_file():
+        with np.load(path) as z:
+            return atlas_module.Atlas(z["corner_uv"], int(z["charts"]), float(z["utilization"])), True
+    atlas = atlas_module.generate_atlas(vertices, faces, size)
+    ATLAS_CACHE.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+    np.savez(tmp, corner_uv=atlas.corner_uv, charts=atlas.charts, utilization=atlas.utilization)
+    os.replace(tmp, path)
+    return atlas, False
 
 
 def texture(
@@ -160,9 +193,9 @@ def accuracy(raster: UvRasterizer, atlases: dict[str, Any]) -> list[dict[str, An
         uv = src.corner_uv if src.corner_uv is not None else atlases.get(name)
         if uv is None:
             t0 = time.perf_counter()
-            uv = generate_atlas(src.vertices, src.faces, 1024).corner_uv
+            atlas, row["atlas_cached"] = generate_atlas(src.vertices, src.faces, 1024)
             row["atlas_s"] = round(time.perf_counter() - t0, 2)
-            atlases[name] = uv
+            uv = atlases[name] = atlas.corner_uv
         size = 1024
         t0 = time.perf_counter()
         tex = texture(src, uv, size, raster, radius=r, ground=ground)
@@ -183,11 +216,31 @@ def accuracy(raster: UvRasterizer, atlases: dict[str, Any]) -> list[dict[str, An
 # -- speed against MeshLab --------------------------------------------------------------------------------
 
 
-def speed(raster: UvRasterizer, atlases: dict[str, Any], rounds: int = 3) -> dict[str, Any]:
+def meshlab_rays(src: BakeSource, n: int = 64) -> int:
+    """The rays MeshLab's filter traces (vcglib's EmbreeAdaptor::computeAmbientOcclusion): from every face's
+    barycentre, each of n spherical Fibonacci directions (GenNormal::Fibonacci) with a positive dot product
+    with the face normal, unbounded (rtcIntersect1)."""
+    i = np.arange(n)
+    golden = np.sqrt(5.0) * 0.5 + 0.5
+    phi = 2.0 * np.pi * (i / golden - np.floor(i / golden))
+    cos_t = 1.0 - (2 * i + 1.0) / n
+    sin_t = np.sqrt(np.clip(1 - cos_t * cos_t, 0, 1))
+    dirs = np.stack([np.cos(phi) * sin_t, np.sin(phi) * sin_t, cos_t], axis=1)
+    p = src.vertices[src.faces]
+    fn = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    return int(((fn @ dirs.T) > 0).sum())
+
+
+def speed(raster: UvRasterizer, atlases: dict[str, Any], rounds: int = 15) -> dict[str, Any]:
+    """Ours against MeshLab's compute_scalar_ambient_occlusion(rays=64) on the bunny, interleaved round by round
+    (the host is shared: load hits every variant alike), medians. Ours starts from the parsed mesh (as
+    MeshLab's call starts from its loaded one): cold builds the Embree scene and the AO points (welding) in the
+    call, warm has them from an earlier bake of the mesh (bake.PreparedScenes, as the bake worker keeps them);
+    "R = diagonal" traces cold rays long enough to leave the mesh's bounding box (no bound in effect)."""
     bunny = MESHES / "stanford-bunny.obj"
     src = shared("stanford-bunny.obj")
     r = default_radius(src)
-    out: dict[str, Any] = {"vertices": len(src.vertices), "triangles": src.triangles}
+    out: dict[str, Any] = {"vertices": len(src.vertices), "triangles": src.triangles, "radius": round(r, 5)}
     try:
         import pymeshlab
 
@@ -195,22 +248,50 @@ def speed(raster: UvRasterizer, atlases: dict[str, Any], rounds: int = 3) -> dic
         ms.load_new_mesh(str(bunny))
     except ImportError:
         ms = None
-    ours, theirs = [], []
-    for _ in range(rounds):  # interleaved, so load on this shared host hits both alike
-        t0 = time.perf_counter()
-        vertex(src, 64, r)
-        ours.append(time.perf_counter() - t0)
+    prepared = bk.PreparedScenes()
+    first = vertex(src, 64, r, prepared=prepared)  # loads the compiled loops, fills the cache
+    out["points"] = first.info["vertex_points"]
+    out["ours_rays"] = first.info["rays"]
+    out["meshlab_rays"] = meshlab_rays(src)
+    if ms is not None:
+        ms.compute_scalar_ambient_occlusion(rays=64)
+    variants = {
+        "cold": lambda: vertex(src, 64, r),
+        "warm": lambda: vertex(src, 64, r, prepared=prepared),
+        "unbounded": lambda: vertex(src, 64, src.diagonal),
+    }
+    times: dict[str, list[float]] = {k: [] for k in [*variants, "meshlab"]}
+    stages: dict[str, list[float]] = {}
+    out["load_before"] = [round(x, 2) for x in os.getloadavg()]
+    for _ in range(rounds):
+        for name, run in variants.items():
+            t0 = time.perf_counter()
+            got = run()
+            times[name].append(time.perf_counter() - t0)
+            if name == "cold":
+                for k, v in got.timings_ms.items():
+                    stages.setdefault(k, []).append(v)
         if ms is not None:
             t0 = time.perf_counter()
             ms.compute_scalar_ambient_occlusion(rays=64)
-            theirs.append(time.perf_counter() - t0)
-    out["ours_vertex_s"] = [round(x, 3) for x in ours]
-    out["meshlab_vertex_s"] = [round(x, 3) for x in theirs]
+            times["meshlab"].append(time.perf_counter() - t0)
+    out["load_after"] = [round(x, 2) for x in os.getloadavg()]
+    for name, ts in times.items():
+        out[f"{name}_s"] = [round(x, 3) for x in ts]
+        out[f"{name}_median_s"] = round(statistics.median(ts), 3) if ts else None
+    out["cold_stages_median_ms"] = {k: round(statistics.median(v), 1) for k, v in stages.items()}
+    if ms is not None:
+        out["cold_over_meshlab"] = round(
+            statistics.median(a / b for a, b in zip(times["cold"], times["meshlab"], strict=True)), 3
+        )
+        out["warm_over_meshlab"] = round(
+            statistics.median(a / b for a, b in zip(times["warm"], times["meshlab"], strict=True)), 3
+        )
     uv = atlases.get("Stanford bunny")
     if uv is None:
         t0 = time.perf_counter()
-        uv = generate_atlas(src.vertices, src.faces, 1024).corner_uv
-        out["atlas_s"] = round(time.perf_counter() - t0, 2)
+        atlas, out["atlas_cached"] = generate_atlas(src.vertices, src.faces, 1024)
+        out["atlas_s"], uv = round(time.perf_counter() - t0, 2), atlas.corner_uv
     t0 = time.perf_counter()
     tex = texture(src, uv, 1024, raster, radius=r)
     out["texture_1024_s"] = round(time.perf_counter() - t0, 2)
@@ -329,23 +410,66 @@ def tables(acc: list[dict[str, Any]], spd: dict[str, Any], lat: list[dict[str, A
             f"{r['texture_vs_vertex_psnr']} dB | {r['seam_diff']} | {r['seed_floor']} | {r['seam_edges']} | "
             f"{r['vertex_s']} | {r['texture_s']} |"
         )
-    lines += ["", "Speed, Stanford bunny, 64 rays (interleaved rounds, seconds):", ""]
+    bunny = next((r for r in acc if r["mesh"] == "Stanford bunny"), None)
+    n = len(spd["cold_s"])
     lines += [
-        "| | rounds | best |",
-        "|---|---|---|",
-        f"| ours, per vertex ({spd['vertices']} vertices, radius = default) | {spd['ours_vertex_s']} | "
-        f"{min(spd['ours_vertex_s'])} |",
+        "",
+        f"Speed, Stanford bunny ({spd['vertices']:,} vertices, {spd['triangles']:,} triangles), 64 rays, {n} "
+        f"interleaved rounds (load average {spd['load_before'][0]} before, {spd['load_after'][0]} after), "
+        "seconds:",
+        "",
+        "| | what it does | rays | median | rounds |",
+        "|---|---|---|---|---|",
     ]
-    if spd["meshlab_vertex_s"]:
-        lines.append(
-            f"| MeshLab `compute_scalar_ambient_occlusion` (pymeshlab, unbounded rays) | {spd['meshlab_vertex_s']} | "
-            f"{min(spd['meshlab_vertex_s'])} |"
-        )
+
+    def row(label: str, what: str, rays: str, key: str) -> None:
+        if spd.get(f"{key}_median_s") is not None:
+            lines.append(f"| {label} | {what} | {rays} | {spd[f'{key}_median_s']} | {spd[f'{key}_s']} |")
+
+    ours_rays = f"{spd['ours_rays'] / 1e6:.2f} M ({spd['points']:,} points x 64), length R = {spd['radius']}"
+    row(
+        "ours, cold",
+        "from the parsed mesh: Embree scene, AO points (welding), rays, per-vertex values",
+        ours_rays,
+        "cold",
+    )
+    row(
+        "ours, warm",
+        "scene and points kept from an earlier bake of the mesh (the bake worker keeps them)",
+        ours_rays,
+        "warm",
+    )
+    row(
+        "ours, R = diagonal",
+        "cold, rays long enough to leave the bounding box (no bound in effect)",
+        f"{spd['ours_rays'] / 1e6:.2f} M, unbounded",
+        "unbounded",
+    )
+    row(
+        "MeshLab `compute_scalar_ambient_occlusion(rays=64)`",
+        "pymeshlab's call on the loaded mesh: normals, Embree scene, from each face's barycentre the 64 spherical "
+        "Fibonacci directions above the face, closest hits, face to vertex quality",
+        f"{spd['meshlab_rays'] / 1e6:.2f} M ({spd['triangles']:,} faces x ~32), unbounded",
+        "meshlab",
+    )
+    if spd.get("cold_over_meshlab") is not None:
+        lines += [
+            "",
+            f"Ours / MeshLab, the median of the rounds' ratios: cold {spd['cold_over_meshlab']}, warm "
+            f"{spd['warm_over_meshlab']}. Ours cold, median stages (ms): "
+            + ", ".join(f"{k} {v}" for k, v in spd["cold_stages_median_ms"].items())
+            + ("." if bunny is None else f"; its accuracy at these settings: {bunny['vertex_psnr']} dB (above)."),
+        ]
+    atlas = bunny if bunny is not None and "atlas_s" in bunny else spd
     lines += [
-        f"| ours, 1024² texture ({spd['triangles']} triangles, {spd['texels']} texels) | | {spd['texture_1024_s']} |",
+        "",
+        "| | s |",
+        "|---|---|",
+        f"| ours, 1024² texture ({spd['triangles']} triangles, {spd['texels']} texels) | {spd['texture_1024_s']} |",
     ]
-    if "atlas_s" in spd:
-        lines.append(f"| xatlas for it (once per mesh and size; cached by the bake worker) | | {spd['atlas_s']} |")
+    if "atlas_s" in atlas:
+        how = "from this bench's .cache/atlas/" if atlas.get("atlas_cached") else "xatlas"
+        lines.append(f"| its atlas ({how}; the bake worker keeps one per mesh and size) | {atlas['atlas_s']} |")
     stages = ", ".join(f"{k} {v / 1000:.2f}" for k, v in spd["texture_timings_ms"].items())
     lines += ["", f"Texture stages (s): {stages}."]
     if lat:
