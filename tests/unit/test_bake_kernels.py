@@ -130,3 +130,14 @@ def test_prepared_scenes_are_reused_and_bounded() -> None:
     assert list(k[0] for k in tiny._tracers) == [other.key]  # over the budget: only the newest stays
     big = bk.PreparedScenes(size=4, max_triangles=1)
     assert not big.tracer(src, 0.4, False)[1] and big.tracer(src, 0.4, False)[1]  # the newest always stays
+
+
+def test_the_bake_worker_keeps_the_scene_between_bakes_of_a_mesh() -> None:
+    from service.render.bake_worker import BakeContext, BakeJob, run_bake
+
+    state = BakeContext()
+    src = _bumpy()
+    job = BakeJob("a", src, bk.BakeOptions(outputs=("vertex",), samples=8, radius=0.4))
+    first, second = run_bake(job, state), run_bake(job, state)
+    assert not first["info"]["scene_cached"] and second["info"]["scene_cached"]
+    assert first["files"]["vertex_ao.npy"] == second["files"]["vertex_ao.npy"]
