@@ -61,6 +61,9 @@ class Settings(BaseSettings):
     worker_mesh_cache: int = Field(8, ge=0, description="meshes each worker keeps on its GPU")
 
     png_compress_level: int = Field(1, ge=0, le=9)
+    embree_native: bool = Field(
+        True, description="trace occlusion rays by calling Embree directly (off: through embreex only; slower)"
+    )
 
     # Bakes (POST /v1/bakes): jobs on their own worker processes, below the render workers' priority.
     bake_workers: int = Field(1, ge=1, le=16, description="bake worker processes (bakes running at once)")

@@ -15,7 +15,7 @@ ray. Closest-hit queries (``query='INTERSECT'``) still go to an embreex scene, b
 rays are few and their hit record's layout varies with Embree's build options.
 
 :func:`available` is false (and the tracer keeps to embreex) where the library cannot be found or is not
-Embree 4; ``SSAO_EMBREE_NATIVE=0`` turns this module off.
+Embree 4; ``SSAO_EMBREE_NATIVE=false`` (service.settings) turns this module off.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ from numba import types
 from numba.extending import intrinsic
 
 from service.render import ray_kernels
+from service.settings import get_settings
 
 _ROBUST = 1 << 2  # RTC_SCENE_FLAG_ROBUST
 _TRIANGLE = 0  # RTC_GEOMETRY_TYPE_TRIANGLE
@@ -119,7 +120,7 @@ def _library() -> _Library | None:
     with _LOCK:
         if not _LOADED:
             _LOADED = True
-            if os.environ.get("SSAO_EMBREE_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
+            if not get_settings().embree_native:
                 _WHY = "SSAO_EMBREE_NATIVE is off"
             else:
                 errors = []

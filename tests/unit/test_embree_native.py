@@ -3,6 +3,8 @@ queries: the same answer ray for ray and the same AO bit for bit, the fallback w
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 import pytest
 import trimesh
@@ -10,6 +12,7 @@ from embreex import mesh_construction, rtcore_scene
 
 import service.render.raytrace as rt
 from service.render import embree_native
+from service.settings import get_settings
 
 
 def _scene() -> tuple[np.ndarray, np.ndarray]:
@@ -101,11 +104,18 @@ def test_ambient_occlusion_is_embreex_s_bit_for_bit(monkeypatch: pytest.MonkeyPa
     assert a2.tobytes() == a.tobytes() == b2.tobytes() and bent_a.tobytes() == bent_b.tobytes()
 
 
-def test_switched_off_by_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.fixture
+def fresh_settings() -> Iterator[None]:
+    get_settings.cache_clear()
+    yield
+    get_settings.cache_clear()
+
+
+def test_switched_off_by_the_environment(monkeypatch: pytest.MonkeyPatch, fresh_settings: None) -> None:
     monkeypatch.setattr(embree_native, "_LOADED", False)
     monkeypatch.setattr(embree_native, "_LIB", None)
     monkeypatch.setattr(embree_native, "_WHY", None)
-    monkeypatch.setenv("SSAO_EMBREE_NATIVE", "0")
+    monkeypatch.setenv("SSAO_EMBREE_NATIVE", "false")
     assert not embree_native.available()
     assert embree_native.unavailable_reason() == "SSAO_EMBREE_NATIVE is off"
     v, f = _scene()
@@ -114,7 +124,7 @@ def test_switched_off_by_the_environment(monkeypatch: pytest.MonkeyPatch) -> Non
         embree_native.NativeScene(v.astype(np.float32), f.astype(np.int32))
 
 
-def test_a_library_that_is_not_embree_4_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_library_that_is_not_embree_4_is_refused(monkeypatch: pytest.MonkeyPatch, fresh_settings: None) -> None:
     import ctypes.util
 
     monkeypatch.setattr(embree_native, "_LOADED", False)
