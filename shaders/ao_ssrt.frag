@@ -22,6 +22,8 @@
 #include "packing.glsl"
 const int MAX_RAYS = 64;
 const int MAX_STEPS = 8;
+const float PLANE_MIN_COS = 0.1;  // cos 84 deg: a surface seen more edge-on is not intersected
+const float PLANE_MAX_SLOPE = 9.5;  // tan 84 deg: the steepest depth slope a texel's plane is trusted with
 
 in vec3 v_far_ray;
 uniform sampler2D u_gbuffer;   // NEAREST, read with texelFetch
@@ -102,6 +104,8 @@ void main() {
     // training views against none). Walls crossed obliquely can still be stepped over: the cornell-box
     // sample's 5 cm walls (R / 8 = 5 cm) leave bands along the room's edges (docs/samples.md).
     float thin01 = u_min_thickness * u_radius / (float(steps) * u_far);
+    // Half a texel's footprint (per unit depth, perspective) times the steepest trusted slope.
+    float slack = PLANE_MAX_SLOPE / min(size.x * u_ndc_scale.x, size.y * u_ndc_scale.y);
     float open = 0.0;
 #ifdef BENT
     vec3 deficit = vec3(0.0);  // sum of the blocked rays' directions: the bent normal's missing part
@@ -120,19 +124,46 @@ void main() {
             ivec2 q = clamp(ivec2(floor(tc)), ivec2(0), ivec2(size) - 1);
             vec4 ts = texelFetch(u_gbuffer, q, 0);
             if (is_background(ts)) continue;
-            float nr = dot(nq, vec2(q)) + nc;       // dot(n, ray part of texel_point(q, .))
-            float nb = dot(na, vec2(q)) + na0 - np;  // and of its base, less dot(n, p)
-            float hs = h0 + lens[k] * nw;      // dot(n, s - p)
             float front01 = unpack_depth01(ts);
-            if (front01 * nr + nb <= hs) continue;  // the point is in front of the surface
+            // In front of the texel's surface or behind it, along the point's own view ray. Compared at the
+            // texel's centre ray (heights above this pixel's tangent plane, as before), the answer was lost in
+            // texel snapping wherever another surface is seen at a slant to this one: the Cornell box's side
+            // walls read 0.2 too open (cornell-wide/front, 64 rays x 8 steps: 20.5 -> 25.7 dB). Far from the
+            // texel's depth (more than a slope-bounded half texel) the depths decide; near it, the texel's
+            // surface is taken as the plane through its point with its G-buffer normal, met by the point's
+            // own ray (the plane test on every step doubled the pass: 16 -> 27 ms at 256²).
+            float fd = front01 * u_far, sd = -s.z;
+            // Off screen, the edge texel's plane is extended (a better guess than its depth): no shortcut.
+            float margin = q == ivec2(floor(tc)) ? (u_orthographic == 1 ? slack : slack * fd) : 1e30;
+            if (sd < fd - margin) continue;  // clearly in front
+            float behind = sd - fd;          // how deep s lies behind the surface along the view axis
+            if (sd <= fd + margin) {
+                vec3 nt = u_normal_encoding == 1
+                    ? gbuffer_normal(ts, q, size, u_ndc_scale, u_ndc_offset, 1)
+                    : vec3(ts.rg * 2.0 - 1.0, 0.0);
+                if (u_normal_encoding != 1) nt.z = sqrt(max(0.0, 1.0 - dot(nt.xy, nt.xy)));
+                vec3 f = texel_point(vec2(q), size, front01);
+                float nv = u_orthographic == 1 ? nt.z : -dot(nt, s);  // nt . (towards the eye) x |s|
+                if (nv > PLANE_MIN_COS * (u_orthographic == 1 ? 1.0 : length(s))) {
+                    behind = u_orthographic == 1 ? dot(nt, f - s) / nt.z : -(dot(nt, f) / nv + 1.0) * s.z;
+                } else {  // seen edge-on, the plane is ill-conditioned: heights at the centre ray
+                    float nr = dot(nq, vec2(q)) + nc;       // dot(n, ray part of texel_point(q, .))
+                    float nb = dot(na, vec2(q)) + na0 - np;  // and of its base, less dot(n, p)
+                    if (front01 * nr + nb <= h0 + lens[k] * nw) continue;  // vs dot(n, s - p)
+                    behind = 0.0;
+                }
+            }
+            if (behind <= 0.0) continue;  // the point is in front of the surface
 #if BACK_LAYER
             vec4 tb = texelFetch(u_back, q, 0);
             float back01 = (floor(tb.r * 255.0 + 0.5) * 256.0 + floor(tb.g * 255.0 + 0.5)) / DEPTH_LEVELS;
 #else
             float back01 = 1.0;  // one depth layer: every front surface is max_thickness deep
 #endif
-            back01 = clamp(back01, front01 + thin01, front01 + thick01);
-            blocked = back01 * nr + nb < hs;
+            // Inside while the point is less deep behind the front surface than the solid's thickness there
+            // (along the view axis, at the texel's centre), between thin01 and thick01.
+            float depth01 = clamp(back01 - front01, thin01, thick01);
+            blocked = behind < depth01 * u_far;
         }
         open += blocked ? 0.0 : 1.0;
 #ifdef BENT

@@ -242,6 +242,124 @@ def surface_points_numpy(
         points_out[:, k] = rot[k, 0] * p[0] + rot[k, 1] * p[1] + rot[k, 2] * p[2] + t[k] + lift * normals_out[:, k]
 
 
+@numba.njit(nogil=True, cache=True)
+def triangle_points(
+    mask: np.ndarray,
+    triangles: np.ndarray,
+    col_ray: np.ndarray,
+    row_ray: np.ndarray,
+    rot: np.ndarray,
+    t: np.ndarray,
+    orthographic: bool,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    face_normals: np.ndarray,
+    backstep: float,
+    points_out: np.ndarray,
+    normals_out: np.ndarray,
+    exact_out: np.ndarray,
+) -> None:  # pragma: no cover - compiled; triangle_points_numpy is its twin
+    """For the surface pixels ``mask`` (H,W) in row-major order: where the pixel's centre ray meets the plane
+    of the triangle ``triangles`` (H,W) puts there, stepped back ``backstep`` along the ray, and that
+    triangle's geometric normal turned against the ray (M,3) float64; exact_out (M,) False where the
+    triangle is out of range, degenerate or seen edge-on, or the plane lies behind the ray's origin.
+    col_ray, row_ray: the camera-space ray's x per column and y per row at z = -1 (camera.pixel_rays_camera);
+    rot, t: camera-to-world. Perspective rays leave the eye t; orthographic ones the pixel's point on the
+    camera plane, along -z."""
+    h, w = mask.shape
+    n_faces = faces.shape[0]
+    zx, zy, zz = -rot[0, 2], -rot[1, 2], -rot[2, 2]
+    zlen = np.sqrt(zx * zx + zy * zy + zz * zz)
+    i = 0
+    for r in range(h):
+        for c in range(w):
+            if not mask[r, c]:
+                continue
+            x, y = col_ray[c], row_ray[r]
+            if orthographic:
+                ox = rot[0, 0] * x + rot[0, 1] * y + t[0]
+                oy = rot[1, 0] * x + rot[1, 1] * y + t[1]
+                oz = rot[2, 0] * x + rot[2, 1] * y + t[2]
+                dx, dy, dz = zx / zlen, zy / zlen, zz / zlen
+            else:
+                ox, oy, oz = t[0], t[1], t[2]
+                dx = rot[0, 0] * x + rot[0, 1] * y - rot[0, 2]
+                dy = rot[1, 0] * x + rot[1, 1] * y - rot[1, 2]
+                dz = rot[2, 0] * x + rot[2, 1] * y - rot[2, 2]
+                length = np.sqrt(dx * dx + dy * dy + dz * dz)
+                dx, dy, dz = dx / length, dy / length, dz / length
+            tri = np.int64(triangles[r, c])
+            ok = tri < n_faces
+            if not ok:
+                tri = 0
+            nx, ny, nz = face_normals[tri, 0], face_normals[tri, 1], face_normals[tri, 2]
+            nd = nx * dx + ny * dy + nz * dz
+            ok = ok and abs(nd) > 1e-6  # degenerate triangles have n = 0
+            v = faces[tri, 0]
+            ax = np.float64(vertices[v, 0]) - ox
+            ay = np.float64(vertices[v, 1]) - oy
+            az = np.float64(vertices[v, 2]) - oz
+            dist = (ax * nx + ay * ny + az * nz) / (nd if ok else 1.0)
+            ok = ok and dist > 0
+            step = dist - backstep
+            points_out[i, 0] = ox + step * dx
+            points_out[i, 1] = oy + step * dy
+            points_out[i, 2] = oz + step * dz
+            flip = -1.0 if nd > 0 else 1.0
+            normals_out[i, 0] = nx * flip
+            normals_out[i, 1] = ny * flip
+            normals_out[i, 2] = nz * flip
+            exact_out[i] = ok
+            i += 1
+
+
+def triangle_points_numpy(
+    mask: np.ndarray,
+    triangles: np.ndarray,
+    col_ray: np.ndarray,
+    row_ray: np.ndarray,
+    rot: np.ndarray,
+    t: np.ndarray,
+    orthographic: bool,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    face_normals: np.ndarray,
+    backstep: float,
+    points_out: np.ndarray,
+    normals_out: np.ndarray,
+    exact_out: np.ndarray,
+) -> None:
+    """NumPy twin of :func:`triangle_points`, the same float64 operations in the same order."""
+    rows, cols = np.nonzero(mask)
+    x, y = col_ray[cols], row_ray[rows]
+    if orthographic:
+        o = [rot[k, 0] * x + rot[k, 1] * y + t[k] for k in range(3)]
+        z = [-rot[k, 2] for k in range(3)]
+        zlen = np.sqrt(z[0] * z[0] + z[1] * z[1] + z[2] * z[2])
+        d = [np.full(len(x), z[k] / zlen) for k in range(3)]
+    else:
+        o = [np.full(len(x), t[k]) for k in range(3)]
+        d = [rot[k, 0] * x + rot[k, 1] * y - rot[k, 2] for k in range(3)]
+        length = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        d = [dk / length for dk in d]
+    tri = triangles[rows, cols].astype(np.int64)
+    ok = tri < len(faces)
+    tri[~ok] = 0
+    n = [face_normals[tri, k] for k in range(3)]
+    nd = n[0] * d[0] + n[1] * d[1] + n[2] * d[2]
+    ok &= np.abs(nd) > 1e-6
+    v = faces[tri, 0]
+    a = [vertices[v, k].astype(np.float64) - o[k] for k in range(3)]
+    dist = (a[0] * n[0] + a[1] * n[1] + a[2] * n[2]) / np.where(ok, nd, 1.0)
+    ok &= dist > 0
+    step = dist - backstep
+    flip = np.where(nd > 0, -1.0, 1.0)
+    for k in range(3):
+        points_out[:, k] = o[k] + step * d[k]
+        normals_out[:, k] = n[k] * flip
+    exact_out[:] = ok
+
+
 def warm_up() -> None:
     """Compile (or load from Numba's on-disk cache) every kernel for the types the tracer passes, so that a
     worker pays it at start, not in its first request."""
@@ -253,3 +371,7 @@ def warm_up() -> None:
     one, p3 = np.zeros(1), np.zeros((1, 3))
     word = np.zeros((1, 1), np.uint32)
     surface_points(word, one, one, 1.0, np.eye(3), np.zeros(3), np.zeros((1, 3)), 0.0, p3, p3.copy())
+    on, tri = np.ones((1, 1), np.bool_), np.zeros((1, 1), np.uint32)
+    v, f = np.zeros((3, 3), _F32), np.zeros((1, 3), np.int32)
+    for ortho in (False, True):
+        triangle_points(on, tri, one, one, np.eye(3), np.zeros(3), ortho, v, f, p3, 0.0, p3, p3.copy(), on[0].copy())

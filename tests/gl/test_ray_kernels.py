@@ -137,3 +137,54 @@ def test_rtao_pass_equals_tracing_the_rebuilt_surface(pipeline) -> None:
     )
     assert np.array_equal(ao[mask], direct) and np.all(ao[~mask] == 1)
     assert 0.2 < ao[mask].mean() < 1  # the box occludes the floor
+
+
+@pytest.mark.parametrize("orthographic", [False, True])
+def test_triangle_points_match_the_numpy_twin_and_lie_on_their_triangles(orthographic: bool) -> None:
+    from service.render.cpu_methods import triangle_surface
+
+    rng = np.random.default_rng(7)
+    g = combine([box((2, 2, 2), (0, 0, 0)), box((1, 3, 1), (1.5, 0, 0))], "kernels-tri")
+    faces = np.vstack([g.faces, [[0, 0, 0]]])  # a degenerate face: no plane, rebuilt from the G-buffer
+    tracer = rt.Tracer(g.vertices, faces)
+    cam = make_camera(g, eye=(3.0, 2.0, 4.0), target=(0, 0, 0), width=53, height=37)
+    if orthographic:
+        from dataclasses import replace
+
+        cam = replace(cam, orthographic=True)
+    mask = rng.random((37, 53)) < 0.7
+    triangles = rng.integers(0, len(faces) + 3, (37, 53)).astype(np.uint32)  # some out of range
+    job = RenderJob("m", cam, "rtao", 4, 0.1, True, ("ao",))
+    points, normals, exact = triangle_surface(tracer, job, mask, triangles)
+    c2w = cam.camera_to_world
+    args = (
+        mask,
+        triangles,
+        rng.normal(size=53),
+        rng.normal(size=37),
+        np.ascontiguousarray(c2w[:3, :3]),
+        np.ascontiguousarray(c2w[:3, 3]),
+        orthographic,
+        tracer.vertices,
+        tracer.faces,
+        tracer.face_normals,
+        1e-4,
+    )
+    m = int(mask.sum())
+    a = [np.zeros((m, 3)), np.zeros((m, 3)), np.zeros(m, bool)]
+    b = [np.zeros((m, 3)), np.zeros((m, 3)), np.zeros(m, bool)]
+    ray_kernels.triangle_points(*args, *a)
+    ray_kernels.triangle_points_numpy(*args, *b)
+    assert all(x.tobytes() == y.tobytes() for x, y in zip(a, b, strict=True))
+    # what it means: exact points lie on their triangle's plane (less the back-step) with the unit normal
+    # turned towards the camera; the degenerate and out-of-range triangles are not exact
+    tri = triangles[mask].astype(np.int64)
+    bad = tri >= len(g.faces)
+    assert not exact[bad].any() and exact[~bad].mean() > 0.9
+    sel = exact
+    v0 = tracer.vertices[tracer.faces[tri[sel], 0]].astype(np.float64)
+    n = normals[sel]
+    off = np.einsum("ij,ij->i", points[sel] - v0, n)
+    assert np.allclose(np.linalg.norm(n, axis=1), 1) and np.all(np.abs(off) < 1e-3)
+    to_eye = np.broadcast_to(c2w[:3, 2], n.shape) if orthographic else cam.eye - points[sel]
+    assert np.all(np.einsum("ij,ij->i", n, to_eye) > 0)
