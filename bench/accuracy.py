@@ -23,6 +23,7 @@ What it does:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import statistics
@@ -58,8 +59,21 @@ def cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
+# Half-resolution AO (ao_resolution "half") is charted for the methods whose full-resolution pass is the
+# most costly; its entries are labelled "<preset>@half" and what a request that names no method gets may
+# take one (service/render/auto.py).
+HALF_METHODS = ("ssrt", "rtao")
+HALF = "@half"
+
+
 def configs() -> list[tuple[str, str, int]]:
-    return [(m, preset, n) for m in METHOD_ORDER for preset, n in METHODS[m].presets.items()]
+    full = [(m, preset, n) for m in METHOD_ORDER for preset, n in METHODS[m].presets.items()]
+    return full + [(m, preset + HALF, n) for m in HALF_METHODS for preset, n in METHODS[m].presets.items()]
+
+
+def config_job(bv, size: int, method: str, preset: str, n: int, blur: bool, camera=None):
+    job = job_for(bv, size, method, n, blur, camera=camera)
+    return dataclasses.replace(job, ao_scale=0.5) if preset.endswith(HALF) else job
 
 
 def measure_accuracy(bench: Bench, views, log) -> tuple[dict, dict]:
@@ -75,7 +89,7 @@ def measure_accuracy(bench: Bench, views, log) -> tuple[dict, dict]:
         mask = eval_mask(bench.render(first).gbuffer, ref, first.camera)
         for method, preset, n in configs():
             for blur in (False, True):
-                job = job_for(bv, SIZE, method, n, blur, camera=first.camera)
+                job = config_job(bv, SIZE, method, preset, n, blur, camera=first.camera)
                 ao = ao_of(bench.render(job))
                 row = {**metrics(ao, ref["ao"], mask), "view": bv.name}
                 rows.setdefault((method, preset, blur), {}).setdefault(bv.split, []).append(row)
@@ -95,7 +109,8 @@ def measure_timing(bench: Bench, names: list[str], size: int, repeats: int, log)
     for bv in bench_views(names=names):
         t0 = time.perf_counter()
         for method, preset, n in configs():
-            out.setdefault((method, preset), []).append(bench.time(job_for(bv, size, method, n, True), repeats=repeats))
+            job = config_job(bv, size, method, preset, n, True)
+            out.setdefault((method, preset), []).append(bench.time(job, repeats=repeats))
         ref = METHODS["reference"]
         t = bench.time(job_for(bv, size, "reference", ref.default_samples, False), repeats=3)
         out.setdefault(("reference", ref.default_preset), []).append(t)
@@ -126,20 +141,22 @@ def plot(path: Path, table: list[dict], ref_ms: float, default: auto.Choice) -> 
     fig, ax = plt.subplots(figsize=(8.5, 5.5), dpi=110)
     points = []
     for method in METHOD_ORDER:
-        for blur in (True, False):
-            es = [e for e in table if e["method"] == method and e["blur"] == blur]
+        for blur, res in ((True, "full"), (False, "full"), (True, "half")):
+            es = [e for e in table if e["method"] == method and e["blur"] == blur and e["resolution"] == res]
+            if not es:
+                continue
             ax.plot(
                 [e["ms"] for e in es],
                 [e["psnr"] for e in es],
-                "-" if blur else "--",
-                marker="o" if blur else "s",
+                ":" if res == "half" else "-" if blur else "--",
+                marker="^" if res == "half" else "o" if blur else "s",
                 color=COLOURS[method],
-                label=f"{method} (denoiser {'on' if blur else 'off'})",
+                label=f"{method} ({'half resolution' if res == 'half' else 'denoiser ' + ('on' if blur else 'off')})",
                 alpha=1.0 if blur else 0.5,
             )
             for e in es:
                 ax.annotate(
-                    e["preset"][0],
+                    e["preset"][0] + ("/2" if e["resolution"] == "half" else ""),
                     (e["ms"], e["psnr"]),
                     textcoords="offset points",
                     xytext=(3, 3),
@@ -150,7 +167,7 @@ def plot(path: Path, table: list[dict], ref_ms: float, default: auto.Choice) -> 
     front = pareto(points)
     ax.plot([p[0] for p in front], [p[1] for p in front], color="black", lw=1.0, zorder=0, label="Pareto front")
     ax.scatter([p[0] for p in front], [p[1] for p in front], s=120, facecolors="none", edgecolors="black")
-    base = next(e for e in table if (e["method"], e["preset"]) == auto.DEFAULT_BASELINE and e["blur"])
+    base = next(e for e in table if (e["method"], e["label"]) == auto.DEFAULT_BASELINE and e["blur"])
     budget = auto.DEFAULT_COST_FACTOR * base["ms"]
     ax.axvspan(ax.get_xlim()[0], budget, color="gold", alpha=0.12, lw=0)
     ax.scatter([default.ms], [default.psnr], marker="*", s=260, color="gold", edgecolors="black", zorder=5)
@@ -193,7 +210,9 @@ def build_table(rows: dict, t: dict) -> list[dict]:
             table.append(
                 {
                     "method": method,
-                    "preset": preset,
+                    "preset": preset.removesuffix(HALF),
+                    "resolution": "half" if preset.endswith(HALF) else "full",
+                    "label": preset,
                     "samples": n,
                     "blur": blur,
                     "ms": round(t[(method, preset)]["frame" if blur else "frame_no_blur"], 2),
@@ -291,7 +310,8 @@ def main(argv: list[str] | None = None) -> None:
                 "renderer": renderer,
                 "cpu": cpu_model(),
                 "entries": [
-                    {k: e[k] for k in ("method", "preset", "samples", "blur", "ms", "psnr", "rmse")} for e in table
+                    {k: e[k] for k in ("method", "preset", "resolution", "samples", "blur", "ms", "psnr", "rmse")}
+                    for e in table
                 ],
             }
         },
@@ -323,7 +343,7 @@ def main(argv: list[str] | None = None) -> None:
 def report(args, table, rows, floats, t, ref_ms, front, default, renderer, hw, views, timing_views, repeats) -> str:
     lines: list[str] = []
     add = lines.append
-    entry = {(e["method"], e["preset"], e["blur"]): e for e in table}
+    entry = {(e["method"], e["label"], e["blur"]): e for e in table}
     add("# AO accuracy against the ray-traced reference, and speed\n")
     add(
         "Generated by `python -m bench.accuracy` (do not edit by hand; rerun it). "
@@ -354,31 +374,33 @@ def report(args, table, rows, floats, t, ref_ms, front, default, renderer, hw, v
     base = entry[(*auto.DEFAULT_BASELINE, True)]
     add("## What a request gets, and the issue's targets\n")
     add(
-        f"- **Default (no `method` given): {default.method}/{default.preset}** ({default.samples} samples): "
+        f"- **Default (no `method` given): {default.method}/{default.preset}"
+        f"{' at half resolution' if default.ao_scale < 1 else ''}** ({default.samples} samples): "
         f"{default.psnr:.2f} dB pooled held-out at {default.ms:.1f} ms, {default.ms / base['ms']:.2f}x the old "
         f"default {'/'.join(auto.DEFAULT_BASELINE)} ({base['psnr']:.2f} dB, {base['ms']:.1f} ms). `meta.note` "
         "says this. Chosen by `service/render/auto.py::default_choice`: the most accurate entry of the table "
-        f"at no more than {auto.DEFAULT_COST_FACTOR:g}x the old default's time."
+        f"at no more than {auto.DEFAULT_COST_FACTOR:g}x the old default's time (half-resolution entries where "
+        f"the request allows them: 8-bit AO, no bent normals, perspective, at least {SIZE} pixels a side)."
     )
     ss = [e for e in table if e["method"] in SCREEN_SPACE and e["blur"]]
     best_ss = max(ss, key=lambda e: e["psnr"])
     add(
-        f"- Best screen-space entry: {best_ss['method']}/{best_ss['preset']} {best_ss['psnr']:.2f} dB pooled "
+        f"- Best screen-space entry: {best_ss['method']}/{best_ss['label']} {best_ss['psnr']:.2f} dB pooled "
         f"held-out (target >= 30), its worst view {best_ss['worst']['view']} {best_ss['worst']['psnr']:.2f} dB "
         f"(target: no view < 25), {best_ss['ms'] / base['ms']:.2f}x the hemisphere's time."
     )
     rt = [e for e in table if e["method"] == "rtao" and e["blur"]]
-    cheap_rt = [e for e in rt if e["ms"] <= 2 * base["ms"]]
+    met_rt = [e for e in rt if e["ms"] <= 2 * base["ms"] and e["psnr"] >= 36]
     best_rt = max(rt, key=lambda e: e["psnr"])
     low_rt = entry[("rtao", "low", True)]
     add(
         f"- rtao: low ({low_rt['samples']} rays) {low_rt['psnr']:.2f} dB at {low_rt['ms'] / base['ms']:.1f}x the "
-        f"hemisphere's time; best {best_rt['preset']} {best_rt['psnr']:.2f} dB "
+        f"hemisphere's time; best {best_rt['label']} {best_rt['psnr']:.2f} dB "
         f"({best_rt['ms'] / base['ms']:.1f}x); target >= 36 dB at <= 2x: "
         + (
-            "met by " + ", ".join(e["preset"] for e in cheap_rt if e["psnr"] >= 36)
-            if cheap_rt
-            else "no rtao preset is within 2x"
+            "met by " + ", ".join(f"{e['label']} ({e['psnr']:.2f} dB, {e['ms'] / base['ms']:.2f}x)" for e in met_rt)
+            if met_rt
+            else "no rtao entry is within 2x at 36 dB"
         )
         + ".\n"
     )
@@ -404,13 +426,13 @@ def report(args, table, rows, floats, t, ref_ms, front, default, renderer, hw, v
         add(fmt_row(["---"] * len(header)))
         for e in table:
             h = e["held_out" if split == HELD_OUT else "training"]
-            per = rows[(e["method"], e["preset"], e["blur"])][split]
+            per = rows[(e["method"], e["label"], e["blur"])][split]
             worst = min(per, key=lambda r: r["psnr"])
             add(
                 fmt_row(
                     [
                         e["method"],
-                        e["preset"],
+                        e["label"],
                         e["samples"],
                         "on" if e["blur"] else "off",
                         f"{e['ms']:.1f}",

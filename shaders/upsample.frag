@@ -1,13 +1,13 @@
 #version 330 core
-// Half-resolution AO up to full resolution, guided by both G-buffers (the request option ao_resolution
-// "half"). A full-resolution pixel takes the 2x2 half-resolution samples around it: bilinear weights, each
+// Half-resolution AO up to full resolution, guided by the G-buffer (the request option ao_resolution
+// "half"). Half texel q was computed at full texel 2q (shaders/downsample.frag), so its surface point is the
+// full G-buffer's there. A full-resolution pixel takes the 2x2 half-resolution samples around it: bilinear weights, each
 // times how close the sample's surface point lies to the pixel's tangent plane (distance over the pixel's
 // depth, against u_plane_sigma), so that samples across a depth edge or on another surface drop out and a
 // wall seen at a grazing angle still interpolates along itself. When every sample drops out, the one nearest
 // the plane is taken. NumPy twin: service/render/upsample.py.
 #include "packing.glsl"
 uniform sampler2D u_ao;             // half resolution, R8, NEAREST
-uniform sampler2D u_gbuffer_half;   // the half-resolution G-buffer the AO pass read
 uniform sampler2D u_gbuffer;        // the full-resolution G-buffer (NEAREST, texelFetch)
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
@@ -19,14 +19,14 @@ out float f_ao;
 void main() {
     ivec2 px = ivec2(gl_FragCoord.xy);
     vec2 size = vec2(textureSize(u_gbuffer, 0));
-    ivec2 hsize = textureSize(u_gbuffer_half, 0);
+    ivec2 hsize = textureSize(u_ao, 0);
     vec4 t = texelFetch(u_gbuffer, px, 0);
     if (is_background(t)) { f_ao = 1.0; return; }
     vec3 p = texel_position(px, t, size, u_ndc_scale, u_ndc_offset, u_far);
     vec3 n = gbuffer_normal(t, px, size, u_ndc_scale, u_ndc_offset, u_normal_encoding);
     float depth = max(-p.z, 1e-6);
-    // this pixel's centre in half-resolution texel coordinates (texel centres at integers)
-    vec2 uv = (vec2(px) + 0.5) * vec2(hsize) / size - 0.5;
+    // this pixel's centre in half-resolution texel coordinates (texel centres at integers: q at full 2q)
+    vec2 uv = vec2(px) * 0.5;
     ivec2 q0 = clamp(ivec2(floor(uv)), ivec2(0), hsize - 2);
     vec2 f = clamp(uv - vec2(q0), 0.0, 1.0);
     float sum = 0.0;
@@ -36,9 +36,10 @@ void main() {
     for (int k = 0; k < 4; ++k) {
         ivec2 d = ivec2(k & 1, k >> 1);
         ivec2 q = q0 + d;
-        vec4 tq = texelFetch(u_gbuffer_half, q, 0);
+        ivec2 fq = min(2 * q, ivec2(size) - 1);  // the full texel it was computed at
+        vec4 tq = texelFetch(u_gbuffer, fq, 0);
         if (is_background(tq)) continue;
-        vec3 pq = texel_position(q, tq, vec2(hsize), u_ndc_scale, u_ndc_offset, u_far);
+        vec3 pq = texel_position(fq, tq, size, u_ndc_scale, u_ndc_offset, u_far);
         float dist = abs(dot(n, pq - p)) / depth;
         float ao = texelFetch(u_ao, q, 0).r;
         float wb = (d.x == 1 ? f.x : 1.0 - f.x) * (d.y == 1 ? f.y : 1.0 - f.y);

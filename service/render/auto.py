@@ -51,10 +51,14 @@ class Choice:
     ms: float
     hardware: str
     note: str
+    ao_scale: float = 1.0  # 0.5: the entry was measured at half-resolution AO (ao_resolution "half")
 
 
-def _entries(renderer: str | None, blur: bool) -> tuple[str, str, dict[str, Any], list[dict[str, Any]]]:
-    """(class used, fallback note, the class's table, its entries with this blur setting)."""
+def _entries(
+    renderer: str | None, blur: bool, resolutions: tuple[str, ...] = ("full",)
+) -> tuple[str, str, dict[str, Any], list[dict[str, Any]]]:
+    """(class used, fallback note, the class's table, its entries with this blur setting at these AO
+    resolutions)."""
     table = load_table()
     classes = table["classes"]
     wanted = hardware_class(renderer)
@@ -66,15 +70,34 @@ def _entries(renderer: str | None, blur: bool) -> tuple[str, str, dict[str, Any]
             if wanted == UNKNOWN
             else f" (no {wanted} measurements in the table: used the {used} one)"
         )
-    return used, fallback, classes[used], [e for e in classes[used]["entries"] if bool(e["blur"]) == blur]
+    entries = [e for e in classes[used]["entries"] if bool(e["blur"]) == blur]
+    at = [e for e in entries if e.get("resolution", "full") in resolutions]
+    # A table measured without those resolutions: choose among its full-resolution entries.
+    return used, fallback, classes[used], at or [e for e in entries if e.get("resolution", "full") == "full"]
+
+
+def _scale(e: dict[str, Any]) -> float:
+    return 0.5 if e.get("resolution") == "half" else 1.0
+
+
+def _label(e: dict[str, Any]) -> str:
+    half = " at half resolution" if e.get("resolution") == "half" else ""
+    return f"{e['method']}/{e['preset']} ({e['samples']} samples{half}"
+
+
+def chart_size() -> int:
+    """The image side the chart was measured at."""
+    return int(load_table().get("size", 512))
 
 
 def _frame(size: int) -> str:
     return f"{size}x{size} frame"
 
 
-def choose(target_psnr: float | None, renderer: str | None, blur: bool = True) -> Choice:
-    used, fallback, cls, entries = _entries(renderer, blur)
+def choose(
+    target_psnr: float | None, renderer: str | None, blur: bool = True, resolutions: tuple[str, ...] = ("full",)
+) -> Choice:
+    used, fallback, cls, entries = _entries(renderer, blur, resolutions)
     size = int(load_table().get("size", 512))
     target = DEFAULT_TARGET_PSNR if target_psnr is None else float(target_psnr)
     meeting = [e for e in entries if e["psnr"] >= target]
@@ -85,11 +108,11 @@ def choose(target_psnr: float | None, renderer: str | None, blur: bool = True) -
         e = max(entries, key=lambda e: (e["psnr"], -e["ms"]))
         why = f"nothing reaches {target:g} dB: the most accurate measured"
     note = (
-        f"auto: {e['method']}/{e['preset']} ({e['samples']} samples, blur {'on' if blur else 'off'}): {why}; "
+        f"auto: {_label(e)}, blur {'on' if blur else 'off'}): {why}; "
         f"held-out PSNR {e['psnr']:.1f} dB, {e['ms']:.0f} ms per {_frame(size)} on {used} GL "
         f"({cls['renderer']}){fallback}"
     )
-    return Choice(e["method"], e["preset"], int(e["samples"]), float(e["psnr"]), float(e["ms"]), used, note)
+    return Choice(e["method"], e["preset"], int(e["samples"]), float(e["psnr"]), float(e["ms"]), used, note, _scale(e))
 
 
 # What a request that names no method gets: the most accurate method/preset of the measured chart that
@@ -99,18 +122,19 @@ DEFAULT_BASELINE = ("hemisphere", "medium")
 DEFAULT_COST_FACTOR = 1.5
 
 
-def default_choice(renderer: str | None, blur: bool = True) -> Choice:
-    used, fallback, cls, entries = _entries(renderer, blur)
+def default_choice(renderer: str | None, blur: bool = True, resolutions: tuple[str, ...] = ("full",)) -> Choice:
+    used, fallback, cls, entries = _entries(renderer, blur, resolutions)
+    _, _, _, full = _entries(renderer, blur)
     size = int(load_table().get("size", 512))
-    base = next(e for e in entries if (e["method"], e["preset"]) == DEFAULT_BASELINE)
+    base = next(e for e in full if (e["method"], e["preset"]) == DEFAULT_BASELINE)
     budget = DEFAULT_COST_FACTOR * base["ms"]
     affordable = [e for e in entries if e["ms"] <= budget and e["method"] not in ("reference",)]
     e = max(affordable, key=lambda e: (e["psnr"], -e["ms"]))
     note = (
-        f"default (no method given): {e['method']}/{e['preset']} ({e['samples']} samples): the most accurate "
+        f"default (no method given): {_label(e)}): the most accurate "
         f"the measured chart offers at no more than {DEFAULT_COST_FACTOR:g}x the time of "
         f"{'/'.join(DEFAULT_BASELINE)}; held-out PSNR {e['psnr']:.1f} dB (hemisphere {base['psnr']:.1f} dB), "
         f"{e['ms']:.0f} ms per {_frame(size)} (hemisphere {base['ms']:.0f} ms) on {used} GL "
         f"({cls['renderer']}){fallback}"
     )
-    return Choice(e["method"], e["preset"], int(e["samples"]), float(e["psnr"]), float(e["ms"]), used, note)
+    return Choice(e["method"], e["preset"], int(e["samples"]), float(e["psnr"]), float(e["ms"]), used, note, _scale(e))

@@ -1,9 +1,11 @@
 """The passes the pipeline adds around its AO pass, on its programs and frame: the surface-aware denoiser
-(shaders/blur.frag; its filters and NumPy twin: service/render/denoise.py) and the back layer
-(shaders/gbuffer_back.frag, for ssrt). Kept apart from pipeline.py for its size; GL only."""
+(shaders/blur.frag; its filters and NumPy twin: service/render/denoise.py), the back layer
+(shaders/gbuffer_back.frag, for ssrt) and half-resolution AO (shaders/downsample.frag, upsample.frag; twin:
+service/render/upsample.py). Kept apart from pipeline.py for its size; GL only."""
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import moderngl
@@ -11,6 +13,7 @@ import numpy as np
 
 from service.render import denoise as filters
 from service.render import methods as m
+from service.render import upsample
 from service.render.gpu_mesh import GpuMesh
 from service.render.job import RenderJob
 
@@ -125,3 +128,68 @@ def blur_defines(f: filters.Filter, encoding: str) -> str:
         f"#define USE_EXTENT {1 if f.extent > 0 else 0}\n"
         f"#define VIEW_ENCODING {NORMAL_ENCODING_CODES[encoding]}\n"
     )
+
+
+# The full-resolution targets a half-resolution AO pass reads, picked at every other texel.
+HALF_TARGETS = ("face", "back", "triangles")
+
+
+def downsample(pl: Any, src: moderngl.Texture, size: tuple[int, int], frame: Any) -> moderngl.Texture:
+    """Texel 2q of ``src`` at texel q of a new texture of ``size`` (shaders/downsample.frag): exact values."""
+    integer = src.dtype.startswith("u") or src.dtype.startswith("i")
+    dst = frame.texture(size, src.components, src.dtype)
+    frame.own(pl.ctx.framebuffer([dst])).use()
+    src.use(0)
+    prog = pl._downsample_progs[integer]
+    set_uniforms(prog, {"u_src": 0})
+    pl._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
+    return dst
+
+
+def half_resolution_ao(
+    pl: Any,
+    job: RenderJob,
+    draw: GpuMesh,
+    gtex: moderngl.Texture,
+    extra: dict[str, moderngl.Texture],
+    frame: Any,
+) -> moderngl.Texture:
+    """AO and its denoiser at half resolution, on every other texel of the full-resolution G-buffer (and
+    back layer, face normals, triangle indices), then up to full resolution guided by the G-buffer
+    (shaders/upsample.frag). The mesh is rasterised once, at full resolution."""
+    cam = job.camera
+    half = dataclasses.replace(job, camera=upsample.half_camera(cam))
+    if m.METHODS[job.method].back_layer:
+        extra["back"] = back_layer(pl, job, draw, gtex, frame)
+        frame.lap("back")
+    size = (half.camera.width, half.camera.height)
+    gtex_half = downsample(pl, gtex, size, frame)
+    extra_half = {k: downsample(pl, t, size, frame) for k, t in extra.items() if k in HALF_TARGETS}
+    frame.lap("downsample")
+    keep = frame.gbuffer
+    ao_half, _ = pl._ao_pass(half, gtex_half, frame, extra_half)
+    frame.gbuffer = keep  # a CPU method read the half G-buffer back: the outputs need the full one
+    frame.lap("ao")
+    if job.blur:
+        ao_half, _ = pl._blur_pass(half, gtex_half, ao_half, None, frame)
+        frame.lap("blur")
+    out = frame.texture((cam.width, cam.height), 1)
+    frame.own(pl.ctx.framebuffer([out])).use()
+    ao_half.use(0)
+    gtex.use(1)
+    prog = pl._upsample_prog
+    set_uniforms(
+        prog,
+        {
+            "u_ao": 0,
+            "u_gbuffer": 1,
+            "u_ndc_scale": cam.scale,
+            "u_ndc_offset": cam.offset,
+            "u_far": cam.far,
+            "u_normal_encoding": NORMAL_ENCODING_CODES[job.normal_encoding],
+            "u_plane_sigma": upsample.PLANE_SIGMA,
+        },
+    )
+    pl._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
+    frame.lap("upsample")
+    return out

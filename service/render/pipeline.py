@@ -11,7 +11,6 @@ shaders/packing.glsl; a benchmark swaps in a float one to measure what the packi
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -20,7 +19,7 @@ from typing import Any
 import moderngl
 import numpy as np
 
-from service.render import gl_passes, packing, upsample
+from service.render import gl_passes, packing
 from service.render import methods as m
 from service.render.gl_passes import NORMAL_ENCODING_CODES as _NORMAL_ENCODING_CODES
 from service.render.gl_passes import set_uniforms as _set_uniforms
@@ -108,6 +107,10 @@ class Pipeline:
         self._gbuffer_prog = self._program("gbuffer.vert", "gbuffer.frag")
         self._back_prog = self._program("gbuffer.vert", "gbuffer_back.frag")
         self._upsample_prog = self._program("fullscreen.vert", "upsample.frag")
+        self._downsample_progs = {
+            integer: self._program("fullscreen.vert", "downsample.frag", defines="#define INTEGER 1\n" * integer)
+            for integer in (False, True)
+        }
         self._ao_progs: dict[str, moderngl.Program] = {
             name: self._program("fullscreen.vert", meth.shader, defines=_method_defines(meth))
             for name, meth in m.METHODS.items()
@@ -118,7 +121,7 @@ class Pipeline:
         self._quad = ctx.buffer(quad.tobytes())
         self._quad_vaos = {
             id(p): ctx.vertex_array(p, [(self._quad, "2f", "in_ndc")])
-            for p in (self._upsample_prog, *self._ao_progs.values())
+            for p in (self._upsample_prog, *self._downsample_progs.values(), *self._ao_progs.values())
         }
         noise = m.noise_texture()
         self._noise = ctx.texture((noise.shape[1], noise.shape[0]), 2, noise.tobytes(), dtype="f1")
@@ -201,7 +204,7 @@ class Pipeline:
         frame.lap("gbuffer")
         ao_tex = bent_tex = None
         if job.needs_ao and job.ao_scale < 1:  # 8-bit AO only (the request layer checks it)
-            ao_tex = self._half_resolution_ao(job, gm, gtex, frame)
+            ao_tex = self._half_resolution_ao(job, draw, gtex, extra, frame)
         elif job.needs_ao:
             if m.METHODS[job.method].back_layer:
                 extra["back"] = self._back_pass(job, draw, gtex, frame)
@@ -403,49 +406,14 @@ class Pipeline:
         return out, bent
 
     def _half_resolution_ao(
-        self, job: RenderJob, gm: GpuMesh, gtex: moderngl.Texture, frame: _Frame
+        self,
+        job: RenderJob,
+        draw: GpuMesh,
+        gtex: moderngl.Texture,
+        extra: dict[str, moderngl.Texture],
+        frame: _Frame,
     ) -> moderngl.Texture:
-        """AO and its blur at half resolution (a G-buffer of its own, rasterised at the half view's level of
-        detail), then up to full resolution guided by both G-buffers (shaders/upsample.frag)."""
-        cam = job.camera
-        w, h = upsample.half_size(cam.width, cam.height)
-        half = dataclasses.replace(job, camera=dataclasses.replace(cam, width=w, height=h))
-        draw, level, _ = self.meshes.level(half, gm)
-        gtex_half, extra = self._gbuffer_pass(half, draw, frame, level)
-        frame.lap("gbuffer_half")
-        if m.METHODS[job.method].back_layer:
-            extra["back"] = self._back_pass(half, draw, gtex_half, frame)
-            frame.lap("back")
-        keep = frame.gbuffer
-        ao_half, _ = self._ao_pass(half, gtex_half, frame, extra)
-        frame.gbuffer = keep  # a CPU method read the half G-buffer back: the outputs need the full one
-        frame.lap("ao")
-        if job.blur:
-            ao_half, _ = self._blur_pass(half, gtex_half, ao_half, None, frame)
-            frame.lap("blur")
-        out = frame.texture((cam.width, cam.height), 1)
-        fbo = frame.own(self.ctx.framebuffer([out]))
-        fbo.use()
-        ao_half.use(0)
-        gtex_half.use(1)
-        gtex.use(2)
-        prog = self._upsample_prog
-        _set_uniforms(
-            prog,
-            {
-                "u_ao": 0,
-                "u_gbuffer_half": 1,
-                "u_gbuffer": 2,
-                "u_ndc_scale": cam.scale,
-                "u_ndc_offset": cam.offset,
-                "u_far": cam.far,
-                "u_normal_encoding": _NORMAL_ENCODING_CODES[job.normal_encoding],
-                "u_plane_sigma": upsample.PLANE_SIGMA,
-            },
-        )
-        self._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
-        frame.lap("upsample")
-        return out
+        return gl_passes.half_resolution_ao(self, job, draw, gtex, extra, frame)
 
     def release(self) -> None:
         with self.ctx:

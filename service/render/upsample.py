@@ -1,4 +1,5 @@
-"""NumPy twin of shaders/upsample.frag: half-resolution AO up to full resolution, guided by both G-buffers.
+"""Half-resolution AO: the half camera whose texel q is the full camera's texel 2q (shaders/downsample.frag
+reads the full G-buffer there), and the NumPy twin of shaders/upsample.frag, guided by the full G-buffer.
 
 A full-resolution pixel takes the 2x2 half-resolution samples around it, bilinear weights times
 exp(-d / PLANE_SIGMA), d the distance of the sample's surface point to the pixel's tangent plane over the
@@ -6,6 +7,8 @@ pixel's depth; when every weight is below 1e-4 it takes the sample nearest the p
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 
@@ -23,34 +26,54 @@ def half_size(width: int, height: int) -> tuple[int, int]:
     return max(2, (width + 1) // 2), max(2, (height + 1) // 2)
 
 
-def _positions(texels: np.ndarray, cam: Camera, width: int, height: int) -> np.ndarray:
-    return packing.reconstruct_positions(texels, cam.far, cam.scale, cam.offset)
+def half_camera(cam: Camera) -> Camera:
+    """The camera of the half-resolution AO pass: ``half_size`` pixels, with the NDC scale and offset that put
+    the centre of its texel q on the centre ray of the full camera's texel 2q (each axis): the AO shaders
+    rebuild a texel's point and project their samples with these, so the AO of texel q is the AO at full
+    texel 2q, computed from that texel's exact G-buffer values. (The projection matrix is the full
+    camera's: nothing is rasterised with this one.)"""
+    w, h = half_size(cam.width, cam.height)
+    scale, offset = [], []
+    for full, half, s, o in ((cam.width, w, cam.scale[0], cam.offset[0]), (cam.height, h, cam.scale[1], cam.offset[1])):
+        # ray(q) = ((q + 0.5) 2 / half - 1 - o') / s' must equal ((2q + 0.5) 2 / full - 1 - o) / s for every q
+        s_half = s * full / (2 * half)
+        scale.append(s_half)
+        offset.append(1 / half - 1 - s_half / s * (1 / full - 1 - o))
+    return replace(cam, width=w, height=h, scale=(scale[0], scale[1]), offset=(offset[0], offset[1]))
+
+
+def downsampled(texels: np.ndarray) -> np.ndarray:
+    """Texel 2q (clamped to the image) at texel q of a half_size image (row 0 at the top, as read back):
+    shaders/downsample.frag's twin."""
+    h, w = texels.shape[:2]
+    hw, hh = half_size(w, h)
+    rows, cols = np.minimum(2 * np.arange(hh), h - 1), np.minimum(2 * np.arange(hw), w - 1)
+    return np.ascontiguousarray(texels[::-1][rows][:, cols][::-1])
 
 
 def upsample(
     ao_half: np.ndarray,
-    gbuffer_half: np.ndarray,
     gbuffer: np.ndarray,
     cam: Camera,
     normal_encoding: str = "camera",
     plane_sigma: float = PLANE_SIGMA,
 ) -> np.ndarray:
-    """(H,W) float AO from (h,w) ``ao_half`` in [0,1]; G-buffers (row 0 at the top) packed as the shaders
-    pack them; ``cam`` the full-resolution camera (the half one shares its NDC scale, offset and far)."""
+    """(H,W) float AO from (h,w) ``ao_half`` in [0,1] (half texel q computed at full texel 2q); the full
+    G-buffer (row 0 at the top) packed as the shaders pack it; ``cam`` the full-resolution camera."""
     h_full, w_full = gbuffer.shape[:2]
-    h, w = gbuffer_half.shape[:2]
+    h, w = ao_half.shape[:2]
     # GL's texel rows run bottom-up: work in that frame, as the shader does, and flip back at the end
     g = gbuffer[::-1]
-    gh = gbuffer_half[::-1]
     aoh = ao_half[::-1]
-    p = _positions(gbuffer, cam, w_full, h_full)[::-1]
+    p = packing.reconstruct_positions(gbuffer, cam.far, cam.scale, cam.offset)[::-1]
     to_eye = packing.pixel_to_eye(w_full, h_full, cam.scale, cam.offset) if normal_encoding == "view" else None
     n = packing.unpack_normal_encoded(gbuffer, normal_encoding, to_eye)[::-1]
-    ph = _positions(gbuffer_half, cam, w, h)[::-1]
+    rows, cols = np.minimum(2 * np.arange(h), h_full - 1), np.minimum(2 * np.arange(w), w_full - 1)
+    ph = p[rows][:, cols]  # half texel q's point: the full texel 2q's
+    bg_half = ~packing.unpack_mask(g)[rows][:, cols]
     depth = np.maximum(-p[..., 2], 1e-6)
     ys, xs = np.mgrid[0:h_full, 0:w_full]
-    uv_x = (xs + 0.5) * w / w_full - 0.5
-    uv_y = (ys + 0.5) * h / h_full - 0.5
+    uv_x, uv_y = xs * 0.5, ys * 0.5
     x0 = np.clip(np.floor(uv_x).astype(int), 0, w - 2)
     y0 = np.clip(np.floor(uv_y).astype(int), 0, h - 2)
     fx, fy = np.clip(uv_x - x0, 0, 1), np.clip(uv_y - y0, 0, 1)
@@ -58,7 +81,6 @@ def upsample(
     wsum = np.zeros((h_full, w_full))
     best = np.full((h_full, w_full), 1e30)
     best_ao = np.ones((h_full, w_full))
-    bg_half = ~packing.unpack_mask(gh)
     for k in range(4):
         dx, dy = k & 1, k >> 1
         qx, qy = x0 + dx, y0 + dy

@@ -281,12 +281,14 @@ class RenderParams(BaseModel):
         "pixel's view ray, which also keeps normals that face away from the optical axis; normal.png is "
         "camera space either way",
     )
-    ao_resolution: Literal["full", "half"] = Field(
-        "full",
-        description="half: the AO pass and its blur at half resolution, brought up by an edge-aware upsample "
-        "guided by the G-buffer: about a quarter of their cost, for large images (screen-space methods within "
-        "a few tenths of a dB at 384-512 pixels a side, 1-1.6 dB worse at 128; rtao 3 dB worse); the "
-        "reference always traces every pixel",
+    ao_resolution: Literal["full", "half"] | None = Field(
+        None,
+        description="half: the AO pass and its denoiser at half resolution, on every other texel of the "
+        "G-buffer, brought up by an edge-aware upsample guided by it: about a quarter of their cost, for large "
+        "images (screen-space methods within a few tenths of a dB at 384-512 pixels a side, 1-1.6 dB worse at "
+        '128); full: every pixel; default: full for a named method, and for no method or "auto" whichever '
+        "the measured chart chooses (half only where it was measured: 8-bit AO, no bent normals, perspective "
+        "views of at least the chart's size a side); the reference always traces every pixel",
     )
     lod: Literal["auto", "off"] = Field(
         "auto",
@@ -350,10 +352,25 @@ class RenderParams(BaseModel):
                 raise FieldError(
                     "ao_resolution", 'ao_resolution "half" gives 8-bit AO only: not with bent_normal or a float AO'
                 )
-            views = [c for c in (self.camera, *(self.cameras or ())) if c is not None]
-            if any(getattr(v, "projection", "perspective") == "orthographic" for v in views):
+            if self.has_orthographic_view:
                 raise FieldError("ao_resolution", 'ao_resolution "half" needs perspective cameras')
         return self
+
+    @property
+    def has_orthographic_view(self) -> bool:
+        views = [c for c in (self.camera, *(self.cameras or ())) if c is not None]
+        return any(getattr(v, "projection", "perspective") == "orthographic" for v in views)
+
+    def ao_resolutions(self, chart_size: int) -> tuple[str, ...]:
+        """The AO resolutions a chart choice (no method, or "auto") may take for this request: the one asked
+        for, else half too where the upsample serves (8-bit AO, no bent normals, perspective) and the image
+        is at least the chart's size a side (half resolution loses more on smaller images)."""
+        if self.ao_resolution is not None:
+            return (self.ao_resolution,)
+        serves = "bent_normal" not in self.outputs and (self.formats.ao or "png8") == "png8"
+        if serves and not self.has_orthographic_view and min(self.width, self.height) >= chart_size:
+            return ("full", "half")
+        return ("full",)
 
 
 def parse_params(params: str | None) -> RenderParams:

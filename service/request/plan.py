@@ -98,14 +98,17 @@ def add_ground(p: RenderParams, r: Resolved) -> Resolved:
 def plan(p: RenderParams, r: Resolved, s: Settings, renderer: str | None = None) -> list[RenderJob]:
     """``renderer``: the GL renderer of the workers, for method "auto" (its hardware class)."""
     note = None
+    ao_scale = 0.5 if p.ao_resolution == "half" else 1.0
     if p.method == "auto":
-        choice = auto.choose(p.target_psnr, renderer, p.blur)
+        choice = auto.choose(p.target_psnr, renderer, p.blur, p.ao_resolutions(auto.chart_size()))
         meth, samples, note = METHODS[choice.method], choice.samples, choice.note
+        ao_scale = ao_scale if p.ao_resolution else choice.ao_scale
     elif p.method is None:
         # No method named: the chart's choice at about the old default's cost; a quality or a sample count
         # given with it applies to the chosen method.
-        choice = auto.default_choice(renderer, p.blur)
+        choice = auto.default_choice(renderer, p.blur, p.ao_resolutions(auto.chart_size()))
         meth, note = METHODS[choice.method], choice.note
+        ao_scale = ao_scale if p.ao_resolution else choice.ao_scale  # one asked for is kept
         samples = p.samples or (meth.presets[p.quality] if p.quality else choice.samples)
     else:
         meth = METHODS[p.method]
@@ -143,7 +146,7 @@ def plan(p: RenderParams, r: Resolved, s: Settings, renderer: str | None = None)
                 frame=v.frame,
                 # CPU methods trace the full mesh: a point rebuilt on a decimated surface may lie inside it
                 lod=p.lod == "auto" and meth.shader is not None,
-                ao_scale=0.5 if p.ao_resolution == "half" and meth.blurred else 1.0,  # not the reference
+                ao_scale=ao_scale if meth.blurred else 1.0,  # the reference traces every pixel
             )
         )
     return jobs

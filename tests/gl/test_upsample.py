@@ -38,23 +38,60 @@ def _job(g, camera, method: str = "hemisphere", **changes) -> RenderJob:
     return dataclasses.replace(job, **changes)
 
 
+def _capture_half(pipeline, job: RenderJob) -> tuple[object, np.ndarray, np.ndarray]:
+    """Render ``job`` at half-resolution AO; also return the G-buffer the half AO pass read and the half AO
+    the upsample took (rows at the top first), captured at the pipeline's pass boundaries."""
+    got: dict[str, np.ndarray] = {}
+    ao_pass, blur_pass = pipeline._ao_pass, pipeline._blur_pass
+
+    def capture_ao(job_, gtex, frame, extra):
+        w, h = job_.camera.width, job_.camera.height
+        got["gbuffer"] = np.frombuffer(gtex.read(alignment=1), dtype=np.uint8).reshape(h, w, 4)[::-1].copy()
+        return ao_pass(job_, gtex, frame, extra)
+
+    def capture_blur(job_, gtex, ao_tex, bent_tex, frame):
+        out = blur_pass(job_, gtex, ao_tex, bent_tex, frame)
+        w, h = job_.camera.width, job_.camera.height
+        got["ao"] = np.frombuffer(out[0].read(alignment=1), dtype=np.uint8).reshape(h, w)[::-1] / 255.0
+        return out
+
+    pipeline._ao_pass, pipeline._blur_pass = capture_ao, capture_blur
+    try:
+        res = pipeline.render(job)
+    finally:
+        pipeline._ao_pass, pipeline._blur_pass = ao_pass, blur_pass
+    return res, got["gbuffer"], got["ao"]
+
+
 @pytest.mark.parametrize(("width", "height", "encoding"), [(96, 64, "camera"), (45, 31, "camera"), (64, 48, "view")])
 def test_shader_matches_the_numpy_twin(pipeline, width: int, height: int, encoding: str) -> None:
     g = _scene()
     camera = make_camera(g, eye=(1.2, 1.4, 2.6), target=(0, 0.4, -0.6), width=width, height=height)
-    full = pipeline.render(_job(g, camera, normal_encoding=encoding, ao_scale=0.5))
-    # the half-resolution frame the pipeline upsamples is this render at the half size (the same passes)
-    hw, hh = upsample.half_size(width, height)
-    half = pipeline.render(_job(g, dataclasses.replace(camera, width=hw, height=hh), normal_encoding=encoding))
-    assert "upsample" in full.timings_ms and "gbuffer_half" in full.timings_ms
-    assert half.ao is not None and full.ao is not None
-    twin = upsample.upsample(half.ao / 255.0, half.gbuffer, full.gbuffer, camera, encoding)
+    full, gbuffer_half, ao_half = _capture_half(pipeline, _job(g, camera, normal_encoding=encoding, ao_scale=0.5))
+    assert "upsample" in full.timings_ms and "downsample" in full.timings_ms and "gbuffer_half" not in full.timings_ms
+    assert full.ao is not None
+    # the half AO pass read every other texel of the full G-buffer, exactly (the mesh is rasterised once)
+    assert gbuffer_half.shape[:2] == upsample.half_size(width, height)[::-1]
+    assert np.array_equal(gbuffer_half, upsample.downsampled(full.gbuffer))
+    twin = upsample.upsample(ao_half, full.gbuffer, camera, encoding)
     diff = np.abs(np.floor(twin * 255 + 0.5) - full.ao.astype(float))
     assert np.mean(diff <= 1) > 0.999 and diff.max() <= 3
     # the outputs still come from the full-resolution G-buffer
     ref = pipeline.render(_job(g, camera, normal_encoding=encoding))
     assert np.array_equal(full.gbuffer, ref.gbuffer)
     assert np.all(full.ao[~packing.unpack_mask(full.gbuffer)] == 255)
+
+
+def test_half_camera_puts_half_texels_on_full_texel_rays() -> None:
+    """Texel q of the half camera looks along the ray of the full camera's texel 2q, odd sizes included."""
+    from service.scene.camera import pixel_rays_camera
+
+    g = _scene()
+    for width, height in ((96, 64), (45, 31), (7, 3)):
+        camera = make_camera(g, eye=(1.2, 1.4, 2.6), target=(0, 0.4, -0.6), width=width, height=height)
+        half = upsample.half_camera(camera)
+        assert (half.width, half.height) == upsample.half_size(width, height)
+        assert np.allclose(pixel_rays_camera(half), upsample.downsampled(pixel_rays_camera(camera)), atol=1e-12)
 
 
 def test_half_resolution_costs_little_accuracy(pipeline) -> None:

@@ -245,11 +245,15 @@ def test_pixel_centre_exactly_on_a_concave_edge(floor_under_wall: bool, eye, y: 
     target = np.array([0.0, y, 0.0])
     out = reference_ao(tracer, np.tile(eye, (count, 1)), np.tile(target - eye, (count, 1)), radius, rays)
     assert out["hit"].all()
-    assert np.all(out["position"][:, [0, 2]] == 0.0)  # exactly on the edge (these rays were picked for that)
+    # on the edge (these rays were picked for that): exactly on an Intel Xeon, within a float32 step of it on
+    # an AMD EPYC (Embree's hit arithmetic differs by CPU)
+    assert np.all(np.abs(out["position"][:, [0, 2]]) <= 2e-7)
     # The cause: offset along its own normal only, the origin stays on the other surface's plane, and rays
     # leaving that plane hit it at t ~ 0 as well as rays entering it: occluded in every direction.
+    # (Shown where the hit is exactly on the edge; a float32 step off it, the origin is off that plane.)
     lifted = out["position"].astype(np.float64)
-    assert tracer.ambient_occlusion(lifted, out["normal"], radius, rays).max() == 0.0
+    if np.all(out["position"][:, [0, 2]] == 0.0):
+        assert tracer.ambient_occlusion(lifted, out["normal"], radius, rays).max() == 0.0
     # Floor and wall at right angles: from either face the limit at the edge is the one-wall value at d = 0.
     _check_mean(out["ao"], _wall_ao_exact(0.0), rays)
 
