@@ -147,8 +147,12 @@ def test_rtao_lifts_origins_off_a_quantised_surface(pipeline) -> None:
 # -- auto ------------------------------------------------------------------------------------------------
 
 
-def _entries(blur: bool = True) -> list[dict]:
-    return [e for e in auto.load_table()["classes"][auto.SOFTWARE]["entries"] if e["blur"] == blur]
+def _entries(blur: bool = True, resolutions: tuple[str, ...] = ("full",)) -> list[dict]:
+    return [
+        e
+        for e in auto.load_table()["classes"][auto.SOFTWARE]["entries"]
+        if e["blur"] == blur and e.get("resolution", "full") in resolutions
+    ]
 
 
 def test_method_table_covers_every_method_and_preset() -> None:
@@ -302,3 +306,43 @@ def test_every_tuned_parameter_reaches_a_uniform(pipeline) -> None:
     cam = make_camera(g, (2, 2, 2), (0, 0, 0), width=16, height=16)
     with pytest.raises(RenderError, match="thicknes"):
         render(pipeline, g, cam, "gtao", thicknes=0.5)
+
+
+def test_default_may_take_a_half_resolution_entry_where_the_request_allows_it() -> None:
+    """With half-resolution entries allowed, the default is the best of both within the same budget (the
+    old default at full resolution); planning applies it only where the upsample serves and the image is at
+    least the chart's size a side; an ao_resolution the request names is kept."""
+    from service.request.plan import plan
+    from service.request.resolve import Resolved
+    from service.scene.samples import get_sample
+    from service.settings import Settings
+
+    both = ("full", "half")
+    entries = _entries(True, both)
+    base = next(e for e in _entries(True) if (e["method"], e["preset"]) == auto.DEFAULT_BASELINE)
+    budget = auto.DEFAULT_COST_FACTOR * base["ms"]
+    c = auto.default_choice("llvmpipe", True, both)
+    assert c.ms <= budget and all(e["psnr"] <= c.psnr for e in entries if e["ms"] <= budget)
+    assert c.psnr >= auto.default_choice("llvmpipe", True).psnr
+    assert ("at half resolution" in c.note) == (c.ao_scale == 0.5)
+
+    s = get_sample("crease")
+    size = auto.chart_size()
+
+    def job_for(**given):
+        p = RenderParams.model_validate({"sample": "crease", "width": size, "height": size, **given})
+        (job,) = plan(p, Resolved(s.geometry, s, 0.0), Settings(_env_file=None), renderer="llvmpipe")
+        return job
+
+    assert (job_for().method, job_for().ao_scale) == (c.method, c.ao_scale)
+    full = auto.default_choice("llvmpipe", True)
+    for given in (
+        {"width": size // 2},  # smaller than the chart's size: half resolution loses more
+        {"outputs": ["ao", "bent_normal"]},  # the upsample carries 8-bit AO only
+        {"formats": {"ao": "png16"}},
+        {"ao_resolution": "full"},
+    ):
+        job = job_for(**given)
+        assert (job.method, job.samples, job.ao_scale) == (full.method, full.samples, 1.0), given
+    assert job_for(ao_resolution="half").ao_scale == 0.5
+    assert job_for(method="gtao").ao_scale == 1.0  # a named method: full unless half is asked for
