@@ -172,7 +172,7 @@ def plot(path: Path, table: list[dict], ref_ms: float, default: auto.Choice) -> 
     ax.axvspan(ax.get_xlim()[0], budget, color="gold", alpha=0.12, lw=0)
     ax.scatter([default.ms], [default.psnr], marker="*", s=260, color="gold", edgecolors="black", zorder=5)
     ax.annotate(
-        f" default: {default.method}/{default.preset}",
+        f" default: {default.method}/{default.preset}{' (half resolution)' if default.ao_scale < 1 else ''}",
         (default.ms, default.psnr),
         xytext=(6, -12),
         textcoords="offset points",
@@ -318,17 +318,19 @@ def main(argv: list[str] | None = None) -> None:
     }
     table_path.write_text(json.dumps(method_table, indent=2) + "\n")
     auto.load_table.cache_clear()
-    if not args.quick:
-        default = auto.default_choice(renderer)
-    else:  # the quick table lives in /tmp; choose from it the same way
-        saved = auto.load_table
-        auto.load_table = lambda: method_table  # type: ignore[assignment]
-        try:
-            default = auto.default_choice(renderer)
-        finally:
-            auto.load_table = saved
+    # What a request naming no method gets: at the chart's size with 8-bit AO (half resolution allowed), and
+    # where half resolution does not serve (bent normals, float AO, orthographic, smaller images).
+    saved = auto.load_table
+    auto.load_table = lambda: method_table  # type: ignore[assignment]  # the table just measured
+    try:
+        default = auto.default_choice(renderer, True, ("full", "half"))
+        default_full = auto.default_choice(renderer, True)
+    finally:
+        auto.load_table = saved
     front = plot(out_docs / "speed_vs_accuracy.png", table, ref_ms, default)
-    text = report(args, table, rows, floats, t, ref_ms, front, default, renderer, hw, views, timing_views, repeats)
+    text = report(
+        args, table, rows, floats, t, ref_ms, front, (default, default_full), renderer, hw, views, timing_views, repeats
+    )
     runtime = time.perf_counter() - t_start
     text = text.replace("{RUNTIME}", f"{runtime / 60:.1f} min")
     if not args.quick:
@@ -340,7 +342,8 @@ def main(argv: list[str] | None = None) -> None:
     log(f"wrote {out_docs / 'accuracy.md'}, {out_docs / 'speed_vs_accuracy.png'}, {table_path} in {runtime:.0f} s")
 
 
-def report(args, table, rows, floats, t, ref_ms, front, default, renderer, hw, views, timing_views, repeats) -> str:
+def report(args, table, rows, floats, t, ref_ms, front, defaults, renderer, hw, views, timing_views, repeats) -> str:
+    default, default_full = defaults
     lines: list[str] = []
     add = lines.append
     entry = {(e["method"], e["label"], e["blur"]): e for e in table}
@@ -381,6 +384,11 @@ def report(args, table, rows, floats, t, ref_ms, front, default, renderer, hw, v
         "says this. Chosen by `service/render/auto.py::default_choice`: the most accurate entry of the table "
         f"at no more than {auto.DEFAULT_COST_FACTOR:g}x the old default's time (half-resolution entries where "
         f"the request allows them: 8-bit AO, no bent normals, perspective, at least {SIZE} pixels a side)."
+    )
+    add(
+        f"- Where half resolution does not serve (bent normals, float AO, orthographic views, smaller images): "
+        f"**{default_full.method}/{default_full.preset}**, {default_full.psnr:.2f} dB at "
+        f"{default_full.ms / base['ms']:.2f}x."
     )
     ss = [e for e in table if e["method"] in SCREEN_SPACE and e["blur"]]
     best_ss = max(ss, key=lambda e: e["psnr"])

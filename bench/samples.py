@@ -13,6 +13,7 @@ picture are the PSNR and bias over the scored pixels (bench/harness::eval_mask).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -23,6 +24,7 @@ from PIL import Image, ImageDraw
 from bench import reference_cache
 from bench.harness import REFERENCE_RAYS, Bench, ao_of, eval_mask, metrics
 from bench.stability.pictures import error_rgb
+from service.render import auto
 from service.render.job import MeshData, RenderJob
 from service.render.methods import METHODS
 from service.scene import views
@@ -30,7 +32,15 @@ from service.scene.samples import SampleName, get_sample
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZE = 512
-METHOD_ORDER = ("hemisphere", "hbao", "gtao", "ssrt", "rtao")
+# "default": what a request for the sample that names no method gets (service/render/auto.py's choice for
+# an 8-bit AO image of this size on this renderer, half resolution included where it may take it).
+METHOD_ORDER = ("default", "hemisphere", "hbao", "gtao", "ssrt", "rtao")
+
+
+def default_job(name: str, size: int, renderer: str) -> tuple[RenderJob, str]:
+    c = auto.default_choice(renderer, True, ("full", "half") if size >= auto.chart_size() else ("full",))
+    job = dataclasses.replace(sample_job(name, size, c.method), samples=c.samples, ao_scale=c.ao_scale)
+    return job, f"{c.method}/{c.preset}{' at half resolution' if c.ao_scale < 1 else ''}"
 
 
 def sample_job(name: str, size: int, method: str) -> RenderJob:
@@ -99,14 +109,19 @@ def main(argv: list[str] | None = None) -> None:
             rows = []
             cells = []
             for method in methods:
-                job = sample_job(name.value, args.size, method)
+                if method == "default":
+                    job, chosen = default_job(name.value, args.size, bench.renderer)
+                else:
+                    job, chosen = sample_job(name.value, args.size, method), method
+
                 s = get_sample(name.value)
                 ref = reference_cache.reference(s.geometry, job.camera, s.radius, REFERENCE_RAYS)
                 res = bench.render(job)
                 ao = ao_of(res)
                 mask = eval_mask(res.gbuffer, ref, job.camera)
                 m = metrics(ao, ref["ao"], mask)
-                label = f"{method}: {m['psnr']:.1f} dB, bias {m['bias']:+.3f}"
+                name_ = method if chosen == method else f"{method} ({chosen})"
+                label = f"{name_}: {m['psnr']:.1f} dB, bias {m['bias']:+.3f}"
                 rows.append((label, ao, ref["ao"], mask))
                 cells.append(f"{m['psnr']:.1f} dB ({m['bias']:+.3f})")
             picture(args.out / "samples" / f"{name.value}.png", rows)

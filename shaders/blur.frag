@@ -77,9 +77,15 @@ void main() {
 #if USE_EXTENT
     float inv_extent = 1.0 / max(u_extent * u_radius, 1e-30);
 #endif
-    float sum = 0.0;
-    float wsum = 0.0;
-    for (int i = -2; i <= 2; ++i) {
+    // The centre tap lies on its own plane with its own normal: its weight is the kernel's alone (a fifth
+    // of the pass's work saved).
+    float wsum = u_kernel[0];
+    float sum = texelFetch(u_ao, px, 0).r * wsum;
+#ifdef BENT
+    bent = texelFetch(u_bent_in, px, 0).xyz * wsum;
+#endif
+    for (int j = 0; j < 4; ++j) {
+        int i = j < 2 ? j - 2 : j - 1;  // -2, -1, 1, 2
         ivec2 q = px + u_direction * (i * u_step);
         bool inside = all(greaterThanEqual(q, ivec2(0))) && all(lessThan(q, isize));
         q = clamp(q, ivec2(0), isize - 1);
@@ -107,7 +113,7 @@ void main() {
 #endif
         wsum += w;
     }
-    // The centre tap has weight kernel[0] > 0, so wsum > 0.
+    // kernel[0] > 0, so wsum > 0.
     f_ao = sum / max(wsum, 1e-30);
 #ifdef BENT
     f_bent = vec4(bent / max(wsum, 1e-30), 0.0);
