@@ -28,6 +28,7 @@ const float PLANE_MAX_SLOPE = 9.5;  // tan 84 deg: the steepest depth slope a te
 in vec3 v_far_ray;
 uniform sampler2D u_gbuffer;   // NEAREST, read with texelFetch
 uniform sampler2D u_back;      // back layer: 16-bit depth code in RG, 65535 = nothing behind
+uniform sampler2D u_back2;     // SECOND_PEEL: where the next solid behind the back layer begins, the same code
 uniform sampler2D u_noise;     // 4x4 rotation vectors in RG
 uniform sampler2D u_face;      // the rasterised triangle's own normal, encoded as the G-buffer's in RG
 uniform vec3 u_kernel[256];    // cosine-distributed directions (times a length, unused here)
@@ -164,6 +165,18 @@ void main() {
             // (along the view axis, at the texel's centre), between thin01 and thick01.
             float depth01 = clamp(back01 - front01, thin01, thick01);
             blocked = behind < depth01 * u_far;
+#if SECOND_PEEL
+            // Beyond the texel's first solid: inside the next one along its ray, taken as deep as the first
+            // (its own back is not measured). Sees what the first solid hides: the Cornell box's back wall
+            // behind the boxes (held-out, 64 samples: cornell-wide/front 24.4 -> 26.6 dB, pooled 32.8 ->
+            // 34.2). Taken max_thickness deep instead, a ray passing behind two parts of a mesh (the bunny's
+            // ear, then its head) was blocked: pooled 31.2.
+            if (!blocked && back01 < 1.0) {
+                vec4 t2 = texelFetch(u_back2, q, 0);
+                float next01 = (floor(t2.r * 255.0 + 0.5) * 256.0 + floor(t2.g * 255.0 + 0.5)) / DEPTH_LEVELS;
+                blocked = next01 < 1.0 && sd > next01 * u_far && sd < (next01 + depth01) * u_far;
+            }
+#endif
         }
         open += blocked ? 0.0 : 1.0;
 #ifdef BENT

@@ -37,20 +37,30 @@ def blur_program(pl: Any, f: filters.Filter, encoding: str, bent: bool) -> moder
     return prog
 
 
-def back_vao(pl: Any, draw: GpuMesh) -> moderngl.VertexArray:
-    """The drawn mesh (level) for the back layer's program: its position and index buffers, kept with
-    the mesh (released with it)."""
-    if draw.back_vao is None:
+def back_vao(pl: Any, draw: GpuMesh, prog: moderngl.Program) -> moderngl.VertexArray:
+    """The drawn mesh (level) for a back layer's program: its position and index buffers, kept with the
+    mesh (released with it)."""
+    vao = draw.back_vaos.get(id(prog))
+    if vao is None:
         vbo, _, ibo = draw.buffers
-        draw.back_vao = pl.ctx.vertex_array(
-            pl._back_prog, [(vbo, "3f", "in_position")], index_buffer=ibo, index_element_size=4
+        vao = draw.back_vaos[id(prog)] = pl.ctx.vertex_array(
+            prog, [(vbo, "3f", "in_position")], index_buffer=ibo, index_element_size=4
         )
-    return draw.back_vao
+    return vao
 
 
-def back_layer(pl: Any, job: RenderJob, draw: GpuMesh, gtex: moderngl.Texture, frame: Any) -> moderngl.Texture:
-    """The back layer (shaders/gbuffer_back.frag): the nearest surface behind the G-buffer's, 16 bits. All
-    the drawn faces, occluder-only ones included (a floor that occludes has a back too)."""
+def back_layer(
+    pl: Any,
+    job: RenderJob,
+    draw: GpuMesh,
+    gtex: moderngl.Texture,
+    frame: Any,
+    behind: moderngl.Texture | None = None,
+) -> moderngl.Texture:
+    """The back layer (shaders/gbuffer_back.frag): the nearest surface behind the G-buffer's, 16 bits; or,
+    given that layer as ``behind``, the nearest surface behind it (the second peel: where the next solid
+    along the ray begins). All the drawn faces, occluder-only ones included (a floor that occludes has a
+    back too)."""
     ctx = pl.ctx
     cam = job.camera
     w, h = cam.width, cam.height
@@ -60,15 +70,28 @@ def back_layer(pl: Any, job: RenderJob, draw: GpuMesh, gtex: moderngl.Texture, f
     fbo.use()
     ctx.enable(moderngl.DEPTH_TEST)
     fbo.clear(1.0, 1.0, 0.0, 0.0, depth=1.0)  # code 65535: nothing behind
-    prog = pl._back_prog
+    prog = pl._back_prog if behind is None else pl._back2_prog
     prog["u_view"].write(cam.view.T.astype("f4").tobytes())
     prog["u_proj"].write(cam.proj.T.astype("f4").tobytes())
-    set_uniforms(prog, {"u_far": cam.far, "u_gbuffer": 0, "u_orthographic": int(cam.orthographic)})
+    set_uniforms(prog, {"u_far": cam.far, "u_gbuffer": 0, "u_behind": 1, "u_orthographic": int(cam.orthographic)})
     gtex.use(0)
+    if behind is not None:
+        behind.use(1)
     if cam.visible:
-        back_vao(pl, draw).render(moderngl.TRIANGLES)
+        back_vao(pl, draw, prog).render(moderngl.TRIANGLES)
     ctx.disable(moderngl.DEPTH_TEST)
     return back
+
+
+def back_layers(pl: Any, job: RenderJob, draw: GpuMesh, gtex: moderngl.Texture, frame: Any) -> dict:
+    """The layers the job's method reads behind the G-buffer: "back" and, for a second peel, "back2"."""
+    meth = m.METHODS[job.method]
+    out: dict[str, moderngl.Texture] = {}
+    if meth.back_layer:
+        out["back"] = back_layer(pl, job, draw, gtex, frame)
+        if meth.second_peel:
+            out["back2"] = back_layer(pl, job, draw, gtex, frame, out["back"])
+    return out
 
 
 def denoise(
@@ -131,7 +154,7 @@ def blur_defines(f: filters.Filter, encoding: str) -> str:
 
 
 # The full-resolution targets a half-resolution AO pass reads, picked at every other texel.
-HALF_TARGETS = ("face", "back", "triangles")
+HALF_TARGETS = ("face", "back", "back2", "triangles")
 
 
 def downsample(pl: Any, src: moderngl.Texture, size: tuple[int, int], frame: Any) -> moderngl.Texture:
@@ -160,7 +183,7 @@ def half_resolution_ao(
     cam = job.camera
     half = dataclasses.replace(job, camera=upsample.half_camera(cam))
     if m.METHODS[job.method].back_layer:
-        extra["back"] = back_layer(pl, job, draw, gtex, frame)
+        extra.update(back_layers(pl, job, draw, gtex, frame))
         frame.lap("back")
     size = (half.camera.width, half.camera.height)
     gtex_half = downsample(pl, gtex, size, frame)

@@ -30,13 +30,14 @@ class GpuMesh:
     # Decimated levels (render/lod.py): their arrays, built on first need, and their GPU copies by level.
     lods: lod.MeshLods | None = None
     levels: dict[int, GpuMesh] = field(default_factory=dict)
-    # The same buffers for the back layer's program (positions only), made on first need (pipeline.py).
-    back_vao: moderngl.VertexArray | None = None
+    # The same buffers for the back layers' programs (positions only), by program, made on first need
+    # (gl_passes.py).
+    back_vaos: dict[int, moderngl.VertexArray] = field(default_factory=dict)
 
     def release(self) -> None:
         self.vao.release()
-        if self.back_vao is not None:
-            self.back_vao.release()
+        for vao in self.back_vaos.values():
+            vao.release()
         for b in self.buffers:
             b.release()
         for level in self.levels.values():

@@ -27,6 +27,7 @@ class Method:
     denoiser: str = "blur"  # service/render/denoise.py: FILTERS
     triangles: bool = False  # the AO pass needs each pixel's triangle index (a second G-buffer target)
     back_layer: bool = False  # the AO pass reads the back layer (one more raster pass, gbuffer_back.frag)
+    second_peel: bool = False  # and the layer behind it, where the next solid begins (one more again)
     face_normals: bool = False  # the AO pass reads the triangles' own normals (a third G-buffer target)
     defines: tuple[tuple[str, int], ...] = ()  # compile-time constants of its shader (#define NAME value)
     steps_per_ray: int = 1  # samples a ray: the denoiser's noise follows rays = samples / steps_per_ray
@@ -116,8 +117,9 @@ SSRT = Method(
     params={"bias": 0.0025, "max_thickness": 1000.0, "min_thickness": 1.0, "power": 0.75},
     max_samples=512,
     back_layer=True,
+    second_peel=True,
     face_normals=True,
-    defines=(("BACK_LAYER", 1),),
+    defines=(("BACK_LAYER", 1), ("SECOND_PEEL", 1)),
     steps_per_ray=8,
     description="screen-space ray-traced AO: cosine rays marched against the G-buffer and a back-face depth "
     "layer (one more raster pass), a ray blocked where a point lies inside a solid, about the triangles' own "

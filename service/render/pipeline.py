@@ -106,6 +106,7 @@ class Pipeline:
             ctx.includes["packing.glsl"] = gbuffer_format.packing_source()
         self._gbuffer_prog = self._program("gbuffer.vert", "gbuffer.frag")
         self._back_prog = self._program("gbuffer.vert", "gbuffer_back.frag")
+        self._back2_prog = self._program("gbuffer.vert", "gbuffer_back.frag", defines="#define SECOND 1\n")
         self._upsample_prog = self._program("fullscreen.vert", "upsample.frag")
         self._downsample_progs = {
             integer: self._program("fullscreen.vert", "downsample.frag", defines="#define INTEGER 1\n" * integer)
@@ -207,7 +208,7 @@ class Pipeline:
             ao_tex = self._half_resolution_ao(job, draw, gtex, extra, frame)
         elif job.needs_ao:
             if m.METHODS[job.method].back_layer:
-                extra["back"] = self._back_pass(job, draw, gtex, frame)
+                extra.update(self._back_pass(job, draw, gtex, frame))
                 frame.lap("back")
             ao_tex, bent_tex = self._ao_pass(job, gtex, frame, extra)
             frame.lap("ao")
@@ -322,8 +323,10 @@ class Pipeline:
         ctx.disable(moderngl.DEPTH_TEST)
         return gtex, extra
 
-    def _back_pass(self, job: RenderJob, draw: GpuMesh, gtex: moderngl.Texture, frame: _Frame) -> moderngl.Texture:
-        return gl_passes.back_layer(self, job, draw, gtex, frame)
+    def _back_pass(
+        self, job: RenderJob, draw: GpuMesh, gtex: moderngl.Texture, frame: _Frame
+    ) -> dict[str, moderngl.Texture]:
+        return gl_passes.back_layers(self, job, draw, gtex, frame)
 
     def _blur_pass(
         self,
@@ -381,6 +384,8 @@ class Pipeline:
             extra["back"].use(2)
         if "face" in extra:
             extra["face"].use(3)
+        if "back2" in extra:
+            extra["back2"].use(4)
         unknown = [k for k in job.params if f"u_{k}" not in prog]
         if unknown:  # a misspelt parameter must not silently do nothing
             raise RenderError(f"method {job.method!r} has no parameter {', '.join(map(repr, unknown))}")
@@ -389,6 +394,7 @@ class Pipeline:
             "u_noise": 1,
             "u_back": 2,
             "u_face": 3,
+            "u_back2": 4,
             "u_samples": job.samples,
             "u_radius": job.radius,
             "u_far": cam.far,

@@ -18,24 +18,26 @@ from service.scene.samples import box, combine, sphere
 from tests.conftest import make_camera
 
 
-def _capture_back(pipeline, job: RenderJob) -> tuple[np.ndarray, np.ndarray]:
-    """Render ``job`` and return (packed G-buffer, back-layer depth codes (H, W), row 0 at the top)."""
+def _capture_back(pipeline, job: RenderJob, layer: str = "back") -> tuple[np.ndarray, np.ndarray]:
+    """Render ``job`` and return (packed G-buffer, the depth codes (H, W) of a layer behind it, row 0 at the
+    top): "back", or "back2" (the second peel)."""
     got: dict[str, np.ndarray] = {}
     original = pipeline._back_pass
 
     def capture(job_, gm, gtex, frame):
-        tex = original(job_, gm, gtex, frame)
+        layers = original(job_, gm, gtex, frame)
         h, w = job_.camera.height, job_.camera.width
-        raw = np.frombuffer(tex.read(alignment=1), dtype=np.uint8).reshape(h, w, 2)[::-1]
-        got["back"] = raw[..., 0].astype(np.int64) * 256 + raw[..., 1]
-        return tex
+        for name, tex in layers.items():
+            raw = np.frombuffer(tex.read(alignment=1), dtype=np.uint8).reshape(h, w, 2)[::-1]
+            got[name] = raw[..., 0].astype(np.int64) * 256 + raw[..., 1]
+        return layers
 
     pipeline._back_pass = capture
     try:
         res = pipeline.render(job)
     finally:
         del pipeline._back_pass  # the instance attribute shadowed the method
-    return res.gbuffer, got["back"]
+    return res.gbuffer, got[layer]
 
 
 def test_back_layer_is_the_second_surface_along_each_pixel_ray(pipeline) -> None:
@@ -77,6 +79,29 @@ def test_back_layer_is_the_second_surface_along_each_pixel_ray(pipeline) -> None
     diff = np.abs(back[two] - want)
     assert np.percentile(diff, 99) <= 1 and diff.max() <= 3, (np.percentile(diff, 99), diff.max())
     assert np.all(back[~front] == 65535)  # nothing in front, nothing behind
+
+
+def test_second_peel_is_where_the_next_solid_begins(pipeline) -> None:
+    """Two slabs one behind the other, seen head-on: the second peel holds the far slab's front face
+    behind the near slab (where one back layer stops at the near slab's rear), and nothing where a ray
+    passes only one slab or none."""
+    g = combine([box((0.2, 1.0, 1.0), (0.0, 0.0, 0.0)), box((0.2, 2.0, 2.0), (1.0, 0.0, 0.0))], "two-slabs")
+    camera = make_camera(g, eye=(-3.0, 0.0, 0.0), target=(0.0, 0.0, 0.0), fov=50.0, width=96, height=96)
+    job = RenderJob(
+        g.mesh_id, camera, "ssrt", 32, 0.4, False, ("ao",), mesh=MeshData(g.mesh_id, g.vertices, g.normals, g.faces)
+    )
+    gbuf, back2 = _capture_back(pipeline, job, "back2")
+    _, back = _capture_back(pipeline, job)
+    front = packing.unpack_code(gbuf).astype(np.int64)
+    c = camera.height // 2, camera.width // 2
+    step = camera.far / packing.DEPTH_LEVELS
+    # centre: near slab [2.9, 3.1], then the far slab from 3.9
+    assert (front[c] * step, back[c] * step) == (pytest.approx(2.9, abs=2 * step), pytest.approx(3.1, abs=2 * step))
+    assert back2[c] * step == pytest.approx(3.9, abs=2 * step)
+    # beside the near slab, the far slab is the first solid: its back, and nothing behind it
+    side = c[0], 70  # NDC x 0.47: past the near slab (0.37), within the far one (0.55)
+    assert front[side] * step == pytest.approx(3.9, abs=0.05) and back2[side] == 65535
+    assert np.all(back2[~packing.unpack_mask(gbuf)] == 65535)
 
 
 def test_thin_slab_is_thin_and_sphere_is_thick(pipeline) -> None:
