@@ -361,14 +361,14 @@ class RenderParams(BaseModel):
         views = [c for c in (self.camera, *(self.cameras or ())) if c is not None]
         return any(getattr(v, "projection", "perspective") == "orthographic" for v in views)
 
-    def ao_resolutions(self, chart_size: int) -> tuple[str, ...]:
-        """The AO resolutions a chart choice (no method, or "auto") may take for this request: the one asked
-        for, else half too where the upsample serves (8-bit AO, no bent normals, perspective) and the image
-        is at least the chart's size a side (half resolution loses more on smaller images)."""
+    def ao_resolutions(self, chart_size: int, width: int, height: int) -> tuple[str, ...]:
+        """The AO resolutions a chart choice (no method, or "auto") may take for a view of this request: the
+        one asked for, else half too where the upsample serves (8-bit AO, no bent normals, perspective) and
+        the view is at least the chart's size a side (half resolution loses more on smaller images)."""
         if self.ao_resolution is not None:
             return (self.ao_resolution,)
         serves = "bent_normal" not in self.outputs and (self.formats.ao or "png8") == "png8"
-        if serves and not self.has_orthographic_view and min(self.width, self.height) >= chart_size:
+        if serves and not self.has_orthographic_view and min(width, height) >= chart_size:
             return ("full", "half")
         return ("full",)
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from service.render import auto, images
 from service.render.job import RenderJob
-from service.render.methods import METHODS
+from service.render.methods import METHODS, Method
 from service.request.errors import RequestError
 from service.request.params import RenderParams
 from service.request.resolve import Resolved
@@ -95,29 +95,37 @@ def add_ground(p: RenderParams, r: Resolved) -> Resolved:
     return dataclasses.replace(r, geometry=g, base=r.geometry, hidden_faces=hidden, ground=meta)
 
 
-def plan(p: RenderParams, r: Resolved, s: Settings, renderer: str | None = None) -> list[RenderJob]:
-    """``renderer``: the GL renderer of the workers, for method "auto" (its hardware class)."""
-    note = None
+def choose_method(
+    p: RenderParams, renderer: str | None, width: int, height: int
+) -> tuple[Method, int, str | None, float]:
+    """(method, samples, note, AO scale) for one view of ``width`` x ``height``: the named method, or the
+    chart's choice (method "auto", or none named), which may be at half resolution for a large enough view."""
     ao_scale = 0.5 if p.ao_resolution == "half" else 1.0
+    if p.method is not None and p.method != "auto":
+        meth = METHODS[p.method]
+        return meth, p.samples or (meth.presets[p.quality] if p.quality else meth.default_samples), None, ao_scale
+    resolutions = p.ao_resolutions(auto.chart_size(), width, height)
     if p.method == "auto":
-        choice = auto.choose(p.target_psnr, renderer, p.blur, p.ao_resolutions(auto.chart_size()))
-        meth, samples, note = METHODS[choice.method], choice.samples, choice.note
-        ao_scale = ao_scale if p.ao_resolution else choice.ao_scale
-    elif p.method is None:
+        choice = auto.choose(p.target_psnr, renderer, p.blur, resolutions)
+        samples = choice.samples
+    else:
         # No method named: the chart's choice at about the old default's cost; a quality or a sample count
         # given with it applies to the chosen method.
-        choice = auto.default_choice(renderer, p.blur, p.ao_resolutions(auto.chart_size()))
-        meth, note = METHODS[choice.method], choice.note
-        ao_scale = ao_scale if p.ao_resolution else choice.ao_scale  # one asked for is kept
+        choice = auto.default_choice(renderer, p.blur, resolutions)
+        meth = METHODS[choice.method]
         samples = p.samples or (meth.presets[p.quality] if p.quality else choice.samples)
-    else:
-        meth = METHODS[p.method]
-        samples = p.samples or (meth.presets[p.quality] if p.quality else meth.default_samples)
+    # an ao_resolution the request names is kept
+    return METHODS[choice.method], samples, choice.note, ao_scale if p.ao_resolution else choice.ao_scale
+
+
+def plan(p: RenderParams, r: Resolved, s: Settings, renderer: str | None = None) -> list[RenderJob]:
+    """``renderer``: the GL renderer of the workers, for method "auto" (its hardware class)."""
     radius = radius_for(p, r)
     formats = images.formats_for(p.outputs, p.formats.named())
     jobs = []
     for v in camera_views(p, r):
         width, height = v.size
+        meth, samples, note, ao_scale = choose_method(p, renderer, width, height)
         try:
             camera: Camera = views.build(v.spec, r.geometry, width, height, p.near, p.far, p.guard_band)
         except CameraError as exc:

@@ -39,8 +39,11 @@ def test_first_request_needs_no_file(client) -> None:
     body = r.json()
     assert set(body["images"]) == {"ao", "normal", "depth"}
     meta = body["meta"]
-    # no method named: the chart's choice for this hardware class (service/render/auto.py::default_choice)
-    assert meta["sample"] == "still-life" and meta["method"] == auto.default_choice(meta["renderer"]).method
+    # no method named: the chart's choice for this hardware class (service/render/auto.py::default_choice),
+    # half resolution allowed (an 8-bit AO image of 512x512)
+    c = auto.default_choice(meta["renderer"], True, ("full", "half"))
+    assert meta["sample"] == "still-life" and meta["method"] == c.method and meta["samples"] == c.samples
+    assert meta["ao_resolution"] == ("half" if c.ao_scale < 1 else "full")
     assert meta["note"].startswith("default (no method given)")
     assert meta["near"] < meta["far"] and meta["near_far_fitted"]
     assert {"parse", "queue", "gbuffer", "ao", "blur", "readback", "encode"} <= set(meta["timings_ms"])
