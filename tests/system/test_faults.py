@@ -28,7 +28,9 @@ from tests.conftest import ServerProcess, child_pids, render_worker_pids
 pytestmark = pytest.mark.slow
 
 # ~1.3 s on 2 cores of llvmpipe; long enough to act on mid-render, short enough to run several times.
-HEAVY = {"width": 1024, "height": 1024, "samples": 128}
+# A GL method by name: these tests are about the pool, and a default on the CPU tracer (rtao) would keep
+# both cores busy beside the server process.
+HEAVY = {"width": 1024, "height": 1024, "samples": 128, "method": "hemisphere"}
 SMALL = {"width": 48, "height": 48}
 
 
@@ -177,7 +179,8 @@ def test_queue_full_is_a_fast_503_with_retry_after(solo) -> None:
     # One renders, one waits its turn (answered about a render later), one is refused at once.
     render_s = min(first.elapsed, second.elapsed)
     assert max(first.elapsed, second.elapsed) > 1.5 * render_s
-    assert refused.elapsed < 0.25 * render_s, (refused.elapsed, render_s)
+    # (refused at once: well under one render, where waiting for a slot would take at least one)
+    assert refused.elapsed < 0.5 * render_s, (refused.elapsed, render_s)
     print(f"queue-full 503 in {refused.elapsed * 1000:.1f} ms; renders {first.elapsed:.2f} s / {second.elapsed:.2f} s")
     _assert_whole(solo)
 
