@@ -98,7 +98,7 @@ def choose(
     target_psnr: float | None, renderer: str | None, blur: bool = True, resolutions: tuple[str, ...] = ("full",)
 ) -> Choice:
     used, fallback, cls, entries = _entries(renderer, blur, resolutions)
-    size = int(load_table().get("size", 512))
+    size = chart_size()
     target = DEFAULT_TARGET_PSNR if target_psnr is None else float(target_psnr)
     meeting = [e for e in entries if e["psnr"] >= target]
     if meeting:
@@ -125,7 +125,7 @@ DEFAULT_COST_FACTOR = 1.5
 def default_choice(renderer: str | None, blur: bool = True, resolutions: tuple[str, ...] = ("full",)) -> Choice:
     used, fallback, cls, entries = _entries(renderer, blur, resolutions)
     _, _, _, full = _entries(renderer, blur)
-    size = int(load_table().get("size", 512))
+    size = chart_size()
     base = next(e for e in full if (e["method"], e["preset"]) == DEFAULT_BASELINE)
     budget = DEFAULT_COST_FACTOR * base["ms"]
     affordable = [e for e in entries if e["ms"] <= budget and e["method"] not in ("reference",)]

@@ -27,7 +27,7 @@ from service.render import embree_native, packing, ray_kernels
 from service.render.job import MeshData, RenderJob
 from service.render.methods import METHODS
 from service.render.raytrace import BACKSTEP, Tracer, reference_ao
-from service.scene.camera import pixel_rays_world
+from service.scene.camera import Camera, pixel_rays_world
 
 
 class TracerCache:
@@ -68,7 +68,14 @@ def _normal_table() -> np.ndarray:
     return np.ascontiguousarray(packing.unpack_normal(texels))
 
 
-_ZERO_TABLE = np.zeros((1 << 16, 3))  # the view encoding decodes its normals apart
+_ZERO_TABLE = np.zeros((1 << 16, 3))
+
+
+def _ray_tables(cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """camera.pixel_rays_camera's x per column and y per row (the ray at z = -1), term for term."""
+    col = ((np.arange(cam.width) + 0.5) / cam.width * 2 - 1 - cam.offset[0]) / cam.scale[0]
+    row = (1 - (np.arange(cam.height) + 0.5) / cam.height * 2 - cam.offset[1]) / cam.scale[1]
+    return col, row  # the view encoding decodes its normals apart
 
 
 def gbuffer_surface(
@@ -98,8 +105,7 @@ def gbuffer_surface(
     word = np.ascontiguousarray(gbuffer).view("<u4").reshape(h, w)
     mask = ((word >> 8) & 0xFF00 | (word >> 24)) != packing.BACKGROUND_CODE
     # packing.view_rays * far, term for term, as column and row tables
-    col_ray = ((np.arange(w) + 0.5) / w * 2 - 1 - cam.offset[0]) / cam.scale[0] * cam.far
-    row_ray = (1 - (np.arange(h) + 0.5) / h * 2 - cam.offset[1]) / cam.scale[1] * cam.far
+    col_ray, row_ray = (r * cam.far for r in _ray_tables(cam))
     c2w = cam.camera_to_world
     rot, t = np.ascontiguousarray(c2w[:3, :3]), np.ascontiguousarray(c2w[:3, 3])
     count = int(np.count_nonzero(mask))
@@ -145,9 +151,7 @@ def triangle_surface(
     cam = job.camera
     c2w = cam.camera_to_world
     rot, t = np.ascontiguousarray(c2w[:3, :3]), np.ascontiguousarray(c2w[:3, 3])
-    # camera.pixel_rays_camera's x per column and y per row, term for term
-    col_ray = ((np.arange(cam.width) + 0.5) / cam.width * 2 - 1 - cam.offset[0]) / cam.scale[0]
-    row_ray = (1 - (np.arange(cam.height) + 0.5) / cam.height * 2 - cam.offset[1]) / cam.scale[1]
+    col_ray, row_ray = _ray_tables(cam)
     count = int(np.count_nonzero(mask))
     points, normals, exact = np.empty((count, 3)), np.empty((count, 3)), np.empty(count, dtype=np.bool_)
     ray_kernels.triangle_points(

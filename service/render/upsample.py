@@ -68,9 +68,8 @@ def upsample(
     p = packing.reconstruct_positions(gbuffer, cam.far, cam.scale, cam.offset)[::-1]
     to_eye = packing.pixel_to_eye(w_full, h_full, cam.scale, cam.offset) if normal_encoding == "view" else None
     n = packing.unpack_normal_encoded(gbuffer, normal_encoding, to_eye)[::-1]
-    rows, cols = np.minimum(2 * np.arange(h), h_full - 1), np.minimum(2 * np.arange(w), w_full - 1)
-    ph = p[rows][:, cols]  # half texel q's point: the full texel 2q's
-    bg_half = ~packing.unpack_mask(g)[rows][:, cols]
+    ph = downsampled(p[::-1])[::-1]  # half texel q's point: the full texel 2q's
+    bg_half = ~packing.unpack_mask(downsampled(gbuffer))[::-1]
     depth = np.maximum(-p[..., 2], 1e-6)
     ys, xs = np.mgrid[0:h_full, 0:w_full]
     uv_x, uv_y = xs * 0.5, ys * 0.5

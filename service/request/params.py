@@ -347,14 +347,19 @@ class RenderParams(BaseModel):
         if self.sample is not None and self.mesh_id is not None:
             raise FieldError("mesh_id", "give either sample or mesh_id, not both")
         if self.ao_resolution == "half":
-            # The upsample shader and its twin rebuild perspective positions and carry one 8-bit channel.
-            if "bent_normal" in self.outputs or (self.formats.ao or "png8") != "png8":
+            if not self.eight_bit_ao_only:
                 raise FieldError(
                     "ao_resolution", 'ao_resolution "half" gives 8-bit AO only: not with bent_normal or a float AO'
                 )
             if self.has_orthographic_view:
                 raise FieldError("ao_resolution", 'ao_resolution "half" needs perspective cameras')
         return self
+
+    # The upsample shader and its twin rebuild perspective positions and carry one 8-bit channel: what half
+    # resolution needs of a request, asked for (a 422 otherwise) or chosen by the chart.
+    @property
+    def eight_bit_ao_only(self) -> bool:
+        return "bent_normal" not in self.outputs and (self.formats.ao or "png8") == "png8"
 
     @property
     def has_orthographic_view(self) -> bool:
@@ -367,8 +372,7 @@ class RenderParams(BaseModel):
         the view is at least the chart's size a side (half resolution loses more on smaller images)."""
         if self.ao_resolution is not None:
             return (self.ao_resolution,)
-        serves = "bent_normal" not in self.outputs and (self.formats.ao or "png8") == "png8"
-        if serves and not self.has_orthographic_view and min(width, height) >= chart_size:
+        if self.eight_bit_ao_only and not self.has_orthographic_view and min(width, height) >= chart_size:
             return ("full", "half")
         return ("full",)
 
