@@ -1,9 +1,14 @@
 #version 330 core
+// Compiled per variant (service/render/pipeline.py: gbuffer_program): VIEW_ENCODING 0 or 1 (how normals are
+// encoded), OUTPUTS (how many of the targets below are attached: 0 to 3) and WANT_FACE / WANT_TRIANGLES /
+// WANT_SURFACE (which of them this draw is asked for; an attached one that is not asked for is written 0).
+// One uber-shader with uniform branches instead cost 1.7x on the dense bunny at 512² on llvmpipe, which runs
+// both sides of a branch (53 against 32 ms, best of 6): the G-buffer pass is bound by the fragments of small
+// triangles, so every instruction here is paid at every covered texel of every triangle.
 #include "packing.glsl"
 in vec3 v_pos;
 in vec3 v_normal;
 uniform float u_far;
-uniform int u_normal_encoding;  // 0 = camera (normal.png's contract), 1 = view-ray-relative (packing.glsl)
 uniform vec2 u_size;            // target size in texels, and the projection's NDC scale/offset: the
 uniform vec2 u_ndc_scale;       // pixel's ray, for the view encoding
 uniform vec2 u_ndc_offset;
@@ -12,15 +17,30 @@ uniform int u_first_triangle;   // the draw's first triangle in the mesh (gl_Pri
 layout(location = 0) out vec4 f_gbuffer;
 // The outputs below are attached only when asked for (service/render/pipeline.py: GBUFFER_TARGETS), and a
 // location needs every lower one attached, so the cheapest comes first.
+#if OUTPUTS >= 1
 // The triangle's own normal (facing the viewer, encoded as the normal in f_gbuffer), for methods that cast
 // about it as the reference does.
 layout(location = 1) out vec4 f_face;
+#endif
+#if OUTPUTS >= 2
 // The triangle's index in the drawn mesh, for the ray-traced method (its geometric normal and exact
 // position).
 layout(location = 2) out uint f_triangle;
+#endif
+#if OUTPUTS >= 3
 // The exact float view depth (float depth and position outputs; the packed depth has 16 bits) and which
 // geometry the texel shows, so occluder-only pixels can be cleared afterwards.
 layout(location = 3) out vec2 f_surface;
+#endif
+
+vec4 pack(vec3 n, float depth01) {
+#if VIEW_ENCODING == 1
+    vec3 to_eye = pixel_to_eye(floor(gl_FragCoord.xy), u_size, u_ndc_scale, u_ndc_offset);
+    return pack_gbuffer_view(n, depth01, to_eye);
+#else
+    return pack_gbuffer(n, depth01);
+#endif
+}
 
 void main() {
     // Direction of the viewing ray through this fragment: from the eye (perspective) or along -z.
@@ -28,23 +48,28 @@ void main() {
     // (Occluder-only geometry is one-sided: the pipeline draws it with back faces culled, so an invisible
     // floor seen from below hides nothing. Not a `discard` here: a shader that may discard loses early depth
     // testing on GPUs for every draw of the mesh, not only the floor's.)
+    vec3 nf = cross(dFdx(v_pos), dFdy(v_pos));
     vec3 n = v_normal;
     float len = length(n);
     // Interpolation of opposite normals can cancel; fall back to the face's own normal.
-    n = len > 1e-6 ? n / len : normalize(cross(dFdx(v_pos), dFdy(v_pos)));
+    n = len > 1e-6 ? n / len : normalize(nf);
     // Winding is not trusted (inverted or mixed meshes are common): face the viewer.
     if (dot(n, ray) > 0.0) n = -n;
-    vec3 nf = cross(dFdx(v_pos), dFdy(v_pos));
+    float depth01 = -v_pos.z / u_far;
+    f_gbuffer = pack(n, depth01);
+#if OUTPUTS >= 1
+#if WANT_FACE
     nf = dot(nf, nf) > 0.0 ? normalize(nf) : n;
     if (dot(nf, ray) > 0.0) nf = -nf;
-    if (u_normal_encoding == 1) {
-        vec3 to_eye = pixel_to_eye(floor(gl_FragCoord.xy), u_size, u_ndc_scale, u_ndc_offset);
-        f_gbuffer = pack_gbuffer_view(n, -v_pos.z / u_far, to_eye);
-        f_face = pack_gbuffer_view(nf, 0.0, to_eye);
-    } else {
-        f_gbuffer = pack_gbuffer(n, -v_pos.z / u_far);
-        f_face = pack_gbuffer(nf, 0.0);
-    }
+    f_face = pack(nf, 0.0);
+#else
+    f_face = vec4(0.0);
+#endif
+#endif
+#if OUTPUTS >= 2
+    f_triangle = WANT_TRIANGLES == 1 ? uint(gl_PrimitiveID + u_first_triangle) : 0u;
+#endif
+#if OUTPUTS >= 3
     f_surface = vec2(-v_pos.z, float(u_object));
-    f_triangle = uint(gl_PrimitiveID + u_first_triangle);
+#endif
 }

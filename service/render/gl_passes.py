@@ -37,18 +37,6 @@ def blur_program(pl: Any, f: filters.Filter, encoding: str, bent: bool) -> moder
     return prog
 
 
-def back_vao(pl: Any, draw: GpuMesh, prog: moderngl.Program) -> moderngl.VertexArray:
-    """The drawn mesh (level) for a back layer's program: its position and index buffers, kept with the
-    mesh (released with it)."""
-    vao = draw.back_vaos.get(id(prog))
-    if vao is None:
-        vbo, _, ibo = draw.buffers
-        vao = draw.back_vaos[id(prog)] = pl.ctx.vertex_array(
-            prog, [(vbo, "3f", "in_position")], index_buffer=ibo, index_element_size=4
-        )
-    return vao
-
-
 def back_layer(
     pl: Any,
     job: RenderJob,
@@ -78,7 +66,7 @@ def back_layer(
     if behind is not None:
         behind.use(1)
     if cam.visible:
-        back_vao(pl, draw, prog).render(moderngl.TRIANGLES)
+        draw.vao(prog).render(moderngl.TRIANGLES)
     ctx.disable(moderngl.DEPTH_TEST)
     return back
 

@@ -23,21 +23,30 @@ class MeshNotCached(RenderError):
 
 @dataclass
 class GpuMesh:
-    vao: moderngl.VertexArray
-    buffers: tuple[moderngl.Buffer, ...]
+    ctx: moderngl.Context
+    buffers: tuple[moderngl.Buffer, ...]  # positions, normals, indices
     triangles: int
     hidden: int = 0  # the last `hidden` triangles are occluder-only (MeshData.hidden_faces)
     # Decimated levels (render/lod.py): their arrays, built on first need, and their GPU copies by level.
     lods: lod.MeshLods | None = None
     levels: dict[int, GpuMesh] = field(default_factory=dict)
-    # The same buffers for the back layers' programs (positions only), by program, made on first need
-    # (gl_passes.py).
-    back_vaos: dict[int, moderngl.VertexArray] = field(default_factory=dict)
+    # The buffers bound for each program that draws the mesh (the G-buffer's variants, the back layers'), by
+    # program, made on first need.
+    vaos: dict[int, moderngl.VertexArray] = field(default_factory=dict)
+
+    def vao(self, prog: moderngl.Program) -> moderngl.VertexArray:
+        """The mesh's buffers bound for ``prog``: positions, and normals when the program reads them."""
+        vao = self.vaos.get(id(prog))
+        if vao is None:
+            vbo, nbo, ibo = self.buffers
+            attrs = [(vbo, "3f", "in_position")] + ([(nbo, "3f", "in_normal")] if "in_normal" in prog else [])
+            vao = self.vaos[id(prog)] = self.ctx.vertex_array(prog, attrs, index_buffer=ibo, index_element_size=4)
+        return vao
 
     def release(self) -> None:
-        self.vao.release()
-        for vao in self.back_vaos.values():
+        for vao in self.vaos.values():
             vao.release()
+        self.vaos.clear()
         for b in self.buffers:
             b.release()
         for level in self.levels.values():
@@ -45,10 +54,10 @@ class GpuMesh:
 
 
 class GpuMeshes:
-    """The meshes of one context, drawn by one G-buffer program."""
+    """The meshes of one context."""
 
-    def __init__(self, ctx: moderngl.Context, program: moderngl.Program, size: int) -> None:
-        self.ctx, self.program, self.size = ctx, program, max(int(size), 1)
+    def __init__(self, ctx: moderngl.Context, size: int) -> None:
+        self.ctx, self.size = ctx, max(int(size), 1)
         self._gpu: OrderedDict[str, GpuMesh] = OrderedDict()
         self._data: OrderedDict[str, MeshData] = OrderedDict()
 
@@ -83,13 +92,7 @@ class GpuMeshes:
         vbo = self.ctx.buffer(np.ascontiguousarray(vertices, dtype="f4").tobytes())
         nbo = self.ctx.buffer(np.ascontiguousarray(normals, dtype="f4").tobytes())
         ibo = self.ctx.buffer(np.ascontiguousarray(faces, dtype="u4").tobytes())
-        vao = self.ctx.vertex_array(
-            self.program,
-            [(vbo, "3f", "in_position"), (nbo, "3f", "in_normal")],
-            index_buffer=ibo,
-            index_element_size=4,
-        )
-        return GpuMesh(vao, (vbo, nbo, ibo), int(faces.shape[0]), hidden)
+        return GpuMesh(self.ctx, (vbo, nbo, ibo), int(faces.shape[0]), hidden)
 
     def level(self, job: RenderJob, gm: GpuMesh) -> tuple[GpuMesh, int, float]:
         """The mesh to rasterise for this view (render/lod.py), its level and the full mesh's estimated

@@ -104,7 +104,8 @@ class Pipeline:
             ctx.includes[name] = read_shader(name)
         if gbuffer_format.packing_source is not None:
             ctx.includes["packing.glsl"] = gbuffer_format.packing_source()
-        self._gbuffer_prog = self._program("gbuffer.vert", "gbuffer.frag")
+        # The G-buffer's variants (shaders/gbuffer.frag) by normal encoding and targets, on first use.
+        self._gbuffer_progs: dict[tuple[str, frozenset[str]], moderngl.Program] = {}
         self._back_prog = self._program("gbuffer.vert", "gbuffer_back.frag")
         self._back2_prog = self._program("gbuffer.vert", "gbuffer_back.frag", defines="#define SECOND 1\n")
         self._upsample_prog = self._program("fullscreen.vert", "upsample.frag")
@@ -133,7 +134,7 @@ class Pipeline:
         self._bent_progs: dict[str, moderngl.Program] = {}
         self._blur_progs: dict[str, moderngl.Program] = {}
         self._kernels: dict[tuple[str, int], bytes] = {}
-        self.meshes = GpuMeshes(ctx, self._gbuffer_prog, mesh_cache_size)
+        self.meshes = GpuMeshes(ctx, mesh_cache_size)
         self.mesh_cache_size = mesh_cache_size
         # CPU-side AO methods (rtao, reference) register here: (job, gbuffer, mesh, triangles) -> (H,W) float
         # AO (or AO and bent normals); triangles is each pixel's triangle index (H,W) in the full mesh for a
@@ -149,6 +150,21 @@ class Pipeline:
             version, _, rest = source.partition("\n")  # after the #version line
             source = f"{version}\n{defines}{rest}"
         return self.ctx.program(vertex_shader=read_shader(vert), fragment_shader=source)
+
+    def _gbuffer_program(self, encoding: str, wanted: frozenset[str]) -> moderngl.Program:
+        """The G-buffer variant that encodes normals as ``encoding`` and writes the targets ``wanted`` (with
+        every lower target attached, written 0: GBUFFER_TARGETS)."""
+        key = (encoding, wanted)
+        prog = self._gbuffer_progs.get(key)
+        if prog is None:
+            names = [name for name, _, _ in GBUFFER_TARGETS]
+            outputs = max((names.index(w) + 1 for w in wanted), default=0)
+            defines = (
+                f"#define VIEW_ENCODING {_NORMAL_ENCODING_CODES[encoding]}\n#define OUTPUTS {outputs}\n"
+                + "".join(f"#define WANT_{name.upper()} {int(name in wanted)}\n" for name in names)
+            )
+            prog = self._gbuffer_progs[key] = self._program("gbuffer.vert", "gbuffer.frag", defines=defines)
+        return prog
 
     def _pass_program(self, name: str, bent: bool) -> moderngl.Program:
         """A method's AO program, in its bent-normal variant when ``bent``."""
@@ -293,14 +309,14 @@ class Pipeline:
         gfbo.use()
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
         ctx.enable(moderngl.DEPTH_TEST)
-        prog = self._gbuffer_prog
+        prog = self._gbuffer_program(job.normal_encoding, frozenset(k for k, v in wanted.items() if v))
+        vao = gm.vao(prog)
         prog["u_view"].write(cam.view.T.astype("f4").tobytes())
         prog["u_proj"].write(cam.proj.T.astype("f4").tobytes())
         _set_uniforms(
             prog,
             {
                 "u_far": cam.far,
-                "u_normal_encoding": _NORMAL_ENCODING_CODES[job.normal_encoding],
                 "u_size": (float(w), float(h)),
                 "u_ndc_scale": cam.scale,
                 "u_ndc_offset": cam.offset,
@@ -311,14 +327,14 @@ class Pipeline:
         )
         if cam.visible:
             seen = gm.triangles - gm.hidden
-            gm.vao.render(moderngl.TRIANGLES, vertices=3 * seen)
+            vao.render(moderngl.TRIANGLES, vertices=3 * seen)
             if gm.hidden:
                 # One-sided: wound so (v1-v0)x(v2-v0) is its normal, i.e. counter-clockwise seen from the
                 # side it faces; from behind (an invisible floor seen from below) it must hide nothing.
                 _set_uniforms(prog, {"u_object": 1, "u_first_triangle": seen})
                 ctx.enable(moderngl.CULL_FACE)
                 ctx.front_face, ctx.cull_face = "ccw", "back"
-                gm.vao.render(moderngl.TRIANGLES, vertices=3 * gm.hidden, first=3 * seen)
+                vao.render(moderngl.TRIANGLES, vertices=3 * gm.hidden, first=3 * seen)
                 ctx.disable(moderngl.CULL_FACE)
         ctx.disable(moderngl.DEPTH_TEST)
         return gtex, extra
