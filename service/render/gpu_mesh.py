@@ -11,6 +11,8 @@ import numpy as np
 
 from service.render import lod
 from service.render.job import MeshData, RenderJob
+from service.scene import solid
+from service.scene.camera import Camera
 
 
 class RenderError(RuntimeError):
@@ -27,6 +29,10 @@ class GpuMesh:
     buffers: tuple[moderngl.Buffer, ...]  # positions, normals, indices
     triangles: int
     hidden: int = 0  # the last `hidden` triangles are occluder-only (MeshData.hidden_faces)
+    # Which leading triangles close solids (MeshData.solid): back faces the camera cannot see from outside;
+    # and the vertices (on the CPU, the mesh's own array) to tell where the camera is.
+    solid: solid.Solid = solid.NOT_SOLID
+    vertices: np.ndarray | None = None
     # Decimated levels (render/lod.py): their arrays, built on first need, and their GPU copies by level.
     lods: lod.MeshLods | None = None
     levels: dict[int, GpuMesh] = field(default_factory=dict)
@@ -42,6 +48,33 @@ class GpuMesh:
             attrs = [(vbo, "3f", "in_position")] + ([(nbo, "3f", "in_normal")] if "in_normal" in prog else [])
             vao = self.vaos[id(prog)] = self.ctx.vertex_array(prog, attrs, index_buffer=ibo, index_element_size=4)
         return vao
+
+    def culled_faces(self, cam: Camera) -> str | None:
+        """Which faces of the solid part this view may cull: "back" or "front" (by winding, as the view draws
+        them); None when there is no solid part, or when a view ray may begin inside a solid: a piece whose
+        bounds meet the rectangle of the near plane (where the rays begin) and which the near plane cuts."""
+        sol = self.solid
+        if not sol.winding or self.vertices is None:
+            return None
+        sx, sy = cam.scale
+        ox, oy = cam.offset
+        w = 1.0 if cam.orthographic else cam.near
+        quad = np.array([[(x - ox) / sx * w, (y - oy) / sy * w, -cam.near] for x in (-1, 1) for y in (-1, 1)])
+        rot, t = cam.view[:3, :3], cam.view[:3, 3]
+        world = (quad - t) @ rot  # rigid view: its inverse is the transpose
+        pad = 1e-6 * (1.0 + float(np.abs(world).max()))
+        lo, hi = world.min(axis=0) - pad, world.max(axis=0) + pad
+        meets = np.flatnonzero(np.all((sol.bounds[:, 0] <= hi) & (sol.bounds[:, 1] >= lo), axis=1))
+        if len(meets):
+            # A piece wholly beyond the near plane holds no ray's start (the near plane is fitted just in
+            # front of the nearest vertex, so the near rectangle often touches the bounds of what it frames).
+            at = np.isin(sol.vertex_piece, meets)
+            depth = -(self.vertices[at] @ rot[2] + t[2])
+            if depth.size and depth.min() <= cam.near:
+                return None
+        # A mirroring view or projection turns counter-clockwise faces clockwise on screen.
+        mirror = np.linalg.det(rot) * sx * sy
+        return "back" if sol.winding * mirror > 0 else "front"
 
     def release(self) -> None:
         for vao in self.vaos.values():
@@ -79,7 +112,7 @@ class GpuMeshes:
         if job.mesh is None:
             raise MeshNotCached(job.mesh_id)
         data = job.mesh
-        gm = self._upload(data.vertices, data.normals, data.faces, int(data.hidden_faces))
+        gm = self._upload(data.vertices, data.normals, data.faces, int(data.hidden_faces), data.solid)
         self._gpu[job.mesh_id] = gm
         self._data[job.mesh_id] = data
         while len(self._gpu) > self.size:
@@ -88,11 +121,20 @@ class GpuMeshes:
             old.release()
         return gm
 
-    def _upload(self, vertices: np.ndarray, normals: np.ndarray, faces: np.ndarray, hidden: int = 0) -> GpuMesh:
+    def _upload(
+        self,
+        vertices: np.ndarray,
+        normals: np.ndarray,
+        faces: np.ndarray,
+        hidden: int = 0,
+        closed: solid.Solid = solid.NOT_SOLID,
+    ) -> GpuMesh:
         vbo = self.ctx.buffer(np.ascontiguousarray(vertices, dtype="f4").tobytes())
         nbo = self.ctx.buffer(np.ascontiguousarray(normals, dtype="f4").tobytes())
         ibo = self.ctx.buffer(np.ascontiguousarray(faces, dtype="u4").tobytes())
-        return GpuMesh(self.ctx, (vbo, nbo, ibo), int(faces.shape[0]), hidden)
+        return GpuMesh(
+            self.ctx, (vbo, nbo, ibo), int(faces.shape[0]), hidden, closed, vertices if closed.winding else None
+        )
 
     def level(self, job: RenderJob, gm: GpuMesh) -> tuple[GpuMesh, int, float]:
         """The mesh to rasterise for this view (render/lod.py), its level and the full mesh's estimated
@@ -108,7 +150,10 @@ class GpuMeshes:
             return gm, 0, density
         if level not in gm.levels:
             lv = gm.lods.level(level)
-            gm.levels[level] = self._upload(lv.vertices, lv.normals, lv.faces)
+            # Decimation may open a closed mesh: a level is culled only if it is a solid itself.
+            whole = gm.solid.winding and gm.solid.faces == gm.triangles
+            closed = solid.find(lv.vertices, lv.faces) if whole else solid.NOT_SOLID
+            gm.levels[level] = self._upload(lv.vertices, lv.normals, lv.faces, 0, closed)
         return gm.levels[level], level, density
 
     def release(self) -> None:

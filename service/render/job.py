@@ -10,6 +10,7 @@ import numpy as np
 
 from service.scene.camera import Camera
 from service.scene.geometry import Geometry
+from service.scene.solid import NOT_SOLID, Solid
 
 # Every image a render can return, in the order they are listed everywhere (API, CLI, docs); a request that
 # names none gets the first three. bent_normal: the mean unoccluded direction; position: world space (float
@@ -27,11 +28,15 @@ class MeshData:
     # The last ``hidden_faces`` faces occlude but are not seen (a ground with "visible": false): drawn into
     # the G-buffer for the AO only, then cleared from every output; primary rays pass through them.
     hidden_faces: int = 0
+    # Which leading faces close solids (scene/solid.py): the G-buffer culls their back faces when the camera
+    # is outside them.
+    solid: Solid = NOT_SOLID
 
     @classmethod
     def of(cls, g: Geometry, hidden_faces: int = 0) -> MeshData:
         """What a worker needs of a mesh: its arrays, picklable (``hidden_faces``: see the field)."""
-        return cls(g.mesh_id, g.vertices, g.normals, g.faces, hidden_faces)
+        closed = g.solid if g.solid.faces <= g.triangles - hidden_faces else NOT_SOLID
+        return cls(g.mesh_id, g.vertices, g.normals, g.faces, hidden_faces, closed)
 
 
 @dataclass(frozen=True)

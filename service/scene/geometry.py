@@ -4,8 +4,11 @@ triangles, bounds, a content id) and :class:`MeshError`, the one exception mesh 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
+
+from service.scene import solid
 
 FORMATS = ("obj", "ply", "stl", "off", "glb", "gltf")
 NORMAL_MODES = ("auto", "smooth", "flat")
@@ -24,10 +27,17 @@ class Geometry:
     faces: np.ndarray  # (F,3) uint32 into vertices
     bounds: np.ndarray  # (2,3) float64 min/max of the vertices
     mesh_id: str  # sha256 hex of (format, normals mode, crease angle, raw bytes)
+    # The solids, when already known: found as the mesh loads (mesh.py), or kept with a ground (ground.py).
+    solid_hint: solid.Solid | None = None
 
     @property
     def triangles(self) -> int:
         return len(self.faces)
+
+    @cached_property
+    def solid(self) -> solid.Solid:
+        """Which leading faces close solids, and how they are wound (scene/solid.py). Found once per mesh."""
+        return self.solid_hint if self.solid_hint is not None else solid.find(self.vertices, self.faces)
 
     @property
     def diagonal(self) -> float:

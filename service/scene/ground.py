@@ -123,6 +123,7 @@ def with_ground(geometry: Geometry, spec: GroundSpec, radius: float) -> tuple[Ge
         faces=all_faces,
         bounds=bounds,
         mesh_id=ground_id(geometry.mesh_id, spec, radius, quad),
+        solid_hint=geometry.solid,  # the ground's faces come after the mesh's
     )
     return g, 0 if spec.visible else len(faces)
 

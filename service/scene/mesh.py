@@ -29,6 +29,7 @@ import numpy as np
 import trimesh
 from trimesh.resolvers import Resolver
 
+from service.scene import solid
 from service.scene.geometry import FORMATS, NORMAL_MODES, Geometry, MeshError
 from service.scene.mesh_formats import (
     PRECHECKS,
@@ -376,4 +377,6 @@ def _build_inner(parts: list, mode: str, crease: float, mesh_id: str, label: str
     bounds = np.stack([vertices.min(axis=0), vertices.max(axis=0)]).astype(np.float64)
     for a in (vertices, normals, faces, bounds):
         a.setflags(write=False)
-    return Geometry(vertices=vertices, normals=normals, faces=faces, bounds=bounds, mesh_id=mesh_id)
+    # Found here, where meshes load (off the server's event loop), not on first use (the bunny: 70 ms).
+    closed = solid.find(vertices, faces)
+    return Geometry(vertices=vertices, normals=normals, faces=faces, bounds=bounds, mesh_id=mesh_id, solid_hint=closed)
