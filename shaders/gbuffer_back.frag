@@ -2,7 +2,8 @@
 // The back layer: per pixel, the depth of the nearest surface behind the one the G-buffer holds (depth
 // peeling, one layer). For a closed mesh that is where the ray leaves the solid it entered, so the pixel's
 // first solid occupies [front, back] along its ray; thin slats come out thin, spheres and boxes thick.
-// Peeling, not culling front faces, because winding is not trusted (inverted or mixed meshes are common).
+// Peeling, not only culling front faces, because winding is not trusted (inverted or mixed meshes are
+// common); where a mesh is known to close solids (scene/solid.py) the pass culls as well (gl_passes.py).
 // Written as the same 16-bit code as the G-buffer's depth, in RG; cleared to 65535 (nothing behind).
 // With SECOND defined, the second peel: the nearest surface behind the back layer u_behind, where the next
 // solid along the ray begins (the Cornell box's back wall behind a box, which one peel cannot see).

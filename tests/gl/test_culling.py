@@ -1,6 +1,6 @@
-"""Back faces of closed meshes culled in the G-buffer (service/scene/solid.py, GpuMesh.culled_faces): the same
-images as drawing every face, from outside a solid, inverted or not; every face drawn when the camera may be
-inside one; triangle indices (rtao) unchanged."""
+"""Back faces of closed meshes culled in the G-buffer and its back layers (service/scene/solid.py,
+GpuMesh.culled_faces): the same images as drawing every face, from outside a solid, inverted or not (ssrt's
+peels included); every face drawn when the camera may be inside one; triangle indices (rtao) unchanged."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ def _spot(inverted: bool = False):
 
 
 @pytest.mark.parametrize("inverted", [False, True])
-@pytest.mark.parametrize("method", ["hemisphere", "rtao"])
+@pytest.mark.parametrize("method", ["hemisphere", "rtao", "ssrt"])
 def test_a_solid_seen_from_outside_renders_the_same_culled(pipeline, inverted: bool, method: str) -> None:
     g = _spot(inverted)
     assert g.solid.winding == (-1 if inverted else 1)
