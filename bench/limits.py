@@ -30,6 +30,7 @@ import numpy as np
 from bench import scenes
 from bench.harness import Bench, ao_of, eval_mask, job_for, metrics, reference_for
 from service.render.job import MeshData, RenderJob
+from service.scene import solid
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "limits_results.json"
@@ -143,7 +144,9 @@ def _level_job(job: RenderJob, lods: Any, k: int) -> RenderJob:
     if k == 0:
         return job
     lv = lods.level(k)
-    mesh = MeshData(f"{job.mesh_id}:lod{k}", lv.vertices, lv.normals, lv.faces)
+    # As the service draws a level (render/gpu_mesh.py): its back faces culled when it closes solids.
+    closed = solid.find(lv.vertices, lv.faces) if job.mesh is not None and job.mesh.solid.winding else solid.NOT_SOLID
+    mesh = MeshData(f"{job.mesh_id}:lod{k}", lv.vertices, lv.normals, lv.faces, solid=closed)
     return dataclasses.replace(job, mesh=mesh, mesh_id=mesh.mesh_id)
 
 
