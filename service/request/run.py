@@ -31,9 +31,18 @@ async def render(
 ) -> list[dict[str, Any]]:
     """Every view of a request as ``{"images": {name: bytes}, "meta": {...}}``, in order."""
     check_limits(p, settings)
-    resolved = add_ground(p, await resolve_geometry(p, upload, cache, settings))
-    jobs = plan(p, resolved, settings, renderer=pool.renderer)
+    resolved = await resolve_geometry(p, upload, cache, settings)
+    # Off the event loop: the ground and each view's fitted near/far are NumPy over the whole mesh (a few ms
+    # a view for the 69k-triangle bunny, and a batch may hold hundreds of views).
+    resolved, jobs = await asyncio.to_thread(_planned, p, resolved, settings, pool.renderer)
     return await run_jobs(pool, jobs, resolved, disconnected)
+
+
+def _planned(
+    p: RenderParams, r: Resolved, settings: Settings, renderer: str | None
+) -> tuple[Resolved, list[RenderJob]]:
+    resolved = add_ground(p, r)
+    return resolved, plan(p, resolved, settings, renderer=renderer)
 
 
 async def run_jobs(

@@ -201,12 +201,25 @@ def fit_near_far(
     ox, oy = offset
     xs = sx * v[:, 0] + ox * w
     ys = sy * v[:, 1] + oy * w
-    out = np.stack([xs > w, xs < -w, ys > w, ys < -w, d <= 0], axis=1)  # (V, 5) outcodes
-    tri_out = out[faces].all(axis=1).any(axis=1)  # every corner beyond one common plane
-    keep = faces[~tri_out]
-    if keep.size == 0:
-        return 0.1, 1.0, False
-    dk = d[keep.ravel()]
+    # Outcodes as one bit per plane (a (V,5) boolean array and all/any over it took 22 ms of the bunny's
+    # 69k faces, on the server's event loop for every view; bits: 4.5 ms, the same answers).
+    bit = np.uint8
+    code = (
+        (xs > w).view(bit)
+        | ((xs < -w).view(bit) << 1)
+        | ((ys > w).view(bit) << 2)
+        | ((ys < -w).view(bit) << 3)
+        | ((d <= 0).view(bit) << 4)
+    )
+    if code.any():
+        c = code[faces]
+        tri_out = (c[:, 0] & c[:, 1] & c[:, 2]) != 0  # every corner beyond one common plane
+        keep = faces[~tri_out]
+        if keep.size == 0:
+            return 0.1, 1.0, False
+        dk = d[keep.ravel()]
+    else:  # the whole mesh is inside the frustum
+        dk = d[faces.ravel()]
     far = float(dk.max()) * FAR_MARGIN
     if far <= 0:
         return 0.1, 1.0, False

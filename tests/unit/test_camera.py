@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import trimesh
 
 from service.scene import camera as c
 
@@ -93,3 +94,35 @@ def test_pose_validation() -> None:
         c.validate_pose(bad)
     with pytest.raises(c.CameraError):
         c.validate_pose(np.full((4, 4), np.nan))
+
+
+def _fit_reference(vertices, faces, view, scale, offset, orthographic=False):
+    """fit_near_far written plainly: a (V,5) outcode table, a triangle out when all its corners share one."""
+    v = vertices.astype(np.float64) @ view[:3, :3].T + view[:3, 3]
+    d = -v[:, 2]
+    w = np.ones_like(d) if orthographic else d
+    xs = scale[0] * v[:, 0] + offset[0] * w
+    ys = scale[1] * v[:, 1] + offset[1] * w
+    out = np.stack([xs > w, xs < -w, ys > w, ys < -w, d <= 0], axis=1)
+    keep = faces[~out[faces].all(axis=1).any(axis=1)]
+    if keep.size == 0:
+        return 0.1, 1.0, False
+    dk = d[keep.ravel()]
+    far = float(dk.max()) * c.FAR_MARGIN
+    if far <= 0:
+        return 0.1, 1.0, False
+    near = float(dk.min()) * c.NEAR_MARGIN if dk.min() > 0 else far * c.MIN_NEAR_RATIO
+    return max(near, far * c.MIN_NEAR_RATIO), far, True
+
+
+def test_near_far_fit_matches_its_plain_twin_from_any_camera() -> None:
+    """The bit-packed outcodes give the plain version's near/far, inside, around and away from a mesh."""
+    ring = trimesh.creation.torus(1.0, 0.3, major_sections=24, minor_sections=12)
+    v, f = np.asarray(ring.vertices, np.float32), np.asarray(ring.faces, np.uint32)
+    rng = np.random.default_rng(7)
+    for i in range(200):
+        eye = rng.normal(size=3) * rng.uniform(0.1, 4.0)
+        view = np.linalg.inv(c.look_at(eye, rng.normal(size=3) * 0.3, np.array([0.0, 1.0, 0.0])))
+        scale, offset = c.ndc_scale_offset(*c.intrinsics_from_fov(rng.uniform(10, 120), 64, 48), 64, 48)
+        ortho = i % 4 == 0
+        assert c.fit_near_far(v, f, view, scale, offset, ortho) == _fit_reference(v, f, view, scale, offset, ortho)
