@@ -33,7 +33,6 @@ uniform float u_power;         // sample distribution power
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
-uniform int u_normal_encoding;  // how the G-buffer holds normals: 0 camera, 1 view (packing.glsl)
 layout(location = 0) out float f_ao;
 #ifdef BENT
 layout(location = 1) out vec4 f_bent;

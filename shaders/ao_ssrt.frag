@@ -41,7 +41,6 @@ uniform float u_power;         // step distribution: t = ((k + jitter) / steps)^
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
-uniform int u_normal_encoding;
 layout(location = 0) out float f_ao;
 #ifdef BENT
 layout(location = 1) out vec4 f_bent;

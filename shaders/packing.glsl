@@ -6,8 +6,19 @@
 const float DEPTH_LEVELS = 65535.0;
 
 // The projection: 0 perspective (rays from the eye), 1 orthographic (parallel rays along -z). Either way
-// NDC = u_ndc_scale * xy / w + u_ndc_offset, w = -z or 1. The pipeline sets it on every program.
-uniform int u_orthographic;
+// NDC = u_ndc_scale * xy / w + u_ndc_offset, w = -z or 1. And how the G-buffer holds normals: 0 camera
+// space, 1 relative to the view ray (gbuffer_normal). Both compiled in: the pipeline prepends
+// #define ORTHOGRAPHIC and VIEW_ENCODING to every program (pipeline.py: variant_defines). As uniforms they
+// cost ssrt's pass 27% and the hemisphere's 14% at 512² on llvmpipe, which runs both sides of a branch on
+// a uniform; compiled in, the branches fold away. (Named as the uniforms they were.)
+#ifndef ORTHOGRAPHIC
+#define ORTHOGRAPHIC 0
+#endif
+#ifndef VIEW_ENCODING
+#define VIEW_ENCODING 0
+#endif
+const int u_orthographic = ORTHOGRAPHIC;
+const int u_normal_encoding = VIEW_ENCODING;
 
 vec4 pack_gbuffer(vec3 n, float depth_over_far) {
     float code = clamp(floor(depth_over_far * DEPTH_LEVELS + 0.5), 0.0, DEPTH_LEVELS - 1.0);

@@ -12,7 +12,6 @@ uniform sampler2D u_gbuffer;        // the full-resolution G-buffer (NEAREST, te
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
-uniform int u_normal_encoding;
 uniform float u_plane_sigma;
 out float f_ao;
 

@@ -17,7 +17,7 @@ from service.render import upsample
 from service.render.gpu_mesh import GpuMesh
 from service.render.job import RenderJob
 
-# u_normal_encoding of the G-buffer and AO shaders (shaders/packing.glsl: gbuffer_normal).
+# VIEW_ENCODING of every program (shaders/packing.glsl: gbuffer_normal).
 NORMAL_ENCODING_CODES = {"camera": 0, "view": 1}
 
 
@@ -27,14 +27,8 @@ def set_uniforms(prog: moderngl.Program, values: dict[str, Any]) -> None:
             prog[name].value = value
 
 
-def blur_program(pl: Any, f: filters.Filter, encoding: str, bent: bool) -> moderngl.Program:
-    defines = blur_defines(f, encoding)
-    key = f"{defines}bent={bent}"
-    prog = pl._blur_progs.get(key)
-    if prog is None:
-        prog = pl._blur_progs[key] = pl._program("fullscreen.vert", "blur.frag", bent, defines)
-        pl._quad_vaos[id(prog)] = pl.ctx.vertex_array(prog, [(pl._quad, "2f", "in_ndc")])
-    return prog
+def blur_program(pl: Any, f: filters.Filter, cam: Any, encoding: str, bent: bool) -> moderngl.Program:
+    return pl._cached("fullscreen.vert", "blur.frag", bent, blur_defines(f, cam.orthographic, encoding))
 
 
 def back_layer(
@@ -61,7 +55,7 @@ def back_layer(
     prog = pl._back_prog if behind is None else pl._back2_prog
     prog["u_view"].write(cam.view.T.astype("f4").tobytes())
     prog["u_proj"].write(cam.proj.T.astype("f4").tobytes())
-    set_uniforms(prog, {"u_far": cam.far, "u_gbuffer": 0, "u_behind": 1, "u_orthographic": int(cam.orthographic)})
+    set_uniforms(prog, {"u_far": cam.far, "u_gbuffer": 0, "u_behind": 1})
     gtex.use(0)
     if behind is not None:
         behind.use(1)
@@ -110,7 +104,7 @@ def denoise(
     w, h = ao_tex.size
     meth = m.METHODS[job.method]
     f = filters.FILTERS[meth.denoiser]
-    prog = blur_program(pl, f, job.normal_encoding, bent_tex is not None)
+    prog = blur_program(pl, f, cam, job.normal_encoding, bent_tex is not None)
     prog["u_kernel"].write(np.asarray(f.kernel, dtype="f4").tobytes())
     set_uniforms(
         prog,
@@ -125,7 +119,6 @@ def denoise(
             "u_far": cam.far,
             "u_ndc_scale": cam.scale,
             "u_ndc_offset": cam.offset,
-            "u_orthographic": int(cam.orthographic),
         },
     )
     between, final = ("f4", "f4") if job.ao_float else ("f2", "f1")
@@ -146,10 +139,11 @@ def denoise(
     return src, bsrc
 
 
-def blur_defines(f: filters.Filter, encoding: str) -> str:
+def blur_defines(f: filters.Filter, orthographic: bool, encoding: str) -> str:
     return (
         f"#define NORMAL_SQUARINGS {int(f.normal_squarings)}\n"
         f"#define USE_EXTENT {1 if f.extent > 0 else 0}\n"
+        f"#define ORTHOGRAPHIC {int(orthographic)}\n"
         f"#define VIEW_ENCODING {NORMAL_ENCODING_CODES[encoding]}\n"
     )
 
@@ -201,7 +195,7 @@ def half_resolution_ao(
     frame.own(pl.ctx.framebuffer([out])).use()
     ao_half.use(0)
     gtex.use(1)
-    prog = pl._upsample_prog
+    prog = pl._upsample_program(cam.orthographic, job.normal_encoding)
     set_uniforms(
         prog,
         {
@@ -210,7 +204,6 @@ def half_resolution_ao(
             "u_ndc_scale": cam.scale,
             "u_ndc_offset": cam.offset,
             "u_far": cam.far,
-            "u_normal_encoding": NORMAL_ENCODING_CODES[job.normal_encoding],
             "u_plane_sigma": upsample.PLANE_SIGMA,
         },
     )

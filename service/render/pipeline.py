@@ -104,35 +104,30 @@ class Pipeline:
             ctx.includes[name] = read_shader(name)
         if gbuffer_format.packing_source is not None:
             ctx.includes["packing.glsl"] = gbuffer_format.packing_source()
-        # The G-buffer's variants (shaders/gbuffer.frag) by normal encoding and targets, on first use.
-        self._gbuffer_progs: dict[tuple[str, frozenset[str]], moderngl.Program] = {}
-        self._back_prog = self._program("gbuffer.vert", "gbuffer_back.frag")
-        self._back2_prog = self._program("gbuffer.vert", "gbuffer_back.frag", defines="#define SECOND 1\n")
-        self._upsample_prog = self._program("fullscreen.vert", "upsample.frag")
-        self._downsample_progs = {
-            integer: self._program("fullscreen.vert", "downsample.frag", defines="#define INTEGER 1\n" * integer)
-            for integer in (False, True)
-        }
-        self._ao_progs: dict[str, moderngl.Program] = {
-            name: self._program("fullscreen.vert", meth.shader, defines=_method_defines(meth))
-            for name, meth in m.METHODS.items()
-            if meth.shader is not None
-        }
-        check_method_uniforms(self._ao_progs)
+        # Every program by its source and compile-time constants, on first use (variants(): the projection
+        # and normal encoding are compiled in, not uniforms), and the full-screen quad bound to each
+        # full-screen one.
+        self._programs: dict[tuple[str, str, bool, str], moderngl.Program] = {}
         quad = np.array([-1, -1, 1, -1, -1, 1, 1, 1], dtype="f4")
         self._quad = ctx.buffer(quad.tobytes())
-        self._quad_vaos = {
-            id(p): ctx.vertex_array(p, [(self._quad, "2f", "in_ndc")])
-            for p in (self._upsample_prog, *self._downsample_progs.values(), *self._ao_progs.values())
+        self._quad_vaos: dict[int, moderngl.VertexArray] = {}
+        self._back_prog = self._cached("gbuffer.vert", "gbuffer_back.frag")
+        self._back2_prog = self._cached("gbuffer.vert", "gbuffer_back.frag", defines="#define SECOND 1\n")
+        self._downsample_progs = {
+            integer: self._cached("fullscreen.vert", "downsample.frag", defines="#define INTEGER 1\n" * integer)
+            for integer in (False, True)
         }
+        # The methods' passes for the common case (perspective, camera-space normals), compiled and checked
+        # at start-up: a shader that fails to compile fails here, not in a client's request.
+        self._ao_progs: dict[str, moderngl.Program] = {
+            name: self._ao_program(name, False, False, "camera") for name, meth in m.METHODS.items() if meth.shader
+        }
+        check_method_uniforms(self._ao_progs)
+        self._upsample_program(False, "camera")
         noise = m.noise_texture()
         self._noise = ctx.texture((noise.shape[1], noise.shape[0]), 2, noise.tobytes(), dtype="f1")
         self._noise.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self._noise.repeat_x = self._noise.repeat_y = False
-        # The same shaders compiled with BENT defined, when a job first asks for bent normals; the
-        # denoiser's programs by their compile-time constants (shaders/blur.frag), on first use.
-        self._bent_progs: dict[str, moderngl.Program] = {}
-        self._blur_progs: dict[str, moderngl.Program] = {}
         self._kernels: dict[tuple[str, int], bytes] = {}
         self.meshes = GpuMeshes(ctx, mesh_cache_size)
         self.mesh_cache_size = mesh_cache_size
@@ -151,33 +146,37 @@ class Pipeline:
             source = f"{version}\n{defines}{rest}"
         return self.ctx.program(vertex_shader=read_shader(vert), fragment_shader=source)
 
-    def _gbuffer_program(self, encoding: str, wanted: frozenset[str]) -> moderngl.Program:
-        """The G-buffer variant that encodes normals as ``encoding`` and writes the targets ``wanted`` (with
-        every lower target attached, written 0: GBUFFER_TARGETS)."""
-        key = (encoding, wanted)
-        prog = self._gbuffer_progs.get(key)
+    def _cached(self, vert: str, frag: str, bent: bool = False, defines: str = "") -> moderngl.Program:
+        """The program of these sources and constants, compiled on first use; a full-screen pass's comes with
+        its quad."""
+        key = (vert, frag, bent, defines)
+        prog = self._programs.get(key)
         if prog is None:
-            names = [name for name, _, _ in GBUFFER_TARGETS]
-            outputs = max((names.index(w) + 1 for w in wanted), default=0)
-            defines = (
-                f"#define VIEW_ENCODING {_NORMAL_ENCODING_CODES[encoding]}\n#define OUTPUTS {outputs}\n"
-                + "".join(f"#define WANT_{name.upper()} {int(name in wanted)}\n" for name in names)
-            )
-            prog = self._gbuffer_progs[key] = self._program("gbuffer.vert", "gbuffer.frag", defines=defines)
+            prog = self._programs[key] = self._program(vert, frag, bent, defines)
+            if vert == "fullscreen.vert":
+                self._quad_vaos[id(prog)] = self.ctx.vertex_array(prog, [(self._quad, "2f", "in_ndc")])
         return prog
 
-    def _pass_program(self, name: str, bent: bool) -> moderngl.Program:
-        """A method's AO program, in its bent-normal variant when ``bent``."""
-        if not bent:
-            return self._ao_progs[name]
-        prog = self._bent_progs.get(name)
-        if prog is None:
-            meth = m.METHODS[name]
-            assert meth.shader is not None
-            prog = self._program("fullscreen.vert", meth.shader, bent=True, defines=_method_defines(meth))
-            self._bent_progs[name] = prog
-            self._quad_vaos[id(prog)] = self.ctx.vertex_array(prog, [(self._quad, "2f", "in_ndc")])
-        return prog
+    def _gbuffer_program(self, orthographic: bool, encoding: str, wanted: frozenset[str]) -> moderngl.Program:
+        """The G-buffer variant for the projection, normal encoding and targets ``wanted`` (with every lower
+        target attached, written 0: GBUFFER_TARGETS)."""
+        names = [name for name, _, _ in GBUFFER_TARGETS]
+        outputs = max((names.index(w) + 1 for w in wanted), default=0)
+        targets = f"#define OUTPUTS {outputs}\n" + "".join(
+            f"#define WANT_{name.upper()} {int(name in wanted)}\n" for name in names
+        )
+        return self._cached("gbuffer.vert", "gbuffer.frag", defines=variant_defines(orthographic, encoding) + targets)
+
+    def _ao_program(self, name: str, bent: bool, orthographic: bool, encoding: str) -> moderngl.Program:
+        """A method's AO pass for the projection and normal encoding; with ``bent``, the variant that also
+        writes bent normals."""
+        meth = m.METHODS[name]
+        assert meth.shader is not None
+        defines = _method_defines(meth) + variant_defines(orthographic, encoding)
+        return self._cached("fullscreen.vert", meth.shader, bent, defines)
+
+    def _upsample_program(self, orthographic: bool, encoding: str) -> moderngl.Program:
+        return self._cached("fullscreen.vert", "upsample.frag", defines=variant_defines(orthographic, encoding))
 
     @property
     def renderer(self) -> str:
@@ -309,7 +308,9 @@ class Pipeline:
         gfbo.use()
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
         ctx.enable(moderngl.DEPTH_TEST)
-        prog = self._gbuffer_program(job.normal_encoding, frozenset(k for k, v in wanted.items() if v))
+        prog = self._gbuffer_program(
+            cam.orthographic, job.normal_encoding, frozenset(k for k, v in wanted.items() if v)
+        )
         vao = gm.vao(prog)
         prog["u_view"].write(cam.view.T.astype("f4").tobytes())
         prog["u_proj"].write(cam.proj.T.astype("f4").tobytes())
@@ -320,7 +321,6 @@ class Pipeline:
                 "u_size": (float(w), float(h)),
                 "u_ndc_scale": cam.scale,
                 "u_ndc_offset": cam.offset,
-                "u_orthographic": int(cam.orthographic),
                 "u_object": 0,
                 "u_first_triangle": 0,
             },
@@ -405,7 +405,7 @@ class Pipeline:
             return out, bent
         fbo = frame.own(self.ctx.framebuffer([out] if bent is None else [out, bent]))
         fbo.use()
-        prog = self._pass_program(job.method, bent is not None)
+        prog = self._ao_program(job.method, bent is not None, cam.orthographic, job.normal_encoding)
         gtex.use(0)
         self._noise.use(1)
         if "back" in extra:
@@ -428,8 +428,6 @@ class Pipeline:
             "u_far": cam.far,
             "u_ndc_scale": cam.scale,
             "u_ndc_offset": cam.offset,
-            "u_orthographic": int(cam.orthographic),
-            "u_normal_encoding": _NORMAL_ENCODING_CODES[job.normal_encoding],
             **{f"u_{k}": v for k, v in {**meth.params, **job.params}.items()},
         }
         _set_uniforms(prog, uniforms)
@@ -469,6 +467,13 @@ def check_method_uniforms(programs: dict[str, moderngl.Program]) -> None:
         missing = [k for k in m.METHODS[name].params if f"u_{k}" not in prog]
         if missing:
             raise RenderError(f"{m.METHODS[name].shader} uses no uniform for parameter(s) {missing} of {name!r}")
+
+
+def variant_defines(orthographic: bool, encoding: str) -> str:
+    """The projection and normal encoding as compile-time constants (shaders/packing.glsl): llvmpipe runs
+    both sides of a branch on a uniform, and the passes rebuild positions and normals per sample (the
+    uniforms cost ssrt's pass 27%, the hemisphere's 14% at 512² on llvmpipe)."""
+    return f"#define ORTHOGRAPHIC {int(orthographic)}\n#define VIEW_ENCODING {_NORMAL_ENCODING_CODES[encoding]}\n"
 
 
 def _method_defines(meth: m.Method) -> str:
