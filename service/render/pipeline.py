@@ -414,7 +414,8 @@ class Pipeline:
             extra["face"].use(3)
         if "back2" in extra:
             extra["back2"].use(4)
-        unknown = [k for k in job.params if f"u_{k}" not in prog]
+        # Against the common variant: another may lose a uniform that only its folded-away branch read.
+        unknown = [k for k in job.params if f"u_{k}" not in self._ao_progs[job.method]]
         if unknown:  # a misspelt parameter must not silently do nothing
             raise RenderError(f"method {job.method!r} has no parameter {', '.join(map(repr, unknown))}")
         uniforms: dict[str, Any] = {
