@@ -88,8 +88,15 @@ def _rays_case(bench: Bench, name: str, size: int, repeats: int, pool: ThreadPoo
     spans = np.array_split(np.arange(n), 4 * threads)  # the tracer's own split: ~4 chunks a thread
     chunks = [(o[s[0] : s[-1] + 1], d[s[0] : s[-1] + 1], t[s[0] : s[-1] + 1]) for s in spans if len(s)]
 
+    # The yardstick is embreex itself, as the issue names it: its own scene of the same triangles, its
+    # vectorised run() on the same rays (the service's native path answers ray for ray the same).
+    from embreex import mesh_construction, rtcore_scene
+
+    embreex_scene = rtcore_scene.EmbreeScene()
+    mesh_construction.TriangleMesh(embreex_scene, tracer.vertices, tracer.faces)
+
     def raw() -> None:
-        list(pool.map(lambda c: scene.run(c[0], c[1], query="OCCLUDED", dists=c[2]), chunks))
+        list(pool.map(lambda c: embreex_scene.run(c[0], c[1], query="OCCLUDED", dists=c[2]), chunks))
 
     lift = METHODS["rtao"].params["offset"] * job.radius + job.camera.far / 65535
     mask, points, normals = cm.gbuffer_surface(job, gbuf, lift)
