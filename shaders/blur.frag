@@ -7,8 +7,9 @@
 //     surface rebuilt from quantised depth is off its own plane by up to a step): a slanted wall blurs
 //     along itself in both directions (a relative-depth weight made streaks there: along one axis
 //     neighbours differ a lot in depth on such a wall and got no weight);
-//   - normal similarity, max(1e-4, n0.nq)^(2^NORMAL_SQUARINGS): keeps convex edges, where the other face
-//     passes near the tangent plane;
+//   - normal similarity, max(u_normal_floor, n0.nq)^(2^NORMAL_SQUARINGS): keeps convex edges, where the
+//     other face passes near the tangent plane (a floor of 1 turns it off: where the 16-bit depth step is
+//     a sizeable part of R, service/render/denoise.py's coarse schedule);
 //   - with USE_EXTENT, its 3-D distance r, in units of u_extent * R: AO varies over about R, so the
 //     filter's world footprint stays a fraction of R whatever R's size in pixels.
 // weight = kernel[|k|] * exp(-h^2 - r^2) * similarity. Positions and normals come from the packed G-buffer
@@ -35,6 +36,7 @@ uniform float u_radius;        // AO radius R, world units
 uniform float u_plane;         // tangent-plane distance scale, fraction of R
 uniform float u_depth_steps;   // and in steps of the 16-bit depth, added in quadrature
 uniform float u_extent;        // 3-D distance scale, fraction of R (USE_EXTENT)
+uniform float u_normal_floor;  // floor of n0.nq: 1e-4, or 1 (no normal weight)
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
@@ -104,7 +106,7 @@ void main() {
 #else
         const float r2 = 0.0;
 #endif
-        float c = max(dot(n0, nq), 1e-4);
+        float c = max(dot(n0, nq), u_normal_floor);
         for (int s = 0; s < NORMAL_SQUARINGS; ++s) c *= c;
         float w = (inside && code < DEPTH_LEVELS) ? u_kernel[abs(i)] * exp(-h * h - r2) * c : 0.0;
         sum += texelFetch(u_ao, q, 0).r * w;

@@ -23,6 +23,7 @@ here and in shaders/blur.frag); bench/tune.py tunes the methods' own parameters 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -31,7 +32,16 @@ import numpy as np
 from service.render import packing
 
 TAPS = 2  # taps each side of the centre, fixed in shaders/blur.frag
-NORMAL_FLOOR = 1e-4  # shaders/blur.frag: the floor of n0.nq before the power
+NORMAL_FLOOR = 1e-4  # the floor of n0.nq before the power (u_normal_floor; 1 turns the normal weight off)
+# Where the 16-bit depth step (far/65535) is this large a part of R, the AO pass cannot resolve the surface
+# (its positions are off by a sizeable part of R) and its error is quantisation noise in patches larger than
+# the blur: a filter with a `coarse` schedule then runs it (wider, and without the normal weight, which kept
+# that noise from averaging across the small objects' creases). Measured on the stability suite's depth
+# clusters (docs/stability.md; hemisphere / hbao / gtao RMSE): step/R 0.6 (the cluster at 1): 0.058 / 0.083 /
+# 0.080 -> 0.049 / 0.071 / 0.069; step/R 6 (at 0.1): 0.168 / 0.167 / 0.163 -> 0.132 / 0.139 / 0.141 (the
+# relative-depth blur before the surface-aware one: 0.051 / 0.072 / 0.070 and 0.130 / 0.138 / 0.139). From
+# step/R 0.06 down (every fitted view of the accuracy chart is below 0.01) nothing changes.
+COARSE_STEP_OVER_R = 0.25
 
 
 @dataclass(frozen=True)
@@ -44,6 +54,8 @@ class Filter:
     depth_steps: float = 0.0  # plane distance tolerance in steps of the 16-bit depth, added in quadrature
     extent: float = 0.0  # 3-D distance scale, fraction of R; 0 = none
     extent_per_sample: bool = False  # the extent is for 1 sample a pixel and shrinks as samples^-1/2
+    coarse_steps: tuple[int, ...] = ()  # the schedule where the depth step is coarse (COARSE_STEP_OVER_R); () none
+    normal_floor: float = NORMAL_FLOOR
 
     @property
     def normal_power(self) -> int:
@@ -54,6 +66,13 @@ class Filter:
             return 0.0
         return self.extent / math.sqrt(max(int(samples), 1)) if self.extent_per_sample else self.extent
 
+    def for_depth_step(self, step: float, radius: float) -> Filter:
+        """The filter as run where the 16-bit depth step is ``step`` (far/65535) and the radius ``radius``:
+        itself, or its coarse schedule without the normal weight where step >= COARSE_STEP_OVER_R x R."""
+        if not self.coarse_steps or step < COARSE_STEP_OVER_R * radius:
+            return self
+        return dataclasses.replace(self, steps=self.coarse_steps, normal_floor=1.0)
+
     def passes(self) -> list[tuple[tuple[int, int], int]]:
         """(direction, step) of each pass, in order; direction (1, 0) runs along rows."""
         return [(d, s) for s in self.steps for d in ((1, 0), (0, 1))]
@@ -62,7 +81,16 @@ class Filter:
 # The blur's 3-D extent (0.5 R) matters where R spans few pixels: the stability suite's small depth
 # clusters at 10 and 100 units, hemisphere RMSE 0.070 -> 0.061 and 0.088 -> 0.073 (the relative-depth blur
 # it replaced: 0.063, 0.087); the training views' pooled PSNR is unchanged.
-BLUR = Filter("blur", kernel=(1.0, 1.0, 0.5), steps=(1,), plane=0.05, normal_squarings=2, depth_steps=1.0, extent=0.5)
+BLUR = Filter(
+    "blur",
+    kernel=(1.0, 1.0, 0.5),
+    steps=(1,),
+    plane=0.05,
+    normal_squarings=2,
+    depth_steps=1.0,
+    extent=0.5,
+    coarse_steps=(1, 2),
+)
 ATROUS = Filter(
     "atrous",
     kernel=(3 / 8, 1 / 4, 1 / 16),
@@ -87,6 +115,7 @@ def tap_weight(
     normal_power: int,
     extent: float,
     quantum: float = 0.0,
+    normal_floor: float = NORMAL_FLOOR,
 ) -> np.ndarray:
     """The weight blur.frag gives a neighbour at camera-space position ``pq`` with normal ``nq`` (..., 3)
     seen from the centre ``p0``, ``n0``: kernel x exp(-h² - r²) x max(1e-4, n0.nq)^power, with h the distance
@@ -94,7 +123,7 @@ def tap_weight(
     d = np.asarray(pq, dtype=np.float64) - p0
     h = (d * n0).sum(-1) / max(np.hypot(plane * radius, quantum), 1e-30)
     r2 = (d * d).sum(-1) / (extent * radius) ** 2 if extent > 0 else 0.0
-    c = np.maximum((np.asarray(nq, dtype=np.float64) * n0).sum(-1), NORMAL_FLOOR)
+    c = np.maximum((np.asarray(nq, dtype=np.float64) * n0).sum(-1), normal_floor)
     return kernel_weight * np.exp(-h * h - r2) * c**normal_power
 
 
@@ -145,6 +174,7 @@ def filter_pass(
             f.normal_power,
             extent,
             f.depth_steps * far / packing.DEPTH_LEVELS,
+            f.normal_floor,
         )
         w = np.where(ok, w, 0.0)
         total += w * _shifted(a, dy, dx, 0.0)
@@ -171,6 +201,7 @@ def denoise(
     positions = packing.reconstruct_positions(gbuffer, far, scale, offset)
     to_eye = packing.pixel_to_eye(w, h, scale, offset) if normal_encoding == "view" else None
     normals = packing.unpack_normal_encoded(gbuffer, normal_encoding, to_eye)
+    f = f.for_depth_step(far / packing.DEPTH_LEVELS, radius)
     out = np.asarray(ao, dtype=np.float64)
     passes = f.passes()
     for k, (direction, step) in enumerate(passes):

@@ -16,6 +16,7 @@ from service.render import methods as m
 from service.render import upsample
 from service.render.gpu_mesh import GpuMesh
 from service.render.job import RenderJob
+from service.render.packing import DEPTH_LEVELS
 
 # u_normal_encoding of the G-buffer and AO shaders (shaders/packing.glsl: gbuffer_normal).
 NORMAL_ENCODING_CODES = {"camera": 0, "view": 1}
@@ -108,7 +109,7 @@ def denoise(
     cam = job.camera
     w, h = ao_tex.size
     meth = m.METHODS[job.method]
-    f = filters.FILTERS[meth.denoiser]
+    f = filters.FILTERS[meth.denoiser].for_depth_step(cam.far / DEPTH_LEVELS, job.radius)
     prog = blur_program(pl, f, job.normal_encoding, bent_tex is not None)
     prog["u_kernel"].write(np.asarray(f.kernel, dtype="f4").tobytes())
     set_uniforms(
@@ -120,6 +121,7 @@ def denoise(
             "u_radius": job.radius,
             "u_plane": f.plane,
             "u_depth_steps": f.depth_steps,
+            "u_normal_floor": f.normal_floor,
             "u_extent": f.extent_for(meth.rays(job.samples)),
             "u_far": cam.far,
             "u_ndc_scale": cam.scale,

@@ -178,3 +178,48 @@ def test_flat_plane_stays_open_through_the_denoiser(pipeline) -> None:
     res = pipeline.render(job)
     mask = packing.unpack_mask(res.gbuffer)
     assert ao_float(res)[mask].min() >= 0.99
+
+
+def test_coarse_depth_schedule_in_gl_matches_its_twin(pipeline) -> None:
+    """Where the 16-bit depth step is a sizeable part of R (here R = 2 steps, step/R 0.5) the blur runs its
+    coarse schedule (two iterations, no normal weight; denoise.COARSE_STEP_OVER_R): GL and the twin agree
+    on it, and it is what for_depth_step gives there and only there. A far plane 10^4 units away makes the
+    step 0.15, half of R = 0.3."""
+    g = _scene()
+    camera = make_camera(g, eye=(1.6, 1.1, 1.4), target=(-0.2, 0.4, -1.5), fov=70.0, width=96, height=80, far=10_000.0)
+    step = camera.far / packing.DEPTH_LEVELS
+    radius = 2.0 * step
+    coarse = denoise.BLUR.for_depth_step(step, radius)
+    assert coarse.steps == denoise.BLUR.coarse_steps and coarse.normal_floor == 1.0
+    assert denoise.BLUR.for_depth_step(step, 100 * step) is denoise.BLUR  # step/R 0.01: as it was
+    assert denoise.ATROUS.for_depth_step(step, radius) is denoise.ATROUS  # rtao traces the mesh: no coarse form
+    job = RenderJob(
+        g.mesh_id,
+        camera,
+        "hemisphere",
+        16,
+        radius,
+        False,
+        ("ao",),
+        mesh=MeshData(g.mesh_id, g.vertices, g.normals, g.faces),
+    )
+    raw = pipeline.render(job)
+    out = pipeline.render(dataclasses.replace(job, blur=True))
+    twin = denoise.denoise(
+        ao_float(raw), raw.gbuffer, camera.far, camera.scale, camera.offset, denoise.BLUR, radius, 16
+    )
+    d = np.abs(twin * 255 - out.ao.astype(np.float64))
+    # measured: at most one code apart, 87% equal (two iterations: one more half-float rounding between)
+    assert d.max() <= 1.0 + 1e-6 and (d < 0.5).mean() > 0.8, (d.max(), (d < 0.5).mean())
+    # the one-iteration surface-aware schedule gives another image there
+    fine = denoise.denoise(
+        ao_float(raw),
+        raw.gbuffer,
+        camera.far,
+        camera.scale,
+        camera.offset,
+        dataclasses.replace(denoise.BLUR, coarse_steps=()),
+        radius,
+        16,
+    )
+    assert np.abs(fine - twin).mean() > 0.002, np.abs(fine - twin).mean()

@@ -369,6 +369,13 @@ def test_depth_precision(measured, runner) -> None:
         _check_rmse(measured, f"depth/{d:g} far x10")
     # Where the depth step far/65535 reaches R (the cluster at 1 under far x 10), precision shows.
     assert measured["depth/1 far x10"]["gtao"] > measured["depth/1"]["gtao"] + 0.005
+    # Where the step is a sizeable part of R (0.6 R at 1, 6 R at 0.1) the blur runs its coarse schedule
+    # (service/render/denoise.py): the one-layer methods are back at the relative-depth blur's RMSE of
+    # docs/stability.md at 309f744 (hemisphere 0.051 / 0.130, gtao 0.070 / 0.139) within its 5% "same".
+    # With the surface-aware schedule there they measured 0.058 / 0.168 and 0.080 / 0.163.
+    for d, before in ((1.0, {"hemisphere": 0.0509, "gtao": 0.0700}), (0.1, {"hemisphere": 0.1296, "gtao": 0.1389})):
+        for m, v in before.items():
+            assert measured[f"depth/{d:g}"][m] <= 1.05 * v + 0.001, (d, m, measured[f"depth/{d:g}"][m], v)
     # The fitted near (floored at far/10^4) clips the nearest cluster; an explicit near draws it.
     case = S.depth_precision()
     part = runner.part_mask(case, runner.camera(case, case.shots[0]), "0.1")
