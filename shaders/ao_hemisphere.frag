@@ -38,12 +38,7 @@ void main() {
     vec3 n = gbuffer_normal(t, px, size, u_ndc_scale, u_ndc_offset, u_normal_encoding);
 
     vec2 r = texelFetch(u_noise, px % 4, 0).rg * 2.0 - 1.0;
-    vec3 rnd = vec3(r, 0.0);
-    vec3 tangent = rnd - n * dot(rnd, n);
-    // A rotation vector parallel to n leaves no tangent: pick any perpendicular.
-    if (dot(tangent, tangent) < 1e-6) tangent = abs(n.x) < 0.9 ? cross(n, vec3(1, 0, 0)) : cross(n, vec3(0, 1, 0));
-    tangent = normalize(tangent);
-    mat3 tbn = mat3(tangent, cross(n, tangent), n);
+    mat3 tbn = noise_frame(n, r);
 
     // Lift the sample off the surface along the normal: quantised depth and 8-bit normals otherwise
     // put samples of a flat surface behind itself (acne at grazing angles).

@@ -72,11 +72,7 @@ void main() {
                             u_normal_encoding);
 
     vec2 r = texelFetch(u_noise, px % 4, 0).rg * 2.0 - 1.0;
-    vec3 rnd = vec3(r, 0.0);
-    vec3 tangent = rnd - n * dot(rnd, n);
-    if (dot(tangent, tangent) < 1e-6) tangent = abs(n.x) < 0.9 ? cross(n, vec3(1, 0, 0)) : cross(n, vec3(0, 1, 0));
-    tangent = normalize(tangent);
-    mat3 tbn = mat3(tangent, cross(n, tangent), n);
+    mat3 tbn = noise_frame(n, r);
 
     int steps = min(u_samples, MAX_STEPS);
     int rays = clamp(u_samples / steps, 1, MAX_RAYS);
@@ -102,8 +98,10 @@ void main() {
     float thick01 = u_max_thickness * u_radius / u_far;
     // and at least u_min_thickness step lengths (R / steps) deep along the view axis: a solid seen head-on
     // thinner than a step is otherwise stepped over by most rays (tuned: 1 step, +0.7 dB pooled over the
-    // training views against none). Walls crossed obliquely can still be stepped over: the cornell-box
-    // sample's 5 cm walls (R / 8 = 5 cm) leave bands along the room's edges (docs/samples.md).
+    // training views against none). Walls crossed obliquely can still be stepped over (the cornell-box
+    // sample's 5 cm walls, R / 8): testing the segment between steps against the texel's plane as well
+    // changed its 512² picture by 0.05 dB and the quick accuracy run not at all, so it is not done. Its
+    // bands along the room's edges came from the kernel frame (packing.glsl's noise_frame).
     float thin01 = u_min_thickness * u_radius / (float(steps) * u_far);
     // Half a texel's footprint (per unit depth, perspective) times the steepest trusted slope.
     float slack = PLANE_MAX_SLOPE / min(size.x * u_ndc_scale.x, size.y * u_ndc_scale.y);

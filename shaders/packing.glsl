@@ -103,6 +103,18 @@ mat3 view_frame(vec3 r) {
     return mat3(vec3(1.0 + s * r.x * r.x * a, s * b, -s * r.x), vec3(b, s + r.y * r.y * a, -r.y), r);
 }
 
+// The per-pixel kernel frame of the methods that rotate a kernel about n (hemisphere, ssrt): columns tangent,
+// bitangent, n, the tangent at the noise angle of r (a unit 2-vector) in a fixed frame about n (NumPy twin:
+// packing.py's noise_frame). Projecting the camera-space vector (r, 0) onto the tangent plane instead
+// collapsed the 16 rotations of the 4x4 noise to two (+-x, or +-y) on every surface whose normal is
+// perpendicular to the view axis (floors, walls and ceilings seen at a slant): the kernel then kept one
+// orientation along the surface, and its errors lined up into streaks (the cornell-box sample's side walls).
+mat3 noise_frame(vec3 n, vec2 r) {
+    mat3 f = view_frame(n);
+    vec3 tangent = normalize(r.x * f[0] + r.y * f[1]);
+    return mat3(tangent, cross(n, tangent), n);
+}
+
 vec4 pack_gbuffer_view(vec3 n, float depth_over_far, vec3 to_eye) {
     return pack_gbuffer(transpose(view_frame(to_eye)) * n, depth_over_far);
 }

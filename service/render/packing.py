@@ -151,6 +151,18 @@ def view_frame(to_eye: np.ndarray) -> np.ndarray:
     return np.stack([t, bt, r], axis=-1)
 
 
+def noise_frame(normal: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) kernel frames (columns tangent, bitangent, n) of the methods that rotate a kernel about
+    the normal (shaders/packing.glsl's noise_frame): the tangent at the angle of the noise vector ``r``
+    (..., 2) in the fixed frame :func:`view_frame` builds about each unit normal."""
+    n = np.asarray(normal, dtype=np.float64)
+    f = view_frame(n)
+    r = np.asarray(r, dtype=np.float64)
+    t = r[..., :1] * f[..., 0] + r[..., 1:2] * f[..., 1]
+    t = t / np.maximum(np.linalg.norm(t, axis=-1, keepdims=True), 1e-12)
+    return np.stack([t, np.cross(n, t), n], axis=-1)
+
+
 def pack_view(normal: np.ndarray, depth: np.ndarray, far: float, to_eye: np.ndarray) -> np.ndarray:
     """:func:`pack` with the normal expressed in its pixel's view frame (``normal_encoding`` "view")."""
     local = np.einsum("...ji,...j->...i", view_frame(to_eye), np.asarray(normal, dtype=np.float64))
