@@ -1,7 +1,7 @@
 #version 330 core
 // One pass of the surface-aware denoiser (NumPy twin: service/render/denoise.py): 5 taps along one axis,
-// u_step pixels apart (1 for the blur; 1, 2, 4 for the a-trous iterations), each weighed by the kernel and
-// by how well the neighbour lies on the centre pixel's surface:
+// u_step pixels apart (1 for the blur, 1 and 2 in its coarse schedule; 1, 2, 4 for the a-trous), each
+// weighed by the kernel and by how well the neighbour lies on the centre pixel's surface:
 //   - its distance h to the centre's tangent plane, in units of u_plane * R and u_depth_steps steps of the
 //     16-bit depth added in quadrature (the step, far/65535, can exceed R for near objects, and a flat
 //     surface rebuilt from quantised depth is off its own plane by up to a step): a slanted wall blurs

@@ -40,7 +40,7 @@ NORMAL_FLOOR = 1e-4  # the floor of n0.nq before the power (u_normal_floor; 1 tu
 # clusters (docs/stability.md; hemisphere / hbao / gtao RMSE): step/R 0.6 (the cluster at 1): 0.058 / 0.083 /
 # 0.080 -> 0.049 / 0.071 / 0.069; step/R 6 (at 0.1): 0.168 / 0.167 / 0.163 -> 0.132 / 0.139 / 0.141 (the
 # relative-depth blur before the surface-aware one: 0.051 / 0.072 / 0.070 and 0.130 / 0.138 / 0.139). From
-# step/R 0.06 down (every fitted view of the accuracy chart is below 0.01) nothing changes.
+# step/R 0.06 down (the accuracy chart's views: at most 0.0011) nothing changes.
 COARSE_STEP_OVER_R = 0.25
 
 
