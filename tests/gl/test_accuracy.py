@@ -31,10 +31,10 @@ METHODS_SCORED = ("hemisphere", "hbao", "gtao", "ssrt", "rtao")
 MEASURED = {
     "hemisphere": {
         "crease/front": 0.0392,
-        "sphere-floor/low": 0.0453,
-        "cornell/front": 0.1229,
+        "sphere-floor/low": 0.0452,
+        "cornell/front": 0.1228,
         "spot/three-quarter": 0.0313,
-        "stanford-bunny/front": 0.0606,
+        "stanford-bunny/front": 0.0605,
     },
     "hbao": {
         "crease/front": 0.0373,
@@ -51,10 +51,10 @@ MEASURED = {
         "stanford-bunny/front": 0.0525,
     },
     "ssrt": {
-        "crease/front": 0.0145,
-        "sphere-floor/low": 0.0262,
-        "cornell/front": 0.0686,
-        "spot/three-quarter": 0.0176,
+        "crease/front": 0.0125,
+        "sphere-floor/low": 0.0152,
+        "cornell/front": 0.0337,
+        "spot/three-quarter": 0.0159,
         "stanford-bunny/front": 0.0305,
     },
     "rtao": {
