@@ -73,7 +73,7 @@ void main() {
 #endif
     if (is_background(t)) { f_ao = 1.0; return; }
     vec3 p = texel_position(px, t, size, u_ndc_scale, u_ndc_offset, u_far);
-    vec3 n = gbuffer_normal(t, px, size, u_ndc_scale, u_ndc_offset, u_normal_encoding);
+    vec3 n = gbuffer_normal(t, px, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
     vec3 v = view_vector(p);
 
     int pairs = max(u_samples / 2, 1);

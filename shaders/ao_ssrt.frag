@@ -49,7 +49,7 @@ layout(location = 1) out vec4 f_bent;
 
 // Camera-space point of texel q's centre at depth/far d, either projection (linear in q for a given d).
 vec3 texel_point(vec2 q, vec2 size, float d) {
-    if (u_orthographic == 1) {
+    if (ORTHOGRAPHIC == 1) {
         vec2 ndc = (q + 0.5) / size * 2.0 - 1.0;
         return vec3((ndc - u_ndc_offset) / u_ndc_scale, -u_far * d);
     }
@@ -68,14 +68,10 @@ void main() {
     // The rays leave about the triangle's own (geometric) normal, as the reference's do: about the smooth
     // shading normal instead, low-poly meshes lose (suzanne: 24.5 dB, see the commit).
     vec3 n = gbuffer_normal(vec4(texelFetch(u_face, px, 0).rg, t.ba), px, size, u_ndc_scale, u_ndc_offset,
-                            u_normal_encoding);
+                            VIEW_ENCODING);
 
     vec2 r = texelFetch(u_noise, px % 4, 0).rg * 2.0 - 1.0;
-    vec3 rnd = vec3(r, 0.0);
-    vec3 tangent = rnd - n * dot(rnd, n);
-    if (dot(tangent, tangent) < 1e-6) tangent = abs(n.x) < 0.9 ? cross(n, vec3(1, 0, 0)) : cross(n, vec3(0, 1, 0));
-    tangent = normalize(tangent);
-    mat3 tbn = mat3(tangent, cross(n, tangent), n);
+    mat3 tbn = noise_frame(n, r);
 
     int steps = min(u_samples, MAX_STEPS);
     int rays = clamp(u_samples / steps, 1, MAX_RAYS);
@@ -101,8 +97,10 @@ void main() {
     float thick01 = u_max_thickness * u_radius / u_far;
     // and at least u_min_thickness step lengths (R / steps) deep along the view axis: a solid seen head-on
     // thinner than a step is otherwise stepped over by most rays (tuned: 1 step, +0.7 dB pooled over the
-    // training views against none). Walls crossed obliquely can still be stepped over: the cornell-box
-    // sample's 5 cm walls (R / 8 = 5 cm) leave bands along the room's edges (docs/samples.md).
+    // training views against none). Walls crossed obliquely can still be stepped over (the cornell-box
+    // sample's 5 cm walls, R / 8): testing the segment between steps against the texel's plane as well
+    // changed its 512² picture by 0.05 dB and the quick accuracy run not at all, so it is not done. Its
+    // bands along the room's edges came from the kernel frame (packing.glsl's noise_frame).
     float thin01 = u_min_thickness * u_radius / (float(steps) * u_far);
     // Half a texel's footprint (per unit depth, perspective) times the steepest trusted slope.
     float slack = PLANE_MAX_SLOPE / min(size.x * u_ndc_scale.x, size.y * u_ndc_scale.y);
@@ -134,18 +132,18 @@ void main() {
             // own ray (the plane test on every step doubled the pass: 16 -> 27 ms at 256²).
             float fd = front01 * u_far, sd = -s.z;
             // Off screen, the edge texel's plane is extended (a better guess than its depth): no shortcut.
-            float margin = q == ivec2(floor(tc)) ? (u_orthographic == 1 ? slack : slack * fd) : 1e30;
+            float margin = q == ivec2(floor(tc)) ? (ORTHOGRAPHIC == 1 ? slack : slack * fd) : 1e30;
             if (sd < fd - margin) continue;  // clearly in front
             float behind = sd - fd;          // how deep s lies behind the surface along the view axis
             if (sd <= fd + margin) {
-                vec3 nt = u_normal_encoding == 1
+                vec3 nt = VIEW_ENCODING == 1
                     ? gbuffer_normal(ts, q, size, u_ndc_scale, u_ndc_offset, 1)
                     : vec3(ts.rg * 2.0 - 1.0, 0.0);
-                if (u_normal_encoding != 1) nt.z = sqrt(max(0.0, 1.0 - dot(nt.xy, nt.xy)));
+                if (VIEW_ENCODING != 1) nt.z = sqrt(max(0.0, 1.0 - dot(nt.xy, nt.xy)));
                 vec3 f = texel_point(vec2(q), size, front01);
-                float nv = u_orthographic == 1 ? nt.z : -dot(nt, s);  // nt . (towards the eye) x |s|
-                if (nv > PLANE_MIN_COS * (u_orthographic == 1 ? 1.0 : length(s))) {
-                    behind = u_orthographic == 1 ? dot(nt, f - s) / nt.z : -(dot(nt, f) / nv + 1.0) * s.z;
+                float nv = ORTHOGRAPHIC == 1 ? nt.z : -dot(nt, s);  // nt . (towards the eye) x |s|
+                if (nv > PLANE_MIN_COS * (ORTHOGRAPHIC == 1 ? 1.0 : length(s))) {
+                    behind = ORTHOGRAPHIC == 1 ? dot(nt, f - s) / nt.z : -(dot(nt, f) / nv + 1.0) * s.z;
                 } else {  // seen edge-on, the plane is ill-conditioned: heights at the centre ray
                     float nr = dot(nq, vec2(q)) + nc;       // dot(n, ray part of texel_point(q, .))
                     float nb = dot(na, vec2(q)) + na0 - np;  // and of its base, less dot(n, p)

@@ -1,14 +1,15 @@
 #version 330 core
 // One pass of the surface-aware denoiser (NumPy twin: service/render/denoise.py): 5 taps along one axis,
-// u_step pixels apart (1 for the blur; 1, 2, 4 for the a-trous iterations), each weighed by the kernel and
-// by how well the neighbour lies on the centre pixel's surface:
+// u_step pixels apart (1 for the blur, 1 and 2 in its coarse schedule; 1, 2, 4 for the a-trous), each
+// weighed by the kernel and by how well the neighbour lies on the centre pixel's surface:
 //   - its distance h to the centre's tangent plane, in units of u_plane * R and u_depth_steps steps of the
 //     16-bit depth added in quadrature (the step, far/65535, can exceed R for near objects, and a flat
 //     surface rebuilt from quantised depth is off its own plane by up to a step): a slanted wall blurs
 //     along itself in both directions (a relative-depth weight made streaks there: along one axis
 //     neighbours differ a lot in depth on such a wall and got no weight);
-//   - normal similarity, max(1e-4, n0.nq)^(2^NORMAL_SQUARINGS): keeps convex edges, where the other face
-//     passes near the tangent plane;
+//   - normal similarity, max(u_normal_floor, n0.nq)^(2^NORMAL_SQUARINGS): keeps convex edges, where the
+//     other face passes near the tangent plane (a floor of 1 turns it off: where the 16-bit depth step is
+//     a sizeable part of R, service/render/denoise.py's coarse schedule);
 //   - with USE_EXTENT, its 3-D distance r, in units of u_extent * R: AO varies over about R, so the
 //     filter's world footprint stays a fraction of R whatever R's size in pixels.
 // weight = kernel[|k|] * exp(-h^2 - r^2) * similarity. Positions and normals come from the packed G-buffer
@@ -16,7 +17,7 @@
 // weights in the same pass.
 //
 // The pipeline compiles one program per filter, normal encoding and bent-normal need, prepending
-//   #define NORMAL_SQUARINGS n, USE_EXTENT 0|1, VIEW_ENCODING 0|1 (and BENT)
+//   #define NORMAL_SQUARINGS n, USE_EXTENT 0|1, ORTHOGRAPHIC 0|1, VIEW_ENCODING 0|1 (and BENT)
 // because llvmpipe runs both sides of a branch on a uniform. Written for its cost model (a fixed 5-tap
 // loop, the neighbour's position as its depth times the centre's ray plus k ray steps, the power as
 // squarings, the choices made at compile time), the two blur passes cost about 0.4x the hemisphere's AO
@@ -35,6 +36,7 @@ uniform float u_radius;        // AO radius R, world units
 uniform float u_plane;         // tangent-plane distance scale, fraction of R
 uniform float u_depth_steps;   // and in steps of the 16-bit depth, added in quadrature
 uniform float u_extent;        // 3-D distance scale, fraction of R (USE_EXTENT)
+uniform float u_normal_floor;  // floor of n0.nq: 1e-4, or 1 (no normal weight)
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
@@ -46,7 +48,7 @@ layout(location = 1) out vec4 f_bent;
 // Camera-space point of texel q's centre at depth/far d, either projection: linear in q for a given d
 // (perspective: the texel's ray times d; orthographic: the texel's own x, y and z = -far d).
 vec3 texel_point(vec2 q, vec2 size, float d) {
-    if (u_orthographic == 1) {
+    if (ORTHOGRAPHIC == 1) {
         vec2 ndc = (q + 0.5) / size * 2.0 - 1.0;
         return vec3((ndc - u_ndc_offset) / u_ndc_scale, -u_far * d);
     }
@@ -104,7 +106,7 @@ void main() {
 #else
         const float r2 = 0.0;
 #endif
-        float c = max(dot(n0, nq), 1e-4);
+        float c = max(dot(n0, nq), u_normal_floor);
         for (int s = 0; s < NORMAL_SQUARINGS; ++s) c *= c;
         float w = (inside && code < DEPTH_LEVELS) ? u_kernel[abs(i)] * exp(-h * h - r2) * c : 0.0;
         sum += texelFetch(u_ao, q, 0).r * w;

@@ -44,7 +44,7 @@ vec4 pack(vec3 n, float depth01) {
 
 void main() {
     // Direction of the viewing ray through this fragment: from the eye (perspective) or along -z.
-    vec3 ray = u_orthographic == 1 ? vec3(0.0, 0.0, -1.0) : v_pos;
+    vec3 ray = ORTHOGRAPHIC == 1 ? vec3(0.0, 0.0, -1.0) : v_pos;
     // (Occluder-only geometry is one-sided: the pipeline draws it with back faces culled, so an invisible
     // floor seen from below hides nothing. Not a `discard` here: a shader that may discard loses early depth
     // testing on GPUs for every draw of the mesh, not only the floor's.)

@@ -10,15 +10,13 @@ const float DEPTH_LEVELS = 65535.0;
 // space, 1 relative to the view ray (gbuffer_normal). Both compiled in: the pipeline prepends
 // #define ORTHOGRAPHIC and VIEW_ENCODING to every program (pipeline.py: variant_defines). As uniforms they
 // cost ssrt's pass 27% and the hemisphere's 14% at 512² on llvmpipe, which runs both sides of a branch on
-// a uniform; compiled in, the branches fold away. (Named as the uniforms they were.)
+// a uniform; compiled in, the branches fold away.
 #ifndef ORTHOGRAPHIC
 #define ORTHOGRAPHIC 0
 #endif
 #ifndef VIEW_ENCODING
 #define VIEW_ENCODING 0
 #endif
-const int u_orthographic = ORTHOGRAPHIC;
-const int u_normal_encoding = VIEW_ENCODING;
 
 vec4 pack_gbuffer(vec3 n, float depth_over_far) {
     float code = clamp(floor(depth_over_far * DEPTH_LEVELS + 0.5), 0.0, DEPTH_LEVELS - 1.0);
@@ -56,14 +54,14 @@ vec3 far_ray(vec2 px, vec2 size, vec2 ndc_scale, vec2 ndc_offset, float far) {
 
 // Camera space -> texel coordinates (continuous), with the full projection.
 vec2 project_to_texel(vec3 p, vec2 size, vec2 ndc_scale, vec2 ndc_offset) {
-    vec2 ndc = ndc_scale * p.xy / (u_orthographic == 1 ? 1.0 : -p.z) + ndc_offset;
+    vec2 ndc = ndc_scale * p.xy / (ORTHOGRAPHIC == 1 ? 1.0 : -p.z) + ndc_offset;
     return (ndc * 0.5 + 0.5) * size;
 }
 
 // Camera-space position of the surface stored in texel `q` (its centre), t = texelFetch(.., q, 0).
 // Orthographic rays are parallel: x, y are the texel's own at any depth, so only z comes from the depth.
 vec3 texel_position(ivec2 q, vec4 t, vec2 size, vec2 ndc_scale, vec2 ndc_offset, float far) {
-    if (u_orthographic == 1) {
+    if (ORTHOGRAPHIC == 1) {
         vec2 ndc = (vec2(q) + 0.5) / size * 2.0 - 1.0;
         return vec3((ndc - ndc_offset) / ndc_scale, -far * unpack_depth01(t));
     }
@@ -72,12 +70,12 @@ vec3 texel_position(ivec2 q, vec4 t, vec2 size, vec2 ndc_scale, vec2 ndc_offset,
 
 // Texels per camera-space unit, per axis, at camera-space point p (the screen size of a world length).
 vec2 texels_per_unit(vec3 p, vec2 size, vec2 ndc_scale) {
-    return ndc_scale * size * 0.5 / (u_orthographic == 1 ? 1.0 : -p.z);
+    return ndc_scale * size * 0.5 / (ORTHOGRAPHIC == 1 ? 1.0 : -p.z);
 }
 
 // Unit vector from camera-space point p towards the eye along its ray.
 vec3 view_vector(vec3 p) {
-    return u_orthographic == 1 ? vec3(0.0, 0.0, 1.0) : normalize(-p);
+    return ORTHOGRAPHIC == 1 ? vec3(0.0, 0.0, 1.0) : normalize(-p);
 }
 
 // 4x4 ordered-dither (Bayer) value in (0, 1) for pixel q: a second per-pixel noise, independent of the
@@ -100,7 +98,7 @@ float bayer4(ivec2 q) {
 // Unit vector from the surface to the eye along the ray through the centre of texel `px` (camera space);
 // +z for every texel of an orthographic camera (so there the view encoding is the camera encoding).
 vec3 pixel_to_eye(vec2 px, vec2 size, vec2 ndc_scale, vec2 ndc_offset) {
-    if (u_orthographic == 1) return vec3(0.0, 0.0, 1.0);
+    if (ORTHOGRAPHIC == 1) return vec3(0.0, 0.0, 1.0);
     return -normalize(far_ray(px, size, ndc_scale, ndc_offset, 1.0));
 }
 
@@ -112,6 +110,18 @@ mat3 view_frame(vec3 r) {
     float a = -1.0 / (s + r.z);
     float b = r.x * r.y * a;
     return mat3(vec3(1.0 + s * r.x * r.x * a, s * b, -s * r.x), vec3(b, s + r.y * r.y * a, -r.y), r);
+}
+
+// The per-pixel kernel frame of the methods that rotate a kernel about n (hemisphere, ssrt): columns tangent,
+// bitangent, n, the tangent at the noise angle of r (a unit 2-vector) in a fixed frame about n (NumPy twin:
+// packing.py's noise_frame). Projecting the camera-space vector (r, 0) onto the tangent plane instead
+// collapsed the 16 rotations of the 4x4 noise to two (+-x, or +-y) on every surface whose normal is
+// perpendicular to the view axis (floors, walls and ceilings seen at a slant): the kernel then kept one
+// orientation along the surface, and its errors lined up into streaks (the cornell-box sample's side walls).
+mat3 noise_frame(vec3 n, vec2 r) {
+    mat3 f = view_frame(n);
+    vec3 tangent = normalize(r.x * f[0] + r.y * f[1]);
+    return mat3(tangent, cross(n, tangent), n);
 }
 
 vec4 pack_gbuffer_view(vec3 n, float depth_over_far, vec3 to_eye) {

@@ -22,7 +22,7 @@ void main() {
     vec4 t = texelFetch(u_gbuffer, px, 0);
     if (is_background(t)) { f_ao = 1.0; return; }
     vec3 p = texel_position(px, t, size, u_ndc_scale, u_ndc_offset, u_far);
-    vec3 n = gbuffer_normal(t, px, size, u_ndc_scale, u_ndc_offset, u_normal_encoding);
+    vec3 n = gbuffer_normal(t, px, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
     float depth = max(-p.z, 1e-6);
     // this pixel's centre in half-resolution texel coordinates (texel centres at integers: q at full 2q)
     vec2 uv = vec2(px) * 0.5;

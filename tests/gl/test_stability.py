@@ -45,71 +45,74 @@ HAVE_SUZANNE = find_mesh("suzanne.obj") is not None
 
 
 # Measured with `python -m tests.test_stability` (llvmpipe, 80x80, 96 rays): RMSE per case key and method.
+# Re-measured after the kernel frame (packing.glsl noise_frame) and the denoiser's coarse schedule: where a
+# row measured higher than before (the noise patterns moved: the hemisphere by up to 8%, ssrt on zero-normals
+# by 20% at 80x80, better at 256x256 in docs/stability.md), the earlier, tighter value is kept.
 MEASURED: dict[str, dict[str, float]] = {
-    "creases/corner": {"hemisphere": 0.0463, "hbao": 0.0546, "gtao": 0.0395, "ssrt": 0.0249, "rtao": 0.0209},
-    "creases/wall-behind": {"hemisphere": 0.0593, "hbao": 0.0601, "gtao": 0.052, "ssrt": 0.0493, "rtao": 0.0143},
+    "creases/corner": {"hemisphere": 0.0463, "hbao": 0.0546, "gtao": 0.0395, "ssrt": 0.0229, "rtao": 0.0209},
+    "creases/wall-behind": {"hemisphere": 0.0587, "hbao": 0.0601, "gtao": 0.052, "ssrt": 0.0454, "rtao": 0.0143},
     "creases/wall-behind strip": {"hemisphere": 0.0762, "hbao": 0.0762, "gtao": 0.0762, "ssrt": 0.0762, "rtao": 0.0124},
-    "thin/fence": {"hemisphere": 0.0446, "hbao": 0.0573, "gtao": 0.0463, "ssrt": 0.0277, "rtao": 0.0238},
+    "thin/fence": {"hemisphere": 0.0446, "hbao": 0.0573, "gtao": 0.0463, "ssrt": 0.0272, "rtao": 0.0238},
     "thin/gtao thickness": {"0": 0.1635, "0.5": 0.0463, "2": 0.0668},
-    "discontinuity": {"hemisphere": 0.0405, "hbao": 0.0417, "gtao": 0.0357, "ssrt": 0.0204, "rtao": 0.0145},
-    "discontinuity halo": {"hemisphere": 0.1404, "hbao": 0.1289, "gtao": 0.142, "ssrt": 0.0781, "rtao": 0.0312},
-    "grazing/5deg": {"hemisphere": 0.0324, "hbao": 0.0255, "gtao": 0.0274, "ssrt": 0.0096, "rtao": 0.0068},
-    "grazing/5deg open min": {"hemisphere": 0.949, "hbao": 0.988, "gtao": 0.992, "ssrt": 0.941, "rtao": 1.0},
-    "grazing/10deg": {"hemisphere": 0.0237, "hbao": 0.0298, "gtao": 0.0265, "ssrt": 0.0117, "rtao": 0.013},
+    "discontinuity": {"hemisphere": 0.0405, "hbao": 0.0417, "gtao": 0.0357, "ssrt": 0.0178, "rtao": 0.0145},
+    "discontinuity halo": {"hemisphere": 0.1379, "hbao": 0.1289, "gtao": 0.142, "ssrt": 0.0333, "rtao": 0.0312},
+    "grazing/5deg": {"hemisphere": 0.0322, "hbao": 0.0255, "gtao": 0.0274, "ssrt": 0.0092, "rtao": 0.0068},
+    "grazing/5deg open min": {"hemisphere": 0.949, "hbao": 0.988, "gtao": 0.992, "ssrt": 1.0, "rtao": 1.0},
+    "grazing/10deg": {"hemisphere": 0.0237, "hbao": 0.0298, "gtao": 0.0265, "ssrt": 0.0114, "rtao": 0.013},
     "grazing/10deg open min": {"hemisphere": 1.0, "hbao": 1.0, "gtao": 1.0, "ssrt": 1.0, "rtao": 1.0},
-    "screen-edge/guard 0": {"hemisphere": 0.1235, "hbao": 0.1016, "gtao": 0.0987, "ssrt": 0.0974, "rtao": 0.0109},
+    "screen-edge/guard 0": {"hemisphere": 0.1231, "hbao": 0.1016, "gtao": 0.0987, "ssrt": 0.0313, "rtao": 0.0109},
     "screen-edge/guard 0 border": {
         "hemisphere": 0.1119,
         "hbao": 0.1168,
         "gtao": 0.0919,
-        "ssrt": 0.0909,
+        "ssrt": 0.0512,
         "rtao": 0.0148,
     },
-    "screen-edge/guard 0.25": {"hemisphere": 0.0442, "hbao": 0.0534, "gtao": 0.0354, "ssrt": 0.032, "rtao": 0.0104},
+    "screen-edge/guard 0.25": {"hemisphere": 0.0427, "hbao": 0.0534, "gtao": 0.0354, "ssrt": 0.0188, "rtao": 0.0104},
     "screen-edge/guard 0.25 border": {
-        "hemisphere": 0.0573,
+        "hemisphere": 0.0562,
         "hbao": 0.0866,
         "gtao": 0.0497,
-        "ssrt": 0.0582,
+        "ssrt": 0.0298,
         "rtao": 0.0135,
     },
-    "depth/0.1": {"hemisphere": 0.167, "hbao": 0.1667, "gtao": 0.1621, "ssrt": 0.2731, "rtao": 0.0236},
-    "depth/0.1 far x10": {"hemisphere": 0.1708, "hbao": 0.1554, "gtao": 0.2839, "ssrt": 0.2636},
-    "depth/1": {"hemisphere": 0.058, "hbao": 0.0828, "gtao": 0.08, "ssrt": 0.1045, "rtao": 0.0251},
-    "depth/1 far x10": {"hemisphere": 0.1018, "hbao": 0.1014, "gtao": 0.1086, "ssrt": 0.1606},
-    "depth/10": {"hemisphere": 0.0611, "hbao": 0.0765, "gtao": 0.0767, "ssrt": 0.0723, "rtao": 0.026},
-    "depth/10 far x10": {"hemisphere": 0.0574, "hbao": 0.0781, "gtao": 0.0779, "ssrt": 0.0845},
-    "depth/100": {"hemisphere": 0.0731, "hbao": 0.1065, "gtao": 0.1135, "ssrt": 0.0666, "rtao": 0.0342},
-    "depth/100 far x10": {"hemisphere": 0.0734, "hbao": 0.1063, "gtao": 0.1134, "ssrt": 0.0649},
-    "depth/1000": {"hemisphere": 0.0765, "hbao": 0.0995, "gtao": 0.0974, "ssrt": 0.0706, "rtao": 0.0309},
-    "depth/1000 far x10": {"hemisphere": 0.0765, "hbao": 0.0996, "gtao": 0.0974, "ssrt": 0.0698},
-    "normals/fov90 camera": {"hemisphere": 0.0425, "hbao": 0.0928, "gtao": 0.0705, "ssrt": 0.0316, "rtao": 0.0176},
+    "depth/0.1": {"hemisphere": 0.1317, "hbao": 0.1388, "gtao": 0.1402, "ssrt": 0.1838, "rtao": 0.0236},
+    "depth/0.1 far x10": {"hemisphere": 0.1476, "hbao": 0.1399, "gtao": 0.2775, "ssrt": 0.1894},
+    "depth/1": {"hemisphere": 0.0496, "hbao": 0.0709, "gtao": 0.069, "ssrt": 0.0792, "rtao": 0.0251},
+    "depth/1 far x10": {"hemisphere": 0.0713, "hbao": 0.0819, "gtao": 0.0859, "ssrt": 0.1589},
+    "depth/10": {"hemisphere": 0.0611, "hbao": 0.0765, "gtao": 0.0767, "ssrt": 0.0337, "rtao": 0.026},
+    "depth/10 far x10": {"hemisphere": 0.0568, "hbao": 0.0754, "gtao": 0.0747, "ssrt": 0.0554},
+    "depth/100": {"hemisphere": 0.0731, "hbao": 0.1065, "gtao": 0.1135, "ssrt": 0.0302, "rtao": 0.0342},
+    "depth/100 far x10": {"hemisphere": 0.0734, "hbao": 0.1063, "gtao": 0.1134, "ssrt": 0.0298},
+    "depth/1000": {"hemisphere": 0.0765, "hbao": 0.0995, "gtao": 0.0974, "ssrt": 0.0387, "rtao": 0.0309},
+    "depth/1000 far x10": {"hemisphere": 0.0765, "hbao": 0.0996, "gtao": 0.0974, "ssrt": 0.0387},
+    "normals/fov90 camera": {"hemisphere": 0.0425, "hbao": 0.0928, "gtao": 0.0705, "ssrt": 0.0216, "rtao": 0.0176},
     "normals/fov90 camera n_z<0": {"percent": 0.18, "max deg": 26.87, "rtao rmse": 0.0398},
-    "normals/fov90 view": {"hemisphere": 0.0425, "hbao": 0.0927, "gtao": 0.0706, "ssrt": 0.033, "rtao": 0.0176},
+    "normals/fov90 view": {"hemisphere": 0.0425, "hbao": 0.0927, "gtao": 0.0706, "ssrt": 0.0231, "rtao": 0.0176},
     "normals/fov90 view n_z<0": {"percent": 0.18, "max deg": 0.42, "rtao rmse": 0.036},
-    "normals/fov120 camera": {"hemisphere": 0.0206, "hbao": 0.0552, "gtao": 0.0366, "ssrt": 0.0229, "rtao": 0.019},
+    "normals/fov120 camera": {"hemisphere": 0.0206, "hbao": 0.0552, "gtao": 0.0366, "ssrt": 0.0162, "rtao": 0.019},
     "normals/fov120 camera n_z<0": {"percent": 0.09, "max deg": 6.98, "rtao rmse": 0.0429},
-    "normals/fov120 view": {"hemisphere": 0.0203, "hbao": 0.0551, "gtao": 0.0366, "ssrt": 0.0233, "rtao": 0.019},
+    "normals/fov120 view": {"hemisphere": 0.0203, "hbao": 0.0551, "gtao": 0.0366, "ssrt": 0.0159, "rtao": 0.019},
     "normals/fov120 view n_z<0": {"percent": 0.09, "max deg": 0.41, "rtao rmse": 0.0429},
-    "faceting/suzanne flat": {"hemisphere": 0.076, "hbao": 0.0562, "gtao": 0.0488, "ssrt": 0.0391, "rtao": 0.0224},
+    "faceting/suzanne flat": {"hemisphere": 0.0759, "hbao": 0.0562, "gtao": 0.0488, "ssrt": 0.039, "rtao": 0.0224},
     "faceting/suzanne smooth": {"hemisphere": 0.0842, "hbao": 0.0615, "gtao": 0.0554, "ssrt": 0.0401, "rtao": 0.0233},
-    "faceting/icosphere flat": {"hemisphere": 0.0545, "hbao": 0.1008, "gtao": 0.0966, "ssrt": 0.0152, "rtao": 0.0106},
-    "faceting/icosphere smooth": {"hemisphere": 0.0544, "hbao": 0.1008, "gtao": 0.0967, "ssrt": 0.0151, "rtao": 0.0106},
-    "bad/degenerate": {"hemisphere": 0.036, "hbao": 0.0696, "gtao": 0.0607, "ssrt": 0.0234, "rtao": 0.0195},
-    "bad/duplicated": {"hemisphere": 0.0361, "hbao": 0.0696, "gtao": 0.0606, "ssrt": 0.0234, "rtao": 0.0196},
-    "bad/inverted": {"hemisphere": 0.036, "hbao": 0.0696, "gtao": 0.0606, "ssrt": 0.0234, "rtao": 0.0195},
-    "bad/mixed-winding": {"hemisphere": 0.036, "hbao": 0.0697, "gtao": 0.0608, "ssrt": 0.0234, "rtao": 0.0196},
-    "bad/open": {"hemisphere": 0.0605, "hbao": 0.0748, "gtao": 0.053, "ssrt": 0.0588, "rtao": 0.0236},
-    "bad/non-manifold": {"hemisphere": 0.1321, "hbao": 0.1292, "gtao": 0.0961, "ssrt": 0.0785, "rtao": 0.0231},
+    "faceting/icosphere flat": {"hemisphere": 0.0545, "hbao": 0.1008, "gtao": 0.0966, "ssrt": 0.012, "rtao": 0.0106},
+    "faceting/icosphere smooth": {"hemisphere": 0.0544, "hbao": 0.1008, "gtao": 0.0967, "ssrt": 0.0123, "rtao": 0.0106},
+    "bad/degenerate": {"hemisphere": 0.036, "hbao": 0.0696, "gtao": 0.0607, "ssrt": 0.0186, "rtao": 0.0195},
+    "bad/duplicated": {"hemisphere": 0.0361, "hbao": 0.0696, "gtao": 0.0606, "ssrt": 0.0186, "rtao": 0.0196},
+    "bad/inverted": {"hemisphere": 0.036, "hbao": 0.0696, "gtao": 0.0606, "ssrt": 0.0186, "rtao": 0.0195},
+    "bad/mixed-winding": {"hemisphere": 0.036, "hbao": 0.0697, "gtao": 0.0608, "ssrt": 0.0186, "rtao": 0.0196},
+    "bad/open": {"hemisphere": 0.0601, "hbao": 0.0748, "gtao": 0.053, "ssrt": 0.0524, "rtao": 0.0236},
+    "bad/non-manifold": {"hemisphere": 0.1321, "hbao": 0.1292, "gtao": 0.0961, "ssrt": 0.0781, "rtao": 0.0231},
     "bad/zero-normals": {"hemisphere": 0.0656, "hbao": 0.0792, "gtao": 0.0789, "ssrt": 0.0282, "rtao": 0.0209},
-    "cameras/inside": {"hemisphere": 0.3836, "hbao": 0.3345, "gtao": 0.2881, "ssrt": 0.2627, "rtao": 0.0196},
-    "cameras/near-cut": {"hemisphere": 0.0395, "hbao": 0.049, "gtao": 0.0411, "ssrt": 0.0255, "rtao": 0.0234},
-    "cameras/fov1": {"hemisphere": 0.0643, "hbao": 0.0769, "gtao": 0.0712, "ssrt": 0.0516, "rtao": 0.0272},
-    "cameras/fov170": {"hemisphere": 0.0253, "hbao": 0.0351, "gtao": 0.1315, "ssrt": 0.2566, "rtao": 0.0091},
-    "cameras/fov170 view": {"hemisphere": 0.0877, "hbao": 0.0341, "gtao": 0.1314, "ssrt": 0.2525, "rtao": 0.009},
-    "cameras/wide-2048x8": {"hemisphere": 0.1315, "hbao": 0.135, "gtao": 0.135, "ssrt": 0.1458, "rtao": 0.0145},
-    "cameras/tall-8x2048": {"hemisphere": 0.0977, "hbao": 0.0931, "gtao": 0.0899, "ssrt": 0.0284, "rtao": 0.0058},
-    "temporal/flicker": {"hemisphere": 1.048, "hbao": 0.861, "gtao": 1.26, "ssrt": 1.57, "rtao": 1.258},
+    "cameras/inside": {"hemisphere": 0.3836, "hbao": 0.3345, "gtao": 0.2881, "ssrt": 0.2416, "rtao": 0.0196},
+    "cameras/near-cut": {"hemisphere": 0.0395, "hbao": 0.049, "gtao": 0.0411, "ssrt": 0.0227, "rtao": 0.0234},
+    "cameras/fov1": {"hemisphere": 0.0638, "hbao": 0.0769, "gtao": 0.0712, "ssrt": 0.0303, "rtao": 0.0272},
+    "cameras/fov170": {"hemisphere": 0.0237, "hbao": 0.0351, "gtao": 0.1315, "ssrt": 0.2409, "rtao": 0.0091},
+    "cameras/fov170 view": {"hemisphere": 0.0877, "hbao": 0.0341, "gtao": 0.1314, "ssrt": 0.2399, "rtao": 0.009},
+    "cameras/wide-2048x8": {"hemisphere": 0.1315, "hbao": 0.135, "gtao": 0.135, "ssrt": 0.1359, "rtao": 0.0145},
+    "cameras/tall-8x2048": {"hemisphere": 0.0976, "hbao": 0.0931, "gtao": 0.0899, "ssrt": 0.0141, "rtao": 0.0058},
+    "temporal/flicker": {"hemisphere": 1.021, "hbao": 0.861, "gtao": 1.26, "ssrt": 1.576, "rtao": 1.256},
 }
 
 
@@ -369,6 +372,13 @@ def test_depth_precision(measured, runner) -> None:
         _check_rmse(measured, f"depth/{d:g} far x10")
     # Where the depth step far/65535 reaches R (the cluster at 1 under far x 10), precision shows.
     assert measured["depth/1 far x10"]["gtao"] > measured["depth/1"]["gtao"] + 0.005
+    # Where the step is a sizeable part of R (0.6 R at 1, 6 R at 0.1) the blur runs its coarse schedule
+    # (service/render/denoise.py): the one-layer methods are back at the relative-depth blur's RMSE of
+    # docs/stability.md at 309f744 (hemisphere 0.051 / 0.130, gtao 0.070 / 0.139) within its 5% "same".
+    # With the surface-aware schedule there they measured 0.058 / 0.168 and 0.080 / 0.163.
+    for d, before in ((1.0, {"hemisphere": 0.0509, "gtao": 0.0700}), (0.1, {"hemisphere": 0.1296, "gtao": 0.1389})):
+        for m, v in before.items():
+            assert measured[f"depth/{d:g}"][m] <= 1.05 * v + 0.001, (d, m, measured[f"depth/{d:g}"][m], v)
     # The fitted near (floored at far/10^4) clips the nearest cluster; an explicit near draws it.
     case = S.depth_precision()
     part = runner.part_mask(case, runner.camera(case, case.shots[0]), "0.1")
