@@ -337,6 +337,11 @@ def _check_finite(v: np.ndarray, faces: np.ndarray, label: str) -> None:
 # --------------------------------------------------------------------------------------------------
 
 
+def _any_usable_normal(n: np.ndarray) -> bool:
+    length = np.sqrt((n * n).sum(axis=1))
+    return bool((np.isfinite(length) & (length > 1e-12)).any())
+
+
 def _build(parts: list, mode: str, crease: float, mesh_id: str, label: str) -> Geometry:
     with np.errstate(all="ignore"):
         return _build_inner(parts, mode, crease, mesh_id, label)
@@ -350,6 +355,11 @@ def _build_inner(parts: list, mode: str, crease: float, mesh_id: str, label: str
         if not np.isfinite(v32).all() and not np.isfinite(v32[f.ravel()]).all():
             raise MeshError(f"{label}: vertex coordinates exceed the float32 range (|x| > 3.4e38)")
         v = v32.astype(np.float64)
+        if n is not None and not _any_usable_normal(n):
+            # A broken exporter's all-zero normals carry nothing: computed as for a file without normals
+            # (crease angle), not patched with area-weighted ones, which sit 45 degrees off a box's faces
+            # (docs/stability.md, zero-normals: hemisphere RMSE 0.101 patched).
+            n = None
         (own if n is not None else computed).append((v, f, n))
 
     blocks = []  # (vertices float64, normals float64 unit, faces int64)

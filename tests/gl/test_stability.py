@@ -104,7 +104,8 @@ MEASURED: dict[str, dict[str, float]] = {
     "bad/mixed-winding": {"hemisphere": 0.036, "hbao": 0.0697, "gtao": 0.0608, "ssrt": 0.0186, "rtao": 0.0196},
     "bad/open": {"hemisphere": 0.0601, "hbao": 0.0748, "gtao": 0.053, "ssrt": 0.0524, "rtao": 0.0236},
     "bad/non-manifold": {"hemisphere": 0.1321, "hbao": 0.1292, "gtao": 0.0961, "ssrt": 0.0781, "rtao": 0.0231},
-    "bad/zero-normals": {"hemisphere": 0.0656, "hbao": 0.0792, "gtao": 0.0789, "ssrt": 0.0282, "rtao": 0.0209},
+    # Re-measured after intake computes all-zero file normals as if absent (crease angle), not patched.
+    "bad/zero-normals": {"hemisphere": 0.0363, "hbao": 0.0696, "gtao": 0.0606, "ssrt": 0.0186, "rtao": 0.0195},
     "cameras/inside": {"hemisphere": 0.3836, "hbao": 0.3345, "gtao": 0.2881, "ssrt": 0.2416, "rtao": 0.0196},
     "cameras/near-cut": {"hemisphere": 0.0395, "hbao": 0.049, "gtao": 0.0411, "ssrt": 0.0227, "rtao": 0.0234},
     "cameras/fov1": {"hemisphere": 0.0638, "hbao": 0.0769, "gtao": 0.0712, "ssrt": 0.0303, "rtao": 0.0272},

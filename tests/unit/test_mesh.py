@@ -501,3 +501,13 @@ def test_glb_lengths_checked_before_reading():
     assert load_mesh(glb + b"\0" * 8, "b.glb").triangles == 12
     tree = json.loads(glb[20 : 20 + struct.unpack("<I", glb[12:16])[0]])
     assert "buffers" in tree
+
+
+def test_all_zero_file_normals_are_computed_as_if_absent() -> None:
+    """A broken exporter's all-zero normals: the crease-angle normals of a mesh without any (a box keeps flat
+    faces), not area-weighted ones 45 degrees off them."""
+    box = trimesh.creation.box()
+    plain = geometry_from_arrays(box.vertices, box.faces)
+    zeros = geometry_from_arrays(box.vertices, box.faces, vertex_normals=np.zeros_like(box.vertices))
+    np.testing.assert_allclose(zeros.normals[zeros.faces], plain.normals[plain.faces])
+    assert np.allclose(np.abs(zeros.normals).max(axis=1), 1.0)  # each corner takes its face's normal
