@@ -104,7 +104,7 @@ class Pipeline:
             ctx.includes[name] = read_shader(name)
         if gbuffer_format.packing_source is not None:
             ctx.includes["packing.glsl"] = gbuffer_format.packing_source()
-        # Every program by its source and compile-time constants, on first use (variants(): the projection
+        # Every program by its source and compile-time constants, on first use (variant_defines: the projection
         # and normal encoding are compiled in, not uniforms), and the full-screen quad bound to each
         # full-screen one.
         self._programs: dict[tuple[str, str, bool, str], moderngl.Program] = {}
