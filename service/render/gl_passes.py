@@ -61,20 +61,9 @@ def back_layer(
     if behind is not None:
         behind.use(1)
     if cam.visible:
-        vao = draw.vao(prog)
         # Closed meshes seen from outside (scene/solid.py): the first peel is where the ray leaves the solid
-        # it entered, a back face; the second where it enters the next one, a front face. Drawing only those
-        # halves the triangles of both passes.
-        cull = draw.culled_faces(cam)
-        solid = draw.solid.faces if cull else 0
-        if solid:
-            ctx.enable(moderngl.CULL_FACE)
-            opposite = {"back": "front", "front": "back"}
-            ctx.front_face, ctx.cull_face = "ccw", cull if behind is not None else opposite[cull]
-            vao.render(moderngl.TRIANGLES, vertices=3 * solid)
-            ctx.disable(moderngl.CULL_FACE)
-        if draw.triangles > solid:
-            vao.render(moderngl.TRIANGLES, vertices=3 * (draw.triangles - solid), first=3 * solid)
+        # it entered, a back face; the second where it enters the next one, a front face.
+        draw.draw(prog, cam, draw.triangles, keep="back" if behind is None else "front")
     ctx.disable(moderngl.DEPTH_TEST)
     return back
 

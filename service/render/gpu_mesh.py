@@ -76,6 +76,26 @@ class GpuMesh:
         mirror = np.linalg.det(rot) * sx * sy
         return "back" if sol.winding * mirror > 0 else "front"
 
+    def draw(self, prog: moderngl.Program, cam: Camera, triangles: int, keep: str = "front") -> None:
+        """Draw the first ``triangles`` triangles with ``prog``; of the solid part only the faces ``keep`` says
+        ("front": what the view sees of a solid, for the G-buffer and the second peel; "back": where rays
+        leave one, for the first peel) when culled_faces allows it: half the triangles a rasteriser shades.
+        gl_PrimitiveID counts culled triangles too; a program that offsets it (u_first_triangle) is told
+        where the second draw starts."""
+        vao = self.vao(prog)
+        cull = self.culled_faces(cam)
+        solid = min(self.solid.faces, triangles) if cull else 0
+        if solid:
+            self.ctx.enable(moderngl.CULL_FACE)
+            self.ctx.front_face = "ccw"
+            self.ctx.cull_face = cull if keep == "front" else {"back": "front", "front": "back"}[cull]
+            vao.render(moderngl.TRIANGLES, vertices=3 * solid)
+            self.ctx.disable(moderngl.CULL_FACE)
+        if triangles > solid:
+            if "u_first_triangle" in prog:
+                prog["u_first_triangle"].value = solid
+            vao.render(moderngl.TRIANGLES, vertices=3 * (triangles - solid), first=3 * solid)
+
     def release(self) -> None:
         for vao in self.vaos.values():
             vao.release()

@@ -327,19 +327,9 @@ class Pipeline:
         )
         if cam.visible:
             seen = gm.triangles - gm.hidden
-            # Closed meshes seen from outside: their back faces are hidden behind their front faces, and
-            # culling them halves what the rasteriser shades (scene/solid.py; gl_PrimitiveID still counts
-            # the culled triangles, so the triangle target is unchanged).
-            cull = gm.culled_faces(cam)
-            solid = gm.solid.faces if cull else 0
-            if solid:
-                ctx.enable(moderngl.CULL_FACE)
-                ctx.front_face, ctx.cull_face = "ccw", cull
-                vao.render(moderngl.TRIANGLES, vertices=3 * solid)
-                ctx.disable(moderngl.CULL_FACE)
-            if seen > solid:
-                _set_uniforms(prog, {"u_first_triangle": solid})
-                vao.render(moderngl.TRIANGLES, vertices=3 * (seen - solid), first=3 * solid)
+            # Closed meshes seen from outside: their back faces are hidden behind their front faces
+            # (scene/solid.py); the triangle target is unchanged.
+            gm.draw(prog, cam, seen)
             if gm.hidden:
                 # One-sided: wound so (v1-v0)x(v2-v0) is its normal, i.e. counter-clockwise seen from the
                 # side it faces; from behind (an invisible floor seen from below) it must hide nothing.
