@@ -204,7 +204,7 @@ def mean_corner_normals(
 
 
 def weld_ids(vertices: np.ndarray) -> tuple[np.ndarray, int]:
-    """(V,) an id per distinct float32 position (the welding load_mesh does: normals._weld, its twin), ordered
+    """(V,) an id per distinct float32 position (the welding load_mesh does: normals.weld, its twin), ordered
     by position hash, so ids do not depend on the file's vertex order; and how many there are."""
     key, h = normals_module.weld_hash(vertices)
     first, inverse = bake_kernels.unique_first(h)

@@ -68,14 +68,14 @@ def _normal_table() -> np.ndarray:
     return np.ascontiguousarray(packing.unpack_normal(texels))
 
 
-_ZERO_TABLE = np.zeros((1 << 16, 3))
+_ZERO_TABLE = np.zeros((1 << 16, 3))  # the view encoding decodes its normals apart
 
 
 def _ray_tables(cam: Camera) -> tuple[np.ndarray, np.ndarray]:
     """camera.pixel_rays_camera's x per column and y per row (the ray at z = -1), term for term."""
     col = ((np.arange(cam.width) + 0.5) / cam.width * 2 - 1 - cam.offset[0]) / cam.scale[0]
     row = (1 - (np.arange(cam.height) + 0.5) / cam.height * 2 - cam.offset[1]) / cam.scale[1]
-    return col, row  # the view encoding decodes its normals apart
+    return col, row
 
 
 def gbuffer_surface(

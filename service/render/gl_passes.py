@@ -22,14 +22,21 @@ from service.render.packing import DEPTH_LEVELS
 NORMAL_ENCODING_CODES = {"camera": 0, "view": 1}
 
 
+def variant_defines(orthographic: bool, encoding: str) -> str:
+    """The projection and normal encoding as compile-time constants (shaders/packing.glsl): llvmpipe runs
+    both sides of a branch on a uniform, and the passes rebuild positions and normals per sample (the
+    uniforms cost ssrt's pass 27%, the hemisphere's 14% at 512² on llvmpipe)."""
+    return f"#define ORTHOGRAPHIC {int(orthographic)}\n#define VIEW_ENCODING {NORMAL_ENCODING_CODES[encoding]}\n"
+
+
 def set_uniforms(prog: moderngl.Program, values: dict[str, Any]) -> None:
     for name, value in values.items():
         if name in prog:  # the frame's common uniforms: a pass need not use them all
             prog[name].value = value
 
 
-def blur_program(pl: Any, f: filters.Filter, cam: Any, encoding: str, bent: bool) -> moderngl.Program:
-    return pl._cached("fullscreen.vert", "blur.frag", bent, blur_defines(f, cam.orthographic, encoding))
+def blur_program(pl: Any, f: filters.Filter, orthographic: bool, encoding: str, bent: bool) -> moderngl.Program:
+    return pl._cached("fullscreen.vert", "blur.frag", bent, blur_defines(f, orthographic, encoding))
 
 
 def back_layer(
@@ -94,7 +101,7 @@ def denoise(
     w, h = ao_tex.size
     meth = m.METHODS[job.method]
     f = filters.FILTERS[meth.denoiser].for_depth_step(cam.far / DEPTH_LEVELS, job.radius)
-    prog = blur_program(pl, f, cam, job.normal_encoding, bent_tex is not None)
+    prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, bent_tex is not None)
     prog["u_kernel"].write(np.asarray(f.kernel, dtype="f4").tobytes())
     set_uniforms(
         prog,
@@ -133,9 +140,7 @@ def denoise(
 def blur_defines(f: filters.Filter, orthographic: bool, encoding: str) -> str:
     return (
         f"#define NORMAL_SQUARINGS {int(f.normal_squarings)}\n"
-        f"#define USE_EXTENT {1 if f.extent > 0 else 0}\n"
-        f"#define ORTHOGRAPHIC {int(orthographic)}\n"
-        f"#define VIEW_ENCODING {NORMAL_ENCODING_CODES[encoding]}\n"
+        f"#define USE_EXTENT {1 if f.extent > 0 else 0}\n" + variant_defines(orthographic, encoding)
     )
 
 

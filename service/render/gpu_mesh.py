@@ -39,6 +39,8 @@ class GpuMesh:
     # The buffers bound for each program that draws the mesh (the G-buffer's variants, the back layers'), by
     # program, made on first need.
     vaos: dict[int, moderngl.VertexArray] = field(default_factory=dict)
+    # culled_faces' answer for the last camera: a frame asks it once a raster pass (G-buffer, two peels).
+    _culled: tuple[Camera, str | None] | None = field(default=None, init=False, repr=False)
 
     def vao(self, prog: moderngl.Program) -> moderngl.VertexArray:
         """The mesh's buffers bound for ``prog``: positions, and normals when the program reads them."""
@@ -53,6 +55,11 @@ class GpuMesh:
         """Which faces of the solid part this view may cull: "back" or "front" (by winding, as the view draws
         them); None when there is no solid part, or when a view ray may begin inside a solid: a piece whose
         bounds meet the rectangle of the near plane (where the rays begin) and which the near plane cuts."""
+        if self._culled is None or self._culled[0] is not cam:
+            self._culled = (cam, self._culled_faces(cam))
+        return self._culled[1]
+
+    def _culled_faces(self, cam: Camera) -> str | None:
         sol = self.solid
         if not sol.winding or self.vertices is None:
             return None

@@ -92,12 +92,12 @@ class MeshLods:
         import fast_simplification
 
         from service.scene.mesh import geometry_from_arrays
-        from service.scene.normals import _weld
+        from service.scene.normals import weld
 
         if self._welded is None:
             # Crease splitting duplicated vertices along sharp edges: welded, the simplifier sees one
             # connected surface instead of patches whose borders it would pull apart.
-            self._welded = _weld(self.vertices.astype(np.float64), self.faces.astype(np.int64))
+            self._welded = weld(self.vertices.astype(np.float64), self.faces.astype(np.int64))
         v, f = self._welded
         # Each level from the full mesh, not from the level before: chained, the errors add up (bunny,
         # 1/8 of the triangles at 256²: -0.27 dB against the full mesh, -0.23 direct).

@@ -21,8 +21,8 @@ import numpy as np
 
 from service.render import gl_passes, packing
 from service.render import methods as m
-from service.render.gl_passes import NORMAL_ENCODING_CODES as _NORMAL_ENCODING_CODES
 from service.render.gl_passes import set_uniforms as _set_uniforms
+from service.render.gl_passes import variant_defines
 from service.render.gpu_mesh import GpuMesh, GpuMeshes, RenderError
 from service.render.job import MeshData, RenderJob, RenderResult
 from service.render.shaders import INCLUDES, read_shader
@@ -458,13 +458,6 @@ def check_method_uniforms(programs: dict[str, moderngl.Program]) -> None:
         missing = [k for k in m.METHODS[name].params if f"u_{k}" not in prog]
         if missing:
             raise RenderError(f"{m.METHODS[name].shader} uses no uniform for parameter(s) {missing} of {name!r}")
-
-
-def variant_defines(orthographic: bool, encoding: str) -> str:
-    """The projection and normal encoding as compile-time constants (shaders/packing.glsl): llvmpipe runs
-    both sides of a branch on a uniform, and the passes rebuild positions and normals per sample (the
-    uniforms cost ssrt's pass 27%, the hemisphere's 14% at 512² on llvmpipe)."""
-    return f"#define ORTHOGRAPHIC {int(orthographic)}\n#define VIEW_ENCODING {_NORMAL_ENCODING_CODES[encoding]}\n"
 
 
 def _method_defines(meth: m.Method) -> str:

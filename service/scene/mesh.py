@@ -387,6 +387,6 @@ def _build_inner(parts: list, mode: str, crease: float, mesh_id: str, label: str
     bounds = np.stack([vertices.min(axis=0), vertices.max(axis=0)]).astype(np.float64)
     for a in (vertices, normals, faces, bounds):
         a.setflags(write=False)
-    # Found here, where meshes load (off the server's event loop), not on first use (the bunny: 70 ms).
+    # Found here, where meshes load (off the server's event loop), not on first use (the bunny: 26 ms).
     closed = solid.find(vertices, faces)
     return Geometry(vertices=vertices, normals=normals, faces=faces, bounds=bounds, mesh_id=mesh_id, solid_hint=closed)

@@ -54,13 +54,13 @@ def _unit_or(vec: np.ndarray, fallback) -> np.ndarray:
 
 
 def weld_hash(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(V, 3) float32 positions (-0.0 made 0.0) and a 64-bit hash of each: what _weld groups by."""
+    """(V, 3) float32 positions (-0.0 made 0.0) and a 64-bit hash of each: what weld groups by."""
     key = np.ascontiguousarray(v.astype(np.float32) + np.float32(0.0))  # -0.0 -> 0.0
     bits = key.view(np.uint32).astype(np.uint64)
     return key, (bits[:, 0] | (bits[:, 1] << np.uint64(32))) ^ (bits[:, 2] * np.uint64(0x9E3779B97F4A7C15))
 
 
-def _weld(v: np.ndarray, f: np.ndarray):
+def weld(v: np.ndarray, f: np.ndarray):
     """Merge vertices with bit-identical float32 positions (UV seams, STL triangle soup)."""
     # sorting one 64-bit hash is several times faster than sorting 12-byte rows; collisions are
     # detected below and fall back to the exact (slow) row sort
@@ -77,7 +77,7 @@ def _weld(v: np.ndarray, f: np.ndarray):
 def crease_normals(v: np.ndarray, f: np.ndarray, crease_deg: float):
     """Crease-angle vertex normals: corners around a welded vertex share a normal when they are
     connected through edges whose dihedral angle is at most the crease angle."""
-    pos, f = _weld(v, f)
+    pos, f = weld(v, f)
     f, fn, area2 = _face_normals(pos, f)
     m = len(f)
     if m == 0:

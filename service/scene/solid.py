@@ -16,6 +16,8 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from service.scene.normals import weld
+
 # A piece whose signed volume is below this fraction of its bounding box's is flat or folded onto itself
 # (a doubled sheet is closed by the edge test): no inside to trust.
 MIN_VOLUME_FRACTION = 1e-9
@@ -45,11 +47,11 @@ def find(vertices: np.ndarray, faces: np.ndarray) -> Solid:
     if len(faces) < 4:
         return NOT_SOLID
     v = np.asarray(vertices, dtype=np.float64)
-    _, weld = np.unique(v, axis=0, return_inverse=True)
-    f = weld.reshape(-1)[np.asarray(faces, dtype=np.int64)]
+    fi = np.asarray(faces, dtype=np.int64)
+    _, f = weld(v, fi)
     if np.any((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])):
         return NOT_SOLID
-    n = int(weld.max()) + 1
+    n = int(f.max()) + 1
     a = f.reshape(-1)
     b = np.roll(f, -1, axis=1).reshape(-1)
     edges = a * n + b
@@ -64,7 +66,8 @@ def find(vertices: np.ndarray, faces: np.ndarray) -> Solid:
     graph = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(n, n))
     count, labels = connected_components(graph, directed=False)
     piece = labels[f[:, 0]]
-    p0, p1, p2 = (v[np.asarray(faces, dtype=np.int64)[:, k]] for k in range(3))
+    corners = v[fi]  # (F,3,3)
+    p0, p1, p2 = corners[:, 0], corners[:, 1], corners[:, 2]
     origin = np.zeros((count, 3))
     origin[piece] = p0
     o = origin[piece]
@@ -80,7 +83,6 @@ def find(vertices: np.ndarray, faces: np.ndarray) -> Solid:
         w = -1
     else:
         return NOT_SOLID
-    corners = np.stack([p0, p1, p2], axis=1)  # (F,3,3)
     lo = np.full((count, 3), np.inf)
     hi = np.full((count, 3), -np.inf)
     np.minimum.at(lo, piece, corners.min(axis=1))
@@ -88,8 +90,7 @@ def find(vertices: np.ndarray, faces: np.ndarray) -> Solid:
     bounds = np.stack([lo[used], hi[used]], axis=1)
     renumber = np.cumsum(used) - 1
     vertex_piece = np.full(len(v), -1, dtype=np.int32)
-    corner_ids = np.asarray(faces, dtype=np.int64)
-    vertex_piece[corner_ids.reshape(-1)] = np.repeat(renumber[piece], 3)
+    vertex_piece[fi.reshape(-1)] = np.repeat(renumber[piece], 3)
     for arr in (bounds, vertex_piece):
         arr.setflags(write=False)
     return Solid(w, len(faces), bounds, vertex_piece)

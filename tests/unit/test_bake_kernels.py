@@ -68,7 +68,7 @@ def test_weld_ids_are_load_mesh_s_welding() -> None:
     m = trimesh.creation.icosphere(subdivisions=2)
     v = np.concatenate([m.vertices, m.vertices[::3], [[0.0, -0.0, 0.0], [-0.0, 0.0, -0.0]]])
     ids, count = bk.weld_ids(v)
-    _, want = normals_module._weld(v, np.arange(len(v))[:, None])
+    _, want = normals_module.weld(v, np.arange(len(v))[:, None])
     assert np.array_equal(ids, want.reshape(-1)) and count == len(m.vertices) + 1
     # ids follow positions, not the file's order
     perm = np.random.default_rng(0).permutation(len(v))
