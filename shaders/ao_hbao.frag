@@ -38,7 +38,7 @@ uniform float u_power;         // step distribution: s = ((j + jitter)/steps)^po
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
-layout(location = 0) out float f_ao;
+layout(location = 0) out vec4 f_ao;  // guided_ao: AO in .r, what the blur's weights read beside it
 #ifdef BENT
 layout(location = 1) out vec4 f_bent;
 #endif
@@ -56,7 +56,7 @@ void main() {
 #ifdef BENT
     f_bent = vec4(0.0);
 #endif
-    if (is_background(t)) { f_ao = 1.0; return; }
+    if (is_background(t)) { f_ao = guided_ao(1.0, t); return; }
     vec3 p = texel_position(px, t, size, u_ndc_scale, u_ndc_offset, u_far);
     vec3 n = gbuffer_normal(t, px, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
     vec3 v = view_vector(p);
@@ -133,7 +133,7 @@ void main() {
         deficit += pn_len * (2.0 / 3.0) * ((1.0 - ch * ch * ch) * t_hat + s2 * sh * np_hat);
 #endif
     }
-    f_ao = weight > 0.0 ? clamp(1.0 - occlusion / weight, 0.0, 1.0) : 1.0;
+    f_ao = guided_ao(weight > 0.0 ? clamp(1.0 - occlusion / weight, 0.0, 1.0) : 1.0, t);
 #ifdef BENT
     f_bent = vec4(bent_from_deficit(n, weight > 0.0 ? deficit / weight : vec3(0.0)), 0.0);
 #endif

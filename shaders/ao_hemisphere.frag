@@ -18,7 +18,7 @@ uniform float u_range;         // range check: the occluding surface must lie wi
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
-layout(location = 0) out float f_ao;
+layout(location = 0) out vec4 f_ao;  // guided_ao: AO in .r, what the blur's weights read beside it
 #ifdef BENT
 layout(location = 1) out vec4 f_bent;
 #endif
@@ -32,7 +32,7 @@ void main() {
 #ifdef BENT
     f_bent = vec4(0.0);
 #endif
-    if (is_background(t)) { f_ao = 1.0; return; }
+    if (is_background(t)) { f_ao = guided_ao(1.0, t); return; }
     vec3 p = texel_position(px, t, size, u_ndc_scale, u_ndc_offset, u_far);
     vec3 n = gbuffer_normal(t, px, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
 
@@ -72,7 +72,7 @@ void main() {
         deficit += occ * dir;
 #endif
     }
-    f_ao = 1.0 - occlusion / float(max(u_samples, 1));
+    f_ao = guided_ao(1.0 - occlusion / float(max(u_samples, 1)), t);
     // Bent normal: the mean unoccluded sample direction, E[w V] = E[w] - E[w (1 - V)], with E[w] exact.
 #ifdef BENT
     f_bent = vec4(bent_from_deficit(n, deficit / float(max(u_samples, 1))), 0.0);

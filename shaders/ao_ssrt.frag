@@ -41,7 +41,7 @@ uniform float u_power;         // step distribution: t = ((k + jitter) / steps)^
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
-layout(location = 0) out float f_ao;
+layout(location = 0) out vec4 f_ao;  // guided_ao: AO in .r, what the blur's weights read beside it
 #ifdef BENT
 layout(location = 1) out vec4 f_bent;
 #endif
@@ -63,7 +63,7 @@ void main() {
 #ifdef BENT
     f_bent = vec4(0.0);
 #endif
-    if (is_background(t)) { f_ao = 1.0; return; }
+    if (is_background(t)) { f_ao = guided_ao(1.0, t); return; }
     vec3 p = texel_position(px, t, size, u_ndc_scale, u_ndc_offset, u_far);
     // The rays leave about the triangle's own (geometric) normal, as the reference's do: about the smooth
     // shading normal instead, low-poly meshes lose (suzanne: 24.5 dB, see the commit).
@@ -180,7 +180,7 @@ void main() {
         if (blocked) deficit += w;
 #endif
     }
-    f_ao = open / float(rays);
+    f_ao = guided_ao(open / float(rays), t);
 #ifdef BENT
     f_bent = vec4(bent_from_deficit(n, deficit / float(rays)), 0.0);  // E[w V] = E[w] - E[w (1 - V)]
 #endif

@@ -40,6 +40,14 @@ float unpack_depth01(vec4 t) {
     return unpack_code(t) / DEPTH_LEVELS;
 }
 
+// What an AO pass writes when the denoiser follows (shaders/blur.frag reads one texel a tap, not the AO and
+// the G-buffer apart): AO, depth/far (1 on the background) and the normal bytes of G-buffer texel t, into
+// RGBA16 (exact for the 16-bit code and the bytes) or RGBA32F; an R8 / R32F target keeps the AO alone.
+// NumPy twin: packing.py's guided.
+vec4 guided_ao(float ao, vec4 t) {
+    return vec4(ao, is_background(t) ? 1.0 : unpack_depth01(t), t.rg);
+}
+
 vec3 unpack_normal(vec4 t) {
     vec2 xy = t.rg * 2.0 - 1.0;
     return normalize(vec3(xy, sqrt(max(0.0, 1.0 - dot(xy, xy)))));

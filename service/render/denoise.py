@@ -31,7 +31,6 @@ import numpy as np
 
 from service.render import packing
 
-TAPS = 2  # taps each side of the centre, fixed in shaders/blur.frag
 NORMAL_FLOOR = 1e-4  # the floor of n0.nq before the power (u_normal_floor; 1 turns the normal weight off)
 # Where the 16-bit depth step (far/65535) is this large a part of R, the AO pass cannot resolve the surface
 # (its positions are off by a sizeable part of R) and its error is quantisation noise in patches larger than
@@ -56,6 +55,7 @@ class Filter:
     extent_per_sample: bool = False  # the extent is for 1 sample a pixel and shrinks as samples^-1/2
     coarse_steps: tuple[int, ...] = ()  # the schedule where the depth step is coarse (COARSE_STEP_OVER_R); () none
     normal_floor: float = NORMAL_FLOOR
+    offsets: tuple[int, ...] = (-2, -1, 0, 1, 2)  # the taps, in steps (shaders/blur.frag: TAP_OFFSETS)
 
     @property
     def normal_power(self) -> int:
@@ -160,7 +160,7 @@ def filter_pass(
     total = np.zeros(ao.shape, dtype=np.float64)
     wsum = np.zeros(ao.shape, dtype=np.float64)
     a = np.asarray(ao, dtype=np.float64)
-    for i in range(-TAPS, TAPS + 1):
+    for i in f.offsets:
         dx, dy = direction[0] * i * step, -direction[1] * i * step
         ok = _shifted(surface, dy, dx, False)
         w = tap_weight(
@@ -194,8 +194,8 @@ def denoise(
     normal_encoding: str = "camera",
 ) -> np.ndarray:
     """The whole filter over (H, W) AO in [0, 1] with the packed G-buffer it was computed from (row 0 at the
-    top), as the pipeline runs it: intermediate passes kept as half floats (its R16F targets), the last one
-    quantised to 8 bits as read back. Returns float64 in [0, 1]."""
+    top), as the pipeline runs it: intermediate passes kept as 16-bit codes (its RGBA16 guided texels), the
+    last one quantised to 8 bits as read back. Returns float64 in [0, 1]."""
     h, w = ao.shape
     surface = packing.unpack_mask(gbuffer)
     positions = packing.reconstruct_positions(gbuffer, far, scale, offset)
@@ -207,5 +207,5 @@ def denoise(
     for k, (direction, step) in enumerate(passes):
         out = filter_pass(out, positions, normals, surface, direction, step, f, radius, samples, far)
         if k < len(passes) - 1:
-            out = out.astype(np.float16).astype(np.float64)
+            out = np.floor(np.clip(out, 0.0, 1.0) * 65535 + 0.5) / 65535
     return np.clip(np.floor(out * 255 + 0.5), 0, 255) / 255

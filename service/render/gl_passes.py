@@ -35,8 +35,11 @@ def set_uniforms(prog: moderngl.Program, values: dict[str, Any]) -> None:
             prog[name].value = value
 
 
-def blur_program(pl: Any, f: filters.Filter, orthographic: bool, encoding: str, bent: bool) -> moderngl.Program:
-    return pl._cached("fullscreen.vert", "blur.frag", bent, blur_defines(f, orthographic, encoding))
+def blur_program(
+    pl: Any, f: filters.Filter, orthographic: bool, encoding: str, bent: bool, guide_out: bool
+) -> moderngl.Program:
+    defines = blur_defines(f, orthographic, encoding) + f"#define GUIDE_OUT {int(guide_out)}\n"
+    return pl._cached("fullscreen.vert", "blur.frag", bent, defines)
 
 
 def back_layer(
@@ -89,56 +92,56 @@ def back_layers(pl: Any, job: RenderJob, draw: GpuMesh, gtex: moderngl.Texture, 
 def denoise(
     pl: Any,
     job: RenderJob,
-    gtex: moderngl.Texture,
     ao_tex: moderngl.Texture,
     bent_tex: moderngl.Texture | None,
     frame: Any,
 ) -> tuple[moderngl.Texture, moderngl.Texture | None]:
-    """The method's denoiser (service/render/denoise.py): its passes of blur.frag, guided by the
-    G-buffer; bent normals, when there are, averaged in the same passes with the same weights. Between
-    passes R16F (8 bits between six a-trous passes would band), or R32F for float AO outputs."""
+    """The method's denoiser (service/render/denoise.py): its passes of blur.frag on the AO pass's guided
+    texels (AO beside the G-buffer's depth and normal, one fetch a tap); bent normals, when there are,
+    averaged in the same passes with the same weights. Between passes the guided texel again (RGBA16, or
+    RGBA32F for float AO); the last pass writes AO alone, 8-bit or float32."""
     cam = job.camera
     w, h = ao_tex.size
     meth = m.METHODS[job.method]
     f = filters.FILTERS[meth.denoiser].for_depth_step(cam.far / DEPTH_LEVELS, job.radius)
-    prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, bent_tex is not None)
-    prog["u_kernel"].write(np.asarray(f.kernel, dtype="f4").tobytes())
-    set_uniforms(
-        prog,
-        {
-            "u_ao": 0,
-            "u_gbuffer": 1,
-            "u_bent_in": 2,
-            "u_radius": job.radius,
-            "u_plane": f.plane,
-            "u_depth_steps": f.depth_steps,
-            "u_normal_floor": f.normal_floor,
-            "u_extent": f.extent_for(meth.rays(job.samples)),
-            "u_far": cam.far,
-            "u_ndc_scale": cam.scale,
-            "u_ndc_offset": cam.offset,
-        },
-    )
-    between, final = ("f4", "f4") if job.ao_float else ("f2", "f1")
+    uniforms = {
+        "u_ao": 0,
+        "u_bent_in": 2,
+        "u_radius": job.radius,
+        "u_plane": f.plane,
+        "u_depth_steps": f.depth_steps,
+        "u_normal_floor": f.normal_floor,
+        "u_extent": f.extent_for(meth.rays(job.samples)),
+        "u_far": cam.far,
+        "u_ndc_scale": cam.scale,
+        "u_ndc_offset": cam.offset,
+    }
     src, bsrc = ao_tex, bent_tex
     passes = f.passes()
     for k, (direction, step) in enumerate(passes):
-        dst = frame.texture((w, h), 1, final if k == len(passes) - 1 else between)
+        last = k == len(passes) - 1
+        prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, bent_tex is not None, not last)
+        prog["u_kernel"].write(np.asarray(f.kernel, dtype="f4").tobytes())
+        set_uniforms(prog, {**uniforms, "u_direction": direction, "u_step": step})
+        if last:
+            dst = frame.texture((w, h), 1, "f4" if job.ao_float else "f1")
+        else:
+            dst = frame.texture((w, h), 4, ao_tex.dtype)
         bdst = None if bsrc is None else frame.texture((w, h), 4, "f2")
         fbo = frame.own(pl.ctx.framebuffer([dst] if bdst is None else [dst, bdst]))
         fbo.use()
         src.use(0)
-        gtex.use(1)
         if bsrc is not None:
             bsrc.use(2)
-        set_uniforms(prog, {"u_direction": direction, "u_step": step})
         pl._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
         src, bsrc = dst, bdst
     return src, bsrc
 
 
 def blur_defines(f: filters.Filter, orthographic: bool, encoding: str) -> str:
+    offsets = [k for k in f.offsets if k != 0]
     return (
+        f"#define TAP_COUNT {len(offsets)}\n#define TAP_OFFSETS int[{len(offsets)}]({', '.join(map(str, offsets))})\n"
         f"#define NORMAL_SQUARINGS {int(f.normal_squarings)}\n"
         f"#define USE_EXTENT {1 if f.extent > 0 else 0}\n" + variant_defines(orthographic, encoding)
     )

@@ -53,6 +53,25 @@ def unpack_depth(texels: np.ndarray, far: float) -> np.ndarray:
     return unpack_code(texels).astype(np.float64) / DEPTH_LEVELS * far
 
 
+def guided(ao: np.ndarray, texels: np.ndarray, dtype: str = "nu2") -> np.ndarray:
+    """The texel an AO pass writes when the denoiser follows (shaders/packing.glsl: guided_ao), for (H, W)
+    AO in [0, 1] and the packed G-buffer: (AO, depth/far, the two normal bytes) as RGBA16 UNORM codes
+    (uint16: the depth code itself, a byte b as 257 b) for ``dtype`` "nu2", or as float32 for "f4"."""
+    t = np.asarray(texels)
+    a = np.clip(np.asarray(ao, dtype=np.float64), 0.0, 1.0)
+    if dtype == "nu2":
+        out16 = np.empty((*a.shape, 4), dtype=np.uint16)
+        out16[..., 0] = np.floor(a * 65535 + 0.5)
+        out16[..., 1] = unpack_code(t)
+        out16[..., 2:] = t[..., :2].astype(np.uint16) * 257
+        return out16
+    out = np.empty((*a.shape, 4), dtype=np.float32)
+    out[..., 0] = a
+    out[..., 1] = unpack_code(t) / DEPTH_LEVELS
+    out[..., 2:] = t[..., :2] / 255
+    return out
+
+
 def unpack_normal(texels: np.ndarray) -> np.ndarray:
     t = np.asarray(texels)
     xy = t[..., :2].astype(np.float64) / 255 * 2 - 1

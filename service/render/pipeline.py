@@ -175,6 +175,11 @@ class Pipeline:
         defines = _method_defines(meth) + variant_defines(orthographic, encoding)
         return self._cached("fullscreen.vert", meth.shader, bent, defines)
 
+    def guide_dtype(self, job: RenderJob) -> str:
+        """The guided AO texel's format (4 components, shaders/blur.frag): RGBA16 UNORM holds the 16-bit depth
+        code, the normal bytes and AO finer than 8 bits; float AO and a float G-buffer keep their floats."""
+        return "f4" if job.ao_float or self.gbuffer_format.dtype != "f1" else "nu2"
+
     def _upsample_program(self, orthographic: bool, encoding: str) -> moderngl.Program:
         return self._cached("fullscreen.vert", "upsample.frag", defines=variant_defines(orthographic, encoding))
 
@@ -354,7 +359,7 @@ class Pipeline:
         bent_tex: moderngl.Texture | None,
         frame: _Frame,
     ) -> tuple[moderngl.Texture, moderngl.Texture | None]:
-        return gl_passes.denoise(self, job, gtex, ao_tex, bent_tex, frame)
+        return gl_passes.denoise(self, job, ao_tex, bent_tex, frame)
 
     def _ao_pass(
         self, job: RenderJob, gtex: moderngl.Texture, frame: _Frame, extra: dict[str, moderngl.Texture]
@@ -365,7 +370,10 @@ class Pipeline:
         cam = job.camera
         w, h = cam.width, cam.height
         meth = m.METHODS[job.method]
-        out = frame.texture((w, h), 1, "f4" if job.ao_float else "f1")
+        if job.blur:  # the denoiser reads AO beside its guide, one texel a tap (packing.glsl: guided_ao)
+            out = frame.texture((w, h), 4, self.guide_dtype(job))
+        else:
+            out = frame.texture((w, h), 1, "f4" if job.ao_float else "f1")
         bent = frame.texture((w, h), 4, "f2") if job.bent_normal else None
         if meth.shader is None:
             # CPU method: reads the G-buffer back (once: the outputs reuse it), computes AO, uploads it for
@@ -381,7 +389,9 @@ class Pipeline:
             frame.lap("gbuffer_readback")
             got = fn(job, gbuf, self.mesh_data(job.mesh_id), tri)
             ao, bent_cpu = got if isinstance(got, tuple) else (got, None)
-            if job.ao_float:
+            if job.blur:
+                out.write(packing.guided(ao[::-1], gbuf[::-1], out.dtype).tobytes(), alignment=1)
+            elif job.ao_float:
                 out.write(np.ascontiguousarray(ao[::-1], dtype=np.float32).tobytes(), alignment=1)
             else:
                 code = np.clip(np.floor(ao[::-1] * 255 + 0.5), 0, 255).astype(np.uint8)
