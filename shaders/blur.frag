@@ -39,12 +39,17 @@
 #ifndef GUIDE_OUT
 #define GUIDE_OUT 0
 #endif
+#ifndef BLOCKS
+#define BLOCKS 0
+#endif
 const int OFFSETS[TAP_COUNT] = TAP_OFFSETS;  // the taps besides the centre, in steps
 
 uniform sampler2D u_ao;        // guided texel (AO, depth/far, normal bytes), NEAREST, read with texelFetch
+uniform sampler2D u_odd;       // BLOCKS 2: the odd columns' guided texels (u_ao: the even ones)
 uniform sampler2D u_bent_in;   // RGBA16F bent normals (xyz), with BENT
 uniform ivec2 u_direction;     // (1,0) or (0,1)
 uniform int u_step;            // pixels between taps
+uniform ivec2 u_size;          // the image's size in pixels (BLOCKS 2 reads half-width textures)
 uniform float u_kernel[3];     // weight of tap |k|, k = 0, 1, 2
 uniform float u_radius;        // AO radius R, world units
 uniform float u_plane;         // tangent-plane distance scale, fraction of R
@@ -54,7 +59,12 @@ uniform float u_normal_floor;  // floor of n0.nq: 1e-4, or 1 (no normal weight)
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
-#if GUIDE_OUT
+#if BLOCKS == 1
+layout(location = 0) out vec4 f_ao;   // guided texel of pixel (2x, y)
+layout(location = 1) out vec4 f_odd;  // and of (2x + 1, y)
+#elif BLOCKS == 2
+layout(location = 0) out vec4 f_ao;   // AO of pixels (2x, 2y), (2x + 1, 2y), (2x, 2y + 1), (2x + 1, 2y + 1)
+#elif GUIDE_OUT
 layout(location = 0) out vec4 f_ao;  // the guided texel again, for the next pass
 #else
 layout(location = 0) out float f_ao;
@@ -73,6 +83,117 @@ vec3 texel_point(vec2 q, vec2 size, float d) {
     return far_ray(q, size, u_ndc_scale, u_ndc_offset, u_far) * d;
 }
 
+// What a centre pixel's taps are weighed against. A neighbour k taps away at depth d is at
+// base0 + k base_step + d (ray0 + k ray_step).
+struct Centre {
+    vec3 n0, base0, ray0, base_step, ray_step, p0;
+    float inv_plane, inv_extent2;
+};
+
+Centre centre_of(ivec2 px, vec4 t, vec2 size, ivec2 offset1) {
+    Centre c;
+    // The normal bytes where the G-buffer holds them (packing.glsl's unpack_normal reads .rg)
+    c.n0 = gbuffer_normal(vec4(t.ba, 0.0, 0.0), px, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
+    c.base0 = texel_point(vec2(px), size, 0.0);
+    c.ray0 = texel_point(vec2(px), size, 1.0) - c.base0;
+    vec2 q1 = vec2(px + offset1);
+    c.base_step = texel_point(q1, size, 0.0) - c.base0;
+    c.ray_step = texel_point(q1, size, 1.0) - c.base_step - c.base0 - c.ray0;
+    c.p0 = c.base0 + c.ray0 * t.g;
+    float plane = u_plane * u_radius;
+    float quantum = u_depth_steps * u_far / DEPTH_LEVELS;
+    c.inv_plane = inversesqrt(max(plane * plane + quantum * quantum, 1e-30));
+    float inv_extent = 1.0 / max(u_extent * u_radius, 1e-30);
+    c.inv_extent2 = inv_extent * inv_extent;
+    return c;
+}
+
+// The weight of the neighbour i taps away, guided texel tq, at pixel q (inside: within the image).
+float tap_weight(Centre c, int i, vec4 tq, ivec2 q, vec2 size, bool inside) {
+    vec3 d = c.base0 + float(i) * c.base_step + (c.ray0 + float(i) * c.ray_step) * tq.g - c.p0;
+#if VIEW_ENCODING
+    vec3 nq = unpack_normal_view(vec4(tq.ba, 0.0, 0.0), pixel_to_eye(vec2(q), size, u_ndc_scale, u_ndc_offset));
+#else
+    vec2 xy = tq.ba * 2.0 - 1.0;  // unpack_normal without its normalize: unit up to rounding
+    vec3 nq = vec3(xy, sqrt(max(0.0, 1.0 - dot(xy, xy))));
+#endif
+    float h = dot(c.n0, d) * c.inv_plane;
+#if USE_EXTENT
+    float r2 = dot(d, d) * c.inv_extent2;
+#else
+    const float r2 = 0.0;
+#endif
+    float s = max(dot(c.n0, nq), u_normal_floor);
+    for (int k = 0; k < NORMAL_SQUARINGS; ++k) s *= s;
+    return (inside && tq.g < 1.0) ? u_kernel[abs(i)] * exp(-h * h - r2) * s : 0.0;
+}
+
+#if BLOCKS
+// The blocked step-1 blur of the 5-tap filter: AO at pixel px (guided texel t) from its neighbours at
+// -2, -1, 1, 2 along dir (ok: each inside the image). The centre lies on its own plane with its own normal:
+// its weight is the kernel's alone.
+float blur5(ivec2 px, vec2 size, ivec2 dir, vec4 t, vec4 q0, vec4 q1, vec4 q2, vec4 q3, bvec4 ok) {
+    if (t.g >= 1.0) return 1.0;
+    Centre c = centre_of(px, t, size, dir);
+    vec4 qs[4] = vec4[4](q0, q1, q2, q3);
+    float wsum = u_kernel[0];
+    float sum = t.r * wsum;
+    for (int j = 0; j < 4; ++j) {
+        int i = j < 2 ? j - 2 : j - 1;  // -2, -1, 1, 2
+        float w = tap_weight(c, i, qs[j], px + dir * i, size, ok[j]);
+        sum += qs[j].r * w;
+        wsum += w;
+    }
+    return sum / wsum;
+}
+#endif
+
+#if BLOCKS == 1
+// The horizontal pass, two pixels a fragment (2x and 2x + 1 of row y): 6 texels for both, not 10; each
+// written as its guided texel to its half-width target (the even and the odd columns).
+void main() {
+    ivec2 px = ivec2(2 * int(gl_FragCoord.x), int(gl_FragCoord.y));
+    ivec2 isize = textureSize(u_ao, 0);
+    vec2 size = vec2(isize);
+    vec4 T[6];
+    bool ok[6];
+    for (int k = 0; k < 6; ++k) {
+        int x = px.x - 2 + k;
+        ok[k] = x >= 0 && x < isize.x;
+        T[k] = texelFetch(u_ao, ivec2(clamp(x, 0, isize.x - 1), px.y), 0);
+    }
+    ivec2 dir = ivec2(1, 0);
+    f_ao = vec4(blur5(px, size, dir, T[2], T[0], T[1], T[3], T[4], bvec4(ok[0], ok[1], ok[3], ok[4])), T[2].gba);
+    f_odd = vec4(blur5(px + dir, size, dir, T[3], T[1], T[2], T[4], T[5], bvec4(ok[1], ok[2], ok[4], ok[5])), T[3].gba);
+}
+#elif BLOCKS == 2
+// The vertical pass, a 2x2 block a fragment: rows 2y - 2 .. 2y + 3 of the even and the odd columns, 12
+// texels for 4 pixels, not 20; their AO as one texel (gl_passes.read_ao unblocks it).
+void main() {
+    ivec2 b = ivec2(gl_FragCoord.xy);
+    vec2 size = vec2(u_size);
+    int y0 = 2 * b.y;
+    vec4 E[6];
+    vec4 O[6];
+    bool ok[6];
+    for (int k = 0; k < 6; ++k) {
+        int y = y0 - 2 + k;
+        ok[k] = y >= 0 && y < u_size.y;
+        ivec2 q = ivec2(b.x, clamp(y, 0, u_size.y - 1));
+        E[k] = texelFetch(u_ao, q, 0);
+        O[k] = texelFetch(u_odd, q, 0);
+    }
+    ivec2 px = ivec2(2 * b.x, y0);
+    ivec2 dir = ivec2(0, 1);
+    bvec4 lo = bvec4(ok[0], ok[1], ok[3], ok[4]);
+    bvec4 hi = bvec4(ok[1], ok[2], ok[4], ok[5]);
+    f_ao = vec4(
+        blur5(px, size, dir, E[2], E[0], E[1], E[3], E[4], lo),
+        blur5(px + ivec2(1, 0), size, dir, O[2], O[0], O[1], O[3], O[4], lo),
+        blur5(px + ivec2(0, 1), size, dir, E[3], E[1], E[2], E[4], E[5], hi),
+        blur5(px + ivec2(1, 1), size, dir, O[3], O[1], O[2], O[4], O[5], hi));
+}
+#else
 void write_ao(float ao, vec4 t) {
 #if GUIDE_OUT
     f_ao = vec4(ao, t.gba);
@@ -81,6 +202,7 @@ void write_ao(float ao, vec4 t) {
 #endif
 }
 
+// One pixel a fragment, any offsets and step (the a-trous, the coarse schedule, bent normals).
 void main() {
     ivec2 px = ivec2(gl_FragCoord.xy);
     ivec2 isize = textureSize(u_ao, 0);
@@ -91,21 +213,7 @@ void main() {
     vec3 bent = vec3(0.0);
 #endif
     if (t.g >= 1.0) { write_ao(1.0, t); return; }  // background: depth/far 1
-    // The normal bytes where the G-buffer holds them (packing.glsl's unpack_normal reads .rg)
-    vec3 n0 = gbuffer_normal(vec4(t.ba, 0.0, 0.0), px, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
-    // A neighbour k taps away at depth d is at base0 + k base_step + d (ray0 + k ray_step)
-    vec3 base0 = texel_point(vec2(px), size, 0.0);
-    vec3 ray0 = texel_point(vec2(px), size, 1.0) - base0;
-    vec2 q1 = vec2(px + u_direction * u_step);
-    vec3 base_step = texel_point(q1, size, 0.0) - base0;
-    vec3 ray_step = texel_point(q1, size, 1.0) - base_step - base0 - ray0;
-    vec3 p0 = base0 + ray0 * t.g;
-    float plane = u_plane * u_radius;
-    float quantum = u_depth_steps * u_far / DEPTH_LEVELS;
-    float inv_plane = inversesqrt(max(plane * plane + quantum * quantum, 1e-30));
-#if USE_EXTENT
-    float inv_extent = 1.0 / max(u_extent * u_radius, 1e-30);
-#endif
+    Centre c = centre_of(px, t, size, u_direction * u_step);
     // The centre tap lies on its own plane with its own normal: its weight is the kernel's alone.
     float wsum = u_kernel[0];
     float sum = t.r * wsum;
@@ -118,22 +226,7 @@ void main() {
         bool inside = all(greaterThanEqual(q, ivec2(0))) && all(lessThan(q, isize));
         q = clamp(q, ivec2(0), isize - 1);
         vec4 tq = texelFetch(u_ao, q, 0);
-        vec3 d = base0 + float(i) * base_step + (ray0 + float(i) * ray_step) * tq.g - p0;
-#if VIEW_ENCODING
-        vec3 nq = unpack_normal_view(vec4(tq.ba, 0.0, 0.0), pixel_to_eye(vec2(q), size, u_ndc_scale, u_ndc_offset));
-#else
-        vec2 xy = tq.ba * 2.0 - 1.0;  // unpack_normal without its normalize: unit up to rounding
-        vec3 nq = vec3(xy, sqrt(max(0.0, 1.0 - dot(xy, xy))));
-#endif
-        float h = dot(n0, d) * inv_plane;
-#if USE_EXTENT
-        float r2 = dot(d, d) * (inv_extent * inv_extent);
-#else
-        const float r2 = 0.0;
-#endif
-        float c = max(dot(n0, nq), u_normal_floor);
-        for (int s = 0; s < NORMAL_SQUARINGS; ++s) c *= c;
-        float w = (inside && tq.g < 1.0) ? u_kernel[abs(i)] * exp(-h * h - r2) * c : 0.0;
+        float w = tap_weight(c, i, tq, q, size, inside);
         sum += tq.r * w;
 #ifdef BENT
         bent += texelFetch(u_bent_in, q, 0).xyz * w;
@@ -146,3 +239,4 @@ void main() {
     f_bent = vec4(bent / max(wsum, 1e-30), 0.0);
 #endif
 }
+#endif

@@ -36,10 +36,28 @@ def set_uniforms(prog: moderngl.Program, values: dict[str, Any]) -> None:
 
 
 def blur_program(
-    pl: Any, f: filters.Filter, orthographic: bool, encoding: str, bent: bool, guide_out: bool
+    pl: Any, f: filters.Filter, orthographic: bool, encoding: str, bent: bool, guide_out: bool, blocks: int = 0
 ) -> moderngl.Program:
-    defines = blur_defines(f, orthographic, encoding) + f"#define GUIDE_OUT {int(guide_out)}\n"
+    defines = blur_defines(f, orthographic, encoding) + f"#define GUIDE_OUT {int(guide_out)}\n#define BLOCKS {blocks}\n"
     return pl._cached("fullscreen.vert", "blur.frag", bent, defines)
+
+
+def blocked(f: filters.Filter, bent: bool) -> bool:
+    """Whether the filter runs as blur.frag's blocked passes (BLOCKS 1 and 2): one step-1 iteration of 5 taps
+    without bent normals (the blur's usual schedule); otherwise a pixel a fragment."""
+    return not bent and f.steps == (1,) and f.offsets == (-2, -1, 0, 1, 2)
+
+
+def read_ao(tex: moderngl.Texture, width: int, height: int, ao_float: bool) -> np.ndarray:
+    """(H, W) AO from the denoiser's last target, row 0 at the top: one texel a pixel, or (BLOCKS 2) one
+    texel a 2x2 block (x, y), (x+1, y), (x, y+1), (x+1, y+1), GL's rows bottom-up."""
+    dtype = np.float32 if ao_float else np.uint8
+    texels = np.frombuffer(tex.read(alignment=1), dtype=dtype)
+    if tex.components == 1:
+        return texels.reshape(height, width)[::-1].copy()
+    bw, bh = tex.size
+    full = texels.reshape(bh, bw, 2, 2).transpose(0, 2, 1, 3).reshape(2 * bh, 2 * bw)
+    return full[:height, :width][::-1].copy()
 
 
 def back_layer(
@@ -95,11 +113,13 @@ def denoise(
     ao_tex: moderngl.Texture,
     bent_tex: moderngl.Texture | None,
     frame: Any,
+    blocks: bool = False,
 ) -> tuple[moderngl.Texture, moderngl.Texture | None]:
     """The method's denoiser (service/render/denoise.py): its passes of blur.frag on the AO pass's guided
     texels (AO beside the G-buffer's depth and normal, one fetch a tap); bent normals, when there are,
     averaged in the same passes with the same weights. Between passes the guided texel again (RGBA16, or
-    RGBA32F for float AO); the last pass writes AO alone, 8-bit or float32."""
+    RGBA32F for float AO); the last pass writes AO alone, 8-bit or float32. With ``blocks`` (the caller
+    reads the result with :func:`read_ao`) the usual blur runs blocked: 2x2 pixels a texel."""
     cam = job.camera
     w, h = ao_tex.size
     meth = m.METHODS[job.method]
@@ -116,6 +136,8 @@ def denoise(
         "u_ndc_scale": cam.scale,
         "u_ndc_offset": cam.offset,
     }
+    if blocks and blocked(f, bent_tex is not None):
+        return _denoise_blocked(pl, job, f, ao_tex, uniforms, frame), None
     src, bsrc = ao_tex, bent_tex
     passes = f.passes()
     for k, (direction, step) in enumerate(passes):
@@ -136,6 +158,28 @@ def denoise(
         pl._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
         src, bsrc = dst, bdst
     return src, bsrc
+
+
+def _denoise_blocked(
+    pl: Any, job: RenderJob, f: filters.Filter, ao_tex: moderngl.Texture, uniforms: dict, frame: Any
+) -> moderngl.Texture:
+    """blur.frag's blocked passes: the horizontal one two pixels a fragment into half-width targets of the
+    even and odd columns, the vertical one a 2x2 block a fragment (6 and 3 texels a pixel, not 10 and 5)."""
+    cam = job.camera
+    w, h = ao_tex.size
+    half_w, half_h = (w + 1) // 2, (h + 1) // 2
+    even = frame.texture((half_w, h), 4, ao_tex.dtype)
+    odd = frame.texture((half_w, h), 4, ao_tex.dtype)
+    out = frame.texture((half_w, half_h), 4, "f4" if job.ao_float else "f1")
+    for blocks, fbo, inputs in ((1, [even, odd], [ao_tex]), (2, [out], [even, odd])):
+        prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, False, False, blocks)
+        prog["u_kernel"].write(np.asarray(f.kernel, dtype="f4").tobytes())
+        set_uniforms(prog, {**uniforms, "u_odd": 1, "u_size": (w, h)})
+        frame.own(pl.ctx.framebuffer(fbo)).use()
+        for unit, tex in enumerate(inputs):
+            tex.use(unit)
+        pl._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
+    return out
 
 
 def blur_defines(f: filters.Filter, orthographic: bool, encoding: str) -> str:

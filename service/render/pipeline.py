@@ -233,14 +233,13 @@ class Pipeline:
             ao_tex, bent_tex = self._ao_pass(job, gtex, frame, extra)
             frame.lap("ao")
             if job.blur:
-                ao_tex, bent_tex = self._blur_pass(job, gtex, ao_tex, bent_tex, frame)
+                ao_tex, bent_tex = self._blur_pass(job, gtex, ao_tex, bent_tex, frame, blocks=True)
                 frame.lap("blur")
         gbuf = frame.gbuffer if frame.gbuffer is not None else self.gbuffer_format.decode(gtex.read(alignment=1), job)
         h, w = gbuf.shape[:2]
         ao = bent = surface = None
         if ao_tex is not None and "ao" in job.outputs:
-            dtype = np.float32 if job.ao_float else np.uint8
-            ao = np.frombuffer(ao_tex.read(alignment=1), dtype=dtype).reshape(h, w)[::-1].copy()
+            ao = gl_passes.read_ao(ao_tex, w, h, job.ao_float)
         if bent_tex is not None:
             texels = np.frombuffer(bent_tex.read(alignment=1), dtype=np.float16).reshape(h, w, 4)
             bent = texels[::-1, :, :3].astype(np.float32)
@@ -358,8 +357,11 @@ class Pipeline:
         ao_tex: moderngl.Texture,
         bent_tex: moderngl.Texture | None,
         frame: _Frame,
+        blocks: bool = False,
     ) -> tuple[moderngl.Texture, moderngl.Texture | None]:
-        return gl_passes.denoise(self, job, ao_tex, bent_tex, frame)
+        # gtex: the G-buffer the AO pass read (the denoiser reads its guided texels instead; kept for the
+        # callers that capture the passes)
+        return gl_passes.denoise(self, job, ao_tex, bent_tex, frame, blocks)
 
     def _ao_pass(
         self, job: RenderJob, gtex: moderngl.Texture, frame: _Frame, extra: dict[str, moderngl.Texture]

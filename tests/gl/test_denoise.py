@@ -22,11 +22,18 @@ def _scene():
     return combine(parts, "denoise-twin")
 
 
-@pytest.mark.parametrize("method", ["hemisphere", "gtao", "rtao"])
+# (45, 31): odd, the blocked passes' last column and row (rtao's a-trous, a pixel a fragment, hardly
+# changes so small an image)
+@pytest.mark.parametrize(
+    ("method", "size"),
+    [("hemisphere", (96, 80)), ("gtao", (96, 80)), ("rtao", (96, 80)), ("hemisphere", (45, 31)), ("gtao", (45, 31))],
+)
 @pytest.mark.parametrize("encoding", ["camera", "view"])
-def test_gl_denoiser_matches_its_numpy_twin(pipeline, method: str, encoding: str) -> None:
+def test_gl_denoiser_matches_its_numpy_twin(pipeline, method: str, encoding: str, size: tuple[int, int]) -> None:
+    """rtao's a-trous runs a pixel a fragment, the screen-space blur blocked (gl_passes.blocked): both the
+    twin's maths."""
     g = _scene()
-    camera = make_camera(g, eye=(1.6, 1.1, 1.4), target=(-0.2, 0.4, -1.5), fov=70.0, width=96, height=80)
+    camera = make_camera(g, eye=(1.6, 1.1, 1.4), target=(-0.2, 0.4, -1.5), fov=70.0, width=size[0], height=size[1])
     job = RenderJob(
         g.mesh_id,
         camera,
@@ -47,8 +54,9 @@ def test_gl_denoiser_matches_its_numpy_twin(pipeline, method: str, encoding: str
     d = np.abs(twin * 255 - out.ao.astype(np.float64))
     # measured: at most one 8-bit code apart (float rounding on either side of a code boundary)
     assert d.max() <= 1.0 + 1e-6 and (d < 0.5).mean() > 0.9, (d.max(), (d < 0.5).mean())
-    # and the filter did something: the raw AO differs
-    assert np.abs(ao_float(raw) - ao_float(out)).mean() > 0.005
+    # and the filter did something: the raw AO differs on the surface
+    surface = packing.unpack_mask(raw.gbuffer)
+    assert np.abs(ao_float(raw) - ao_float(out))[surface].mean() > 0.005
 
 
 def _plane_gbuffer(tilt_deg: float, size: int = 64) -> tuple[np.ndarray, float, tuple, tuple]:
