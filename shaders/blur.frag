@@ -16,18 +16,32 @@
 // weight = kernel[|k|] * exp(-h^2 - r^2) * similarity. With BENT defined the bent normals (RGBA16F, not
 // normalised) are averaged with the same weights in the same pass.
 //
-// One texel a tap: the AO pass (packing.glsl: guided_ao) and every pass but the last (GUIDE_OUT) write the
-// "guided" texel, AO beside what the weights need: (AO, depth/far, the G-buffer's two normal bytes), RGBA16
-// (UNORM; 16 bits hold the depth code and the bytes exactly, and AO finer than the R16F it replaces) or
-// RGBA32F for float AO and the float G-buffer; the last pass writes AO alone (R8 / R32F) for readback.
-// Reading AO and the packed G-buffer from two textures, the second fetch cost about 30% of the pass (512²
-// hemisphere on the bunny, interleaved; the normal term is now ~5% and the 3-D extent ~3%). exp is kept:
-// the rational 1 / (1 + x + x²/2) cost 7% more (llvmpipe's exp is a polynomial; the divide is not cheap).
+// Its cost, issue 12's "at most a third of the AO pass" (bench/blur_cost.py: blur / ao, the median of 15
+// interleaved frames of stanford-bunny/front, hemisphere; shared 2-core AMD EPYC under load, llvmpipe):
+// 0.51 at 512² and 0.69 at 256² when every tap read the AO texture and the G-buffer apart, now 0.25 and
+// 0.26, with the same weights and the same output (the NumPy twin unchanged but for the rounding between
+// passes). Two things:
+//   - one texel a tap: the AO pass (packing.glsl: guided_ao) and every pass but the last (GUIDE_OUT) write
+//     the "guided" texel, AO beside what the weights read: (AO, depth/far, the G-buffer's two normal
+//     bytes), RGBA16 UNORM (exact for the 16-bit code and the bytes; AO finer than the R16F it replaces,
+//     which llvmpipe also rounded towards zero, -0.05 of an 8-bit code a pass) or RGBA32F for float AO
+//     and the float G-buffer; the last pass writes AO alone (R8 / R32F). The second fetch was 30% of the
+//     blur (0.70x with one);
+//   - blocks (BLOCKS 1, 2: the usual step-1 5-tap blur without bent normals; gl_passes.blocked): the
+//     horizontal pass computes two pixels a fragment from 6 texels into half-width targets of the even and
+//     odd columns, the vertical one a 2x2 block from 12 (3 + 3 texels a pixel, not 5 + 5), written as one
+//     texel (gl_passes.read_ao unblocks it): 0.60x the one-texel passes, bit-identical output.
+// Measured and left: a 4-tap box (-1 .. 2: also removes the 4x4 noise tile, 8 taps, not 10) cost 0.86x
+// (0.90x with one texel a tap) but shifts AO half a pixel a pass: pooled PSNR at 256² (54 views) hemisphere
+// -0.015, hbao -0.045, gtao -0.08, ssrt -0.68 dB; the rational 1 / (1 + x + x²/2) for exp(-x) cost 7% more
+// (llvmpipe's exp is a polynomial, the divide is not cheap); without the normal term the pass was 5%
+// cheaper, without the 3-D extent 3%.
 //
-// The pipeline compiles one program per filter, normal encoding, bent-normal need and output, prepending
+// The pipeline compiles one program per filter, normal encoding, bent-normal need and pass kind,
+// prepending
 //   #define TAP_COUNT n, TAP_OFFSETS int[n](...), NORMAL_SQUARINGS n, USE_EXTENT 0|1, GUIDE_OUT 0|1,
-//   ORTHOGRAPHIC 0|1, VIEW_ENCODING 0|1 (and BENT)
-// because llvmpipe runs both sides of a branch on a uniform; the tap loop is unrolled over the constant
+//   BLOCKS 0|1|2, ORTHOGRAPHIC 0|1, VIEW_ENCODING 0|1 (and BENT)
+// because llvmpipe runs both sides of a branch on a uniform; the tap loops are unrolled over constant
 // offsets, the neighbour's position is its depth times the centre's ray plus k ray steps, the power is
 // squarings.
 #include "packing.glsl"

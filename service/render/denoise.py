@@ -10,12 +10,16 @@ its distance to the centre's tangent plane (in units of ``plane`` x R), normal s
   4 consecutive pixels of the 4x4-tiled rotation noise hold each of its 4 columns (rows) once, and this
   kernel is the mean of two such windows, so on a plane (where R spans more than a few pixels) it removes the
   tile's pattern exactly (the Gaussian it replaces left a regular dither). 10 taps a pixel in all, where the
-  relative-depth blur had 18.
+  relative-depth blur had 18; the GL passes read them as 6 texels a pixel, blocked (shaders/blur.frag).
 - ``atrous`` (``rtao``): an edge-aware a-trous wavelet filter (Dammertz et al. 2010, as real-time ray
   tracers denoise): 3 iterations of the 5-tap B3 spline at spacings 1, 2, 4 (a 29-pixel footprint). Its
   3-D extent shrinks with the ray count as extent / sqrt(rays): fewer rays, more noise, a wider blur is
   worth its bias; measured (bench views, 256², against the truth) the best extent was about 0.14 R at 8 rays,
   0.2 R at 4 and 0.28 R at 2.
+
+What the GL passes read is the AO pass's "guided" texel (AO, depth/far, the normal bytes; RGBA16), the one
+fetch a tap that made the blur cheap (shaders/blur.frag has the measurements): the twin computes the same
+weights from the packed G-buffer and rounds AO between passes to 16-bit codes as those targets do.
 
 The numbers were chosen against the ray-traced reference on the bench views (the measurements are quoted
 here and in shaders/blur.frag); bench/tune.py tunes the methods' own parameters with these filters on.

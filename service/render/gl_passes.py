@@ -164,7 +164,7 @@ def _denoise_blocked(
     pl: Any, job: RenderJob, f: filters.Filter, ao_tex: moderngl.Texture, uniforms: dict, frame: Any
 ) -> moderngl.Texture:
     """blur.frag's blocked passes: the horizontal one two pixels a fragment into half-width targets of the
-    even and odd columns, the vertical one a 2x2 block a fragment (6 and 3 texels a pixel, not 10 and 5)."""
+    even and odd columns, the vertical one a 2x2 block a fragment (3 texels a pixel each, not 5)."""
     cam = job.camera
     w, h = ao_tex.size
     half_w, half_h = (w + 1) // 2, (h + 1) // 2

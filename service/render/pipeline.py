@@ -367,7 +367,8 @@ class Pipeline:
         self, job: RenderJob, gtex: moderngl.Texture, frame: _Frame, extra: dict[str, moderngl.Texture]
     ) -> tuple[moderngl.Texture, moderngl.Texture | None]:
         """AO (and bent normals when asked for) from the G-buffer: the method's fragment shader, or a CPU
-        method on the read-back G-buffer. AO is 8-bit, or float32 for 16-bit and float outputs; bent
+        method on the read-back G-buffer. AO is 8-bit, or float32 for 16-bit and float outputs; where the
+        denoiser follows, the guided texel it reads instead (AO beside depth and normal: guide_dtype); bent
         normals RGBA16F (camera-space xyz, not normalised)."""
         cam = job.camera
         w, h = cam.width, cam.height
