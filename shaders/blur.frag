@@ -17,10 +17,13 @@
 // normalised) are averaged with the same weights in the same pass.
 //
 // Its cost, issue 12's "at most a third of the AO pass" (bench/blur_cost.py: blur / ao, the median of 15
-// interleaved frames of stanford-bunny/front, hemisphere; shared 2-core AMD EPYC under load, llvmpipe):
-// 0.51 at 512² and 0.69 at 256² when every tap read the AO texture and the G-buffer apart, now 0.25 and
-// 0.26, with the same weights and the same output (the NumPy twin unchanged but for the rounding between
-// passes). Two things:
+// interleaved frames of stanford-bunny/front, hemisphere; two runs each, this and the blur before it in
+// turn, on a shared 2-core AMD EPYC under load, llvmpipe): 0.48-0.54 at 512² and 0.60-0.61 at 256² when
+// every tap read the AO texture and the G-buffer apart, now 0.19-0.22 and 0.27-0.29 (hbao 0.18-0.24 and
+// 0.27-0.37, gtao 0.12 and 0.18-0.19, ssrt 0.12 and 0.10-0.13; rtao's a-trous, one texel a tap but a pixel
+// a fragment, 0.50-0.52 -> 0.35-0.37 at 512²; the AO pass's own cost unchanged, 0.96-1.05x, writing RGBA16
+// for R8). The weights are the same; the output moves by at most one 8-bit code (the rounding between
+// passes, below; the NumPy twin changed only there). Two things:
 //   - one texel a tap: the AO pass (packing.glsl: guided_ao) and every pass but the last (GUIDE_OUT) write
 //     the "guided" texel, AO beside what the weights read: (AO, depth/far, the G-buffer's two normal
 //     bytes), RGBA16 UNORM (exact for the 16-bit code and the bytes; AO finer than the R16F it replaces,
@@ -35,7 +38,8 @@
 // (0.90x with one texel a tap) but shifts AO half a pixel a pass: pooled PSNR at 256² (54 views) hemisphere
 // -0.015, hbao -0.045, gtao -0.08, ssrt -0.68 dB; the rational 1 / (1 + x + x²/2) for exp(-x) cost 7% more
 // (llvmpipe's exp is a polynomial, the divide is not cheap); without the normal term the pass was 5%
-// cheaper, without the 3-D extent 3%.
+// cheaper, without the 3-D extent 3%; the tap's plane and 3-D distances as scalar products taken once a
+// pixel (ray0 (d - d0) + ray_step k d expanded) changed nothing measurable in the blocked passes.
 //
 // The pipeline compiles one program per filter, normal encoding, bent-normal need and pass kind,
 // prepending

@@ -59,6 +59,31 @@ def test_gl_denoiser_matches_its_numpy_twin(pipeline, method: str, encoding: str
     assert np.abs(ao_float(raw) - ao_float(out))[surface].mean() > 0.005
 
 
+@pytest.mark.parametrize("method", ["hemisphere", "rtao"])
+def test_float_ao_goes_through_the_same_blur(pipeline, method: str) -> None:
+    """Float AO (RGBA32F guided texels; the hemisphere's blocked passes, rtao's a pixel a fragment) is the
+    8-bit AO before its rounding: within half a code, at an odd size (the blocks' last column and row)."""
+    g = _scene()
+    camera = make_camera(g, eye=(1.6, 1.1, 1.4), target=(-0.2, 0.4, -1.5), fov=70.0, width=45, height=31)
+    job = RenderJob(
+        g.mesh_id,
+        camera,
+        method,
+        4 if method == "rtao" else 16,
+        0.5,
+        True,
+        ("ao",),
+        mesh=MeshData(g.mesh_id, g.vertices, g.normals, g.faces),
+    )
+    eight = pipeline.render(job).ao
+    floats = pipeline.render(dataclasses.replace(job, formats={"ao": "float32"})).ao
+    assert eight is not None and floats is not None and floats.dtype == np.float32
+    assert floats.shape == eight.shape == (31, 45)
+    # measured at most: 0.498 of a code (hemisphere), 0.502 (rtao: the 8-bit job rounds to 16 bits between
+    # six passes, the float one keeps float32)
+    assert np.abs(floats * 255 - eight).max() <= 0.51
+
+
 def _plane_gbuffer(tilt_deg: float, size: int = 64) -> tuple[np.ndarray, float, tuple, tuple]:
     """A packed G-buffer of a plane through (0, 0, -3) whose normal is tilted ``tilt_deg`` from the view
     axis about the camera's y axis: a wall seen at a grazing angle for large tilts."""
