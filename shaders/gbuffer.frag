@@ -1,7 +1,7 @@
 #version 330 core
 // Compiled per variant (service/render/pipeline.py: gbuffer_program): VIEW_ENCODING 0 or 1 (how normals are
-// encoded), OUTPUTS (how many of the targets below are attached: 0 to 3) and WANT_FACE / WANT_TRIANGLES /
-// WANT_SURFACE (which of them this draw is asked for; an attached one that is not asked for is written 0).
+// encoded) and, for each optional target below the frame asks for, WANT_FACE / WANT_TRIANGLES / WANT_SURFACE
+// defined as its output location (1, 2, 3 in that order among those wanted; only they are attached).
 // One uber-shader with uniform branches instead cost 1.7x on the dense bunny at 512² on llvmpipe, which runs
 // both sides of a branch (53 against 32 ms, best of 6): the G-buffer pass is bound by the fragments of small
 // triangles, so every instruction here is paid at every covered texel of every triangle.
@@ -15,22 +15,20 @@ uniform vec2 u_ndc_offset;
 uniform int u_object;           // 0 = the mesh, 1 = occluder-only geometry (a ground with "visible": false)
 uniform int u_first_triangle;   // the draw's first triangle in the mesh (gl_PrimitiveID counts per draw)
 layout(location = 0) out vec4 f_gbuffer;
-// The outputs below are attached only when asked for (service/render/pipeline.py: GBUFFER_TARGETS), and a
-// location needs every lower one attached, so the cheapest comes first.
-#if OUTPUTS >= 1
+#ifdef WANT_FACE
 // The triangle's own normal (facing the viewer, encoded as the normal in f_gbuffer), for methods that cast
 // about it as the reference does.
-layout(location = 1) out vec4 f_face;
+layout(location = WANT_FACE) out vec4 f_face;
 #endif
-#if OUTPUTS >= 2
+#ifdef WANT_TRIANGLES
 // The triangle's index in the drawn mesh, for the ray-traced method (its geometric normal and exact
 // position).
-layout(location = 2) out uint f_triangle;
+layout(location = WANT_TRIANGLES) out uint f_triangle;
 #endif
-#if OUTPUTS >= 3
+#ifdef WANT_SURFACE
 // The exact float view depth (float depth and position outputs; the packed depth has 16 bits) and which
 // geometry the texel shows, so occluder-only pixels can be cleared afterwards.
-layout(location = 3) out vec2 f_surface;
+layout(location = WANT_SURFACE) out vec2 f_surface;
 #endif
 
 vec4 pack(vec3 n, float depth01) {
@@ -57,19 +55,15 @@ void main() {
     if (dot(n, ray) > 0.0) n = -n;
     float depth01 = -v_pos.z / u_far;
     f_gbuffer = pack(n, depth01);
-#if OUTPUTS >= 1
-#if WANT_FACE
+#ifdef WANT_FACE
     nf = dot(nf, nf) > 0.0 ? normalize(nf) : n;
     if (dot(nf, ray) > 0.0) nf = -nf;
     f_face = pack(nf, 0.0);
-#else
-    f_face = vec4(0.0);
 #endif
+#ifdef WANT_TRIANGLES
+    f_triangle = uint(gl_PrimitiveID + u_first_triangle);
 #endif
-#if OUTPUTS >= 2
-    f_triangle = WANT_TRIANGLES == 1 ? uint(gl_PrimitiveID + u_first_triangle) : 0u;
-#endif
-#if OUTPUTS >= 3
+#ifdef WANT_SURFACE
     f_surface = vec2(-v_pos.z, float(u_object));
 #endif
 }

@@ -30,9 +30,9 @@ from service.scene.camera import Camera
 
 # Clear value of the G-buffer: normal (0,0) and depth code 65535, i.e. texel (128,128,255,255).
 _CLEAR = (128 / 255, 128 / 255, 1.0, 1.0)
-# The G-buffer pass's optional targets, by fragment output location (shaders/gbuffer.frag): a location
-# needs every lower one attached, so the cheapest comes first. (name, components, dtype)
-# (The default method, ssrt, needs the face normal only; rtao the triangle index; float depth is rarer.)
+# The G-buffer pass's optional targets (shaders/gbuffer.frag): only those a frame asks for are attached, at
+# consecutive locations after the packed G-buffer's. A dummy target, written 0, cost rtao's G-buffer (the
+# triangle index only) a face target and its half-resolution downsample. (name, components, dtype)
 GBUFFER_TARGETS = (("face", 2, "f1"), ("triangles", 1, "u4"), ("surface", 2, "f4"))
 
 
@@ -158,13 +158,10 @@ class Pipeline:
         return prog
 
     def _gbuffer_program(self, orthographic: bool, encoding: str, wanted: frozenset[str]) -> moderngl.Program:
-        """The G-buffer variant for the projection, normal encoding and targets ``wanted`` (with every lower
-        target attached, written 0: GBUFFER_TARGETS)."""
-        names = [name for name, _, _ in GBUFFER_TARGETS]
-        outputs = max((names.index(w) + 1 for w in wanted), default=0)
-        targets = f"#define OUTPUTS {outputs}\n" + "".join(
-            f"#define WANT_{name.upper()} {int(name in wanted)}\n" for name in names
-        )
+        """The G-buffer variant for the projection, normal encoding and targets ``wanted``, each at its
+        location among them (GBUFFER_TARGETS' order, from 1)."""
+        names = [name for name, _, _ in GBUFFER_TARGETS if name in wanted]
+        targets = "".join(f"#define WANT_{name.upper()} {names.index(name) + 1}\n" for name in names)
         return self._cached("gbuffer.vert", "gbuffer.frag", defines=variant_defines(orthographic, encoding) + targets)
 
     def _ao_program(self, name: str, bent: bool, orthographic: bool, encoding: str) -> moderngl.Program:
@@ -293,8 +290,7 @@ class Pipeline:
             "surface": job.float_depth or bool(gm.hidden),
             "triangles": job.needs_ao and meth.triangles and level == 0,
         }
-        last = max((i for i, (name, _, _) in enumerate(GBUFFER_TARGETS) if wanted[name]), default=-1)
-        extra = {name: frame.texture((w, h), comps, dtype) for name, comps, dtype in GBUFFER_TARGETS[: last + 1]}
+        extra = {name: frame.texture((w, h), comps, dtype) for name, comps, dtype in GBUFFER_TARGETS if wanted[name]}
         depth = frame.own(ctx.depth_renderbuffer((w, h)))
         gfbo = frame.own(ctx.framebuffer([gtex, *extra.values()], depth))
         surf = extra.get("surface")
