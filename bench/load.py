@@ -39,7 +39,11 @@ def _percentile(xs: list[float], q: float) -> float:
     return xs[k]
 
 
-def run_cell(url: str, clients: int, seconds: float, cached: bool, mesh: bytes) -> dict[str, Any]:
+def run_cell(
+    url: str, clients: int, seconds: float, cached: bool, mesh: bytes, server: ServerProcess | None = None
+) -> dict[str, Any]:
+    """``clients`` threads rendering for ``seconds``; with ``server``, also the CPU each render cost the
+    server process and its workers (the renders/s a machine can give is its cores over their sum)."""
     mesh_id = None
     if cached:
         mesh_id = httpx.post(url + "/v1/meshes", files={"mesh": ("bunny.obj", mesh)}, timeout=120).json()["mesh_id"]
@@ -65,6 +69,7 @@ def run_cell(url: str, clients: int, seconds: float, cached: bool, mesh: bytes) 
                     if r.status_code == 200:
                         latencies.append(dt)
 
+    cpu0 = server.cpu_seconds() if server is not None else None
     t0 = time.monotonic()
     threads = [threading.Thread(target=loop) for _ in range(clients)]
     for t in threads:
@@ -72,7 +77,15 @@ def run_cell(url: str, clients: int, seconds: float, cached: bool, mesh: bytes) 
     for t in threads:
         t.join()
     wall = time.monotonic() - t0
+    cpu: dict[str, float] = {}
+    if server is not None and cpu0 is not None and latencies:
+        cpu1 = server.cpu_seconds()
+        cpu = {
+            "cpu_ms_server": 1000 * (cpu1[0] - cpu0[0]) / len(latencies),
+            "cpu_ms_workers": 1000 * (cpu1[1] - cpu0[1]) / len(latencies),
+        }
     return {
+        **cpu,
         "clients": clients,
         "cached": cached,
         "renders": len(latencies),
@@ -218,7 +231,13 @@ def main() -> None:
     seconds = 4.0 if args.quick else 8.0
     mesh = BUNNY.read_bytes()
     default_workers = Settings(_env_file=None).workers  # the service's own default
-    results: dict[str, Any] = {"machine": machine(), "seconds_per_cell": seconds, "cells": [], "lp_threads": []}
+    results: dict[str, Any] = {
+        "machine": machine(),
+        "cores": available_cpus(),
+        "seconds_per_cell": seconds,
+        "cells": [],
+        "lp_threads": [],
+    }
 
     # llvmpipe's own thread count, per worker: which gives the best throughput at 4 clients?
     for workers in sorted({1, 2}):
@@ -236,7 +255,7 @@ def main() -> None:
         with ServerProcess(workers=workers, queue_size=32) as s:
             for cached in (True, False):
                 for clients in (1, 2, 4, 8) if not args.quick else (1, 4):
-                    cell = run_cell(s.url, clients, seconds, cached, mesh)
+                    cell = run_cell(s.url, clients, seconds, cached, mesh, s)
                     cell["workers"] = workers
                     results["cells"].append(cell)
                     print(
@@ -313,6 +332,14 @@ def targets(r: dict[str, Any], lim: dict[str, Any] | None) -> str:
         f"| renders/s at saturation, 512² bunny AO | {best['renders_per_s']:.1f} ({best['workers']} workers, "
         f"{best['clients']} clients) | >= 40 |"
     )
+    if "cpu_ms_workers" in best:
+        per = best["cpu_ms_server"] + best["cpu_ms_workers"]
+        cores = r.get("cores") or available_cpus()
+        out.append(
+            f"| CPU per render at that saturation: server + workers | {best['cpu_ms_server']:.1f} + "
+            f"{best['cpu_ms_workers']:.1f} ms (ceiling {cores} cores / {per:.0f} ms = {1000 * cores / per:.1f} "
+            f"renders/s) | 40 renders/s on {cores} cores needs <= {1000 * cores / 40:.0f} ms |"
+        )
     if one is not None:
         out.append(f"| a single cached 512² view, p50 end to end | {one['p50_ms']:.0f} ms | <= 30 ms |")
     return "\n".join(out)

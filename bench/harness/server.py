@@ -70,6 +70,31 @@ class ServerProcess:
                 self.proc.wait()
         return self.proc.returncode
 
+    def cpu_seconds(self) -> tuple[float, float]:
+        """CPU seconds (user + system) used so far by the server process itself and by its live descendants
+        (the GL and bake workers), from Linux's /proc: what a render costs the machine, not its latency."""
+        import os
+
+        tick = os.sysconf("SC_CLK_TCK")
+        parents: dict[int, list[int]] = {}
+        times: dict[int, float] = {}
+        for entry in os.listdir("/proc"):
+            if not entry.isdigit():
+                continue
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue  # exited meanwhile
+            parents.setdefault(int(fields[1]), []).append(int(entry))
+            times[int(entry)] = (int(fields[11]) + int(fields[12])) / tick
+        todo, workers = list(parents.get(self.proc.pid, [])), 0.0
+        while todo:
+            pid = todo.pop()
+            workers += times.get(pid, 0.0)
+            todo += parents.get(pid, [])
+        return times.get(self.proc.pid, 0.0), workers
+
     def __enter__(self) -> ServerProcess:
         return self.wait_ready()
 

@@ -83,3 +83,20 @@ def test_health_answers_while_every_worker_is_busy(server) -> None:
     # Not a speed limit: a frozen loop would make /healthz wait a whole render; it must not come close.
     assert latencies[len(latencies) // 2] < render_median / 10, (latencies, render_median)
     assert latencies[-1] < render_median / 2, (latencies, render_median)
+
+
+def test_cpu_seconds_counts_the_workers_renders(server) -> None:
+    # bench/load.py divides these by the renders to give each render's CPU cost (docs/performance.md): the
+    # renders happen in the worker processes, so theirs must grow with them and the server's stay small.
+    before = server.cpu_seconds()
+    for i in range(4):
+        r = httpx.post(
+            server.url + "/v1/render",
+            data={"params": json.dumps({**_params(i), "width": 512, "height": 512})},
+            timeout=120,
+        )
+        r.raise_for_status()
+    after = server.cpu_seconds()
+    workers = after[1] - before[1]
+    assert workers > 0.05  # four 512² renders cost the workers well over 50 ms of CPU
+    assert after[0] >= before[0]
