@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from bench.harness.server import ServerProcess, free_port  # noqa: F401  (re-exported for the tests)
+from bench.harness.server import ServerProcess, free_port, processes  # noqa: F401  (re-exported for the tests)
 from service.render.job import MeshData, RenderJob, RenderResult
 from service.scene import camera as cam
 from service.scene.geometry import Geometry
@@ -134,16 +134,7 @@ def ao_float(result: RenderResult) -> np.ndarray:
 # -- process inspection (fault and soak tests): /proc only, no extra dependencies --------------------------
 def child_pids(pid: int) -> list[int]:
     """Direct children of ``pid`` (Linux /proc)."""
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            text = stat.read_text()
-        except OSError:
-            continue  # gone meanwhile
-        # the command name (field 2) is in parentheses and may hold spaces: split after its last ')'
-        if int(text.rsplit(")", 1)[1].split()[1]) == pid:
-            out.append(int(stat.parent.name))
-    return sorted(out)
+    return sorted(child for child, (parent, _) in processes().items() if parent == pid)
 
 
 def render_worker_pids(server_pid: int) -> list[int]:

@@ -13,6 +13,23 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def processes() -> dict[int, tuple[int, float]]:
+    """Every process's parent and CPU seconds so far (user + system), from Linux's /proc."""
+    import os
+
+    tick = os.sysconf("SC_CLK_TCK")
+    out = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue  # gone meanwhile
+        # the command name (field 2) is in parentheses and may hold spaces: split after its last ')'
+        fields = text.rsplit(")", 1)[1].split()
+        out[int(stat.parent.name)] = (int(fields[1]), (int(fields[11]) + int(fields[12])) / tick)
+    return out
+
+
 class ServerProcess:
     """A real `ssao-service serve` on loopback, as a user runs it; stopped with SIGTERM (graceful)."""
 
@@ -72,28 +89,17 @@ class ServerProcess:
 
     def cpu_seconds(self) -> tuple[float, float]:
         """CPU seconds (user + system) used so far by the server process itself and by its live descendants
-        (the GL and bake workers), from Linux's /proc: what a render costs the machine, not its latency."""
-        import os
-
-        tick = os.sysconf("SC_CLK_TCK")
-        parents: dict[int, list[int]] = {}
-        times: dict[int, float] = {}
-        for entry in os.listdir("/proc"):
-            if not entry.isdigit():
-                continue
-            try:
-                with open(f"/proc/{entry}/stat") as f:
-                    fields = f.read().rsplit(")", 1)[1].split()
-            except OSError:
-                continue  # exited meanwhile
-            parents.setdefault(int(fields[1]), []).append(int(entry))
-            times[int(entry)] = (int(fields[11]) + int(fields[12])) / tick
-        todo, workers = list(parents.get(self.proc.pid, [])), 0.0
+        (the GL and bake workers): what a render costs the machine, not its latency."""
+        procs = processes()
+        children: dict[int, list[int]] = {}
+        for pid, (ppid, _) in procs.items():
+            children.setdefault(ppid, []).append(pid)
+        todo, workers = list(children.get(self.proc.pid, [])), 0.0
         while todo:
             pid = todo.pop()
-            workers += times.get(pid, 0.0)
-            todo += parents.get(pid, [])
-        return times.get(self.proc.pid, 0.0), workers
+            workers += procs[pid][1]
+            todo += children.get(pid, [])
+        return procs.get(self.proc.pid, (0, 0.0))[1], workers
 
     def __enter__(self) -> ServerProcess:
         return self.wait_ready()
