@@ -69,8 +69,15 @@ def back_layer(
         behind.use(1)
     if cam.visible:
         # Closed meshes seen from outside (scene/solid.py): the first peel is where the ray leaves the solid
-        # it entered, a back face; the second where it enters the next one, a front face.
-        draw.draw(prog, cam, draw.triangles, keep="back" if behind is None else "front")
+        # it entered, a back face; the second where it enters the next one, a front face. An open solid's
+        # peel is as exact as a closed one's unless a ray met a cap in front of the peeled surface: then the
+        # culled faces are drawn too, where the caps are.
+        keep = "back" if behind is None else "front"
+        cap_prog = pl._cap_progs[1 if behind is None else 2]
+        culled = draw.draw(prog, cam, draw.triangles, keep)
+        if culled and draw.solid.capped and draw.caps_seen(cap_prog, cam, depth, {"u_gbuffer": 0, "u_behind": 1}):
+            fbo.use()
+            draw.draw_rest(prog, cam, draw.triangles, keep)
     ctx.disable(moderngl.DEPTH_TEST)
     return back
 

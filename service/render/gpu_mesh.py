@@ -41,6 +41,11 @@ class GpuMesh:
     vaos: dict[int, moderngl.VertexArray] = field(default_factory=dict)
     # culled_faces' answer for the last camera: a frame asks it once a raster pass (G-buffer, two peels).
     _culled: tuple[Camera, str | None] | None = field(default=None, init=False, repr=False)
+    # The caps of an open solid (Solid.caps) on the GPU, made on first need; and how many culled layers
+    # were checked against them and how many of those a cap showed in (drawn again in full).
+    _caps: tuple[moderngl.Buffer, moderngl.Query] | None = field(default=None, init=False, repr=False)
+    cap_checks: int = field(default=0, init=False)
+    cap_redraws: int = field(default=0, init=False)
 
     def vao(self, prog: moderngl.Program) -> moderngl.VertexArray:
         """The mesh's buffers bound for ``prog``: positions, and normals when the program reads them."""
@@ -75,35 +80,109 @@ class GpuMesh:
         if len(meets):
             # A piece wholly beyond the near plane holds no ray's start (the near plane is fitted just in
             # front of the nearest vertex, so the near rectangle often touches the bounds of what it frames).
+            # The caps lie within their loops' hulls, but are checked too: a ray that starts inside a
+            # capped volume has no cap between it and a back face.
             at = np.isin(sol.vertex_piece, meets)
-            depth = -(self.vertices[at] @ rot[2] + t[2])
+            points = np.concatenate([self.vertices[at], sol.caps[np.isin(sol.cap_piece, meets)].reshape(-1, 3)])
+            depth = -(points @ rot[2] + t[2])
             if depth.size and depth.min() <= cam.near:
                 return None
         # A mirroring view or projection turns counter-clockwise faces clockwise on screen.
         mirror = np.linalg.det(rot) * sx * sy
         return "back" if sol.winding * mirror > 0 else "front"
 
-    def draw(self, prog: moderngl.Program, cam: Camera, triangles: int, keep: str = "front") -> None:
+    def draw(self, prog: moderngl.Program, cam: Camera, triangles: int, keep: str = "front", cull: bool = True) -> bool:
         """Draw the first ``triangles`` triangles with ``prog``; of the solid part only the faces ``keep`` says
         ("front": what the view sees of a solid, for the G-buffer and the second peel; "back": where rays
-        leave one, for the first peel) when culled_faces allows it: half the triangles a rasteriser shades.
-        gl_PrimitiveID counts culled triangles too; a program that offsets it (u_first_triangle) is told
-        where the second draw starts."""
+        leave one, for the first peel) when ``cull`` and culled_faces allow it: half the triangles a
+        rasteriser shades. gl_PrimitiveID counts culled triangles too; a program that offsets it
+        (u_first_triangle) is told where the second draw starts. Whether faces were culled: for an open
+        solid (Solid.capped) the layer is exact only if caps_seen then says no."""
         vao = self.vao(prog)
-        cull = self.culled_faces(cam)
-        solid = min(self.solid.faces, triangles) if cull else 0
+        faces = self.culled_faces(cam) if cull else None
+        solid = min(self.solid.faces, triangles) if faces else 0
+        cull_face = faces
         if solid:
             self.ctx.enable(moderngl.CULL_FACE)
             self.ctx.front_face = "ccw"
-            self.ctx.cull_face = cull if keep == "front" else {"back": "front", "front": "back"}[cull]
+            self.ctx.cull_face = cull_face if keep == "front" else {"back": "front", "front": "back"}[cull_face]
             vao.render(moderngl.TRIANGLES, vertices=3 * solid)
             self.ctx.disable(moderngl.CULL_FACE)
         if triangles > solid:
             if "u_first_triangle" in prog:
                 prog["u_first_triangle"].value = solid
             vao.render(moderngl.TRIANGLES, vertices=3 * (triangles - solid), first=3 * solid)
+        return bool(solid)
+
+    def draw_rest(self, prog: moderngl.Program, cam: Camera, triangles: int, keep: str = "front") -> None:
+        """The faces draw() culled for this view (the solid part's other side), drawn over its layer within
+        the caps' box on screen (where a view ray can enter a hole): the layer becomes what drawing every
+        face gives (but for which of two faces at one depth wins, as when a closed solid is culled)."""
+        vao = self.vao(prog)
+        culled = self.culled_faces(cam)
+        assert culled is not None
+        flip = {"back": "front", "front": "back"}
+        self.ctx.scissor = self._caps_box(cam)
+        self.ctx.enable(moderngl.CULL_FACE)
+        self.ctx.front_face = "ccw"
+        self.ctx.cull_face = flip[culled] if keep == "front" else culled
+        if "u_first_triangle" in prog:
+            prog["u_first_triangle"].value = 0
+        vao.render(moderngl.TRIANGLES, vertices=3 * min(self.solid.faces, triangles))
+        self.ctx.disable(moderngl.CULL_FACE)
+        self.ctx.scissor = None
+
+    def _caps_box(self, cam: Camera) -> tuple[int, int, int, int]:
+        """The pixels the caps cover, as a scissor box (x, y, w, h), a pixel wider each way than their
+        projection (the GPU rounds in float32). The caps lie beyond the near plane (culled_faces)."""
+        p = self.solid.caps.reshape(-1, 3).astype(np.float64)
+        clip = np.c_[p, np.ones(len(p))] @ (cam.proj @ cam.view).T
+        ndc = clip[:, :2] / clip[:, 3:]
+        size = np.array([cam.width, cam.height])
+        lo = np.clip(np.floor((ndc.min(axis=0) * 0.5 + 0.5) * size) - 1, 0, size).astype(int)
+        hi = np.clip(np.ceil((ndc.max(axis=0) * 0.5 + 0.5) * size) + 1, 0, size).astype(int)
+        return int(lo[0]), int(lo[1]), int(hi[0] - lo[0]), int(hi[1] - lo[1])
+
+    def caps_seen(
+        self, prog: moderngl.Program, cam: Camera, depth: moderngl.Renderbuffer, samplers: dict | None = None
+    ) -> bool:
+        """Whether any fragment of the caps (both sides) lies at or in front of the layer's ``depth`` (an
+        occlusion query; nothing written): if none does, no view ray entered an open solid through a hole
+        before the culled layer's surface, so culling changed nothing (scene/solid.py). ``prog`` transforms
+        positions as the layer's program does (gbuffer.vert), so caps and rims meet without cracks."""
+        self.cap_checks += 1
+        if self._caps is None:
+            buf = self.ctx.buffer(np.ascontiguousarray(self.solid.caps, dtype="f4").tobytes())
+            self._caps = (buf, self.ctx.query(samples=True))  # one query: moderngl gives none a release
+        buf, query = self._caps
+        vao = self.vaos.get(id(prog))
+        if vao is None:
+            vao = self.vaos[id(prog)] = self.ctx.vertex_array(prog, [(buf, "3f", "in_position")])
+        prog["u_view"].write(cam.view.T.astype("f4").tobytes())
+        prog["u_proj"].write(cam.proj.T.astype("f4").tobytes())
+        for name, unit in (samplers or {}).items():
+            if name in prog:
+                prog[name].value = unit
+        fbo = self.ctx.framebuffer(depth_attachment=depth)
+        try:
+            fbo.depth_mask = False
+            fbo.use()
+            ctx = self.ctx
+            ctx.enable(moderngl.DEPTH_TEST)
+            ctx.disable(moderngl.CULL_FACE)
+            ctx.depth_func = "<="  # a cap level with the surface counts: rounding must not hide one
+            with query:
+                vao.render(moderngl.TRIANGLES)
+            ctx.depth_func = "<"
+            seen = query.samples > 0
+        finally:
+            fbo.release()
+        self.cap_redraws += seen
+        return seen
 
     def release(self) -> None:
+        if self._caps is not None:
+            self._caps[0].release()
         for vao in self.vaos.values():
             vao.release()
         self.vaos.clear()

@@ -113,6 +113,8 @@ class Pipeline:
         self._quad_vaos: dict[int, moderngl.VertexArray] = {}
         self._back_prog = self._cached("gbuffer.vert", "gbuffer_back.frag")
         self._back2_prog = self._cached("gbuffer.vert", "gbuffer_back.frag", defines="#define SECOND 1\n")
+        # Open solids' caps (GpuMesh.caps_seen): after the G-buffer, the back layer, the second peel.
+        self._cap_progs = [self._cached("gbuffer.vert", "cap.frag", defines=f"#define PEEL {k}\n") for k in range(3)]
         self._downsample_progs = {
             integer: self._cached("fullscreen.vert", "downsample.frag", defines="#define INTEGER 1\n" * integer)
             for integer in (False, True)
@@ -329,7 +331,7 @@ class Pipeline:
             seen = gm.triangles - gm.hidden
             # Closed meshes seen from outside: their back faces are hidden behind their front faces
             # (scene/solid.py); the triangle target is unchanged.
-            gm.draw(prog, cam, seen)
+            culled = gm.draw(prog, cam, seen)
             if gm.hidden:
                 # One-sided: wound so (v1-v0)x(v2-v0) is its normal, i.e. counter-clockwise seen from the
                 # side it faces; from behind (an invisible floor seen from below) it must hide nothing.
@@ -338,6 +340,12 @@ class Pipeline:
                 ctx.front_face, ctx.cull_face = "ccw", "back"
                 vao.render(moderngl.TRIANGLES, vertices=3 * gm.hidden, first=3 * seen)
                 ctx.disable(moderngl.CULL_FACE)
+            # An open solid: exact unless a view ray entered through a hole in front of the picture; then
+            # the culled faces are drawn too, where the caps are.
+            if culled and gm.solid.capped and gm.caps_seen(self._cap_progs[0], cam, depth):
+                gfbo.use()
+                _set_uniforms(prog, {"u_object": 0})
+                gm.draw_rest(prog, cam, seen)
         ctx.disable(moderngl.DEPTH_TEST)
         return gtex, extra
 

@@ -1,5 +1,6 @@
 """Which meshes bound solids (service/scene/solid.py): the edge test on welded vertices, the winding from the
-signed volume of every piece, their bounds, and what a ground and a hidden ground keep of it."""
+signed volume of every piece, their bounds, and what a ground and a hidden ground keep of it; open meshes
+closed by caps (ear-clipped rims, embedded, wound against the rim), and the holes that cannot be capped."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import trimesh
 from service.render.job import MeshData
 from service.scene import ground, solid
 from service.scene.mesh import geometry_from_arrays, load_mesh
-from tests.conftest import project_mesh
+from tests.conftest import project_mesh, shared_mesh
 
 
 def _find(m: trimesh.Trimesh) -> solid.Solid:
@@ -35,9 +36,8 @@ def test_split_vertices_are_welded_before_the_edge_test() -> None:
     assert len(g.vertices) > 8 and g.solid.winding == 1
 
 
-def test_open_flipped_doubled_and_mixed_meshes_are_not_solids() -> None:
+def test_flipped_doubled_and_mixed_meshes_are_not_solids() -> None:
     b = trimesh.creation.box()
-    assert _find(trimesh.Trimesh(b.vertices, b.faces[1:], process=False)) is solid.NOT_SOLID  # a hole
     flipped = b.faces.copy()
     flipped[0] = flipped[0, ::-1]
     assert solid.find(b.vertices, flipped) is solid.NOT_SOLID  # one face against its neighbours
@@ -60,3 +60,101 @@ def test_spot_is_a_solid_and_a_ground_keeps_its_faces() -> None:
     assert MeshData.of(visible).solid.faces == g.triangles
     invisible, hidden = ground.with_ground(g, ground.spec_from(None, (0, 1, 0), False), 0.2)
     assert MeshData.of(invisible, hidden).solid.faces == g.triangles
+
+
+def _capped_edges_pair(m_vertices: np.ndarray, m_faces: np.ndarray, s: solid.Solid) -> bool:
+    """Mesh and caps as one surface: every directed edge (welded) run once, and its opposite once."""
+    v = np.concatenate([np.asarray(m_vertices, np.float64), s.caps.reshape(-1, 3).astype(np.float64)])
+    f = np.concatenate([np.asarray(m_faces), len(m_vertices) + np.arange(3 * len(s.caps)).reshape(-1, 3)])
+    _, wf = solid.weld(v, f)
+    a, b = wf.reshape(-1), np.roll(wf, -1, axis=1).reshape(-1)
+    fw, bw = np.sort(a * len(v) + b), np.sort(b * len(v) + a)
+    return bool(np.all(fw[1:] != fw[:-1]) and np.array_equal(fw, bw))
+
+
+def test_an_open_box_and_a_sphere_with_a_hole_are_closed_by_caps_wound_against_their_rims() -> None:
+    b = trimesh.creation.box()
+    s = solid.find(b.vertices, b.faces[1:])  # one triangle missing: a three-edge rim
+    assert (s.winding, s.faces, len(s.caps)) == (1, 11, 1) and s.capped
+    assert _capped_edges_pair(b.vertices, b.faces[1:], s)
+    ball = trimesh.creation.icosphere(3)
+    keep = ball.vertices[ball.faces].mean(axis=1)[:, 2] < 0.8  # a round hole about +z
+    s = solid.find(ball.vertices, ball.faces[keep])
+    rim = len(trimesh.Trimesh(ball.vertices, ball.faces[keep]).outline().entities[0].points) - 1
+    assert s.winding == 1 and len(s.caps) == rim - 2 and (s.cap_piece == 0).all()  # ear clipping: K-2
+    assert _capped_edges_pair(ball.vertices, ball.faces[keep], s)
+    # The caps lie within the piece's bounds (their corners are the rim's own vertices).
+    assert (s.caps >= s.bounds[0, 0] - 1e-6).all() and (s.caps <= s.bounds[0, 1] + 1e-6).all()
+    inverted = solid.find(ball.vertices, ball.faces[keep][:, ::-1])
+    assert inverted.winding == -1 and len(inverted.caps) == len(s.caps)
+    assert _capped_edges_pair(ball.vertices, ball.faces[keep][:, ::-1], inverted)
+    # Caps are made only for an open mesh: a closed one has none.
+    assert not solid.find(ball.vertices, ball.faces).capped
+
+
+def test_a_concave_rim_is_capped_by_ear_clipping_and_a_folded_one_is_not() -> None:
+    """An L-shaped rim (not a star about its centroid: a fan would fold over) is clipped into ears all
+    wound one way; a rim that crosses itself seen along its normal (a figure eight) is refused."""
+    ell = np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]], float)
+    pos = np.c_[ell, np.zeros(len(ell))]
+    tri = solid._cap(pos, np.arange(len(ell)))
+    assert tri is not None and len(tri) == 4
+    p = pos[tri]
+    normals = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    assert (normals[:, 2] > 0).all()  # every ear wound as the rim
+    np.testing.assert_allclose(0.5 * normals[:, 2].sum(), 3.0)  # the L's area, covered once
+    eight = np.array([[0, 0, 0], [1, 1, 0], [1, 0, 0], [0, 1, 0]], float)
+    assert solid._cap(eight, np.arange(4)) is None
+
+
+def test_holes_that_cannot_be_capped_leave_the_mesh_open(monkeypatch) -> None:
+    """Two holes meeting at one corner (no simple rim), a sheet (capped, it encloses no volume), and a hole
+    a part of the same piece passes through (a cap that is not embedded: rays could reach a back face
+    without crossing it)."""
+    b = trimesh.creation.box()
+    corner = np.flatnonzero((b.faces == 0).any(axis=1))
+    pair = [i for i in corner for j in corner if i < j and len(set(b.faces[i]) & set(b.faces[j])) == 1]
+    assert pair
+    j = next(j for j in corner if len(set(b.faces[pair[0]]) & set(b.faces[j])) == 1)
+    assert solid.find(b.vertices, np.delete(b.faces, [pair[0], j], axis=0)) is solid.NOT_SOLID
+    quad = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, 0.5, 0]], float)
+    fan = np.array([[4, 0, 1], [4, 1, 2], [4, 2, 3], [4, 3, 0]])
+    assert solid.find(quad, fan) is solid.NOT_SOLID
+    tube = trimesh.creation.cylinder(radius=1.0, height=2.0, sections=16)
+    side = np.abs(tube.face_normals[:, 2]) < 0.5
+    stick = trimesh.creation.box(extents=(0.2, 0.2, 4.0))
+    joined = trimesh.util.concatenate([trimesh.Trimesh(tube.vertices, tube.faces[side]), stick])
+    open_tube = solid.find(tube.vertices, tube.faces[side])
+    assert open_tube.winding == 1 and len(open_tube.caps) == 2 * (16 - 2)
+    pierced = _pierced_tube()
+    assert solid.find(*pierced) is solid.NOT_SOLID
+    monkeypatch.setattr(solid, "_caps_cross", lambda *args: False)
+    assert solid.find(*pierced).capped  # refused for the crossing alone
+    monkeypatch.undo()
+    # Another piece through a cap is no matter (the winding argument is per piece): a stick through the
+    # open tube, the tube capped.
+    s = solid.find(joined.vertices, joined.faces)
+    assert s.winding == 1 and len(s.bounds) == 2 and len(s.caps) == 28
+
+
+def _pierced_tube() -> tuple[np.ndarray, np.ndarray]:
+    """A tube open at both ends with one vertex of its top rim pulled down through the bottom opening: one
+    connected, consistently wound piece whose own faces cross its caps."""
+    tube = trimesh.creation.cylinder(radius=1.0, height=2.0, sections=16)
+    side = tube.faces[np.abs(tube.face_normals[:, 2]) < 0.5]
+    v = np.asarray(tube.vertices, float).copy()
+    top = np.flatnonzero(np.isclose(v[:, 2], 1.0))
+    v[top[0]] = (0.0, 0.0, -1.5)
+    return v, side
+
+
+def test_the_bunny_is_closed_by_five_caps() -> None:
+    """Extra coverage (../shared/meshes): the Stanford bunny's five holes in its base (223 rim edges: 213
+    cap triangles), three of them not stars about their centroids."""
+    g = load_mesh(shared_mesh("stanford-bunny.obj").read_bytes(), "stanford-bunny.obj")
+    s = g.solid
+    assert s.winding == 1 and s.faces == g.triangles and len(s.caps) == 213 and len(s.bounds) == 1
+    assert _capped_edges_pair(g.vertices, g.faces, s)
+    # The caps sit in the base: the bottom fifth of the bunny's height.
+    lo, hi = s.bounds[0]
+    assert (s.caps[..., 1] <= lo[1] + 0.2 * (hi[1] - lo[1])).all()
