@@ -3,7 +3,11 @@ draws the culled faces too where a cap shows): the G-buffer (and ssrt's two peel
 (five holes in its base) drawn with every face against culled, interleaved in one loop, best and median of
 N, with how many of the culled layers a cap showed in.
 
-    python -m bench.culling            # prints the table
+Then every level of detail of the bunny's LOD views (bench/limits.py's LOD_CASES), every face against culled,
+beside the light mesh (the coarsest level) culled as the service draws it: what level / light each level
+would give (docs/performance.md's "Triangles against pixels" target: <= 3x).
+
+    python -m bench.culling            # prints both
     python -m bench.culling --quick    # fewer repeats
 """
 
@@ -72,7 +76,7 @@ def measure(bench: Bench, repeats: int) -> list[dict[str, Any]]:
         for j in jobs.values():
             bench.render(j)  # upload, programs
         gm = bench.pipeline.meshes._gpu[jobs["culled"].mesh_id]
-        checks0, redraws0 = gm.cap_checks, gm.cap_redraws
+        checks0, redraws0 = gm.cap_checks, gm.caps_shown
         for _ in range(repeats):
             for k, j in jobs.items():
                 t = bench.render(j).timings_ms
@@ -86,7 +90,7 @@ def measure(bench: Bench, repeats: int) -> list[dict[str, Any]]:
             "culled_best": min(ms["culled"]),
             "culled_median": statistics.median(ms["culled"]),
             "cap_checks": (gm.cap_checks - checks0) // repeats,
-            "cap_shown": (gm.cap_redraws - redraws0) // repeats,
+            "cap_shown": (gm.caps_shown - redraws0) // repeats,
         }
         rows.append(row)
         print(
@@ -100,11 +104,68 @@ def measure(bench: Bench, repeats: int) -> list[dict[str, Any]]:
     return rows
 
 
+def levels(bench: Bench, repeats: int) -> list[dict[str, Any]]:
+    """Each level's G-buffer (normal only), every face and culled, and the light mesh culled: interleaved,
+    best and median of ``repeats``."""
+    from bench.limits import LOD_CASES, _level_job, _view
+    from service.render import lod
+
+    rows = []
+    for name, size in LOD_CASES:
+        if not name.startswith("stanford-bunny"):
+            continue
+        bv = _view(name)
+        g = bv.scene.geometry
+        lods = lod.MeshLods(g.vertices, g.faces)
+        job = dataclasses.replace(job_for(bv, size, "hemisphere"), outputs=("normal",))
+        chosen, _ = lod.choose_level(lods, job.camera)
+        top = lods.max_level()
+        jobs: dict[tuple[int, str], RenderJob] = {}
+        for k in range(top + 1):
+            culled = _level_job(job, lods, k)
+            jobs[k, "culled"] = culled
+            if k < top:
+                jobs[k, "every"] = _pair(culled)["every"]
+        ms: dict[tuple[int, str], list[float]] = {key: [] for key in jobs}
+        for j in jobs.values():
+            bench.render(j)
+        for _ in range(repeats):
+            for key, j in jobs.items():
+                ms[key].append(bench.render(j).timings_ms["gbuffer"])
+        light = statistics.median(ms[top, "culled"])
+        for k in range(top):
+            row = {
+                "view": name,
+                "size": size,
+                "level": k,
+                "chosen": k == chosen,
+                "triangles": int(jobs[k, "culled"].mesh.faces.shape[0]) if jobs[k, "culled"].mesh is not None else 0,
+                "capped": bool(jobs[k, "culled"].mesh.solid.capped) if jobs[k, "culled"].mesh is not None else False,
+                "every_median": statistics.median(ms[k, "every"]),
+                "culled_median": statistics.median(ms[k, "culled"]),
+                "every_best": min(ms[k, "every"]),
+                "culled_best": min(ms[k, "culled"]),
+                "light_median": light,
+            }
+            rows.append(row)
+            print(
+                f"{name} {size}² level {k}{' (chosen)' if row['chosen'] else ''} ({row['triangles']:,} triangles"
+                f"{', capped' if row['capped'] else ''}): every face {row['every_median']:.1f} ms "
+                f"(best {row['every_best']:.1f}), culled {row['culled_median']:.1f} (best {row['culled_best']:.1f}); "
+                f"light {light:.1f}: level / light {row['every_median'] / light:.1f} -> "
+                f"{row['culled_median'] / light:.1f} by medians",
+                flush=True,
+            )
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
-    measure(Bench(), 4 if args.quick else 11)
+    bench = Bench()
+    measure(bench, 4 if args.quick else 11)
+    levels(bench, 4 if args.quick else 11)
 
 
 if __name__ == "__main__":

@@ -152,8 +152,12 @@ def _level_job(job: RenderJob, lods: Any, k: int) -> RenderJob:
         return job
     lv = lods.level(k)
     # As the service draws a level (render/gpu_mesh.py): its back faces culled when it closes solids.
-    closed = solid.find(lv.vertices, lv.faces) if job.mesh is not None and job.mesh.solid.winding else solid.NOT_SOLID
-    mesh = MeshData(f"{job.mesh_id}:lod{k}", lv.vertices, lv.normals, lv.faces, solid=closed)
+    faces, closed = (
+        solid.find_reordered(lv.vertices, lv.faces)
+        if job.mesh is not None and job.mesh.solid.winding
+        else (lv.faces, solid.NOT_SOLID)
+    )
+    mesh = MeshData(f"{job.mesh_id}:lod{k}", lv.vertices, lv.normals, faces, solid=closed)
     return dataclasses.replace(job, mesh=mesh, mesh_id=mesh.mesh_id)
 
 

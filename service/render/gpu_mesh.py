@@ -42,10 +42,10 @@ class GpuMesh:
     # culled_faces' answer for the last camera: a frame asks it once a raster pass (G-buffer, two peels).
     _culled: tuple[Camera, str | None] | None = field(default=None, init=False, repr=False)
     # The caps of an open solid (Solid.caps) on the GPU, made on first need; and how many culled layers
-    # were checked against them and how many of those a cap showed in (drawn again in full).
+    # were checked against them and in how many a cap showed (the culled faces then drawn too).
     _caps: tuple[moderngl.Buffer, moderngl.Query] | None = field(default=None, init=False, repr=False)
     cap_checks: int = field(default=0, init=False)
-    cap_redraws: int = field(default=0, init=False)
+    caps_shown: int = field(default=0, init=False)
 
     def vao(self, prog: moderngl.Program) -> moderngl.VertexArray:
         """The mesh's buffers bound for ``prog``: positions, and normals when the program reads them."""
@@ -91,21 +91,20 @@ class GpuMesh:
         mirror = np.linalg.det(rot) * sx * sy
         return "back" if sol.winding * mirror > 0 else "front"
 
-    def draw(self, prog: moderngl.Program, cam: Camera, triangles: int, keep: str = "front", cull: bool = True) -> bool:
+    def draw(self, prog: moderngl.Program, cam: Camera, triangles: int, keep: str = "front") -> bool:
         """Draw the first ``triangles`` triangles with ``prog``; of the solid part only the faces ``keep`` says
         ("front": what the view sees of a solid, for the G-buffer and the second peel; "back": where rays
-        leave one, for the first peel) when ``cull`` and culled_faces allow it: half the triangles a
-        rasteriser shades. gl_PrimitiveID counts culled triangles too; a program that offsets it
-        (u_first_triangle) is told where the second draw starts. Whether faces were culled: for an open
-        solid (Solid.capped) the layer is exact only if caps_seen then says no."""
+        leave one, for the first peel) when culled_faces allows it: half the triangles a rasteriser shades.
+        gl_PrimitiveID counts culled triangles too; a program that offsets it (u_first_triangle) is told
+        where the second draw starts. Whether faces were culled: for an open solid (Solid.capped) the layer
+        is exact only if caps_seen then says no, else draw_rest completes it."""
         vao = self.vao(prog)
-        faces = self.culled_faces(cam) if cull else None
-        solid = min(self.solid.faces, triangles) if faces else 0
-        cull_face = faces
+        cull = self.culled_faces(cam)
+        solid = min(self.solid.faces, triangles) if cull else 0
         if solid:
             self.ctx.enable(moderngl.CULL_FACE)
             self.ctx.front_face = "ccw"
-            self.ctx.cull_face = cull_face if keep == "front" else {"back": "front", "front": "back"}[cull_face]
+            self.ctx.cull_face = cull if keep == "front" else {"back": "front", "front": "back"}[cull]
             vao.render(moderngl.TRIANGLES, vertices=3 * solid)
             self.ctx.disable(moderngl.CULL_FACE)
         if triangles > solid:
@@ -133,12 +132,15 @@ class GpuMesh:
         self.ctx.scissor = None
 
     def _caps_box(self, cam: Camera) -> tuple[int, int, int, int]:
-        """The pixels the caps cover, as a scissor box (x, y, w, h), a pixel wider each way than their
-        projection (the GPU rounds in float32). The caps lie beyond the near plane (culled_faces)."""
+        """The pixels the caps may cover, as a scissor box (x, y, w, h), a pixel wider each way than their
+        corners' projection (the GPU rounds in float32); the whole view when a corner is behind the eye
+        (then a triangle's visible part is not bounded by its corners' projections)."""
         p = self.solid.caps.reshape(-1, 3).astype(np.float64)
         clip = np.c_[p, np.ones(len(p))] @ (cam.proj @ cam.view).T
-        ndc = clip[:, :2] / clip[:, 3:]
         size = np.array([cam.width, cam.height])
+        if np.any(clip[:, 3] <= 0):
+            return 0, 0, int(size[0]), int(size[1])
+        ndc = clip[:, :2] / clip[:, 3:]
         lo = np.clip(np.floor((ndc.min(axis=0) * 0.5 + 0.5) * size) - 1, 0, size).astype(int)
         hi = np.clip(np.ceil((ndc.max(axis=0) * 0.5 + 0.5) * size) + 1, 0, size).astype(int)
         return int(lo[0]), int(lo[1]), int(hi[0] - lo[0]), int(hi[1] - lo[1])
@@ -177,7 +179,7 @@ class GpuMesh:
             seen = query.samples > 0
         finally:
             fbo.release()
-        self.cap_redraws += seen
+        self.caps_shown += seen
         return seen
 
     def release(self) -> None:
@@ -256,10 +258,11 @@ class GpuMeshes:
             return gm, 0, density
         if level not in gm.levels:
             lv = gm.lods.level(level)
-            # Decimation may open a closed mesh: a level is culled only if it is a solid itself.
+            # Decimation may open a closed mesh or fold a fin: a level is culled only if it is a solid
+            # itself, its fins apart (solid.find_reordered: a level's face order is free).
             whole = gm.solid.winding and gm.solid.faces == gm.triangles
-            closed = solid.find(lv.vertices, lv.faces) if whole else solid.NOT_SOLID
-            gm.levels[level] = self._upload(lv.vertices, lv.normals, lv.faces, 0, closed)
+            faces, closed = solid.find_reordered(lv.vertices, lv.faces) if whole else (lv.faces, solid.NOT_SOLID)
+            gm.levels[level] = self._upload(lv.vertices, lv.normals, faces, 0, closed)
         return gm.levels[level], level, density
 
     def release(self) -> None:

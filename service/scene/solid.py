@@ -9,16 +9,21 @@ every edge, with coincident vertices welded (crease normals split them), is shar
 run it in opposite directions, and every connected piece encloses a volume of the same sign.
 
 An open mesh (the Stanford bunny: five small holes in its base) is a solid too when caps close its holes:
-each boundary loop is closed by a fan about its centroid, and the mesh with its caps must pass the same test.
-The caps are never drawn into the G-buffer; they only tell when culling may have been wrong. With the camera
-outside the closed volume, a view ray whose nearest surface is a back face of the mesh must have entered the
-volume through a cap nearer than that face, so nearer than the culled picture's depth at that pixel; the
-G-buffer and the peels draw culled, then the caps in an occlusion query (GpuMesh.caps_seen), and draw that
-layer again in full when any cap fragment passes. That needs the caps embedded (the winding number of mesh
-and caps 0 outside, 1 inside): each cap is accepted only as a star about its centroid (every fan triangle
-wound the same way seen along the cap's normal, once round) that no mesh edge and no other cap's spoke
-crosses, and no spoke of it crosses a mesh face; a coplanar touch is not seen (a mesh lying on its own hole
-is z-fighting anyway)."""
+each rim (a loop of edges only one face runs) is ear-clipped seen along its area vector, and the mesh with
+its caps must pass the same test. The caps are never drawn into the G-buffer; they only tell when culling may
+have been wrong. With the rays starting outside the closed volume (GpuMesh.culled_faces checks the caps'
+corners too), a view ray whose nearest surface is a back face of the mesh must have entered the volume
+through a cap nearer than that face, so nearer than the culled picture's depth at that pixel. So the
+G-buffer and the peels draw culled, then the caps in an occlusion query (GpuMesh.caps_seen); where a cap
+fragment passes, the culled faces are drawn too within the caps' box on screen (GpuMesh.draw_rest). The
+bunny from above or the front: no cap shows and the G-buffer is 1.6-1.8x faster; from below the query fires
+and the G-buffer costs what every face did (bench/culling.py).
+
+That needs each piece with its caps embedded (its winding number 0 outside, 1 inside): a rim must be a
+simple polygon seen along its area vector (then the ears, all wound the cap's way, cover it once: the cap is
+a graph over that plane), and no edge of the piece or diagonal of its caps may cross a cap, nor a cap's
+diagonal a face of the piece (another piece may: the argument is per piece). Coplanar touches are not seen
+(a mesh lying on its own hole is z-fighting anyway)."""
 
 from __future__ import annotations
 
@@ -67,9 +72,9 @@ NOT_SOLID = Solid()
 
 def find(vertices: np.ndarray, faces: np.ndarray) -> Solid:
     """The mesh as solids: every edge, with coincident vertices welded (crease normals split them), shared
-    by exactly two faces that run it in opposite directions, and every connected piece enclosing a volume of
-    the same sign; otherwise NOT_SOLID (open, non-manifold, mixed winding, pieces wound both ways, no
-    volume)."""
+    by exactly two faces that run it in opposite directions once its holes are capped (Solid.caps), and every
+    connected piece enclosing a volume of the same sign; otherwise NOT_SOLID (non-manifold, mixed winding, a
+    hole that cannot be capped, pieces wound both ways, no volume). 0.16 s for the open bunny (69k faces)."""
     if len(faces) < 4:
         return NOT_SOLID
     v = np.asarray(vertices, dtype=np.float64)
@@ -129,6 +134,31 @@ def find(vertices: np.ndarray, faces: np.ndarray) -> Solid:
     for arr in (bounds, vertex_piece, caps, cap_piece):
         arr.setflags(write=False)
     return Solid(w, len(faces), bounds, vertex_piece, caps, cap_piece)
+
+
+def find_reordered(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, Solid]:
+    """For a mesh whose face order is free (a level of detail: no triangle index leaves it): its faces with
+    every face whose reverse is also a face (a fin folded back on itself: the decimated bunny at 1/4 of its
+    triangles has one such pair, and no solid without it) moved last, and the solids the others close
+    (Solid.faces counts those). The fins are drawn with every face; the rest is culled as any solid."""
+    closed = find(vertices, faces)
+    if closed.winding:
+        return faces, closed
+    _, f = weld(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64))
+    n = int(f.max()) + 1 if len(f) else 0
+    lo, hi = f.min(axis=1), f.max(axis=1)
+    mid = f.sum(axis=1) - lo - hi
+    key = (lo * n + mid) * n + hi  # the corners as a set (a face and its reverse share it)
+    order = np.argsort(key, kind="stable")
+    same = np.flatnonzero(key[order][1:] == key[order][:-1])
+    if not len(same):
+        return faces, closed
+    fin = np.zeros(len(f), dtype=bool)
+    fin[order[same]] = fin[order[same + 1]] = True
+    rest = find(vertices, faces[~fin])
+    if not rest.winding:
+        return faces, closed
+    return np.concatenate([faces[~fin], faces[fin]]), rest
 
 
 def _member(x: np.ndarray, of: np.ndarray) -> np.ndarray:
