@@ -158,3 +158,21 @@ def test_the_bunny_is_closed_by_five_caps() -> None:
     # The caps sit in the base: the bottom fifth of the bunny's height.
     lo, hi = s.bounds[0]
     assert (s.caps[..., 1] <= lo[1] + 0.2 * (hi[1] - lo[1])).all()
+
+
+def test_a_level_with_a_folded_fin_is_a_solid_with_the_fin_moved_last() -> None:
+    """Decimation can fold a fin (a face and its reverse: the bunny at 1/4 of its triangles has one): no
+    solid as it is, but a level's face order is free, so the fin goes last and the rest is culled."""
+    ball = trimesh.creation.icosphere(2)
+    v = np.concatenate([ball.vertices, [[0.0, 0.0, 1.6]]])  # a fin standing out of the sphere
+    e = ball.faces[0][:2]
+    fin = np.array([[e[0], e[1], len(v) - 1], [e[1], e[0], len(v) - 1]])
+    faces = np.concatenate([fin[:1], ball.faces, fin[1:]])
+    assert solid.find(v, faces) is solid.NOT_SOLID  # the fin's edge is run three times
+    reordered, s = solid.find_reordered(v, faces)
+    assert s.winding == 1 and s.faces == len(ball.faces) and not s.capped
+    np.testing.assert_array_equal(reordered[: s.faces], ball.faces)  # the others first, in their order
+    np.testing.assert_array_equal(reordered[s.faces :], fin)
+    closed, same = solid.find_reordered(ball.vertices, ball.faces)
+    assert closed is ball.faces or np.array_equal(closed, ball.faces)
+    assert same.faces == len(ball.faces)
