@@ -194,3 +194,15 @@ def test_the_bunny_renders_as_every_face_culled_from_above_and_below(pipeline, m
     monkeypatch.setattr(gpu_mesh.GpuMesh, "draw_rest", lambda *args, **kwargs: None)
     n, shown = differing((0.2, -1.0, 0.4))
     assert n > 100 and shown == 1
+
+
+@pytest.mark.parametrize("method", ["hemisphere", "rtao", "ssrt"])
+def test_open_solids_render_the_same_culled_in_orthographic_views(pipeline, method: str) -> None:
+    from tests.gl.test_projections import _ortho_camera
+
+    shown = 0
+    for g in (_open_box(), _holed_sphere()):
+        for eye in [(0.6, 0.8, 4.0), (4, 0.5, 0.3), (-4, 0.5, 0.3), (0.5, 0.8, -4)]:
+            cam = _ortho_camera(g, eye, (0, 0, 0), 3.0)
+            shown += _same_as_every_face(pipeline, g, cam, method)[1]
+    assert shown >= 2  # the box's hole and the sphere's, faced
