@@ -41,8 +41,9 @@ MIN_VOLUME_FRACTION = 1e-9
 # The crossing test of the caps against the mesh checks segment and triangle pairs whose boxes meet; past
 # this many a mesh stays open (a hole as wide as the mesh: most views would see through it anyway).
 MAX_CAP_PAIRS = 2_000_000
-# Rims longer than this stay open (ear clipping is quadratic and more; the bunny's longest rim is 80 edges).
-MAX_CAP_LOOP = 2000
+# Rims longer than this stay open: the simple-polygon test and ear clipping are quadratic and more (a
+# 1,596-edge rim took 0.6 s); the bunny's longest rim is 80 edges (13 ms for its five).
+MAX_CAP_LOOP = 256
 
 
 @dataclass(frozen=True)
