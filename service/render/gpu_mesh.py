@@ -23,6 +23,24 @@ class MeshNotCached(RenderError):
     """The job named a mesh this worker no longer holds; the pool resends it with its arrays."""
 
 
+def cap_buffer(ctx: moderngl.Context, closed: solid.Solid) -> moderngl.Buffer:
+    return ctx.buffer(np.ascontiguousarray(closed.caps, dtype="f4").tobytes())
+
+
+class OcclusionQuery:
+    """One samples query per context, shared by its meshes' cap checks (GpuMesh.caps_seen): moderngl gives a
+    query no release, so a query a mesh would leak a GL object each time the mesh cache evicts one."""
+
+    def __init__(self, ctx: moderngl.Context) -> None:
+        self.ctx = ctx
+        self._query: moderngl.Query | None = None
+
+    def get(self) -> moderngl.Query:
+        if self._query is None:
+            self._query = self.ctx.query(samples=True)
+        return self._query
+
+
 @dataclass
 class GpuMesh:
     ctx: moderngl.Context
@@ -43,7 +61,8 @@ class GpuMesh:
     _culled: tuple[Camera, str | None] | None = field(default=None, init=False, repr=False)
     # The caps of an open solid (Solid.caps) on the GPU, made on first need; and how many culled layers
     # were checked against them and in how many a cap showed (the culled faces then drawn too).
-    _caps: tuple[moderngl.Buffer, moderngl.Query] | None = field(default=None, init=False, repr=False)
+    _caps: moderngl.Buffer | None = field(default=None, init=False, repr=False)
+    occlusion: OcclusionQuery | None = None  # the context's (GpuMeshes'); None: one of its own
     cap_checks: int = field(default=0, init=False)
     caps_shown: int = field(default=0, init=False)
 
@@ -154,9 +173,10 @@ class GpuMesh:
         positions as the layer's program does (gbuffer.vert), so caps and rims meet without cracks."""
         self.cap_checks += 1
         if self._caps is None:
-            buf = self.ctx.buffer(np.ascontiguousarray(self.solid.caps, dtype="f4").tobytes())
-            self._caps = (buf, self.ctx.query(samples=True))  # one query: moderngl gives none a release
-        buf, query = self._caps
+            self._caps = cap_buffer(self.ctx, self.solid)
+        if self.occlusion is None:
+            self.occlusion = OcclusionQuery(self.ctx)
+        buf, query = self._caps, self.occlusion.get()
         vao = self.vaos.get(id(prog))
         if vao is None:
             vao = self.vaos[id(prog)] = self.ctx.vertex_array(prog, [(buf, "3f", "in_position")])
@@ -184,7 +204,7 @@ class GpuMesh:
 
     def release(self) -> None:
         if self._caps is not None:
-            self._caps[0].release()
+            self._caps.release()
         for vao in self.vaos.values():
             vao.release()
         self.vaos.clear()
@@ -201,6 +221,7 @@ class GpuMeshes:
         self.ctx, self.size = ctx, max(int(size), 1)
         self._gpu: OrderedDict[str, GpuMesh] = OrderedDict()
         self._data: OrderedDict[str, MeshData] = OrderedDict()
+        self.occlusion = OcclusionQuery(ctx)
 
     def __contains__(self, mesh_id: str) -> bool:
         return mesh_id in self._gpu
@@ -240,9 +261,18 @@ class GpuMeshes:
         vbo = self.ctx.buffer(np.ascontiguousarray(vertices, dtype="f4").tobytes())
         nbo = self.ctx.buffer(np.ascontiguousarray(normals, dtype="f4").tobytes())
         ibo = self.ctx.buffer(np.ascontiguousarray(faces, dtype="u4").tobytes())
-        return GpuMesh(
-            self.ctx, (vbo, nbo, ibo), int(faces.shape[0]), hidden, closed, vertices if closed.winding else None
+        gm = GpuMesh(
+            self.ctx,
+            (vbo, nbo, ibo),
+            int(faces.shape[0]),
+            hidden,
+            closed,
+            vertices if closed.winding else None,
+            occlusion=self.occlusion,
         )
+        if closed.capped:
+            gm._caps = cap_buffer(self.ctx, closed)  # with the mesh's buffers: a capped mesh holds four
+        return gm
 
     def level(self, job: RenderJob, gm: GpuMesh) -> tuple[GpuMesh, int, float]:
         """The mesh to rasterise for this view (render/lod.py), its level and the full mesh's estimated

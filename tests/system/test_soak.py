@@ -18,6 +18,7 @@ import time
 from collections.abc import Iterator
 
 import httpx
+import numpy as np
 import pytest
 import trimesh
 from fastapi.testclient import TestClient
@@ -44,8 +45,11 @@ def _meshes() -> list[tuple[str, bytes]]:
     def obj(m: trimesh.Trimesh) -> bytes:
         return trimesh.exchange.obj.export_obj(m, include_normals=False).encode()
 
+    open_box = trimesh.creation.box()
+    open_box.update_faces(np.arange(len(open_box.faces)) >= 2)  # one side gone: a hole, capped (scene/solid.py)
     return [
         ("box.obj", obj(trimesh.creation.box())),
+        ("open-box.obj", obj(open_box)),
         ("ball.obj", obj(trimesh.creation.icosphere(subdivisions=3))),
         ("ring.ply", trimesh.exchange.ply.export_ply(trimesh.creation.torus(1.0, 0.3), encoding="binary")),
     ]
@@ -152,6 +156,7 @@ def test_a_thousand_renders_keep_memory_flat() -> None:
 # -- GL objects -------------------------------------------------------------------------------------------
 GL_RENDERS = 200
 BUFFERS_PER_MESH = 3  # a cached mesh holds vertex, normal and index buffers (Pipeline._gpu_mesh)
+CAP_BUFFERS = 1  # and an open one closed by caps its caps' (GpuMesh.caps_seen's occlusion query)
 
 
 def _stats(client: TestClient) -> list[dict]:
@@ -186,7 +191,7 @@ def test_gl_objects_return_to_their_baseline(monkeypatch) -> None:
             up = c.post("/v1/meshes", files={"mesh": (name, data)})
             assert up.status_code == 201, up.text
             mesh_ids.append(up.json()["mesh_id"])
-        # 4 samples + 3 meshes fit the workers' GPU mesh caches (8): nothing is evicted, so the cached
+        # 4 samples + 4 meshes fit the workers' GPU mesh caches (8): nothing is evicted, so the cached
         # meshes' buffers are exactly the ones allowed above the baseline.
         for route, p in _requests(mesh_ids, GL_RENDERS):
             r = c.post(route, data={"params": json.dumps(p)})
@@ -195,7 +200,8 @@ def test_gl_objects_return_to_their_baseline(monkeypatch) -> None:
     assert [w["pid"] for w in after] == [w["pid"] for w in before], "a worker was replaced mid-test"
     for w in after:
         base, names = w["gl_names_baseline"], w["gl_names"]
-        expected = {**base, "buffer": base["buffer"] + BUFFERS_PER_MESH * len(w["meshes"])}
+        capped = sum(m == mesh_ids[1] for m in w["meshes"])  # the open box
+        expected = {**base, "buffer": base["buffer"] + BUFFERS_PER_MESH * len(w["meshes"]) + CAP_BUFFERS * capped}
         assert names == expected, f"worker {w['pid']} ({len(w['meshes'])} meshes cached): {names} vs {expected}"
     print(
         f"\nGL names after {GL_RENDERS} renders: "
