@@ -3,13 +3,14 @@ their decimated levels of detail (render/lod.py), built on first need and kept w
 
 from __future__ import annotations
 
+import itertools
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import moderngl
 import numpy as np
 
-from service.render import lod
+from service.render import draw_order, lod
 from service.render.job import MeshData, RenderJob
 from service.scene import solid
 from service.scene.camera import Camera
@@ -52,6 +53,9 @@ class GpuMesh:
     solid: solid.Solid = solid.NOT_SOLID
     vertices: np.ndarray | None = None
     # Decimated levels (render/lod.py): their arrays, built on first need, and their GPU copies by level.
+    # The draw order of the faces when it is not the mesh's own (render/draw_order.py): position in the
+    # index buffer -> the mesh's face number, for the triangle-index target.
+    face_order: np.ndarray | None = None
     lods: lod.MeshLods | None = None
     levels: dict[int, GpuMesh] = field(default_factory=dict)
     # The buffers bound for each program that draws the mesh (the G-buffer's variants, the back layers'), by
@@ -232,6 +236,14 @@ class GpuMeshes:
     def data(self, mesh_id: str) -> MeshData | None:
         return self._data.get(mesh_id)
 
+    def face_numbers(self, mesh_id: str, drawn: np.ndarray) -> np.ndarray:
+        """The mesh's own face numbers of triangles ``drawn`` (their positions in its GPU index buffer; any
+        value where no triangle was drawn)."""
+        gm = self._gpu.get(mesh_id)
+        if gm is None or gm.face_order is None:
+            return drawn
+        return gm.face_order[np.minimum(drawn, len(gm.face_order) - 1)]
+
     def get(self, job: RenderJob) -> GpuMesh:
         cached = self._gpu.get(job.mesh_id)
         if cached is not None:
@@ -258,9 +270,13 @@ class GpuMeshes:
         hidden: int = 0,
         closed: solid.Solid = solid.NOT_SOLID,
     ) -> GpuMesh:
+        # Reordered within the ranges the G-buffer draws apart: the solid part, the rest, occluder-only faces.
+        n = int(faces.shape[0])
+        cuts = sorted({0, min(closed.faces, n - hidden), n - hidden, n})
+        order = draw_order.draw_order(vertices, faces, list(itertools.pairwise(cuts)))
         vbo = self.ctx.buffer(np.ascontiguousarray(vertices, dtype="f4").tobytes())
         nbo = self.ctx.buffer(np.ascontiguousarray(normals, dtype="f4").tobytes())
-        ibo = self.ctx.buffer(np.ascontiguousarray(faces, dtype="u4").tobytes())
+        ibo = self.ctx.buffer(np.ascontiguousarray(faces if order is None else faces[order], dtype="u4").tobytes())
         gm = GpuMesh(
             self.ctx,
             (vbo, nbo, ibo),
@@ -269,6 +285,7 @@ class GpuMeshes:
             closed,
             vertices if closed.winding else None,
             occlusion=self.occlusion,
+            face_order=order,
         )
         if closed.capped:
             gm._caps = cap_buffer(self.ctx, closed)  # with the mesh's buffers: a capped mesh holds four

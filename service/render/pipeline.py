@@ -381,7 +381,7 @@ class Pipeline:
             tri = None
             if meth.triangles and "triangles" in extra:
                 raw = extra["triangles"].read(alignment=1)
-                tri = np.frombuffer(raw, dtype=np.uint32).reshape(h, w)[::-1]
+                tri = self.meshes.face_numbers(job.mesh_id, np.frombuffer(raw, dtype=np.uint32).reshape(h, w)[::-1])
             frame.lap("gbuffer_readback")
             got = fn(job, gbuf, self.mesh_data(job.mesh_id), tri)
             ao, bent_cpu = got if isinstance(got, tuple) else (got, None)

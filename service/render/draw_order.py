@@ -1,0 +1,75 @@
+"""The order a mesh's triangles are drawn in: nearby triangles together, so that the rasteriser shades each
+vertex once per batch rather than once per triangle that uses it.
+
+A rasteriser transforms the vertices of a batch of indices once each: llvmpipe splits an index list into
+segments of ``SEGMENT`` indices and shades each distinct vertex of a segment once (Mesa's draw_pt_vsplit),
+and a GPU's post-transform cache rewards the same locality at a smaller scale. A scanned mesh stored in
+scan order scatters its neighbours across the list: the Stanford bunny's file order shades 1.9 vertices a
+triangle by that count, sorted along a Morton curve through the face centroids 0.79 (a closed mesh has
+about 0.5 vertices a triangle). Its G-buffer (back faces culled) went 29.9 -> 24.9 ms at 512² and 20.5 ->
+16.3 ms at 256², the rocker arm's 0.92-0.96x, Spot's 0.98-1.04x (one llvmpipe thread, medians of 15-25
+interleaved runs, loaded 2-core AMD EPYC). A mesher's strip order can beat the curve (fandisk:
+0.72 against 0.78 by the count, and 11.9 against 13.3 ms), so the curve is taken only where the count says it
+is clearly better (fandisk and the teapot keep their order).
+
+Only the draw order changes: the GPU copy's index buffer. The triangle-index target maps back to the
+mesh's own face numbers (``face_order``), and the ranges the G-buffer draws apart (a solid part culled, the
+rest, occluder-only faces) keep their places. Chosen once, when a worker uploads the mesh: 35 ms for the
+bunny."""
+
+from __future__ import annotations
+
+import numpy as np
+
+SEGMENT = 1023  # indices per batch: llvmpipe's vsplit segment (1024) rounded down to whole triangles
+# Take the curve only when it saves at least this fraction of the vertices shaded (the count is a model;
+# near ties are not worth a different order).
+MIN_SAVING = 0.1
+
+
+def vertices_per_triangle(faces: np.ndarray, segment: int = SEGMENT) -> float:
+    """Distinct vertices per triangle summed over consecutive batches of ``segment`` indices: what a
+    rasteriser that shades each vertex of a batch once would shade, per triangle drawn."""
+    idx = np.asarray(faces, dtype=np.int64).reshape(-1)
+    if len(idx) == 0:
+        return 0.0
+    keys = (np.arange(len(idx), dtype=np.int64) // segment) * (int(idx.max()) + 1) + idx
+    keys.sort()  # (np.unique took 45-80 ms on the bunny's 208k indices, a sort and a count 5 ms)
+    return float(1 + np.count_nonzero(keys[1:] != keys[:-1])) / (len(idx) // 3)
+
+
+def _spread10(x: np.ndarray) -> np.ndarray:
+    """The bits of 10-bit integers spread to every third bit (a 3-D Morton code's interleave)."""
+    x = x.astype(np.uint64)
+    x = (x | (x << np.uint64(16))) & np.uint64(0x030000FF)
+    x = (x | (x << np.uint64(8))) & np.uint64(0x0300F00F)
+    x = (x | (x << np.uint64(4))) & np.uint64(0x030C30C3)
+    return (x | (x << np.uint64(2))) & np.uint64(0x09249249)
+
+
+def morton_order(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """The faces sorted along a Morton curve through their centroids (1024 cells an axis of their box)."""
+    v, f = np.asarray(vertices, dtype=np.float32), np.asarray(faces)
+    c = v[f[:, 0]] + v[f[:, 1]] + v[f[:, 2]]  # 3x the centroid: the box scales it away
+    lo, hi = c.min(axis=0), c.max(axis=0)
+    q = np.clip((c - lo) / np.maximum(hi - lo, 1e-30) * 1023, 0, 1023).astype(np.uint64)
+    code = _spread10(q[:, 0]) | (_spread10(q[:, 1]) << np.uint64(1)) | (_spread10(q[:, 2]) << np.uint64(2))
+    return np.argsort(code, kind="stable")
+
+
+def draw_order(vertices: np.ndarray, faces: np.ndarray, ranges: list[tuple[int, int]]) -> np.ndarray | None:
+    """The face order to draw in (new position -> face number), each of ``ranges`` (start, end) sorted
+    along the curve where that shades clearly fewer vertices than the file's order, and kept in place;
+    None when the file's order stays everywhere."""
+    f = np.asarray(faces)
+    order = np.arange(len(f), dtype=np.int64)
+    changed = False
+    for start, end in ranges:
+        if end - start < 2 * SEGMENT // 3:
+            continue  # one batch: nothing to gain
+        part = f[start:end]
+        curve = morton_order(vertices, part)
+        if vertices_per_triangle(part[curve]) <= (1 - MIN_SAVING) * vertices_per_triangle(part):
+            order[start:end] = start + curve
+            changed = True
+    return order if changed else None

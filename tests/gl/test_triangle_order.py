@@ -1,0 +1,36 @@
+"""Triangles drawn in another order than the file's (service/render/draw_order.py): the same images, and
+rtao's triangle-index target maps back to the mesh's own faces (its rays start on the right triangle)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import trimesh
+
+from service.render import draw_order
+from service.render.job import MeshData, RenderJob
+from service.scene.mesh import geometry_from_arrays
+from tests.conftest import make_camera
+
+
+@pytest.mark.parametrize("method", ["rtao", "hemisphere", "ssrt"])
+def test_a_reordered_mesh_renders_as_in_file_order(pipeline, monkeypatch, method: str) -> None:
+    knot = trimesh.creation.torus(1.0, 0.35, major_sections=96, minor_sections=32)  # 6,144 faces
+    rng = np.random.default_rng(3)
+    faces = np.asarray(knot.faces)[rng.permutation(len(knot.faces))]  # scattered: the draw order sorts it
+    g = geometry_from_arrays(np.asarray(knot.vertices), faces, normals="smooth", mesh_id=f"order-{method}")
+    camera = make_camera(g, eye=(2.2, 1.6, 2.4), target=(0, 0, 0), width=96, height=96)
+
+    def job(mesh_id: str) -> RenderJob:
+        mesh = dataclasses.replace(MeshData.of(g), mesh_id=mesh_id)
+        return RenderJob(mesh_id, camera, method, 8, 0.4, True, ("ao", "normal", "depth"), mesh=mesh)
+
+    sorted_ = pipeline.render(job(g.mesh_id))
+    assert pipeline.meshes._gpu[g.mesh_id].face_order is not None
+    monkeypatch.setattr(draw_order, "MIN_SAVING", 10.0)  # the file's order from here on
+    filed = pipeline.render(job(g.mesh_id + ":file-order"))
+    assert pipeline.meshes._gpu[g.mesh_id + ":file-order"].face_order is None
+    np.testing.assert_array_equal(sorted_.gbuffer, filed.gbuffer)
+    np.testing.assert_array_equal(sorted_.ao, filed.ao)

@@ -1,0 +1,46 @@
+"""The draw order of a mesh's triangles (service/render/draw_order.py): a permutation that keeps the ranges
+the G-buffer draws apart, taken only where it shades clearly fewer vertices a batch."""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from service.render import draw_order
+
+
+def _grid_sphere() -> tuple[np.ndarray, np.ndarray]:
+    m = trimesh.creation.icosphere(subdivisions=4)  # 5,120 faces, already in a local (subdivision) order
+    return np.asarray(m.vertices), np.asarray(m.faces)
+
+
+def test_vertices_per_triangle_counts_distinct_vertices_a_batch() -> None:
+    faces = np.array([[0, 1, 2], [2, 1, 3], [4, 5, 6]])
+    assert draw_order.vertices_per_triangle(faces, segment=9) == 7 / 3  # one batch, 7 distinct
+    assert draw_order.vertices_per_triangle(faces, segment=3) == 9 / 3  # a triangle a batch: 3 each
+
+
+def test_a_scattered_order_is_sorted_and_a_local_one_kept() -> None:
+    v, f = _grid_sphere()
+    rng = np.random.default_rng(1)
+    shuffled = f[rng.permutation(len(f))]
+    order = draw_order.draw_order(v, shuffled, [(0, len(f))])
+    assert order is not None
+    assert np.array_equal(np.sort(order), np.arange(len(f)))  # a permutation of the faces
+    before, after = (draw_order.vertices_per_triangle(x) for x in (shuffled, shuffled[order]))
+    assert after < 0.5 * before  # random order shades ~3 vertices a triangle; the curve well under half
+    # The sorted order is as good as the curve makes it: sorting it again changes nothing worth taking.
+    assert draw_order.draw_order(v, shuffled[order], [(0, len(f))]) is None
+
+
+def test_ranges_keep_their_places() -> None:
+    v, f = _grid_sphere()
+    rng = np.random.default_rng(2)
+    shuffled = f[rng.permutation(len(f))]
+    cuts = [(0, 3000), (3000, 5000), (5000, len(f))]  # solid part, the rest, occluder-only faces
+    order = draw_order.draw_order(v, shuffled, cuts)
+    assert order is not None
+    for start, end in cuts:
+        assert np.array_equal(np.sort(order[start:end]), np.arange(start, end))
+    # A range of fewer than one batch of triangles stays as it is.
+    assert np.array_equal(order[5000:], np.arange(5000, len(f)))
