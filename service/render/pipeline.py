@@ -30,9 +30,9 @@ from service.scene.camera import Camera
 
 # Clear value of the G-buffer: normal (0,0) and depth code 65535, i.e. texel (128,128,255,255).
 _CLEAR = (128 / 255, 128 / 255, 1.0, 1.0)
-# The G-buffer pass's optional targets, by fragment output location (shaders/gbuffer.frag): a location
-# needs every lower one attached, so the cheapest comes first. (name, components, dtype)
-# (The default method, ssrt, needs the face normal only; rtao the triangle index; float depth is rarer.)
+# The G-buffer pass's optional targets (shaders/gbuffer.frag): only those a frame asks for are attached, at
+# consecutive locations after the packed G-buffer's. A dummy target, written 0, cost rtao's G-buffer (the
+# triangle index only) a face target and its half-resolution downsample. (name, components, dtype)
 GBUFFER_TARGETS = (("face", 2, "f1"), ("triangles", 1, "u4"), ("surface", 2, "f4"))
 
 
@@ -113,6 +113,8 @@ class Pipeline:
         self._quad_vaos: dict[int, moderngl.VertexArray] = {}
         self._back_prog = self._cached("gbuffer.vert", "gbuffer_back.frag")
         self._back2_prog = self._cached("gbuffer.vert", "gbuffer_back.frag", defines="#define SECOND 1\n")
+        # Open solids' caps (GpuMesh.caps_seen): after the G-buffer, the back layer, the second peel.
+        self._cap_progs = [self._cached("gbuffer.vert", "cap.frag", defines=f"#define PEEL {k}\n") for k in range(3)]
         self._downsample_progs = {
             integer: self._cached("fullscreen.vert", "downsample.frag", defines="#define INTEGER 1\n" * integer)
             for integer in (False, True)
@@ -158,13 +160,10 @@ class Pipeline:
         return prog
 
     def _gbuffer_program(self, orthographic: bool, encoding: str, wanted: frozenset[str]) -> moderngl.Program:
-        """The G-buffer variant for the projection, normal encoding and targets ``wanted`` (with every lower
-        target attached, written 0: GBUFFER_TARGETS)."""
-        names = [name for name, _, _ in GBUFFER_TARGETS]
-        outputs = max((names.index(w) + 1 for w in wanted), default=0)
-        targets = f"#define OUTPUTS {outputs}\n" + "".join(
-            f"#define WANT_{name.upper()} {int(name in wanted)}\n" for name in names
-        )
+        """The G-buffer variant for the projection, normal encoding and targets ``wanted``, each at its
+        location among them (GBUFFER_TARGETS' order, from 1)."""
+        names = [name for name, _, _ in GBUFFER_TARGETS if name in wanted]
+        targets = "".join(f"#define WANT_{name.upper()} {names.index(name) + 1}\n" for name in names)
         return self._cached("gbuffer.vert", "gbuffer.frag", defines=variant_defines(orthographic, encoding) + targets)
 
     def _ao_program(self, name: str, bent: bool, orthographic: bool, encoding: str) -> moderngl.Program:
@@ -297,8 +296,7 @@ class Pipeline:
             "surface": job.float_depth or bool(gm.hidden),
             "triangles": job.needs_ao and meth.triangles and level == 0,
         }
-        last = max((i for i, (name, _, _) in enumerate(GBUFFER_TARGETS) if wanted[name]), default=-1)
-        extra = {name: frame.texture((w, h), comps, dtype) for name, comps, dtype in GBUFFER_TARGETS[: last + 1]}
+        extra = {name: frame.texture((w, h), comps, dtype) for name, comps, dtype in GBUFFER_TARGETS if wanted[name]}
         depth = frame.own(ctx.depth_renderbuffer((w, h)))
         gfbo = frame.own(ctx.framebuffer([gtex, *extra.values()], depth))
         surf = extra.get("surface")
@@ -333,7 +331,7 @@ class Pipeline:
             seen = gm.triangles - gm.hidden
             # Closed meshes seen from outside: their back faces are hidden behind their front faces
             # (scene/solid.py); the triangle target is unchanged.
-            gm.draw(prog, cam, seen)
+            culled = gm.draw(prog, cam, seen)
             if gm.hidden:
                 # One-sided: wound so (v1-v0)x(v2-v0) is its normal, i.e. counter-clockwise seen from the
                 # side it faces; from behind (an invisible floor seen from below) it must hide nothing.
@@ -342,6 +340,12 @@ class Pipeline:
                 ctx.front_face, ctx.cull_face = "ccw", "back"
                 vao.render(moderngl.TRIANGLES, vertices=3 * gm.hidden, first=3 * seen)
                 ctx.disable(moderngl.CULL_FACE)
+            # An open solid: exact unless a view ray entered through a hole in front of the picture; then
+            # the culled faces are drawn too, where the caps are.
+            if culled and gm.solid.capped and gm.caps_seen(self._cap_progs[0], cam, depth):
+                gfbo.use()
+                _set_uniforms(prog, {"u_object": 0})
+                gm.draw_rest(prog, cam, seen)
         ctx.disable(moderngl.DEPTH_TEST)
         return gtex, extra
 
@@ -388,7 +392,7 @@ class Pipeline:
             tri = None
             if meth.triangles and "triangles" in extra:
                 raw = extra["triangles"].read(alignment=1)
-                tri = np.frombuffer(raw, dtype=np.uint32).reshape(h, w)[::-1]
+                tri = self.meshes.face_numbers(job.mesh_id, np.frombuffer(raw, dtype=np.uint32).reshape(h, w)[::-1])
             frame.lap("gbuffer_readback")
             got = fn(job, gbuf, self.mesh_data(job.mesh_id), tri)
             ao, bent_cpu = got if isinstance(got, tuple) else (got, None)
