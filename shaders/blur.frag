@@ -17,13 +17,15 @@
 // normalised) are averaged with the same weights in the same pass.
 //
 // Its cost, issue 12's "at most a third of the AO pass" (bench/blur_cost.py: blur / ao, the median of 15
-// interleaved frames of stanford-bunny/front, hemisphere; two runs each, this and the blur before it in
-// turn, on a shared 2-core AMD EPYC under load, llvmpipe): 0.48-0.54 at 512² and 0.60-0.61 at 256² when
-// every tap read the AO texture and the G-buffer apart, now 0.19-0.22 and 0.27-0.29 (hbao 0.18-0.24 and
-// 0.27-0.37, gtao 0.12 and 0.18-0.19, ssrt 0.12 and 0.10-0.13; rtao's a-trous, one texel a tap but a pixel
-// a fragment, 0.50-0.52 -> 0.35-0.37 at 512²; the AO pass's own cost unchanged, 0.96-1.05x, writing RGBA16
-// for R8). The weights are the same; the output moves by at most one 8-bit code (the rounding between
-// passes, below; the NumPy twin changed only there). Two things:
+// interleaved frames of stanford-bunny/front; this and the blur before it run in turn, two runs each, on a
+// shared 2-core AMD EPYC, llvmpipe). Nearly alone on the machine (load ~1.5), the hemisphere's 0.68-0.71
+// at 512² and 0.64-0.66 at 256² when every tap read the AO texture and the G-buffer apart are now 0.32
+// and 0.32-0.36 (hbao 0.52-0.74 -> 0.30-0.34 and 0.66-0.70 -> 0.32-0.34, gtao 0.28-0.32 -> 0.11-0.13 and
+// 0.40-0.41 -> 0.20-0.22, ssrt 0.28-0.29 -> 0.12-0.13 and 0.31-0.33 -> 0.15); under load (~3) 0.48-0.54
+// -> 0.19-0.22 and 0.60-0.61 -> 0.27-0.29; rtao's a-trous (one texel a tap, a pixel a fragment) 0.50-0.52
+// -> 0.35-0.37 at 512². The AO pass's own cost is unchanged (0.96-1.05x writing RGBA16 for R8). The
+// weights are the same; the output moves by at most one 8-bit code (the rounding between passes, below;
+// the NumPy twin changed only there). Two things:
 //   - one texel a tap: the AO pass (packing.glsl: guided_ao) and every pass but the last (GUIDE_OUT) write
 //     the "guided" texel, AO beside what the weights read: (AO, depth/far, the G-buffer's two normal
 //     bytes), RGBA16 UNORM (exact for the 16-bit code and the bytes; AO finer than the R16F it replaces,
