@@ -66,14 +66,19 @@ vec2 project_to_texel(vec3 p, vec2 size, vec2 ndc_scale, vec2 ndc_offset) {
     return (ndc * 0.5 + 0.5) * size;
 }
 
-// Camera-space position of the surface stored in texel `q` (its centre), t = texelFetch(.., q, 0).
-// Orthographic rays are parallel: x, y are the texel's own at any depth, so only z comes from the depth.
-vec3 texel_position(ivec2 q, vec4 t, vec2 size, vec2 ndc_scale, vec2 ndc_offset, float far) {
+// Camera-space point at depth/far d on the ray through the centre of texel `q`, either projection:
+// orthographic rays are parallel, so x, y are the texel's own at any depth and only z comes from d.
+vec3 point_at_depth(ivec2 q, float d, vec2 size, vec2 ndc_scale, vec2 ndc_offset, float far) {
     if (ORTHOGRAPHIC == 1) {
         vec2 ndc = (vec2(q) + 0.5) / size * 2.0 - 1.0;
-        return vec3((ndc - ndc_offset) / ndc_scale, -far * unpack_depth01(t));
+        return vec3((ndc - ndc_offset) / ndc_scale, -far * d);
     }
-    return far_ray(vec2(q), size, ndc_scale, ndc_offset, far) * unpack_depth01(t);
+    return far_ray(vec2(q), size, ndc_scale, ndc_offset, far) * d;
+}
+
+// Camera-space position of the surface stored in texel `q` (its centre), t = texelFetch(.., q, 0).
+vec3 texel_position(ivec2 q, vec4 t, vec2 size, vec2 ndc_scale, vec2 ndc_offset, float far) {
+    return point_at_depth(q, unpack_depth01(t), size, ndc_scale, ndc_offset, far);
 }
 
 // Texels per camera-space unit, per axis, at camera-space point p (the screen size of a world length).

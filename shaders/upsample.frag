@@ -6,8 +6,14 @@
 // depth, against u_plane_sigma), so that samples across a depth edge or on another surface drop out and a
 // wall seen at a grazing angle still interpolates along itself. When every sample drops out, the one nearest
 // the plane is taken. NumPy twin: service/render/upsample.py.
+// With GUIDED_AO 1 (the denoiser ran: its last pass kept the guided texel, packing.glsl's guided_ao) a half
+// texel holds its AO and depth together: one fetch a sample instead of the AO and the full G-buffer at 2q,
+// and the AO reaches the upsample in 16 bits, not 8.
 #include "packing.glsl"
-uniform sampler2D u_ao;             // half resolution, R8, NEAREST
+#ifndef GUIDED_AO
+#define GUIDED_AO 0
+#endif
+uniform sampler2D u_ao;             // half resolution, NEAREST: R8, or (GUIDED_AO) the guided texel
 uniform sampler2D u_gbuffer;        // the full-resolution G-buffer (NEAREST, texelFetch)
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
@@ -36,11 +42,18 @@ void main() {
         ivec2 d = ivec2(k & 1, k >> 1);
         ivec2 q = q0 + d;
         ivec2 fq = min(2 * q, ivec2(size) - 1);  // the full texel it was computed at
+#if GUIDED_AO
+        vec4 g = texelFetch(u_ao, q, 0);
+        if (g.g >= 1.0) continue;  // the background's depth/far
+        vec3 pq = point_at_depth(fq, g.g, size, u_ndc_scale, u_ndc_offset, u_far);
+        float ao = g.r;
+#else
         vec4 tq = texelFetch(u_gbuffer, fq, 0);
         if (is_background(tq)) continue;
         vec3 pq = texel_position(fq, tq, size, u_ndc_scale, u_ndc_offset, u_far);
-        float dist = abs(dot(n, pq - p)) / depth;
         float ao = texelFetch(u_ao, q, 0).r;
+#endif
+        float dist = abs(dot(n, pq - p)) / depth;
         float wb = (d.x == 1 ? f.x : 1.0 - f.x) * (d.y == 1 ? f.y : 1.0 - f.y);
         float w = wb * exp(-dist / u_plane_sigma);
         sum += ao * w;

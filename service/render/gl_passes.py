@@ -121,12 +121,14 @@ def denoise(
     bent_tex: moderngl.Texture | None,
     frame: Any,
     blocks: bool = False,
+    guided: bool = False,
 ) -> tuple[moderngl.Texture, moderngl.Texture | None]:
     """The method's denoiser (service/render/denoise.py): its passes of blur.frag on the AO pass's guided
     texels (AO beside the G-buffer's depth and normal, one fetch a tap); bent normals, when there are,
     averaged in the same passes with the same weights. Between passes the guided texel again (RGBA16, or
-    RGBA32F for float AO); the last pass writes AO alone, 8-bit or float32. With ``blocks`` (the caller
-    reads the result with :func:`read_ao`) the usual blur runs blocked: 2x2 pixels a texel."""
+    RGBA32F for float AO); the last pass writes AO alone, 8-bit or float32, or with ``guided`` the guided
+    texel too (for the half-resolution upsample). With ``blocks`` (the caller reads the result with
+    :func:`read_ao`) the usual blur runs blocked: 2x2 pixels a texel."""
     cam = job.camera
     w, h = ao_tex.size
     meth = m.METHODS[job.method]
@@ -143,12 +145,12 @@ def denoise(
         "u_ndc_scale": cam.scale,
         "u_ndc_offset": cam.offset,
     }
-    if blocks and blocked(f, bent_tex is not None):
+    if blocks and not guided and blocked(f, bent_tex is not None):
         return _denoise_blocked(pl, job, f, ao_tex, uniforms, frame), None
     src, bsrc = ao_tex, bent_tex
     passes = f.passes()
     for k, (direction, step) in enumerate(passes):
-        last = k == len(passes) - 1
+        last = k == len(passes) - 1 and not guided  # (``guided``: the last one keeps the guided texel too)
         prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, bent_tex is not None, not last)
         prog["u_kernel"].write(np.asarray(f.kernel, dtype="f4").tobytes())
         set_uniforms(prog, {**uniforms, "u_direction": direction, "u_step": step})
@@ -239,13 +241,14 @@ def half_resolution_ao(
     frame.gbuffer = keep  # a CPU method read the half G-buffer back: the outputs need the full one
     frame.lap("ao")
     if job.blur:
-        ao_half, _ = pl._blur_pass(half, gtex_half, ao_half, None, frame)
+        # The last pass keeps the guided texel: the upsample then reads AO and depth in one fetch a sample.
+        ao_half, _ = pl._blur_pass(half, gtex_half, ao_half, None, frame, guided=True)
         frame.lap("blur")
     out = frame.texture((cam.width, cam.height), 1)
     frame.own(pl.ctx.framebuffer([out])).use()
     ao_half.use(0)
     gtex.use(1)
-    prog = pl._upsample_program(cam.orthographic, job.normal_encoding)
+    prog = pl._upsample_program(cam.orthographic, job.normal_encoding, job.blur)
     set_uniforms(
         prog,
         {

@@ -125,7 +125,8 @@ class Pipeline:
             name: self._ao_program(name, False, False, "camera") for name, meth in m.METHODS.items() if meth.shader
         }
         check_method_uniforms(self._ao_progs)
-        self._upsample_program(False, "camera")
+        for guided in (False, True):
+            self._upsample_program(False, "camera", guided)
         noise = m.noise_texture()
         self._noise = ctx.texture((noise.shape[1], noise.shape[0]), 2, noise.tobytes(), dtype="f1")
         self._noise.filter = (moderngl.NEAREST, moderngl.NEAREST)
@@ -179,8 +180,9 @@ class Pipeline:
         code, the normal bytes and AO finer than 8 bits; float AO and a float G-buffer keep their floats."""
         return "f4" if job.ao_float or self.gbuffer_format.dtype != "f1" else "nu2"
 
-    def _upsample_program(self, orthographic: bool, encoding: str) -> moderngl.Program:
-        return self._cached("fullscreen.vert", "upsample.frag", defines=variant_defines(orthographic, encoding))
+    def _upsample_program(self, orthographic: bool, encoding: str, guided: bool) -> moderngl.Program:
+        defines = variant_defines(orthographic, encoding) + f"#define GUIDED_AO {int(guided)}\n"
+        return self._cached("fullscreen.vert", "upsample.frag", defines=defines)
 
     @property
     def renderer(self) -> str:
@@ -362,10 +364,11 @@ class Pipeline:
         bent_tex: moderngl.Texture | None,
         frame: _Frame,
         blocks: bool = False,
+        guided: bool = False,
     ) -> tuple[moderngl.Texture, moderngl.Texture | None]:
         # gtex: the G-buffer the AO pass read (the denoiser reads its guided texels instead; kept for the
         # callers that capture the passes)
-        return gl_passes.denoise(self, job, ao_tex, bent_tex, frame, blocks)
+        return gl_passes.denoise(self, job, ao_tex, bent_tex, frame, blocks, guided)
 
     def _ao_pass(
         self, job: RenderJob, gtex: moderngl.Texture, frame: _Frame, extra: dict[str, moderngl.Texture]

@@ -49,10 +49,16 @@ def _capture_half(pipeline, job: RenderJob) -> tuple[object, np.ndarray, np.ndar
         got["gbuffer"] = np.frombuffer(gtex.read(alignment=1), dtype=np.uint8).reshape(h, w, 4)[::-1].copy()
         return ao_pass(job_, gtex, frame, extra)
 
-    def capture_blur(job_, gtex, ao_tex, bent_tex, frame):
-        out = blur_pass(job_, gtex, ao_tex, bent_tex, frame)
+    def capture_blur(job_, gtex, ao_tex, bent_tex, frame, **kw):
+        out = blur_pass(job_, gtex, ao_tex, bent_tex, frame, **kw)
         w, h = job_.camera.width, job_.camera.height
-        got["ao"] = np.frombuffer(out[0].read(alignment=1), dtype=np.uint8).reshape(h, w)[::-1] / 255.0
+        tex = out[0]
+        if tex.components == 4:  # the guided texel (AO in 16 bits), which the upsample reads
+            assert tex.dtype == "nu2"
+            texels = np.frombuffer(tex.read(alignment=1), dtype=np.uint16).reshape(h, w, 4)
+            got["ao"] = texels[::-1, :, 0] / 65535.0
+        else:
+            got["ao"] = np.frombuffer(tex.read(alignment=1), dtype=np.uint8).reshape(h, w)[::-1] / 255.0
         return out
 
     pipeline._ao_pass, pipeline._blur_pass = capture_ao, capture_blur
