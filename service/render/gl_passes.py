@@ -242,7 +242,7 @@ def half_resolution_ao(
     frame.lap("ao")
     if job.blur:
         # The last pass keeps the guided texel: the upsample then reads AO and depth in one fetch a sample.
-        ao_half, _ = pl._blur_pass(half, gtex_half, ao_half, None, frame, guided=True)
+        ao_half, _ = pl._blur_pass(half, ao_half, None, frame, guided=True)
         frame.lap("blur")
     out = frame.texture((cam.width, cam.height), 1)
     frame.own(pl.ctx.framebuffer([out])).use()

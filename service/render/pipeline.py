@@ -234,7 +234,7 @@ class Pipeline:
             ao_tex, bent_tex = self._ao_pass(job, gtex, frame, extra)
             frame.lap("ao")
             if job.blur:
-                ao_tex, bent_tex = self._blur_pass(job, gtex, ao_tex, bent_tex, frame, blocks=True)
+                ao_tex, bent_tex = self._blur_pass(job, ao_tex, bent_tex, frame, blocks=True)
                 frame.lap("blur")
         gbuf = frame.gbuffer if frame.gbuffer is not None else self.gbuffer_format.decode(gtex.read(alignment=1), job)
         h, w = gbuf.shape[:2]
@@ -359,15 +359,13 @@ class Pipeline:
     def _blur_pass(
         self,
         job: RenderJob,
-        gtex: moderngl.Texture,
         ao_tex: moderngl.Texture,
         bent_tex: moderngl.Texture | None,
         frame: _Frame,
         blocks: bool = False,
         guided: bool = False,
     ) -> tuple[moderngl.Texture, moderngl.Texture | None]:
-        # gtex: the G-buffer the AO pass read (the denoiser reads its guided texels instead; kept for the
-        # callers that capture the passes)
+        # (The denoiser reads the AO pass's guided texels, not the G-buffer: gl_passes.denoise.)
         return gl_passes.denoise(self, job, ao_tex, bent_tex, frame, blocks, guided)
 
     def _ao_pass(

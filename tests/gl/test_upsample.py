@@ -49,8 +49,8 @@ def _capture_half(pipeline, job: RenderJob) -> tuple[object, np.ndarray, np.ndar
         got["gbuffer"] = np.frombuffer(gtex.read(alignment=1), dtype=np.uint8).reshape(h, w, 4)[::-1].copy()
         return ao_pass(job_, gtex, frame, extra)
 
-    def capture_blur(job_, gtex, ao_tex, bent_tex, frame, **kw):
-        out = blur_pass(job_, gtex, ao_tex, bent_tex, frame, **kw)
+    def capture_blur(job_, ao_tex, bent_tex, frame, **kw):
+        out = blur_pass(job_, ao_tex, bent_tex, frame, **kw)
         w, h = job_.camera.width, job_.camera.height
         tex = out[0]
         if tex.components == 4:  # the guided texel (AO in 16 bits), which the upsample reads
