@@ -22,6 +22,15 @@ def _scene():
     return combine(parts, "denoise-twin")
 
 
+def _room_job(method: str, size: tuple[int, int], blur: bool, normal_encoding: str = "camera") -> RenderJob:
+    """The scene seen into its corner (4 rays for rtao, 16 samples otherwise, R 0.5), AO only."""
+    g = _scene()
+    camera = make_camera(g, eye=(1.6, 1.1, 1.4), target=(-0.2, 0.4, -1.5), fov=70.0, width=size[0], height=size[1])
+    mesh = MeshData(g.mesh_id, g.vertices, g.normals, g.faces)
+    samples = 4 if method == "rtao" else 16
+    return RenderJob(g.mesh_id, camera, method, samples, 0.5, blur, ("ao",), mesh=mesh, normal_encoding=normal_encoding)
+
+
 # (45, 31): odd, the blocked passes' last column and row (rtao's a-trous, a pixel a fragment, hardly
 # changes so small an image)
 @pytest.mark.parametrize(
@@ -32,19 +41,8 @@ def _scene():
 def test_gl_denoiser_matches_its_numpy_twin(pipeline, method: str, encoding: str, size: tuple[int, int]) -> None:
     """rtao's a-trous runs a pixel a fragment, the screen-space blur blocked (gl_passes.blocked): both the
     twin's maths."""
-    g = _scene()
-    camera = make_camera(g, eye=(1.6, 1.1, 1.4), target=(-0.2, 0.4, -1.5), fov=70.0, width=size[0], height=size[1])
-    job = RenderJob(
-        g.mesh_id,
-        camera,
-        method,
-        4 if method == "rtao" else 16,
-        0.5,
-        False,
-        ("ao",),
-        mesh=MeshData(g.mesh_id, g.vertices, g.normals, g.faces),
-        normal_encoding=encoding,
-    )
+    job = _room_job(method, size, blur=False, normal_encoding=encoding)
+    camera = job.camera
     raw = pipeline.render(job)
     out = pipeline.render(dataclasses.replace(job, blur=True))
     f = denoise.FILTERS["atrous" if method == "rtao" else "blur"]
@@ -63,18 +61,7 @@ def test_gl_denoiser_matches_its_numpy_twin(pipeline, method: str, encoding: str
 def test_float_ao_goes_through_the_same_blur(pipeline, method: str) -> None:
     """Float AO (RGBA32F guided texels; the hemisphere's blocked passes, rtao's a pixel a fragment) is the
     8-bit AO before its rounding: within half a code, at an odd size (the blocks' last column and row)."""
-    g = _scene()
-    camera = make_camera(g, eye=(1.6, 1.1, 1.4), target=(-0.2, 0.4, -1.5), fov=70.0, width=45, height=31)
-    job = RenderJob(
-        g.mesh_id,
-        camera,
-        method,
-        4 if method == "rtao" else 16,
-        0.5,
-        True,
-        ("ao",),
-        mesh=MeshData(g.mesh_id, g.vertices, g.normals, g.faces),
-    )
+    job = _room_job(method, (45, 31), blur=True)
     eight = pipeline.render(job).ao
     floats = pipeline.render(dataclasses.replace(job, formats={"ao": "float32"})).ao
     assert eight is not None and floats is not None and floats.dtype == np.float32
