@@ -4,7 +4,7 @@ A software rasteriser pays for every triangle (setup, binning) whether it covers
 one: the 69k-triangle bunny's G-buffer costs the same at 256² as at 512². When the triangles in view are
 smaller than a pixel on average, the G-buffer of a quadric-decimated copy (fast-simplification, after
 Garland & Heckbert) holds the same pixels: depth differs by the decimation error, a small fraction of a
-triangle's size, and normals are rebuilt with the same crease-angle rule as an uploaded mesh's.
+triangle's size, and normals are rebuilt by the crease-angle rule, split at LEVEL_CREASE_DEG.
 
 Levels halve the triangle count each (1/2, 1/4, ...), are each built from the full mesh on first need (a
 view only pays for the level it uses: ~0.1 s for the 69k-triangle bunny) and kept with the mesh in the
@@ -35,6 +35,13 @@ TARGET_PIXELS = 4.0
 MIN_TRIANGLES = 2000
 # Meshes below this are never decimated (nothing to win).
 MIN_MESH_TRIANGLES = 4 * MIN_TRIANGLES
+# A level's normals follow its own facets (split at 10 degrees, not the upload's 30): the AO pass rebuilds
+# positions from the level's depth, and a smooth normal across a coarse facet tilts the kernel into the
+# facet's neighbours. AO against the full mesh (bench/limits.py's cases, 256², hemisphere / gtao dB) at 30
+# degrees: bunny front -0.23 / -0.23, back -0.18 / -0.11, rocker arm -0.19 / +0.11; at 10: +0.04 / -0.05,
+# -0.03 / +0.02, -0.02 / +0.16 (at 0: about the same). The normal output pays a little: mean angle to the
+# full mesh's normals 2.4 -> 2.9 degrees on the bunny's front view at level 2.
+LEVEL_CREASE_DEG = 10.0
 # Mean |cos| between a random face and the view direction: a face's projected area is its area times
 # |cos| (a closed mesh shows half of its faces; the others cost setup all the same).
 _MEAN_COS = 0.5
@@ -58,7 +65,7 @@ class MeshLods:
 
     vertices: np.ndarray
     faces: np.ndarray
-    crease_angle_deg: float = 30.0
+    crease_angle_deg: float = LEVEL_CREASE_DEG
     levels: dict[int, Level] = field(default_factory=dict)
     _welded: tuple[np.ndarray, np.ndarray] | None = None
     _centroids: np.ndarray | None = None

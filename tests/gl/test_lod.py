@@ -16,7 +16,7 @@ from service.render.raytrace import Tracer, reference_ao
 from service.scene.camera import pixel_rays_world
 from service.scene.mesh import geometry_from_arrays
 from service.scene.samples import box, combine
-from tests.conftest import ao_float, make_camera
+from tests.conftest import ao_float, make_camera, shared_mesh
 
 
 def _dense_sphere_on_floor(subdivisions: int = 6):
@@ -140,3 +140,31 @@ def test_meta_says_which_level_and_off_turns_it_off(client) -> None:
     )
     assert r.status_code == 200, r.text
     assert json.loads(r.headers["x-ssao-meta"])["lod"]["level"] == 0
+
+
+@pytest.mark.parametrize("method", ["hemisphere", "gtao"])
+def test_lod_on_the_scanned_bunny_costs_at_most_0_2_db(pipeline, method: str) -> None:
+    """The bunny on its floor from the front at 256² (bench/limits.py's case; extra coverage): the view draws
+    level 2 (17k of 69k triangles), whose AO is within 0.2 dB of the full mesh's against the truth (measured
+    +0.04 hemisphere, -0.05 gtao with the level's normals split at 10 degrees; -0.23 at the upload's 30)."""
+    from bench.harness import camera_for
+    from bench.limits import _view
+
+    shared_mesh("stanford-bunny.obj")
+    bv = _view("stanford-bunny/front")
+    g = bv.scene.geometry
+    camera = camera_for(bv, 256)
+
+    def job(use_lod: bool) -> RenderJob:
+        return dataclasses.replace(_job(g, camera, method, use_lod), radius=bv.scene.radius, mesh=MeshData.of(g))
+
+    full, low = pipeline.render(job(False)), pipeline.render(job(True))
+    assert low.lod_level == 2
+    origins, dirs = pixel_rays_world(camera)
+    truth = reference_ao(Tracer(g.vertices, g.faces), origins, dirs, bv.scene.radius, 128)["ao"].reshape(256, 256)
+    mask = packing.unpack_mask(full.gbuffer) & packing.unpack_mask(low.gbuffer)
+
+    def psnr(ao: np.ndarray) -> float:
+        return float(-10 * np.log10(np.mean((ao[mask] - truth[mask]) ** 2)))
+
+    assert psnr(ao_float(low)) > psnr(ao_float(full)) - 0.2
