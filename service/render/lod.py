@@ -27,9 +27,10 @@ import numpy as np
 
 from service.scene.camera import Camera
 
-# Pixels a triangle should cover (the median face in view) at the level chosen. Measured (bench/limits.py,
-# docs/performance.md): the AO error against the full mesh grows with the level, about -0.03 to -0.17 dB
-# at 2-6 pixels a triangle and -0.2 to -0.3 dB past 8 (bunny, rocker arm; hemisphere, gtao, hbao), so 4.
+# Pixels a triangle should cover (the median face in view) at the level chosen. Measured (levels' normals
+# at LEVEL_CREASE_DEG, 256², hemisphere and gtao against the truth, on 9 views of the bunny and the rocker
+# arm, tight framings included): at 4 the worst level costs -0.20 dB (bunny side, gtao), at 5 -0.33 (coarser
+# levels on the side and tight views), so 4.
 TARGET_PIXELS = 4.0
 # Levels stop halving here: below a few thousand triangles a G-buffer's cost is its pixels.
 MIN_TRIANGLES = 2000
