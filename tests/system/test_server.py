@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import base64
+import io
 import json
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
 import httpx
+import numpy as np
 import pytest
+from PIL import Image
 
 from tests.conftest import ServerProcess
 
@@ -32,17 +36,24 @@ def _params(i: int) -> dict:
 
 
 def _render(url: str, i: int) -> tuple[bytes, bytes, bytes]:
+    """The three images' pixels (decoded: ISA-L's deflate, level 1, gave a worker a one-byte-longer stream
+    for the same pixels once in a CI run, so the PNG bytes are not compared)."""
     r = httpx.post(url + "/v1/render", data={"params": json.dumps(_params(i))}, timeout=120)
     r.raise_for_status()
     images = r.json()["images"]
-    return images["ao"], images["normal"], images["depth"]
+    ao, normal, depth = (_pixels(images[k]) for k in ("ao", "normal", "depth"))
+    return ao, normal, depth
+
+
+def _pixels(png_b64: str) -> bytes:
+    return np.asarray(Image.open(io.BytesIO(base64.b64decode(png_b64)))).tobytes()
 
 
 def test_parallel_requests_equal_sequential_ones(server) -> None:
     sequential = [_render(server.url, i) for i in range(16)]
     with ThreadPoolExecutor(16) as ex:
         parallel = list(ex.map(lambda i: _render(server.url, i), range(16)))
-    assert parallel == sequential  # byte-identical PNGs, each answer to its own request
+    assert parallel == sequential  # the same pixels: each answer to its own request
     assert len(set(sequential)) == 16
 
 
