@@ -12,10 +12,18 @@ interleaved runs, loaded 2-core AMD EPYC). A mesher's strip order can beat the c
 0.72 against 0.78 by the count, and 11.9 against 13.3 ms), so the curve is taken only where the count says it
 is clearly better (fandisk and the teapot keep their order).
 
-Only the draw order changes: the GPU copy's index buffer. The triangle-index target maps back to the
-mesh's own face numbers (``face_order``), and the ranges the G-buffer draws apart (a solid part culled, the
-rest, occluder-only faces) keep their places. Chosen once, when a worker uploads the mesh: 35 ms for the
-bunny."""
+The GPU copy's vertices are then renumbered in the order the drawn faces first use them (vertex_order): a
+batch's vertices lie together in the vertex buffers, fetched in order. On the bunny's level 2 (17,364
+triangles, 256² front view) that took the scissored draw (vertex work, setup and culling) from 1.36 to 1.04
+ms and the G-buffer pass 0.88-0.92x (level / light mesh 2.9-3.3 -> 2.4-3.1 in the same runs; the light mesh,
+in its own order, 1.00-1.05x; the rocker arm's level 1.00x); medians and minima of 40-60 interleaved runs, 2
+llvmpipe threads, loaded 2-core AMD EPYC. The images are the same bit for bit: each vertex is shaded as
+before and each triangle keeps its corners' order.
+
+Only the draw order changes: the GPU copy's index buffer and the order of its vertex buffers. The
+triangle-index target maps back to the mesh's own face numbers (``face_order``), and the ranges the G-buffer
+draws apart (a solid part culled, the rest, occluder-only faces) keep their places. Chosen once, when a
+worker uploads the mesh: 35 ms for the bunny (and 5 ms for its vertex order)."""
 
 from __future__ import annotations
 
@@ -73,3 +81,13 @@ def draw_order(vertices: np.ndarray, faces: np.ndarray, ranges: list[tuple[int, 
             order[start:end] = start + curve
             changed = True
     return order if changed else None
+
+
+def vertex_order(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """The vertices in the order the (drawn) faces first use them, unused ones last (new position -> vertex
+    number): the GPU copy's vertex buffers in this order, the vertices a batch fetches lie together and in
+    the order it fetches them. 4.7 ms for the bunny's 208k indices (np.unique took 33)."""
+    idx = np.asarray(faces, dtype=np.int64).reshape(-1)
+    first = np.full(int(n_vertices), len(idx), dtype=np.int64)
+    np.minimum.at(first, idx, np.arange(len(idx), dtype=np.int64))
+    return np.argsort(first, kind="stable")

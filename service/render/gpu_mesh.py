@@ -274,9 +274,15 @@ class GpuMeshes:
         n = int(faces.shape[0])
         cuts = sorted({0, min(closed.faces, n - hidden), n - hidden, n})
         order = draw_order.draw_order(vertices, faces, list(itertools.pairwise(cuts)))
-        vbo = self.ctx.buffer(np.ascontiguousarray(vertices, dtype="f4").tobytes())
-        nbo = self.ctx.buffer(np.ascontiguousarray(normals, dtype="f4").tobytes())
-        ibo = self.ctx.buffer(np.ascontiguousarray(faces if order is None else faces[order], dtype="u4").tobytes())
+        drawn = np.asarray(faces if order is None else faces[order])
+        # The GPU copy's vertices in the order the drawn faces first use them (draw_order.vertex_order); the
+        # CPU's stay as they are (culled_faces reads them by the solid's vertex numbers).
+        vorder = draw_order.vertex_order(drawn, len(vertices))
+        renumber = np.empty(len(vorder), dtype=np.int64)
+        renumber[vorder] = np.arange(len(vorder))
+        vbo = self.ctx.buffer(np.ascontiguousarray(np.asarray(vertices)[vorder], dtype="f4").tobytes())
+        nbo = self.ctx.buffer(np.ascontiguousarray(np.asarray(normals)[vorder], dtype="f4").tobytes())
+        ibo = self.ctx.buffer(np.ascontiguousarray(renumber[drawn], dtype="u4").tobytes())
         gm = GpuMesh(
             self.ctx,
             (vbo, nbo, ibo),

@@ -1,5 +1,6 @@
 """Triangles drawn in another order than the file's (service/render/draw_order.py): the same images, and
-rtao's triangle-index target maps back to the mesh's own faces (its rays start on the right triangle)."""
+rtao's triangle-index target maps back to the mesh's own faces (its rays start on the right triangle); the
+GPU copy's vertices in first-use order give the same images as the mesh's own vertex order."""
 
 from __future__ import annotations
 
@@ -34,3 +35,26 @@ def test_a_reordered_mesh_renders_as_in_file_order(pipeline, monkeypatch, method
     assert pipeline.meshes._gpu[g.mesh_id + ":file-order"].face_order is None
     np.testing.assert_array_equal(sorted_.gbuffer, filed.gbuffer)
     np.testing.assert_array_equal(sorted_.ao, filed.ao)
+
+
+@pytest.mark.parametrize("method", ["rtao", "hemisphere"])
+def test_vertices_in_first_use_order_render_as_in_the_files_order(pipeline, monkeypatch, method: str) -> None:
+    knot = trimesh.creation.torus(1.0, 0.35, major_sections=64, minor_sections=24)
+    rng = np.random.default_rng(4)
+    perm = rng.permutation(len(knot.vertices))  # vertices scattered: first use renumbers nearly all of them
+    inverse = np.empty_like(perm)
+    inverse[perm] = np.arange(len(perm))
+    g = geometry_from_arrays(
+        np.asarray(knot.vertices)[perm], inverse[np.asarray(knot.faces)], normals="smooth", mesh_id=f"vorder-{method}"
+    )
+    camera = make_camera(g, eye=(2.2, 1.6, 2.4), target=(0, 0, 0), width=96, height=96)
+
+    def job(mesh_id: str) -> RenderJob:
+        mesh = dataclasses.replace(MeshData.of(g), mesh_id=mesh_id)
+        return RenderJob(mesh_id, camera, method, 8, 0.4, True, ("ao", "normal", "depth"), mesh=mesh)
+
+    first_use = pipeline.render(job(g.mesh_id))
+    monkeypatch.setattr(draw_order, "vertex_order", lambda faces, n: np.arange(n))  # the mesh's own order
+    own = pipeline.render(job(g.mesh_id + ":own-order"))
+    np.testing.assert_array_equal(first_use.gbuffer, own.gbuffer)
+    np.testing.assert_array_equal(first_use.ao, own.ao)

@@ -44,3 +44,12 @@ def test_ranges_keep_their_places() -> None:
         assert np.array_equal(np.sort(order[start:end]), np.arange(start, end))
     # A range of fewer than one batch of triangles stays as it is.
     assert np.array_equal(order[5000:], np.arange(5000, len(f)))
+
+
+def test_vertex_order_is_first_use_with_unused_vertices_last() -> None:
+    faces = np.array([[5, 2, 7], [2, 0, 5], [7, 3, 0]])
+    order = draw_order.vertex_order(faces, 9)
+    assert order.tolist() == [5, 2, 7, 0, 3, 1, 4, 6, 8]  # as the faces first name them, then 1, 4, 6, 8
+    renumber = np.empty(9, dtype=np.int64)
+    renumber[order] = np.arange(9)
+    assert renumber[faces].tolist() == [[0, 1, 2], [1, 3, 0], [2, 4, 3]]  # each new vertex the next number
