@@ -15,6 +15,10 @@ from service.render.job import MeshData, RenderJob
 from service.scene import solid
 from service.scene.camera import Camera
 
+# The most vertices a mesh's GPU copy indexes with 16 bits: 0..65534, as 65535 is the fixed primitive
+# restart index of 16-bit indices (moderngl may enable GL_PRIMITIVE_RESTART_FIXED_INDEX).
+SHORT_INDICES = 0xFFFF
+
 
 class RenderError(RuntimeError):
     pass
@@ -69,6 +73,7 @@ class GpuMesh:
     occlusion: OcclusionQuery | None = None  # the context's (GpuMeshes'); None: one of its own
     cap_checks: int = field(default=0, init=False)
     caps_shown: int = field(default=0, init=False)
+    index_size: int = 4  # bytes an index in the index buffer (GpuMeshes._upload: 2 where the vertices allow)
 
     def vao(self, prog: moderngl.Program) -> moderngl.VertexArray:
         """The mesh's buffers bound for ``prog``: positions, and normals when the program reads them."""
@@ -76,7 +81,8 @@ class GpuMesh:
         if vao is None:
             vbo, nbo, ibo = self.buffers
             attrs = [(vbo, "3f", "in_position")] + ([(nbo, "3f", "in_normal")] if "in_normal" in prog else [])
-            vao = self.vaos[id(prog)] = self.ctx.vertex_array(prog, attrs, index_buffer=ibo, index_element_size=4)
+            size = self.index_size
+            vao = self.vaos[id(prog)] = self.ctx.vertex_array(prog, attrs, index_buffer=ibo, index_element_size=size)
         return vao
 
     def culled_faces(self, cam: Camera) -> str | None:
@@ -282,7 +288,10 @@ class GpuMeshes:
         renumber[vorder] = np.arange(len(vorder))
         vbo = self.ctx.buffer(np.ascontiguousarray(np.asarray(vertices)[vorder], dtype="f4").tobytes())
         nbo = self.ctx.buffer(np.ascontiguousarray(np.asarray(normals)[vorder], dtype="f4").tobytes())
-        ibo = self.ctx.buffer(np.ascontiguousarray(renumber[drawn], dtype="u4").tobytes())
+        # 16-bit indices where the vertices allow (a level of detail, a light mesh): the scissored draw of
+        # the bunny's level 2 (22,147 vertices) took 0.90-0.94x the time with 32-bit ones.
+        index_size = 2 if len(vorder) <= SHORT_INDICES else 4
+        ibo = self.ctx.buffer(np.ascontiguousarray(renumber[drawn], dtype=f"u{index_size}").tobytes())
         gm = GpuMesh(
             self.ctx,
             (vbo, nbo, ibo),
@@ -292,6 +301,7 @@ class GpuMeshes:
             vertices if closed.winding else None,
             occlusion=self.occlusion,
             face_order=order,
+            index_size=index_size,
         )
         if closed.capped:
             gm._caps = cap_buffer(self.ctx, closed)  # with the mesh's buffers: a capped mesh holds four

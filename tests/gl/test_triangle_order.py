@@ -1,6 +1,7 @@
 """Triangles drawn in another order than the file's (service/render/draw_order.py): the same images, and
 rtao's triangle-index target maps back to the mesh's own faces (its rays start on the right triangle); the
-GPU copy's vertices in first-use order give the same images as the mesh's own vertex order."""
+GPU copy's vertices in first-use order, and 16-bit indices, give the same images as the mesh's own vertex
+order and 32-bit indices."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from service.render import draw_order
+from service.render import draw_order, gpu_mesh
 from service.render.job import MeshData, RenderJob
 from service.scene.mesh import geometry_from_arrays
 from tests.conftest import make_camera
@@ -58,3 +59,21 @@ def test_vertices_in_first_use_order_render_as_in_the_files_order(pipeline, monk
     own = pipeline.render(job(g.mesh_id + ":own-order"))
     np.testing.assert_array_equal(first_use.gbuffer, own.gbuffer)
     np.testing.assert_array_equal(first_use.ao, own.ao)
+
+
+def test_16_bit_indices_render_as_32_bit_ones(pipeline, monkeypatch) -> None:
+    knot = trimesh.creation.torus(1.0, 0.35, major_sections=64, minor_sections=24)
+    g = geometry_from_arrays(np.asarray(knot.vertices), np.asarray(knot.faces), normals="smooth", mesh_id="u16")
+    camera = make_camera(g, eye=(2.2, 1.6, 2.4), target=(0, 0, 0), width=96, height=96)
+
+    def job(mesh_id: str) -> RenderJob:
+        mesh = dataclasses.replace(MeshData.of(g), mesh_id=mesh_id)
+        return RenderJob(mesh_id, camera, "rtao", 8, 0.4, True, ("ao", "normal", "depth"), mesh=mesh)
+
+    short = pipeline.render(job(g.mesh_id))
+    assert pipeline.meshes._gpu[g.mesh_id].index_size == 2
+    monkeypatch.setattr(gpu_mesh, "SHORT_INDICES", 0)  # 32-bit indices from here on
+    long = pipeline.render(job(g.mesh_id + ":u32"))
+    assert pipeline.meshes._gpu[g.mesh_id + ":u32"].index_size == 4
+    np.testing.assert_array_equal(short.gbuffer, long.gbuffer)
+    np.testing.assert_array_equal(short.ao, long.ao)
