@@ -288,8 +288,10 @@ class GpuMeshes:
         renumber[vorder] = np.arange(len(vorder))
         vbo = self.ctx.buffer(np.ascontiguousarray(np.asarray(vertices)[vorder], dtype="f4").tobytes())
         nbo = self.ctx.buffer(np.ascontiguousarray(np.asarray(normals)[vorder], dtype="f4").tobytes())
-        # 16-bit indices where the vertices allow (a level of detail, a light mesh): the scissored draw of
-        # the bunny's level 2 (22,147 vertices) took 0.90-0.94x the time with 32-bit ones.
+        # 16-bit indices where the vertices allow (a level of detail, a light mesh): the bunny's level 2
+        # (22,147 vertices) drawn scissored to a pixel (vertex work, culling) took 0.90-0.94x the time of
+        # 32-bit ones, its 256² G-buffer pass 0.96-0.97x (paired medians of 150 shuffled runs, 2 views;
+        # its light mesh 0.98-1.00x), on llvmpipe with 2 threads, loaded 2-core AMD EPYC.
         index_size = 2 if len(vorder) <= SHORT_INDICES else 4
         ibo = self.ctx.buffer(np.ascontiguousarray(renumber[drawn], dtype=f"u{index_size}").tobytes())
         gm = GpuMesh(
