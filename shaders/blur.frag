@@ -62,6 +62,9 @@
 #ifndef BLOCKS
 #define BLOCKS 0
 #endif
+#ifndef DIAGONAL
+#define DIAGONAL 0
+#endif
 const int OFFSETS[TAP_COUNT] = TAP_OFFSETS;  // the taps besides the centre, in steps
 
 uniform sampler2D u_ao;        // guided texel (AO, depth/far, normal bytes), NEAREST, read with texelFetch
@@ -84,7 +87,7 @@ layout(location = 0) out vec4 f_ao;   // guided texel of pixel (2x, y)
 layout(location = 1) out vec4 f_odd;  // and of (2x + 1, y)
 #elif BLOCKS == 2
 layout(location = 0) out vec4 f_ao;   // AO of pixels (2x, 2y), (2x + 1, 2y), (2x, 2y + 1), (2x + 1, 2y + 1)
-#elif GUIDE_OUT
+#elif GUIDE_OUT || DIAGONAL
 layout(location = 0) out vec4 f_ao;  // the guided texel again, for the next pass
 #else
 layout(location = 0) out float f_ao;
@@ -128,9 +131,8 @@ Centre centre_of(ivec2 px, vec4 t, vec2 size, ivec2 offset1) {
     return c;
 }
 
-// The weight of the neighbour i taps away, guided texel tq, at pixel q (inside: within the image).
-float tap_weight(Centre c, int i, vec4 tq, ivec2 q, vec2 size, bool inside) {
-    vec3 d = c.base0 + float(i) * c.base_step + (c.ray0 + float(i) * c.ray_step) * tq.g - c.p0;
+// How well a neighbour at d from the centre's point (guided texel tq, at pixel q) lies on its surface.
+float surface_weight(Centre c, vec3 d, vec4 tq, ivec2 q, vec2 size) {
 #if VIEW_ENCODING
     vec3 nq = unpack_normal_view(vec4(tq.ba, 0.0, 0.0), pixel_to_eye(vec2(q), size, u_ndc_scale, u_ndc_offset));
 #else
@@ -145,7 +147,13 @@ float tap_weight(Centre c, int i, vec4 tq, ivec2 q, vec2 size, bool inside) {
 #endif
     float s = max(dot(c.n0, nq), u_normal_floor);
     for (int k = 0; k < NORMAL_SQUARINGS; ++k) s *= s;
-    return (inside && tq.g < 1.0) ? u_kernel[abs(i)] * exp(-h * h - r2) * s : 0.0;
+    return exp(-h * h - r2) * s;
+}
+
+// The weight of the neighbour i taps away, guided texel tq, at pixel q (inside: within the image).
+float tap_weight(Centre c, int i, vec4 tq, ivec2 q, vec2 size, bool inside) {
+    vec3 d = c.base0 + float(i) * c.base_step + (c.ray0 + float(i) * c.ray_step) * tq.g - c.p0;
+    return (inside && tq.g < 1.0) ? u_kernel[abs(i)] * surface_weight(c, d, tq, q, size) : 0.0;
 }
 
 #if BLOCKS
@@ -168,7 +176,37 @@ float blur5(ivec2 px, vec2 size, ivec2 dir, vec4 t, vec4 q0, vec4 q1, vec4 q2, v
 }
 #endif
 
-#if BLOCKS == 1
+#if DIAGONAL
+// The super-tile pass (packing.glsl: tile_phase), before the blur: the four taps at (+-2, +-2) lie in the
+// four phases of the 2x2 super-tile whatever the pixel's place in it, so their mean cancels the phases'
+// shifts on a plane; the blur's 4-wide box then cancels the 4x4 tile, and the two together average an 8x8
+// box. The centre keeps a small weight (DIAG_CENTRE: 1.6% off balance) for where no tap lies on its surface,
+// and 4 more as the share falls (super_tile_share: the AO pass shifted its phases by as much): at 0 the pass
+// passes the texel through.
+const float DIAG_CENTRE = 1.0 / 16.0;
+void main() {
+    ivec2 px = ivec2(gl_FragCoord.xy);
+    ivec2 isize = textureSize(u_ao, 0);
+    vec2 size = vec2(isize);
+    vec4 t = texelFetch(u_ao, px, 0);
+    if (t.g >= 1.0) { f_ao = vec4(1.0, t.gba); return; }
+    Centre c = centre_of(px, t, size, ivec2(1, 0));
+    float share = super_tile_share(c.p0, size, u_ndc_scale, u_radius);
+    if (share <= 0.0) { f_ao = t; return; }
+    float wsum = DIAG_CENTRE + 4.0 * (1.0 - share);
+    float sum = t.r * wsum;
+    for (int j = 0; j < 4; ++j) {
+        ivec2 q = px + ivec2((j & 1) == 0 ? -2 : 2, j < 2 ? -2 : 2);
+        if (any(lessThan(q, ivec2(0))) || any(greaterThanEqual(q, isize))) continue;
+        vec4 tq = texelFetch(u_ao, q, 0);
+        if (tq.g >= 1.0) continue;
+        float w = share * surface_weight(c, texel_point(vec2(q), size, tq.g) - c.p0, tq, q, size);
+        sum += tq.r * w;
+        wsum += w;
+    }
+    f_ao = vec4(sum / wsum, t.gba);
+}
+#elif BLOCKS == 1
 // The horizontal pass, two pixels a fragment (2x and 2x + 1 of row y): 6 texels for both, not 10; each
 // written as its guided texel to its half-width target (the even and the odd columns).
 void main() {

@@ -100,6 +100,36 @@ float bayer4(ivec2 q) {
     return (float(i * 4 + j) + 0.5) / 16.0;
 }
 
+// The super-tile: 2x2 of the 4x4 noise tiles, phase 0..3 (tiles (0,0), (1,1), (1,0), (0,1) by
+// tile_phase's order). A 4x4 tile gives each of its 16 rotations one step jitter, so a march direction that
+// sees an occluder crosses it with one fixed ladder of steps per tile: on the cornell-box sample's side walls
+// (a grazing wall, R over 100 texels, 8 steps) the tile's average changed in a staircase across columns, the
+// vertical streaks issue 11 names. hbao and gtao shift the jitter by a quarter and the rotation by a quarter
+// of its spacing per phase (64 rotations, each with 4 ladders, per 8x8), and their denoiser's super-tile
+// pass (blur.frag: DIAGONAL) averages the four phases exactly on a plane.
+// Only where R spans many texels: a quarter of a step moves a sample by about R / (4 x steps) texels, and
+// where that is under a texel the phases fetch much the same texels and averaging them only blurs (pooled
+// PSNR at 256², the share 1 everywhere: hbao -0.21, gtao -0.23 dB held-out, the tight views, R 11-20
+// texels, down to -1.9 dB; with the share below, -0.00 and -0.02 dB; the cornell-box sample at 512² has R at
+// 61-97 texels). The share rises from 0 at SUPER_TILE_FROM texels to 1 at SUPER_TILE_FULL (R projected at
+// the pixel's depth; NumPy twin: denoise.super_tile_share).
+const float SUPER_TILE_FROM = 32.0;  // a quarter step of 8 moves a sample 1 texel
+const float SUPER_TILE_FULL = 64.0;  // and 2
+float super_tile_share(vec3 p, vec2 size, vec2 ndc_scale, float radius) {
+    vec2 ppu = texels_per_unit(p, size, ndc_scale);
+    return clamp((radius * 0.5 * (ppu.x + ppu.y) - SUPER_TILE_FROM) / (SUPER_TILE_FULL - SUPER_TILE_FROM), 0.0, 1.0);
+}
+
+float tile_phase(ivec2 q) {
+    ivec2 t = (q / 4) % 2;
+    return float(t.x * 2 + (t.x ^ t.y));
+}
+
+// The step jitter of the super-tile: bayer4 shifted by share x a quarter per phase.
+float tile_jitter(ivec2 q, float share) {
+    return fract(bayer4(q) + share * tile_phase(q) * 0.25);
+}
+
 // -- View-ray-relative normal encoding (request option normal_encoding "view"; NumPy twin: packing.py's
 // view_frame / pack_view / unpack_normal_view). The camera encoding above rebuilds z >= 0, but perspective
 // makes visible normals with n.z < 0 (a surface near the screen edge, turned away from the optical axis

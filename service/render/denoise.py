@@ -60,6 +60,7 @@ class Filter:
     coarse_steps: tuple[int, ...] = ()  # the schedule where the depth step is coarse (COARSE_STEP_OVER_R); () none
     normal_floor: float = NORMAL_FLOOR
     offsets: tuple[int, ...] = (-2, -1, 0, 1, 2)  # the taps, in steps (shaders/blur.frag: TAP_OFFSETS)
+    super_tile: bool = False  # a first pass averaging the 2x2 super-tile's phases (blur.frag: DIAGONAL)
 
     @property
     def normal_power(self) -> int:
@@ -105,7 +106,27 @@ ATROUS = Filter(
     extent=0.3,
     extent_per_sample=True,
 )
-FILTERS: dict[str, Filter] = {f.name: f for f in (BLUR, ATROUS)}
+# The blur of the marching methods (hbao, gtao), whose step jitter and rotation follow the 8x8 super-tile
+# where R spans 32 texels or more (shaders/packing.glsl: tile_phase, super_tile_share): the super-tile pass
+# first, then the blur. On the cornell-box sample at 512² (R 61-97 texels) the bands along the back wall's
+# edges and the striations across the short box go and the side walls' streaks soften (docs/samples.md);
+# pooled PSNR at 256² (54 views, one run; train / held-out): hbao 23.48 / 23.12 -> 23.57 / 23.12 dB, gtao
+# 24.18 / 23.98 -> 24.13 / 23.96 (everywhere, without the share: -0.21 and -0.23 dB held-out).
+TILED = dataclasses.replace(BLUR, name="tiled", super_tile=True)
+FILTERS: dict[str, Filter] = {f.name: f for f in (BLUR, ATROUS, TILED)}
+# The super-tile pass's taps (+-2, +-2: one in each phase) and its centre's weight (blur.frag: DIAG_CENTRE)
+DIAGONAL_TAPS = ((-2, -2), (2, -2), (-2, 2), (2, 2))
+DIAGONAL_CENTRE = 1.0 / 16.0
+SUPER_TILE_FROM, SUPER_TILE_FULL = 32.0, 64.0  # texels of R (shaders/packing.glsl: super_tile_share)
+
+
+def super_tile_share(
+    positions: np.ndarray, scale: tuple[float, float], size: tuple[int, int], radius: float
+) -> np.ndarray:
+    """(H, W) share of the super-tile at camera-space ``positions`` (perspective) for an image of ``size``
+    (W, H): 0 up to R projected over SUPER_TILE_FROM texels, 1 from SUPER_TILE_FULL."""
+    ppu = 0.5 * (scale[0] * size[0] + scale[1] * size[1]) * 0.5 / np.maximum(-positions[..., 2], 1e-30)
+    return np.clip((radius * ppu - SUPER_TILE_FROM) / (SUPER_TILE_FULL - SUPER_TILE_FROM), 0.0, 1.0)
 
 
 def tap_weight(
@@ -186,6 +207,44 @@ def filter_pass(
     return np.where(surface, total / np.maximum(wsum, 1e-30), 1.0)
 
 
+def super_tile_pass(
+    ao: np.ndarray,
+    positions: np.ndarray,
+    normals: np.ndarray,
+    surface: np.ndarray,
+    f: Filter,
+    radius: float,
+    samples: int,
+    far: float,
+    scale: tuple[float, float],
+) -> np.ndarray:
+    """blur.frag's DIAGONAL pass over (H, W) ``ao``: the centre at DIAGONAL_CENTRE + 4 (1 - share) and the
+    four taps at (+-2, +-2), each at share x its surface term. Background pixels come out 1."""
+    a = np.asarray(ao, dtype=np.float64)
+    share = super_tile_share(positions, scale, (a.shape[1], a.shape[0]), radius)
+    wsum = DIAGONAL_CENTRE + 4.0 * (1.0 - share)
+    total = a * wsum
+    for dx, dy in DIAGONAL_TAPS:
+        ok = _shifted(surface, dy, dx, False)
+        w = tap_weight(
+            positions,
+            normals,
+            _shifted(positions, dy, dx, 0.0),
+            _shifted(normals, dy, dx, 0.0),
+            1.0,
+            radius,
+            f.plane,
+            f.normal_power,
+            f.extent_for(samples),
+            f.depth_steps * far / packing.DEPTH_LEVELS,
+            f.normal_floor,
+        )
+        w = np.where(ok, share * w, 0.0)
+        total += w * _shifted(a, dy, dx, 0.0)
+        wsum = wsum + w
+    return np.where(surface, total / wsum, 1.0)
+
+
 def denoise(
     ao: np.ndarray,
     gbuffer: np.ndarray,
@@ -207,6 +266,9 @@ def denoise(
     normals = packing.unpack_normal_encoded(gbuffer, normal_encoding, to_eye)
     f = f.for_depth_step(far / packing.DEPTH_LEVELS, radius)
     out = np.asarray(ao, dtype=np.float64)
+    if f.super_tile:
+        out = super_tile_pass(out, positions, normals, surface, f, radius, samples, far, scale)
+        out = np.floor(np.clip(out, 0.0, 1.0) * 65535 + 0.5) / 65535
     passes = f.passes()
     for k, (direction, step) in enumerate(passes):
         out = filter_pass(out, positions, normals, surface, direction, step, f, radius, samples, far)

@@ -145,6 +145,8 @@ def denoise(
         "u_ndc_scale": cam.scale,
         "u_ndc_offset": cam.offset,
     }
+    if f.super_tile:
+        ao_tex = _super_tile(pl, job, f, ao_tex, uniforms, frame)
     if blocks and not guided and blocked(f, bent_tex is not None):
         return _denoise_blocked(pl, job, f, ao_tex, uniforms, frame), None
     src, bsrc = ao_tex, bent_tex
@@ -167,6 +169,20 @@ def denoise(
         pl._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
         src, bsrc = dst, bdst
     return src, bsrc
+
+
+def _super_tile(
+    pl: Any, job: RenderJob, f: filters.Filter, ao_tex: moderngl.Texture, uniforms: dict, frame: Any
+) -> moderngl.Texture:
+    """blur.frag's DIAGONAL pass: the super-tile's four phases averaged, into guided texels for the blur."""
+    defines = blur_defines(f, job.camera.orthographic, job.normal_encoding) + "#define DIAGONAL 1\n"
+    prog = pl._cached("fullscreen.vert", "blur.frag", False, defines)
+    set_uniforms(prog, uniforms)
+    dst = frame.texture(ao_tex.size, 4, ao_tex.dtype)
+    frame.own(pl.ctx.framebuffer([dst])).use()
+    ao_tex.use(0)
+    pl._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
+    return dst
 
 
 def _denoise_blocked(

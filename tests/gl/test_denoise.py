@@ -11,6 +11,7 @@ import pytest
 
 from service.render import denoise, packing
 from service.render.job import MeshData, RenderJob
+from service.render.methods import METHODS
 from service.scene.mesh import geometry_from_arrays
 from service.scene.samples import box, combine, sphere
 from tests.conftest import ao_float, make_camera
@@ -22,30 +23,49 @@ def _scene():
     return combine(parts, "denoise-twin")
 
 
-def _room_job(method: str, size: tuple[int, int], blur: bool, normal_encoding: str = "camera") -> RenderJob:
+def _room_job(
+    method: str, size: tuple[int, int], blur: bool, normal_encoding: str = "camera", radius: float = 0.5
+) -> RenderJob:
     """The scene seen into its corner (4 rays for rtao, 16 samples otherwise, R 0.5), AO only."""
     g = _scene()
     camera = make_camera(g, eye=(1.6, 1.1, 1.4), target=(-0.2, 0.4, -1.5), fov=70.0, width=size[0], height=size[1])
     mesh = MeshData(g.mesh_id, g.vertices, g.normals, g.faces)
     samples = 4 if method == "rtao" else 16
-    return RenderJob(g.mesh_id, camera, method, samples, 0.5, blur, ("ao",), mesh=mesh, normal_encoding=normal_encoding)
+    return RenderJob(
+        g.mesh_id, camera, method, samples, radius, blur, ("ao",), mesh=mesh, normal_encoding=normal_encoding
+    )
 
 
 # (45, 31): odd, the blocked passes' last column and row (rtao's a-trous, a pixel a fragment, hardly
-# changes so small an image)
+# changes so small an image). R 2 and 5 (hbao, gtao: the tiled filter): R spans 30-70 texels, where the super-tile
+# pass fades in (share 0.25-0.9); at R 0.5 its share is 0.
 @pytest.mark.parametrize(
-    ("method", "size"),
-    [("hemisphere", (96, 80)), ("gtao", (96, 80)), ("rtao", (96, 80)), ("hemisphere", (45, 31)), ("gtao", (45, 31))],
+    ("method", "size", "radius"),
+    [
+        ("hemisphere", (96, 80), 0.5),
+        ("gtao", (96, 80), 0.5),
+        ("rtao", (96, 80), 0.5),
+        ("hemisphere", (45, 31), 0.5),
+        ("gtao", (45, 31), 0.5),
+        ("hbao", (96, 80), 2.0),
+        ("gtao", (45, 31), 5.0),
+    ],
 )
 @pytest.mark.parametrize("encoding", ["camera", "view"])
-def test_gl_denoiser_matches_its_numpy_twin(pipeline, method: str, encoding: str, size: tuple[int, int]) -> None:
-    """rtao's a-trous runs a pixel a fragment, the screen-space blur blocked (gl_passes.blocked): both the
-    twin's maths."""
-    job = _room_job(method, size, blur=False, normal_encoding=encoding)
+def test_gl_denoiser_matches_its_numpy_twin(
+    pipeline, method: str, encoding: str, size: tuple[int, int], radius: float
+) -> None:
+    """rtao's a-trous runs a pixel a fragment, the screen-space blur blocked (gl_passes.blocked), hbao's and
+    gtao's after the super-tile pass: all the twin's maths."""
+    job = _room_job(method, size, blur=False, normal_encoding=encoding, radius=radius)
     camera = job.camera
     raw = pipeline.render(job)
     out = pipeline.render(dataclasses.replace(job, blur=True))
-    f = denoise.FILTERS["atrous" if method == "rtao" else "blur"]
+    f = denoise.FILTERS[METHODS[method].denoiser]
+    if f.super_tile and radius > 1:
+        pos = packing.reconstruct_positions(raw.gbuffer, camera.far, camera.scale, camera.offset)
+        share = denoise.super_tile_share(pos, camera.scale, size, radius)[packing.unpack_mask(raw.gbuffer)]
+        assert 0.1 < share.mean() < 0.95 and share.max() > 0.5, (share.mean(), share.max())
     twin = denoise.denoise(
         ao_float(raw), raw.gbuffer, camera.far, camera.scale, camera.offset, f, job.radius, job.samples, encoding
     )
@@ -132,6 +152,28 @@ def test_tent_box_kernel_removes_the_4x4_noise_on_a_plane() -> None:
     inner = out[4:-4, 4:-4]
     assert inner.max() - inner.min() <= 2 / 255, (inner.min(), inner.max())
     assert abs(inner.mean() - tile.mean()) <= 1 / 255
+
+
+def test_super_tile_pass_removes_the_8x8_pattern_on_a_plane() -> None:
+    """hbao's and gtao's noise on a plane: a 4x4 tile whose four super-tile phases (2x2 tiles) are shifted
+    apart (shaders/packing.glsl: tile_phase). Where R spans many texels the tiled filter (super-tile pass,
+    then the blur) leaves it flat; the blur alone leaves the phases' 4-texel blocks; where R spans few
+    texels (share 0) the tiled filter is the blur."""
+    gbuf, far, scale, offset = _plane_gbuffer(30.0, size=64)
+    rng = np.random.default_rng(5)
+    tile = np.tile(rng.uniform(0.3, 0.7, (4, 4)), (2, 2))
+    phase_shift = np.kron(np.array([[0.0, 0.15], [-0.1, 0.05]]), np.ones((4, 4)))
+    ao = np.tile(tile + phase_shift, (8, 8))
+    # R 20: 160-380 texels here (share 1); its 3-D extent (0.5 R) leaves the kernels as they are
+    tiled = denoise.denoise(ao, gbuf, far, scale, offset, denoise.TILED, radius=20.0, samples=16)[6:-6, 6:-6]
+    blur = denoise.denoise(ao, gbuf, far, scale, offset, denoise.BLUR, radius=20.0, samples=16)[6:-6, 6:-6]
+    # measured: 1 code apart (DIAG_CENTRE's 1.6% off balance, the roundings); the blur alone 48 codes
+    assert tiled.max() - tiled.min() <= 2 / 255, (tiled.min(), tiled.max())
+    assert blur.max() - blur.min() >= 30 / 255, (blur.min(), blur.max())
+    assert abs(tiled.mean() - ao.mean()) <= 1 / 255
+    # R 0.05: under 2 texels, share 0
+    small = denoise.denoise(ao, gbuf, far, scale, offset, denoise.TILED, radius=0.05, samples=16)
+    assert np.array_equal(small, denoise.denoise(ao, gbuf, far, scale, offset, denoise.BLUR, radius=0.05, samples=16))
 
 
 def test_convex_edge_neighbours_get_little_weight() -> None:
