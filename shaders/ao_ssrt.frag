@@ -71,6 +71,11 @@ void main() {
                             VIEW_ENCODING);
 
     vec2 r = texelFetch(u_noise, px % 4, 0).rg * 2.0 - 1.0;
+    // The rotation and the step jitter follow the 8x8 super-tile where R spans many texels (packing.glsl:
+    // tile_phase; the denoiser's super-tile pass averages its phases)
+    float share = super_tile_share(p, size, u_ndc_scale, u_radius);
+    float turn = share * tile_phase(px) * (2.0 * 3.14159265358979 / 64.0);
+    r = vec2(cos(turn) * r.x - sin(turn) * r.y, sin(turn) * r.x + cos(turn) * r.y);
     mat3 tbn = noise_frame(n, r);
 
     int steps = min(u_samples, MAX_STEPS);
@@ -79,7 +84,7 @@ void main() {
     // the height above the tangent plane of texel q's point at depth d, dot(n, texel_point(q, d) - p),
     // linear in q for either part: h(q, d) = dot(na, q) + na0 + d (dot(nq, q) + nc) - np.
     // Written so for llvmpipe: a pow, a far_ray and a length a step cost 30% of the pass.
-    float jitter = bayer4(px);
+    float jitter = tile_jitter(px, share);
     float lens[MAX_STEPS];
     for (int k = 0; k < steps; ++k) lens[k] = pow((float(k) + jitter) / float(steps), u_power) * u_radius;
     vec3 origin = p + n * (u_bias * u_radius);

@@ -104,7 +104,7 @@ float bayer4(ivec2 q) {
 // tile_phase's order). A 4x4 tile gives each of its 16 rotations one step jitter, so a march direction that
 // sees an occluder crosses it with one fixed ladder of steps per tile: on the cornell-box sample's side walls
 // (a grazing wall, R over 100 texels, 8 steps) the tile's average changed in a staircase across columns, the
-// vertical streaks issue 11 names. hbao and gtao shift the jitter by a quarter and the rotation by a quarter
+// vertical streaks issue 11 names. hbao, gtao and ssrt shift the jitter by a quarter and the rotation by a quarter
 // of its spacing per phase (64 rotations, each with 4 ladders, per 8x8), and their denoiser's super-tile
 // pass (blur.frag: DIAGONAL) averages the four phases exactly on a plane.
 // Only where R spans many texels: a quarter of a step moves a sample by about R / (4 x steps) texels, and

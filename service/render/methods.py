@@ -116,6 +116,7 @@ SSRT = Method(
     shader="ao_ssrt.frag",
     presets={"low": 16, "medium": 24, "high": 32, "ultra": 64},
     default_preset="medium",
+    denoiser="tiled",  # its jitter and rotation follow the 8x8 super-tile (denoise.TILED)
     params={"bias": 0.0025, "max_thickness": 1000.0, "min_thickness": 1.0, "power": 0.75},
     max_samples=512,
     back_layer=True,

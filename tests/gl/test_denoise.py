@@ -37,7 +37,7 @@ def _room_job(
 
 
 # (45, 31): odd, the blocked passes' last column and row (rtao's a-trous, a pixel a fragment, hardly
-# changes so small an image). R 2 and 5 (hbao, gtao: the tiled filter): R spans 30-70 texels, where the super-tile
+# changes so small an image). R 2 and 5 (hbao, gtao, ssrt: the tiled filter): R spans 30-70 texels, where the super-tile
 # pass fades in (share 0.25-0.9); at R 0.5 its share is 0.
 @pytest.mark.parametrize(
     ("method", "size", "radius"),
@@ -48,6 +48,7 @@ def _room_job(
         ("hemisphere", (45, 31), 0.5),
         ("gtao", (45, 31), 0.5),
         ("hbao", (96, 80), 2.0),
+        ("ssrt", (96, 80), 2.0),
         ("gtao", (45, 31), 5.0),
     ],
 )
@@ -56,7 +57,7 @@ def test_gl_denoiser_matches_its_numpy_twin(
     pipeline, method: str, encoding: str, size: tuple[int, int], radius: float
 ) -> None:
     """rtao's a-trous runs a pixel a fragment, the screen-space blur blocked (gl_passes.blocked), hbao's and
-    gtao's after the super-tile pass: all the twin's maths."""
+    gtao's and ssrt's after the super-tile pass: all the twin's maths."""
     job = _room_job(method, size, blur=False, normal_encoding=encoding, radius=radius)
     camera = job.camera
     raw = pipeline.render(job)
@@ -70,8 +71,10 @@ def test_gl_denoiser_matches_its_numpy_twin(
         ao_float(raw), raw.gbuffer, camera.far, camera.scale, camera.offset, f, job.radius, job.samples, encoding
     )
     d = np.abs(twin * 255 - out.ao.astype(np.float64))
-    # measured: at most one 8-bit code apart (float rounding on either side of a code boundary)
-    assert d.max() <= 1.0 + 1e-6 and (d < 0.5).mean() > 0.9, (d.max(), (d < 0.5).mean())
+    # measured: at most one 8-bit code apart (float rounding on either side of a code boundary); 89% equal
+    # for ssrt's noisier AO through three passes, 90-99% otherwise
+    equal = 0.85 if method == "ssrt" else 0.9
+    assert d.max() <= 1.0 + 1e-6 and (d < 0.5).mean() > equal, (d.max(), (d < 0.5).mean())
     # and the filter did something: the raw AO differs on the surface
     surface = packing.unpack_mask(raw.gbuffer)
     assert np.abs(ao_float(raw) - ao_float(out))[surface].mean() > 0.005
