@@ -112,7 +112,7 @@ float bayer4(ivec2 q) {
 // PSNR at 256², the share 1 everywhere: hbao -0.21, gtao -0.23 dB held-out, the tight views, R 11-20
 // texels, down to -1.9 dB; with the share below, -0.00 and -0.02 dB; the cornell-box sample at 512² has R at
 // 61-97 texels). The share rises from 0 at SUPER_TILE_FROM texels to 1 at SUPER_TILE_FULL (R projected at
-// the pixel's depth; NumPy twin: denoise.super_tile_share).
+// the pixel's depth; NumPy twins: packing.py's super_tile_share, tile_phase).
 const float SUPER_TILE_FROM = 32.0;  // a quarter step of 8 moves a sample 1 texel
 const float SUPER_TILE_FULL = 64.0;  // and 2
 float super_tile_share(vec3 p, vec2 size, vec2 ndc_scale, float radius) {

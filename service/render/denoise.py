@@ -119,16 +119,6 @@ FILTERS: dict[str, Filter] = {f.name: f for f in (BLUR, ATROUS, TILED)}
 # The super-tile pass's taps (+-2, +-2: one in each phase) and its centre's weight (blur.frag: DIAG_CENTRE)
 DIAGONAL_TAPS = ((-2, -2), (2, -2), (-2, 2), (2, 2))
 DIAGONAL_CENTRE = 1.0 / 16.0
-SUPER_TILE_FROM, SUPER_TILE_FULL = 32.0, 64.0  # texels of R (shaders/packing.glsl: super_tile_share)
-
-
-def super_tile_share(
-    positions: np.ndarray, scale: tuple[float, float], size: tuple[int, int], radius: float
-) -> np.ndarray:
-    """(H, W) share of the super-tile at camera-space ``positions`` (perspective) for an image of ``size``
-    (W, H): 0 up to R projected over SUPER_TILE_FROM texels, 1 from SUPER_TILE_FULL."""
-    ppu = 0.5 * (scale[0] * size[0] + scale[1] * size[1]) * 0.5 / np.maximum(-positions[..., 2], 1e-30)
-    return np.clip((radius * ppu - SUPER_TILE_FROM) / (SUPER_TILE_FULL - SUPER_TILE_FROM), 0.0, 1.0)
 
 
 def tap_weight(
@@ -223,7 +213,7 @@ def super_tile_pass(
     """blur.frag's DIAGONAL pass over (H, W) ``ao``: the centre at DIAGONAL_CENTRE + 4 (1 - share) and the
     four taps at (+-2, +-2), each at share x its surface term. Background pixels come out 1."""
     a = np.asarray(ao, dtype=np.float64)
-    share = super_tile_share(positions, scale, (a.shape[1], a.shape[0]), radius)
+    share = packing.super_tile_share(positions, scale, (a.shape[1], a.shape[0]), radius)
     wsum = DIAGONAL_CENTRE + 4.0 * (1.0 - share)
     total = a * wsum
     for dx, dy in DIAGONAL_TAPS:

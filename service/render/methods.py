@@ -85,6 +85,7 @@ HEMISPHERE = Method(
     shader="ao_hemisphere.frag",
     presets={"low": 8, "medium": 16, "high": 32, "ultra": 64},
     default_preset="medium",
+    denoiser="tiled",  # its rotation follows the 8x8 super-tile (denoise.TILED)
     params={"bias": 0.0, "kernel_min": 0.475, "kernel_power": 0.5, "range": 0.875},
     description="normal-oriented hemisphere kernel with a tiled rotation noise (Crytek/LearnOpenGL style)",
 )

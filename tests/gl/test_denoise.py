@@ -65,7 +65,7 @@ def test_gl_denoiser_matches_its_numpy_twin(
     f = denoise.FILTERS[METHODS[method].denoiser]
     if f.super_tile and radius > 1:
         pos = packing.reconstruct_positions(raw.gbuffer, camera.far, camera.scale, camera.offset)
-        share = denoise.super_tile_share(pos, camera.scale, size, radius)[packing.unpack_mask(raw.gbuffer)]
+        share = packing.super_tile_share(pos, camera.scale, size, radius)[packing.unpack_mask(raw.gbuffer)]
         assert 0.1 < share.mean() < 0.95 and share.max() > 0.5, (share.mean(), share.max())
     twin = denoise.denoise(
         ao_float(raw), raw.gbuffer, camera.far, camera.scale, camera.offset, f, job.radius, job.samples, encoding
