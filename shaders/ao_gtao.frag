@@ -81,9 +81,8 @@ void main() {
     int slices = max(pairs / steps, 1);
 
     vec2 r = texelFetch(u_noise, px % 4, 0).rg * 2.0 - 1.0;
-    float share = super_tile_share(p, size, u_ndc_scale, u_radius);
-    float slice_noise = fract(atan(r.y, r.x) / (2.0 * PI) + 1.0 + share * tile_phase(px) / 64.0);
-    float step_noise = tile_jitter(px, share);
+    float slice_noise = fract(atan(r.y, r.x) / (2.0 * PI) + 1.0);
+    float step_noise = bayer4(px);
 
     // Pixels per camera-space unit at the pixel's depth, per axis (the real projection).
     vec2 ppu = texels_per_unit(p, size, u_ndc_scale);

@@ -66,9 +66,8 @@ void main() {
 
     // Per-pixel rotation of the direction set: 16 distinct offsets within one direction's sector.
     vec2 r = texelFetch(u_noise, px % 4, 0).rg * 2.0 - 1.0;
-    float share = super_tile_share(p, size, u_ndc_scale, u_radius);
-    float rot = (atan(r.y, r.x) + share * tile_phase(px) * (2.0 * PI / 64.0)) / float(dirs);
-    float jitter = tile_jitter(px, share);
+    float rot = atan(r.y, r.x) / float(dirs);
+    float jitter = bayer4(px);
 
     // Pixels per camera-space unit at the pixel's depth, per axis (the real projection).
     vec2 ppu = texels_per_unit(p, size, u_ndc_scale);

@@ -37,12 +37,6 @@ void main() {
     vec3 n = gbuffer_normal(t, px, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
 
     vec2 r = texelFetch(u_noise, px % 4, 0).rg * 2.0 - 1.0;
-    // The rotation follows the 8x8 super-tile where R spans many texels (packing.glsl: tile_phase; NumPy
-    // twin: packing.super_tile_noise): 64 kernel orientations, their phases averaged by the denoiser's
-    // super-tile pass (the cornell-box sample's striations across the short box's front go)
-    float share = super_tile_share(p, size, u_ndc_scale, u_radius);
-    float turn = share * tile_phase(px) * (2.0 * 3.14159265358979 / 64.0);
-    r = vec2(cos(turn) * r.x - sin(turn) * r.y, sin(turn) * r.x + cos(turn) * r.y);
     mat3 tbn = noise_frame(n, r);
 
     // Lift the sample off the surface along the normal: quantised depth and 8-bit normals otherwise

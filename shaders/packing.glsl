@@ -100,19 +100,24 @@ float bayer4(ivec2 q) {
     return (float(i * 4 + j) + 0.5) / 16.0;
 }
 
-// The super-tile: 2x2 of the 4x4 noise tiles, phase 0..3 (tiles (0,0), (1,1), (1,0), (0,1) by
+// The super-tile: 2x2 of the 4x4 noise tiles, phase 0..3 (tiles (0,0), (1,1), (1,0), (0,1) in
 // tile_phase's order). A 4x4 tile gives each of its 16 rotations one step jitter, so a march direction that
-// sees an occluder crosses it with one fixed ladder of steps per tile: on the cornell-box sample's side walls
-// (a grazing wall, R over 100 texels, 8 steps) the tile's average changed in a staircase across columns, the
-// vertical streaks issue 11 names. hbao, gtao and ssrt shift the jitter by a quarter and the rotation by a quarter
-// of its spacing per phase (64 rotations, each with 4 ladders, per 8x8), and their denoiser's super-tile
-// pass (blur.frag: DIAGONAL) averages the four phases exactly on a plane.
+// meets an occluder crosses it with one fixed ladder of steps per tile, and the tile's average changes in a
+// staircase with the distance to the occluder: bands along a room's edges, streaks on a grazing wall (the
+// cornell-box sample at 512², R 61-97 texels, 8 steps). ssrt shifts its jitter by a quarter and its
+// rotation by a quarter of the noise's spacing per phase (64 rotations, each with 4 ladders, per 8x8), and
+// its denoiser's super-tile pass (blur.frag: DIAGONAL) averages the four phases exactly on a plane: pooled
+// PSNR at 256² (54 views; train / held-out) 33.87 / 34.37 -> 34.34 / 34.63 dB, the cornell-box sample at
+// 512² 32.1 -> 33.2 dB, its bands gone. The same on hbao, gtao and the hemisphere took their bands and
+// striations away too at no accuracy cost (within 0.05 dB), but the pass is a full-screen pass of 4 taps:
+// 9-12 ms at 512² on llvmpipe, which doubles their blur (the hemisphere's 14.8 -> 26.8 ms against its AO
+// pass's 54, bunny front) past issue 12's third; for ssrt, whose AO pass costs more, blur / ao goes 0.13 ->
+// 0.23 at 512² and 0.14 -> 0.26 at 256².
 // Only where R spans many texels: a quarter of a step moves a sample by about R / (4 x steps) texels, and
-// where that is under a texel the phases fetch much the same texels and averaging them only blurs (pooled
-// PSNR at 256², the share 1 everywhere: hbao -0.21, gtao -0.23 dB held-out, the tight views, R 11-20
-// texels, down to -1.9 dB; with the share below, -0.00 and -0.02 dB; the cornell-box sample at 512² has R at
-// 61-97 texels). The share rises from 0 at SUPER_TILE_FROM texels to 1 at SUPER_TILE_FULL (R projected at
-// the pixel's depth; NumPy twins: packing.py's super_tile_share, tile_phase).
+// where that is under a texel the phases fetch much the same texels and averaging them only blurs (hbao and
+// gtao with the share 1 everywhere: -0.21 and -0.23 dB held-out, the tight views, R 11-20 texels, down to
+// -1.9 dB). The share rises from 0 at SUPER_TILE_FROM texels to 1 at SUPER_TILE_FULL (R projected at the
+// pixel's depth; NumPy twin: packing.py's super_tile_share).
 const float SUPER_TILE_FROM = 32.0;  // a quarter step of 8 moves a sample 1 texel
 const float SUPER_TILE_FULL = 64.0;  // and 2
 float super_tile_share(vec3 p, vec2 size, vec2 ndc_scale, float radius) {

@@ -106,14 +106,9 @@ ATROUS = Filter(
     extent=0.3,
     extent_per_sample=True,
 )
-# The blur of the marching methods (hbao, gtao, ssrt), whose step jitter and rotation follow the 8x8 super-tile
-# where R spans 32 texels or more (shaders/packing.glsl: tile_phase, super_tile_share): the super-tile pass
-# first, then the blur. On the cornell-box sample at 512² (R 61-97 texels) the bands along the back wall's
-# edges and the striations across the short box go and the side walls' streaks soften (docs/samples.md);
-# pooled PSNR at 256² (54 views, one run; train / held-out): hbao 23.48 / 23.12 -> 23.57 / 23.12 dB, gtao
-# 24.18 / 23.98 -> 24.13 / 23.96 (everywhere, without the share: -0.21 and -0.23 dB held-out); ssrt, whose
-# error is more noise than bias, 33.87 / 34.37 -> 34.34 / 34.63, and at 512² cornell-box 32.1 -> 33.2 dB,
-# still-life 38.3 -> 39.4 (its square bands along the room's edges go).
+# ssrt's blur: its step jitter and rotation follow the 8x8 super-tile where R spans 32 texels or more
+# (shaders/packing.glsl: super_tile_share, tile_phase, with what it buys and costs): the super-tile pass
+# first, then the blur.
 TILED = dataclasses.replace(BLUR, name="tiled", super_tile=True)
 FILTERS: dict[str, Filter] = {f.name: f for f in (BLUR, ATROUS, TILED)}
 # The super-tile pass's taps (+-2, +-2: one in each phase) and its centre's weight (blur.frag: DIAG_CENTRE)

@@ -35,8 +35,7 @@ def hemisphere_ao(
     noise = noise_texture().astype(np.float64) / 255 * 2 - 1  # (4, 4, 2): [y % 4, x % 4]
     ys, xs = np.nonzero(mask)
     p, n = pos[ys, xs], nrm[ys, xs]
-    share = packing.super_tile_share(p, scale, (w, h), radius)
-    tbn = packing.noise_frame(n, packing.super_tile_noise(noise[ys % 4, xs % 4], xs, ys, share))
+    tbn = packing.noise_frame(n, noise[ys % 4, xs % 4])
     origin = p + n * (params["bias"] * radius)
     sc, of, size = np.asarray(scale), np.asarray(offset), np.array([w, h], dtype=np.float64)
     occlusion = np.zeros(len(p))

@@ -182,7 +182,7 @@ def noise_frame(normal: np.ndarray, r: np.ndarray) -> np.ndarray:
     return np.stack([t, np.cross(n, t), n], axis=-1)
 
 
-# The 8x8 super-tile of the methods' 4x4 noise (packing.glsl: super_tile_share, tile_phase): where R spans
+# The 8x8 super-tile of ssrt's 4x4 noise (packing.glsl: super_tile_share, tile_phase): where R spans
 # SUPER_TILE_FROM texels the phases start to shift the noise apart, from SUPER_TILE_FULL by all of it.
 SUPER_TILE_FROM, SUPER_TILE_FULL = 32.0, 64.0
 
@@ -194,20 +194,6 @@ def super_tile_share(
     ``size`` (W, H): 0 up to R projected over SUPER_TILE_FROM texels, 1 from SUPER_TILE_FULL."""
     ppu = 0.5 * (scale[0] * size[0] + scale[1] * size[1]) * 0.5 / np.maximum(-positions[..., 2], 1e-30)
     return np.clip((radius * ppu - SUPER_TILE_FROM) / (SUPER_TILE_FULL - SUPER_TILE_FROM), 0.0, 1.0)
-
-
-def tile_phase(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Super-tile phase 0..3 of pixel (x, y), GL's rows (y up)."""
-    tx, ty = (np.asarray(x) // 4) % 2, (np.asarray(y) // 4) % 2
-    return tx * 2 + (tx ^ ty)
-
-
-def super_tile_noise(r: np.ndarray, x: np.ndarray, y: np.ndarray, share: np.ndarray) -> np.ndarray:
-    """The rotation vectors ``r`` (..., 2) of pixels (x, y) turned by share x a quarter of the 4x4 noise's
-    spacing per phase (2 pi / 64 each), as the hemisphere and ssrt passes turn them."""
-    turn = share * tile_phase(x, y) * (2 * np.pi / 64)
-    c, s = np.cos(turn), np.sin(turn)
-    return np.stack([c * r[..., 0] - s * r[..., 1], s * r[..., 0] + c * r[..., 1]], axis=-1)
 
 
 def pack_view(normal: np.ndarray, depth: np.ndarray, far: float, to_eye: np.ndarray) -> np.ndarray:

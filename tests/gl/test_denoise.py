@@ -37,7 +37,7 @@ def _room_job(
 
 
 # (45, 31): odd, the blocked passes' last column and row (rtao's a-trous, a pixel a fragment, hardly
-# changes so small an image). R 2 and 5 (hbao, gtao, ssrt: the tiled filter): R spans 30-70 texels, where the super-tile
+# changes so small an image). R 2 and 5: R spans 30-70 texels, where ssrt's super-tile
 # pass fades in (share 0.25-0.9); at R 0.5 its share is 0.
 @pytest.mark.parametrize(
     ("method", "size", "radius"),
@@ -47,23 +47,22 @@ def _room_job(
         ("rtao", (96, 80), 0.5),
         ("hemisphere", (45, 31), 0.5),
         ("gtao", (45, 31), 0.5),
-        ("hbao", (96, 80), 2.0),
         ("ssrt", (96, 80), 2.0),
-        ("gtao", (45, 31), 5.0),
+        ("ssrt", (45, 31), 5.0),
     ],
 )
 @pytest.mark.parametrize("encoding", ["camera", "view"])
 def test_gl_denoiser_matches_its_numpy_twin(
     pipeline, method: str, encoding: str, size: tuple[int, int], radius: float
 ) -> None:
-    """rtao's a-trous runs a pixel a fragment, the screen-space blur blocked (gl_passes.blocked), hbao's and
-    gtao's and ssrt's after the super-tile pass: all the twin's maths."""
+    """rtao's a-trous runs a pixel a fragment, the screen-space blur blocked (gl_passes.blocked), ssrt's after
+    the super-tile pass: all the twin's maths."""
     job = _room_job(method, size, blur=False, normal_encoding=encoding, radius=radius)
     camera = job.camera
     raw = pipeline.render(job)
     out = pipeline.render(dataclasses.replace(job, blur=True))
     f = denoise.FILTERS[METHODS[method].denoiser]
-    if f.super_tile and radius > 1:
+    if radius > 1:
         pos = packing.reconstruct_positions(raw.gbuffer, camera.far, camera.scale, camera.offset)
         share = packing.super_tile_share(pos, camera.scale, size, radius)[packing.unpack_mask(raw.gbuffer)]
         assert 0.1 < share.mean() < 0.95 and share.max() > 0.5, (share.mean(), share.max())
@@ -71,9 +70,9 @@ def test_gl_denoiser_matches_its_numpy_twin(
         ao_float(raw), raw.gbuffer, camera.far, camera.scale, camera.offset, f, job.radius, job.samples, encoding
     )
     d = np.abs(twin * 255 - out.ao.astype(np.float64))
-    # measured: at most one 8-bit code apart (float rounding on either side of a code boundary); 89% equal
+    # measured: at most one 8-bit code apart (float rounding on either side of a code boundary); 78-89% equal
     # for ssrt's noisier AO through three passes, 90-99% otherwise
-    equal = 0.85 if method == "ssrt" else 0.9
+    equal = 0.75 if method == "ssrt" else 0.9
     assert d.max() <= 1.0 + 1e-6 and (d < 0.5).mean() > equal, (d.max(), (d < 0.5).mean())
     # and the filter did something: the raw AO differs on the surface
     surface = packing.unpack_mask(raw.gbuffer)
@@ -158,7 +157,7 @@ def test_tent_box_kernel_removes_the_4x4_noise_on_a_plane() -> None:
 
 
 def test_super_tile_pass_removes_the_8x8_pattern_on_a_plane() -> None:
-    """hbao's and gtao's noise on a plane: a 4x4 tile whose four super-tile phases (2x2 tiles) are shifted
+    """ssrt's noise on a plane: a 4x4 tile whose four super-tile phases (2x2 tiles) are shifted
     apart (shaders/packing.glsl: tile_phase). Where R spans many texels the tiled filter (super-tile pass,
     then the blur) leaves it flat; the blur alone leaves the phases' 4-texel blocks; where R spans few
     texels (share 0) the tiled filter is the blur."""

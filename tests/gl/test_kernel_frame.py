@@ -49,22 +49,16 @@ def test_the_16_noise_rotations_stay_16_on_every_surface(n) -> None:
     assert distinct == 2 if abs(n[2]) < 1e-9 else distinct == 16
 
 
-@pytest.mark.parametrize("size", [96, 320])
-def test_gl_hemisphere_pass_matches_its_twin_on_slanted_walls(pipeline, size: int) -> None:
+def test_gl_hemisphere_pass_matches_its_twin_on_slanted_walls(pipeline) -> None:
     """The hemisphere's AO pass (no denoiser) on the cornell-box sample (floor, ceiling and side walls all
     perpendicular to the view axis) against service/render/hemisphere.py: the kernel frames agree. With the
-    old frame it is 0.015 apart on average (measured), five times the bound. At 320² R spans 30-60 texels:
-    the super-tile turns the rotations (packing.super_tile_noise) on most pixels."""
+    old frame it is 0.015 apart on average (measured), five times the bound."""
     s = get_sample("cornell-box")
-    job = dataclasses.replace(sample_job("cornell-box", size, "hemisphere"), blur=False)
+    job = dataclasses.replace(sample_job("cornell-box", 96, "hemisphere"), blur=False)
     res = pipeline.render(job)
     cam = job.camera
-    mask = packing.unpack_mask(res.gbuffer)
-    pos = packing.reconstruct_positions(res.gbuffer, cam.far, cam.scale, cam.offset)
-    share = packing.super_tile_share(pos, cam.scale, (size, size), s.radius)[mask]
-    assert (share.max() == 0) if size == 96 else (share > 0.5).mean() > 0.5, (share.mean(), share.max())
     twin = hemisphere_ao(res.gbuffer, cam.far, cam.scale, cam.offset, s.radius, job.samples, HEMISPHERE.params)
-    d = np.abs(twin - ao_of(res))[mask]
+    d = np.abs(twin - ao_of(res))[packing.unpack_mask(res.gbuffer)]
     # measured: mean 0.0005, every pixel within one code (the 8-bit output rounding)
     assert d.mean() < 0.003 and (d <= 1 / 255).mean() > 0.98, (d.mean(), (d <= 1 / 255).mean())
 
