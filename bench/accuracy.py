@@ -103,22 +103,37 @@ def measure_accuracy(bench: Bench, views, log) -> tuple[dict, dict]:
     return rows, {"rows": float_rows, "diff": float_diff}
 
 
+# The configurations are timed in turn, round by round, and each takes the median of its rounds: run one
+# after another (10 frames each), a slow stretch of the machine fell on a few of them, and rtao/high@half
+# measured 27.9 ms in one run and 33.4 in the one before, against 28-40 ms interleaved with the old default,
+# which moved the default across its 1.5x bound.
+TIMING_ROUNDS = 3
+
+
 def measure_timing(bench: Bench, names: list[str], size: int, repeats: int, log) -> dict:
-    """timing[(method, preset)] = mean over the views of each pass's median (and of the frame's)."""
-    out: dict = {}
-    for bv in bench_views(names=names):
+    """timing[(method, preset)] = mean over the views of each pass's median (and of the frame's): per view
+    the median over TIMING_ROUNDS interleaved rounds of the median of repeats / TIMING_ROUNDS frames."""
+    per_round = max(1, -(-repeats // TIMING_ROUNDS))
+    views = bench_views(names=names)
+    runs: dict = {}
+    for r in range(TIMING_ROUNDS):
         t0 = time.perf_counter()
-        for method, preset, n in configs():
-            job = config_job(bv, size, method, preset, n, True)
-            out.setdefault((method, preset), []).append(bench.time(job, repeats=repeats))
-        ref = METHODS["reference"]
-        t = bench.time(job_for(bv, size, "reference", ref.default_samples, False), repeats=3)
-        out.setdefault(("reference", ref.default_preset), []).append(t)
-        for method in FLOAT_METHODS:
-            meth = METHODS[method]
-            t = bench.time(job_for(bv, size, method, meth.default_samples, True), repeats, float_gbuffer=True)
-            out.setdefault((method + "+float", meth.default_preset), []).append(t)
-        log(f"  timing {size}² {bv.name}: {time.perf_counter() - t0:.1f} s")
+        for bv in views:
+            for method, preset, n in configs():
+                job = config_job(bv, size, method, preset, n, True)
+                runs.setdefault(((method, preset), bv.name), []).append(bench.time(job, repeats=per_round))
+            for method in FLOAT_METHODS:
+                meth = METHODS[method]
+                t = bench.time(job_for(bv, size, method, meth.default_samples, True), per_round, float_gbuffer=True)
+                runs.setdefault(((method + "+float", meth.default_preset), bv.name), []).append(t)
+            if r == 0:  # the reference is slow and only scales the chart
+                ref = METHODS["reference"]
+                t = bench.time(job_for(bv, size, "reference", ref.default_samples, False), repeats=3)
+                runs.setdefault(((ref.name, ref.default_preset), bv.name), []).append(t)
+        log(f"  timing {size}² round {r + 1}/{TIMING_ROUNDS}: {time.perf_counter() - t0:.1f} s")
+    out: dict = {}
+    for (key, _view), rounds in runs.items():
+        out.setdefault(key, []).append({p: statistics.median(t.get(p, 0.0) for t in rounds) for p in rounds[0]})
     return {k: {p: statistics.fmean(t.get(p, 0.0) for t in ts) for p in ts[0]} for k, ts in out.items()}
 
 
@@ -369,7 +384,8 @@ def report(args, table, rows, floats, t, ref_ms, front, defaults, renderer, hw, 
         "PSNR with peak 1); bias = mean signed error (> 0: too open)."
     )
     add(
-        f"- Time: median of {repeats} frames after a warm-up, summed over the passes, averaged over "
+        f"- Time: per view the median of {TIMING_ROUNDS} rounds, every configuration in turn in each, of the "
+        f"median of {-(-repeats // TIMING_ROUNDS)} frames after a warm-up, summed over the passes, averaged over "
         f"{len(timing_views)} views ({', '.join(timing_views)}). 'off' = the same frames less their denoiser "
         "pass. rtao and the reference run on the CPU; the rest on the GL device. The machine is shared: "
         "compare times as ratios within this run.\n"
