@@ -153,6 +153,35 @@ def _shifted(a: np.ndarray, dy: int, dx: int, fill: float | bool) -> np.ndarray:
     return out
 
 
+def _neighbour_weight(
+    positions: np.ndarray,
+    normals: np.ndarray,
+    surface: np.ndarray,
+    dx: int,
+    dy: int,
+    kernel_weight: float,
+    f: Filter,
+    radius: float,
+    samples: int,
+    far: float,
+) -> np.ndarray:
+    """(H, W) weight of each pixel's neighbour (dx, dy) away (0 off the image or the surface)."""
+    w = tap_weight(
+        positions,
+        normals,
+        _shifted(positions, dy, dx, 0.0),
+        _shifted(normals, dy, dx, 0.0),
+        kernel_weight,
+        radius,
+        f.plane,
+        f.normal_power,
+        f.extent_for(samples),
+        f.depth_steps * far / packing.DEPTH_LEVELS,
+        f.normal_floor,
+    )
+    return np.where(_shifted(surface, dy, dx, False), w, 0.0)
+
+
 def filter_pass(
     ao: np.ndarray,
     positions: np.ndarray,
@@ -168,27 +197,12 @@ def filter_pass(
     """One pass of blur.frag over (H, W) ``ao`` with camera-space positions and normals (H, W, 3) and the
     surface mask, row 0 at the top. ``direction`` (1, 0) runs along a row; (0, 1) along a column (GL's +y is
     a row up; the kernel is symmetric, so the sign does not matter). Background pixels come out 1."""
-    extent = f.extent_for(samples)
     total = np.zeros(ao.shape, dtype=np.float64)
     wsum = np.zeros(ao.shape, dtype=np.float64)
     a = np.asarray(ao, dtype=np.float64)
     for i in f.offsets:
         dx, dy = direction[0] * i * step, -direction[1] * i * step
-        ok = _shifted(surface, dy, dx, False)
-        w = tap_weight(
-            positions,
-            normals,
-            _shifted(positions, dy, dx, 0.0),
-            _shifted(normals, dy, dx, 0.0),
-            f.kernel[abs(i)],
-            radius,
-            f.plane,
-            f.normal_power,
-            extent,
-            f.depth_steps * far / packing.DEPTH_LEVELS,
-            f.normal_floor,
-        )
-        w = np.where(ok, w, 0.0)
+        w = _neighbour_weight(positions, normals, surface, dx, dy, f.kernel[abs(i)], f, radius, samples, far)
         total += w * _shifted(a, dy, dx, 0.0)
         wsum += w
     return np.where(surface, total / np.maximum(wsum, 1e-30), 1.0)
@@ -212,21 +226,7 @@ def super_tile_pass(
     wsum = DIAGONAL_CENTRE + 4.0 * (1.0 - share)
     total = a * wsum
     for dx, dy in DIAGONAL_TAPS:
-        ok = _shifted(surface, dy, dx, False)
-        w = tap_weight(
-            positions,
-            normals,
-            _shifted(positions, dy, dx, 0.0),
-            _shifted(normals, dy, dx, 0.0),
-            1.0,
-            radius,
-            f.plane,
-            f.normal_power,
-            f.extent_for(samples),
-            f.depth_steps * far / packing.DEPTH_LEVELS,
-            f.normal_floor,
-        )
-        w = np.where(ok, share * w, 0.0)
+        w = share * _neighbour_weight(positions, normals, surface, dx, dy, 1.0, f, radius, samples, far)
         total += w * _shifted(a, dy, dx, 0.0)
         wsum = wsum + w
     return np.where(surface, total / wsum, 1.0)
