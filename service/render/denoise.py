@@ -232,6 +232,11 @@ def super_tile_pass(
     return np.where(surface, total / wsum, 1.0)
 
 
+def _code16(ao: np.ndarray) -> np.ndarray:
+    """AO rounded to the 16-bit codes of the guided texels between passes."""
+    return np.floor(np.clip(ao, 0.0, 1.0) * 65535 + 0.5) / 65535
+
+
 def denoise(
     ao: np.ndarray,
     gbuffer: np.ndarray,
@@ -254,11 +259,10 @@ def denoise(
     f = f.for_depth_step(far / packing.DEPTH_LEVELS, radius)
     out = np.asarray(ao, dtype=np.float64)
     if f.super_tile:
-        out = super_tile_pass(out, positions, normals, surface, f, radius, samples, far, scale)
-        out = np.floor(np.clip(out, 0.0, 1.0) * 65535 + 0.5) / 65535
+        out = _code16(super_tile_pass(out, positions, normals, surface, f, radius, samples, far, scale))
     passes = f.passes()
     for k, (direction, step) in enumerate(passes):
         out = filter_pass(out, positions, normals, surface, direction, step, f, radius, samples, far)
         if k < len(passes) - 1:
-            out = np.floor(np.clip(out, 0.0, 1.0) * 65535 + 0.5) / 65535
+            out = _code16(out)
     return np.clip(np.floor(out * 255 + 0.5), 0, 255) / 255

@@ -36,10 +36,17 @@ def set_uniforms(prog: moderngl.Program, values: dict[str, Any]) -> None:
 
 
 def blur_program(
-    pl: Any, f: filters.Filter, orthographic: bool, encoding: str, bent: bool, guide_out: bool, blocks: int = 0
+    pl: Any,
+    f: filters.Filter,
+    orthographic: bool,
+    encoding: str,
+    bent: bool,
+    guide_out: bool,
+    blocks: int = 0,
+    diagonal: bool = False,
 ) -> moderngl.Program:
     defines = blur_defines(f, orthographic, encoding) + f"#define GUIDE_OUT {int(guide_out)}\n#define BLOCKS {blocks}\n"
-    return pl._cached("fullscreen.vert", "blur.frag", bent, defines)
+    return pl._cached("fullscreen.vert", "blur.frag", bent, defines + f"#define DIAGONAL {int(diagonal)}\n")
 
 
 def blocked(f: filters.Filter, bent: bool) -> bool:
@@ -175,8 +182,7 @@ def _super_tile(
     pl: Any, job: RenderJob, f: filters.Filter, ao_tex: moderngl.Texture, uniforms: dict, frame: Any
 ) -> moderngl.Texture:
     """blur.frag's DIAGONAL pass: the super-tile's four phases averaged, into guided texels for the blur."""
-    defines = blur_defines(f, job.camera.orthographic, job.normal_encoding) + "#define DIAGONAL 1\n"
-    prog = pl._cached("fullscreen.vert", "blur.frag", False, defines)
+    prog = blur_program(pl, f, job.camera.orthographic, job.normal_encoding, False, True, diagonal=True)
     set_uniforms(prog, uniforms)
     dst = frame.texture(ao_tex.size, 4, ao_tex.dtype)
     frame.own(pl.ctx.framebuffer([dst])).use()

@@ -56,10 +56,10 @@ class GpuMesh:
     # and the vertices (on the CPU, the mesh's own array) to tell where the camera is.
     solid: solid.Solid = solid.NOT_SOLID
     vertices: np.ndarray | None = None
-    # Decimated levels (render/lod.py): their arrays, built on first need, and their GPU copies by level.
     # The draw order of the faces when it is not the mesh's own (render/draw_order.py): position in the
     # index buffer -> the mesh's face number, for the triangle-index target.
     face_order: np.ndarray | None = None
+    # Decimated levels (render/lod.py): their arrays, built on first need, and their GPU copies by level.
     lods: lod.MeshLods | None = None
     levels: dict[int, GpuMesh] = field(default_factory=dict)
     # The buffers bound for each program that draws the mesh (the G-buffer's variants, the back layers'), by
@@ -297,7 +297,7 @@ class GpuMeshes:
         gm = GpuMesh(
             self.ctx,
             (vbo, nbo, ibo),
-            int(faces.shape[0]),
+            n,
             hidden,
             closed,
             vertices if closed.winding else None,
