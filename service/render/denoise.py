@@ -12,7 +12,8 @@ its distance to the centre's tangent plane (in units of ``plane`` x R), normal s
   tile's pattern exactly (the Gaussian it replaces left a regular dither). 10 taps a pixel in all, where the
   relative-depth blur had 18; the GL passes read them as 6 texels a pixel, blocked (shaders/blur.frag).
 - ``atrous`` (``rtao``): an edge-aware a-trous wavelet filter (Dammertz et al. 2010, as real-time ray
-  tracers denoise): 3 iterations of the 5-tap B3 spline at spacings 1, 2, 4 (a 29-pixel footprint). Its
+  tracers denoise): 3 iterations of the 5-tap B3 spline at spacings 1, 2, 4 (a 29-pixel footprint; at half
+  resolution 2 iterations, 1 and 2, with a wider extent: ``half_steps``, measured where it is set). Its
   3-D extent shrinks with the ray count as extent / sqrt(rays): fewer rays, more noise, a wider blur is
   worth its bias; measured (bench views, 256², against the truth) the best extent was about 0.14 R at 8 rays,
   0.2 R at 4 and 0.28 R at 2.
@@ -61,6 +62,8 @@ class Filter:
     normal_floor: float = NORMAL_FLOOR
     offsets: tuple[int, ...] = (-2, -1, 0, 1, 2)  # the taps, in steps (shaders/blur.frag: TAP_OFFSETS)
     super_tile: bool = False  # a first pass averaging the 2x2 super-tile's phases (blur.frag: DIAGONAL)
+    half_steps: tuple[int, ...] = ()  # the schedule at half resolution (ao_resolution "half"); () the same
+    half_extent: float = 0.0  # and its 3-D extent there; 0 the same
 
     @property
     def normal_power(self) -> int:
@@ -70,6 +73,12 @@ class Filter:
         if self.extent <= 0:
             return 0.0
         return self.extent / math.sqrt(max(int(samples), 1)) if self.extent_per_sample else self.extent
+
+    def for_resolution(self, ao_scale: float) -> Filter:
+        """The filter as run on AO at ``ao_scale`` of the frame's resolution: at half, its half schedule."""
+        if ao_scale >= 1.0 or not self.half_steps:
+            return self
+        return dataclasses.replace(self, steps=self.half_steps, extent=self.half_extent or self.extent)
 
     def for_depth_step(self, step: float, radius: float) -> Filter:
         """The filter as run where the 16-bit depth step is ``step`` (far/65535) and the radius ``radius``:
@@ -105,6 +114,15 @@ ATROUS = Filter(
     depth_steps=1.0,
     extent=0.3,
     extent_per_sample=True,
+    # At half resolution a texel spans two pixels, so two iterations (13 texels, 26 pixels) nearly cover the
+    # full frame's 29-pixel footprint, and the extent, not the spacing, bounds it in the world. Measured on the
+    # bench views at 256² (54; training / held-out pooled PSNR, blur ms median): 8 rays 35.69 / 34.95 dB,
+    # 8.4 ms -> 36.08 / 35.55 dB, 4.7 ms; 4 rays 34.10 / 33.02 -> 34.37 / 33.54; 16 rays 37.09 / 36.74 ->
+    # 37.43 / 37.28; 32 rays 38.14 / 38.29 -> 38.42 / 38.67. Extent 0.4 / 0.5 / 0.6 at 8 rays: training
+    # 35.98 / 36.08 / 36.04 dB; the third iteration kept at extent 0.4: 36.01, 7.2 ms. At full resolution
+    # the same schedule lost training PSNR (39.62 -> 39.50 dB) and stays as it was.
+    half_steps=(1, 2),
+    half_extent=0.5,
 )
 # ssrt's blur: its step jitter and rotation follow the 8x8 super-tile where R spans 32 texels or more
 # (shaders/packing.glsl: super_tile_share, tile_phase, with what it buys and costs): the super-tile pass

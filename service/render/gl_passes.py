@@ -139,7 +139,7 @@ def denoise(
     cam = job.camera
     w, h = ao_tex.size
     meth = m.METHODS[job.method]
-    f = filters.FILTERS[meth.denoiser].for_depth_step(cam.far / DEPTH_LEVELS, job.radius)
+    f = filters.FILTERS[meth.denoiser].for_resolution(job.ao_scale).for_depth_step(cam.far / DEPTH_LEVELS, job.radius)
     uniforms = {
         "u_ao": 0,
         "u_bent_in": 2,

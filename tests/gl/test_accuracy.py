@@ -66,6 +66,18 @@ MEASURED = {
     },
 }
 
+# rtao/medium at half resolution (what a request naming no method gets on llvmpipe, docs/accuracy.md) at
+# HALF_SIZE, its AO at half that: its a-trous runs its half-resolution schedule (denoise.ATROUS.half_steps;
+# with the full frame's schedule there: 0.0088, 0.0097, 0.0199, 0.013, 0.0237).
+HALF_SIZE = 256
+MEASURED_HALF = {
+    "crease/front": 0.0085,
+    "sphere-floor/low": 0.01,
+    "cornell/front": 0.0178,
+    "spot/three-quarter": 0.0124,
+    "stanford-bunny/front": 0.0243,
+}
+
 
 def bound(measured: float) -> float:
     return measured * 1.25 + 0.005
@@ -85,9 +97,9 @@ def _view(name: str):
     return bv
 
 
-def _scored(pipeline, name: str, method: str, **changes) -> dict[str, float]:
+def _scored(pipeline, name: str, method: str, size: int = SIZE, **changes) -> dict[str, float]:
     bv = _view(name)
-    job = dataclasses.replace(job_for(bv, SIZE, method), **changes)
+    job = dataclasses.replace(job_for(bv, size, method), **changes)
     ref = reference_cache.reference(bv.scene.geometry, job.camera, bv.scene.radius, REFERENCE_RAYS)
     res = pipeline.render(job)
     return metrics(ao_of(res), ref["ao"], eval_mask(res.gbuffer, ref, job.camera))
@@ -99,6 +111,13 @@ def test_default_preset_within_its_error_bound(pipeline, method: str, view: str)
     m = _scored(pipeline, view, method)
     assert np.isfinite(m["rmse"]) and m["pixels"] > 2000
     assert m["rmse"] <= bound(MEASURED[method][view]), (method, view, m["rmse"])
+
+
+@pytest.mark.parametrize("view", VIEWS)
+def test_rtao_at_half_resolution_within_its_error_bound(pipeline, view: str) -> None:
+    m = _scored(pipeline, view, "rtao", HALF_SIZE, ao_scale=0.5)
+    assert np.isfinite(m["rmse"]) and m["pixels"] > 8000
+    assert m["rmse"] <= bound(MEASURED_HALF[view]), (view, m["rmse"])
 
 
 REAL_HELD_OUT = ("stanford-bunny", "teapot", "rocker-arm")
@@ -148,4 +167,8 @@ if __name__ == "__main__":  # re-measure: prints MEASURED for this file
         for view in VIEWS:
             print(f"        {view!r}: {round(_scored(p, view, method)['rmse'], 4)},")
         print("    },")
+    print("}")
+    print("MEASURED_HALF = {")
+    for view in VIEWS:
+        print(f"    {view!r}: {round(_scored(p, view, 'rtao', HALF_SIZE, ao_scale=0.5)['rmse'], 4)},")
     print("}")

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from service.render import packing, upsample
+from service.render import denoise, packing, upsample
 from service.render.job import MeshData, RenderJob
 from service.render.raytrace import Tracer, reference_ao
 from service.scene.camera import pixel_rays_world
@@ -38,16 +38,24 @@ def _job(g, camera, method: str = "hemisphere", **changes) -> RenderJob:
     return dataclasses.replace(job, **changes)
 
 
-def _capture_half(pipeline, job: RenderJob) -> tuple[object, np.ndarray, np.ndarray]:
+def _capture_half(
+    pipeline, job: RenderJob, got_raw: dict[str, np.ndarray] | None = None
+) -> tuple[object, np.ndarray, np.ndarray]:
     """Render ``job`` at half-resolution AO; also return the G-buffer the half AO pass read and the half AO
-    the upsample took (rows at the top first), captured at the pipeline's pass boundaries."""
+    the upsample took (rows at the top first), captured at the pipeline's pass boundaries; ``got_raw`` gets
+    the half AO pass's own AO as well (``raw``) where it writes guided texels."""
+    got_raw = {} if got_raw is None else got_raw
     got: dict[str, np.ndarray] = {}
     ao_pass, blur_pass = pipeline._ao_pass, pipeline._blur_pass
 
     def capture_ao(job_, gtex, frame, extra):
         w, h = job_.camera.width, job_.camera.height
         got["gbuffer"] = np.frombuffer(gtex.read(alignment=1), dtype=np.uint8).reshape(h, w, 4)[::-1].copy()
-        return ao_pass(job_, gtex, frame, extra)
+        out = ao_pass(job_, gtex, frame, extra)
+        if out[0].components == 4 and out[0].dtype == "nu2":  # the guided texel: AO in 16 bits
+            texels = np.frombuffer(out[0].read(alignment=1), dtype=np.uint16).reshape(h, w, 4)
+            got["raw"] = texels[::-1, :, 0] / 65535.0
+        return out
 
     def capture_blur(job_, ao_tex, bent_tex, frame, **kw):
         out = blur_pass(job_, ao_tex, bent_tex, frame, **kw)
@@ -66,6 +74,7 @@ def _capture_half(pipeline, job: RenderJob) -> tuple[object, np.ndarray, np.ndar
         res = pipeline.render(job)
     finally:
         pipeline._ao_pass, pipeline._blur_pass = ao_pass, blur_pass
+    got_raw.update(got)
     return res, got["gbuffer"], got["ao"]
 
 
@@ -86,6 +95,30 @@ def test_shader_matches_the_numpy_twin(pipeline, width: int, height: int, encodi
     ref = pipeline.render(_job(g, camera, normal_encoding=encoding))
     assert np.array_equal(full.gbuffer, ref.gbuffer)
     assert np.all(full.ao[~packing.unpack_mask(full.gbuffer)] == 255)
+
+
+def test_rtao_at_half_resolution_runs_the_half_schedule_of_its_twin(pipeline) -> None:
+    """At half resolution rtao's a-trous runs its half schedule (two iterations, a wider extent: denoise.ATROUS
+    .half_steps): the GL passes on the half AO give what the twin's half schedule gives (measured: within half
+    an 8-bit code, the twin's last pass rounding to 8 bits), and the full frame's schedule another image
+    (measured: 0.004 apart on average)."""
+    g = _scene()
+    camera = make_camera(g, eye=(1.2, 1.4, 2.6), target=(0, 0.4, -0.6), width=192, height=144)
+    job = dataclasses.replace(_job(g, camera, "rtao", samples=4), ao_scale=0.5)
+    got: dict[str, np.ndarray] = {}
+    _, gbuffer_half, ao_half = _capture_half(pipeline, job, got)
+    half = upsample.half_camera(camera)
+    f = denoise.ATROUS.for_resolution(0.5)
+    assert f.steps == denoise.ATROUS.half_steps != denoise.ATROUS.steps and f.extent > denoise.ATROUS.extent
+    assert denoise.ATROUS.for_resolution(1.0) is denoise.ATROUS and denoise.BLUR.for_resolution(0.5) is denoise.BLUR
+
+    def twin(filt: denoise.Filter) -> np.ndarray:
+        return denoise.denoise(got["raw"], gbuffer_half, half.far, half.scale, half.offset, filt, job.radius, 4)
+
+    mask = packing.unpack_mask(gbuffer_half)
+    d = np.abs(twin(f) - ao_half)[mask] * 255
+    assert d.max() <= 1.0 + 1e-6, d.max()
+    assert np.abs(twin(denoise.ATROUS) - twin(f))[mask].mean() > 0.002
 
 
 def test_half_camera_puts_half_texels_on_full_texel_rays() -> None:
