@@ -182,13 +182,16 @@ def fit_near_far(
     scale: tuple[float, float],
     offset: tuple[float, float],
     orthographic: bool = False,
+    every_vertex_used: bool = False,
 ) -> tuple[float, float, bool]:
     """Near/far bracketing every triangle not wholly outside one side of the view frustum.
 
     A triangle is culled only when all its corners lie beyond the same side plane (or behind the camera),
     so the result is conservative for large triangles crossing the frustum and tight for the usual case.
     An orthographic camera sees, like a perspective one, only what lies in front of its plane (d > 0).
-    Returns (near, far, visible).
+    ``every_vertex_used``: every vertex is a corner of some face (Geometry.every_vertex_used), so when the
+    whole mesh is inside the frustum the vertices' depths are the faces' (the same floats, without gathering
+    3 per face: 1.2 of the bunny's 3 ms a view on the server). Returns (near, far, visible).
     """
     # A contiguous copy of the transposed rotation: NumPy hands a strided one to OpenBLAS's threaded path,
     # 100x slower (30-50 ms for 65k points) in a process whose cores are busy (llvmpipe, other workers).
@@ -219,7 +222,7 @@ def fit_near_far(
             return 0.1, 1.0, False
         dk = d[keep.ravel()]
     else:  # the whole mesh is inside the frustum
-        dk = d[faces.ravel()]
+        dk = d if every_vertex_used else d[faces.ravel()]
     far = float(dk.max()) * FAR_MARGIN
     if far <= 0:
         return 0.1, 1.0, False
@@ -242,6 +245,7 @@ def build_camera(
     *,
     orthographic: bool = False,
     view: np.ndarray | None = None,
+    every_vertex_used: bool = False,
 ) -> Camera:
     """Assemble a Camera; near/far not given are fitted to the visible part of the mesh. ``view``
     (world -> camera, OpenGL axes) may be given instead of ``camera_to_world``; ``intrinsics`` of an
@@ -259,7 +263,7 @@ def build_camera(
     if fitted:
         if vertices is None or faces is None:
             raise CameraError("near", "near and far are required when there is no mesh to fit them to")
-        fit_n, fit_f, visible = fit_near_far(vertices, faces, view, scale, offset, orthographic)
+        fit_n, fit_f, visible = fit_near_far(vertices, faces, view, scale, offset, orthographic, every_vertex_used)
         if far is None:
             far = max(fit_f, near * 2) if near is not None else fit_f
         if near is None:

@@ -39,6 +39,14 @@ class Geometry:
         """Which leading faces close solids, and how they are wound (scene/solid.py). Found once per mesh."""
         return self.solid_hint if self.solid_hint is not None else solid.find(self.vertices, self.faces)
 
+    @cached_property
+    def every_vertex_used(self) -> bool:
+        """Whether every vertex is a corner of some face (what camera.fit_near_far may then skip). Once per
+        mesh: 0.3 ms for the bunny's 69k faces."""
+        used = np.zeros(len(self.vertices), dtype=bool)
+        used[self.faces.ravel()] = True
+        return bool(used.all())
+
     @property
     def diagonal(self) -> float:
         return float(np.linalg.norm(self.bounds[1] - self.bounds[0]))

@@ -183,6 +183,7 @@ def build(
         far,
         orthographic=spec.orthographic,
         view=spec.view(),
+        every_vertex_used=geometry.every_vertex_used,
     )
 
 

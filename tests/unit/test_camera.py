@@ -125,4 +125,25 @@ def test_near_far_fit_matches_its_plain_twin_from_any_camera() -> None:
         view = np.linalg.inv(c.look_at(eye, rng.normal(size=3) * 0.3, np.array([0.0, 1.0, 0.0])))
         scale, offset = c.ndc_scale_offset(*c.intrinsics_from_fov(rng.uniform(10, 120), 64, 48), 64, 48)
         ortho = i % 4 == 0
-        assert c.fit_near_far(v, f, view, scale, offset, ortho) == _fit_reference(v, f, view, scale, offset, ortho)
+        want = _fit_reference(v, f, view, scale, offset, ortho)
+        assert c.fit_near_far(v, f, view, scale, offset, ortho) == want
+        assert c.fit_near_far(v, f, view, scale, offset, ortho, every_vertex_used=True) == want  # the torus's are
+
+
+def test_every_vertex_used_is_what_the_faces_say() -> None:
+    """A vertex no face uses must not bracket near/far: the geometry says so, and the fit then gathers. (Meshes
+    loaded through service/scene/mesh.py lose such vertices; a Geometry built by hand may keep them.)"""
+    from service.scene.geometry import Geometry
+
+    def geometry(v: np.ndarray) -> Geometry:
+        v = v.astype(np.float32)
+        n = np.tile(np.float32([0, 0, 1]), (len(v), 1))
+        return Geometry(v, n, np.array([[0, 1, 2]], np.uint32), np.stack([v.min(0), v.max(0)]), "t")
+
+    tri = np.array([[0, 0, -2.0], [1, 0, -2.0], [0, 1, -2.0]])
+    assert geometry(tri).every_vertex_used
+    g = geometry(np.vstack([tri, [[0.1, 0.1, -50.0]]]))  # inside the frustum, far behind the triangle
+    assert not g.every_vertex_used
+    scale, offset = c.ndc_scale_offset(*c.intrinsics_from_fov(60, 64, 64), 64, 64)
+    _, far, _ = c.fit_near_far(g.vertices, g.faces, np.eye(4), scale, offset, every_vertex_used=g.every_vertex_used)
+    assert far == pytest.approx(2.0 * c.FAR_MARGIN)
