@@ -193,17 +193,18 @@ def fit_near_far(
     whole mesh is inside the frustum the vertices' depths are the faces' (the same floats, without gathering
     3 per face: 1.2 of the bunny's 3 ms a view on the server). Returns (near, far, visible).
     """
-    # A contiguous copy of the transposed rotation: NumPy hands a strided one to OpenBLAS's threaded path,
-    # 100x slower (30-50 ms for 65k points) in a process whose cores are busy (llvmpipe, other workers).
-    v = vertices.astype(np.float64) @ np.ascontiguousarray(view[:3, :3].T) + view[:3, 3]
-    d = -v[:, 2]
+    # Camera-space x, y, z as rows: (3, 3) @ (3, V) is one GEMM of long rows, 0.16-0.2 ms for the bunny's
+    # 35k vertices against 0.6 for (V, 3) @ (3, 3), and the tests below then read contiguous rows. (A
+    # strided rotation sent NumPy to OpenBLAS's threaded path: 30-50 ms for 65k points on busy cores.)
+    x, y, z = np.ascontiguousarray(view[:3, :3]) @ vertices.astype(np.float64).T + view[:3, 3:4]
+    d = -z
     # Side planes as linear tests in camera space: |scale*x + offset*w| <= w  <=>  inside in x, with
     # w = d (perspective) or 1 (orthographic: the box's sides are parallel).
     w = np.ones_like(d) if orthographic else d
     sx, sy = scale
     ox, oy = offset
-    xs = sx * v[:, 0] + ox * w
-    ys = sy * v[:, 1] + oy * w
+    xs = sx * x + ox * w
+    ys = sy * y + oy * w
     # Outcodes as one bit per plane (a (V,5) boolean array and all/any over it took 22 ms of the bunny's
     # 69k faces, on the server's event loop for every view; bits: 4.5 ms, the same answers).
     bit = np.uint8
