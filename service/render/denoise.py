@@ -120,7 +120,10 @@ ATROUS = Filter(
     # 8.4 ms -> 36.08 / 35.55 dB, 4.7 ms; 4 rays 34.10 / 33.02 -> 34.37 / 33.54; 16 rays 37.09 / 36.74 ->
     # 37.43 / 37.28; 32 rays 38.14 / 38.29 -> 38.42 / 38.67. Extent 0.4 / 0.5 / 0.6 at 8 rays: training
     # 35.98 / 36.08 / 36.04 dB; the third iteration kept at extent 0.4: 36.01, 7.2 ms. At full resolution
-    # the same schedule lost training PSNR (39.62 -> 39.50 dB) and stays as it was.
+    # the same schedule lost training PSNR (39.62 -> 39.50 dB; with extent 0.4, -0.07 to -0.4 dB at 4-32 rays
+    # and -0.22 at 512²) and stays as it was. At 512² (AO at 256²; 8 rays) half resolution's schedule is
+    # about even: 38.48 / 38.23 -> 38.30 / 38.31 dB (extent 0.4: 38.35 / 38.39); its blur there 14.2 -> 8.9 ms
+    # (stanford-bunny/front, 15 frames each in turn).
     half_steps=(1, 2),
     half_extent=0.5,
 )
