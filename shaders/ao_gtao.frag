@@ -23,7 +23,7 @@
 #include "packing.glsl"
 
 uniform sampler2D u_gbuffer;   // NEAREST, read with texelFetch
-uniform sampler2D u_noise;     // 4x4 rotation vectors in RG: the slice rotation per pixel
+uniform sampler2D u_noise;     // JITTER_TILE: the 4x4 slice rotations in RG, the step jitter in B
 uniform int u_samples;
 uniform float u_radius;        // world units
 uniform float u_radius_scale;  // search radius = radius_scale * R (XeGTAO's radius multiplier)
@@ -82,7 +82,7 @@ void main() {
 
     vec2 r = texelFetch(u_noise, px % 4, 0).rg * 2.0 - 1.0;
     float slice_noise = fract(atan(r.y, r.x) / (2.0 * PI) + 1.0);
-    float step_noise = bayer4(px);
+    float step_noise = texelFetch(u_noise, px % JITTER_TILE, 0).b;  // methods.py: step_jitter
 
     // Pixels per camera-space unit at the pixel's depth, per axis (the real projection).
     vec2 ppu = texels_per_unit(p, size, u_ndc_scale);

@@ -3,7 +3,7 @@
 // quantity AO = 1/pi ∫ V_R(w) max(0, n·w) dw.
 //
 // Directions: D screen-space directions, evenly spread and rotated per pixel by the 4x4 noise texture. Each
-// is marched over the radius projected at the pixel's depth (steps jittered by a 4x4 Bayer value), and the
+// is marched over the radius projected at the pixel's depth (steps jittered from the 64x64 JITTER_TILE), and the
 // rebuilt surface points give the horizon: the highest elevation h above the tangent plane, measured as in
 // the classic HBAO inside the plane of the march (eye, pixel, direction) from its cut through the tangent
 // plane: sin h = n_p·H/|H|, n_p the unit normal projected into that plane - the plane of each sample
@@ -28,7 +28,7 @@
 #include "packing.glsl"
 
 uniform sampler2D u_gbuffer;   // NEAREST, read with texelFetch
-uniform sampler2D u_noise;     // 4x4 rotation vectors in RG
+uniform sampler2D u_noise;     // JITTER_TILE: the 4x4 rotation vectors in RG, the step jitter in B
 uniform int u_samples;
 uniform float u_radius;        // world units
 uniform float u_bias;          // tangent bias: sine of elevation ignored above the tangent plane
@@ -67,7 +67,7 @@ void main() {
     // Per-pixel rotation of the direction set: 16 distinct offsets within one direction's sector.
     vec2 r = texelFetch(u_noise, px % 4, 0).rg * 2.0 - 1.0;
     float rot = atan(r.y, r.x) / float(dirs);
-    float jitter = bayer4(px);
+    float jitter = texelFetch(u_noise, px % JITTER_TILE, 0).b;  // methods.py: step_jitter
 
     // Pixels per camera-space unit at the pixel's depth, per axis (the real projection).
     vec2 ppu = texels_per_unit(p, size, u_ndc_scale);

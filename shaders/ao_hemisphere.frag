@@ -1,13 +1,14 @@
 #version 330 core
 // Classic normal-oriented hemisphere SSAO (Crytek / LearnOpenGL lineage), reading only the packed G-buffer.
-// A kernel of points in the hemisphere about n (rotated per pixel by the 4x4 noise) is tested against the
+// A kernel of points in the hemisphere about n (rotated per pixel by the 4x4 noise, its lengths turned by the
+// jitter tile) is tested against the
 // depth buffer: a point behind the visible surface counts as occluded, if that surface is near enough
 // (range check). Kernel lengths, bias and range were tuned against the ray-traced reference (bench/tune.py).
 #include "packing.glsl"
 const int MAX_SAMPLES = 256;
 
 uniform sampler2D u_gbuffer;   // NEAREST, read with texelFetch
-uniform sampler2D u_noise;     // 4x4 tiled rotation vectors in RG (unorm, mapped to [-1,1])
+uniform sampler2D u_noise;     // JITTER_TILE: the 4x4 rotation vectors in RG (unorm, mapped to [-1,1]), jitter in B
 uniform vec3 u_kernel[MAX_SAMPLES]; // cosine-distributed unit directions times a length parameter t in (0,1)
 uniform int u_samples;
 uniform float u_radius;        // world units
@@ -36,8 +37,12 @@ void main() {
     vec3 p = texel_position(px, t, size, u_ndc_scale, u_ndc_offset, u_far);
     vec3 n = gbuffer_normal(t, px, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
 
-    vec2 r = texelFetch(u_noise, px % 4, 0).rg * 2.0 - 1.0;
-    mat3 tbn = noise_frame(n, r);
+    vec4 noise = texelFetch(u_noise, px % JITTER_TILE, 0);
+    mat3 tbn = noise_frame(n, noise.rg * 2.0 - 1.0);
+    // The kernel's length parameters t turned per pixel by the tile's jitter (t -> fract(t + jitter)): with
+    // the same lengths in every pixel the 4x4 tile's average stepped as the distance to an occluder grew
+    // (streaks on the cornell-box sample's side walls; packing.glsl: JITTER_TILE).
+    float jitter = noise.b;
 
     // Lift the sample off the surface along the normal: quantised depth and 8-bit normals otherwise
     // put samples of a flat surface behind itself (acne at grazing angles).
@@ -49,7 +54,7 @@ void main() {
     for (int i = 0; i < u_samples; ++i) {
         vec3 k = u_kernel[i];
         float kt = length(k);
-        float len = mix(u_kernel_min, 1.0, pow(kt, u_kernel_power));
+        float len = mix(u_kernel_min, 1.0, pow(max(fract(kt + jitter), 1e-3), u_kernel_power));
         vec3 dir = tbn * (k / kt);  // cosine-distributed about n
         vec3 s = origin + dir * (len * u_radius);
         if (s.z >= 0.0) continue;

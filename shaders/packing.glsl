@@ -91,8 +91,12 @@ vec3 view_vector(vec3 p) {
     return ORTHOGRAPHIC == 1 ? vec3(0.0, 0.0, 1.0) : normalize(-p);
 }
 
+// u_noise's tile (service/render/methods.py: JITTER_TILE, noise_tile): RG the 4x4 rotations repeated, B
+// hbao's and gtao's step jitter, which does not repeat every 4x4 (methods.py: step_jitter says why).
+const int JITTER_TILE = 64;
+
 // 4x4 ordered-dither (Bayer) value in (0, 1) for pixel q: a second per-pixel noise, independent of the
-// rotation texture, used to jitter marching steps.
+// rotation texture, used to jitter ssrt's marching steps (tile_jitter).
 float bayer4(ivec2 q) {
     ivec2 m = q % 4;
     int i = ((m.x & 1) ^ (m.y & 1)) * 2 + (m.y & 1);      // 2x2 level
@@ -112,7 +116,9 @@ float bayer4(ivec2 q) {
 // striations away too at no accuracy cost (within 0.05 dB), but the pass is a full-screen pass of 4 taps:
 // 9-12 ms at 512² on llvmpipe, which doubles their blur (the hemisphere's 14.8 -> 26.8 ms against its AO
 // pass's 54, bunny front) past issue 12's third; for ssrt, whose AO pass costs more, blur / ao goes 0.13 ->
-// 0.23 at 512² and 0.14 -> 0.26 at 256².
+// 0.23 at 512² and 0.14 -> 0.26 at 256². hbao and gtao take their step jitter from a 64x64 tile instead
+// (JITTER_TILE: a fine grain in place of the staircase, no extra pass); for ssrt that jitter without the
+// super-tile cost -0.57 / -0.19 dB.
 // Only where R spans many texels: a quarter of a step moves a sample by about R / (4 x steps) texels, and
 // where that is under a texel the phases fetch much the same texels and averaging them only blurs (hbao and
 // gtao with the share 1 everywhere: -0.21 and -0.23 dB held-out, the tight views, R 11-20 texels, down to

@@ -1,13 +1,14 @@
 """NumPy twin of shaders/ao_hemisphere.frag (the AO pass before the denoiser), for tests: the same kernel,
-per-pixel kernel frame (packing.noise_frame), depth test at the fetched texel's centre and range check,
-term for term, in float64 (the shader's float32 flips a sample's test on a few pixels in a thousand)."""
+per-pixel kernel frame (packing.noise_frame) and length jitter (methods.step_jitter), depth test at the
+fetched texel's centre and range check, term for term, in float64 (the shader's float32 flips a sample's
+test on a few pixels in a thousand)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from service.render import packing
-from service.render.methods import hemisphere_kernel, noise_texture
+from service.render.methods import JITTER_TILE, hemisphere_kernel, noise_tile
 
 
 def _smoothstep(x: np.ndarray) -> np.ndarray:
@@ -32,18 +33,21 @@ def hemisphere_ao(
     mask = packing.unpack_mask(g)
     pos = packing.reconstruct_positions(gbuffer, far, scale, offset)[::-1]
     nrm = packing.unpack_normal(g)
-    noise = noise_texture().astype(np.float64) / 255 * 2 - 1  # (4, 4, 2): [y % 4, x % 4]
+    tile = noise_tile().astype(np.float64) / 255  # (64, 64, 4): [y % 64, x % 64]
     ys, xs = np.nonzero(mask)
     p, n = pos[ys, xs], nrm[ys, xs]
-    tbn = packing.noise_frame(n, noise[ys % 4, xs % 4])
+    texel = tile[ys % JITTER_TILE, xs % JITTER_TILE]
+    tbn = packing.noise_frame(n, texel[:, :2] * 2 - 1)
+    jitter = texel[:, 2]
     origin = p + n * (params["bias"] * radius)
     sc, of, size = np.asarray(scale), np.asarray(offset), np.array([w, h], dtype=np.float64)
     occlusion = np.zeros(len(p))
     for k in hemisphere_kernel(samples).astype(np.float64):
         kt = np.linalg.norm(k)
-        length = params["kernel_min"] + (1 - params["kernel_min"]) * kt ** params["kernel_power"]
+        t = np.maximum(np.mod(kt + jitter, 1.0), 1e-3)
+        length = params["kernel_min"] + (1 - params["kernel_min"]) * t ** params["kernel_power"]
         d = tbn @ (k / kt)
-        s = origin + d * (length * radius)
+        s = origin + d * (length * radius)[:, None]
         ok = s[:, 2] < 0
         tc = (sc * s[:, :2] / np.where(ok, -s[:, 2], 1.0)[:, None] + of) * 0.5 * size + 0.5 * size
         ok &= np.all(tc >= 0, axis=1) & (tc[:, 0] < w) & (tc[:, 1] < h)

@@ -160,3 +160,53 @@ def noise_texture(size: int = 4, seed: int = 1234) -> np.ndarray:
     angles = rng.permutation(size * size) / (size * size) * 2 * np.pi + rng.uniform(0, 0.1)
     v = np.stack([np.cos(angles), np.sin(angles)], axis=1).reshape(size, size, 2)
     return np.clip(np.floor((v * 0.5 + 0.5) * 255 + 0.5), 0, 255).astype(np.uint8)
+
+
+# The step jitter of hbao and gtao tiles 64x64 (the rotation keeps its 4x4 tile, which the blur's 4-wide box
+# cancels). With a 4x4 jitter tile too, each of the 16 rotations marched with one fixed ladder of steps, so
+# where a march meets an occluder the tile's average changed in a staircase with the distance to it: streaks
+# on the cornell-box sample's grazing side walls, double bands along its back wall, hatching in its ceiling
+# corners (512², R 61-97 texels). Jitter that differs from tile to tile breaks the ladders up; what the blur
+# leaves is a fine grain where a march crosses an occluder, not a pattern. An 8x8 super-tile with a pass
+# averaging its phases (ssrt's, shaders/packing.glsl: tile_phase) removes both, but that pass costs 9-12 ms
+# at 512² on llvmpipe. Measured at 256² (54 views; training / held-out pooled PSNR), hbao 23.48 / 23.12 ->
+# 23.55 / 23.12 dB, gtao 24.18 / 23.98 -> 24.10 / 24.00; a Bayer base with the jitter shifted up to 1/16 or
+# 1/4 of a step kept the streaks; void-and-cluster blue noise left as much grain.
+JITTER_TILE = 64
+_R2_A2 = 0.5698402909980532  # the plastic constant's R2 sequence, second coordinate (Roberts 2018)
+
+
+def _hilbert_index(x: np.ndarray, y: np.ndarray, n: int) -> np.ndarray:
+    """Distance along the Hilbert curve filling an n x n grid (n a power of 2) of the cells (x, y)."""
+    x, y = x.copy(), y.copy()
+    d = np.zeros_like(x)
+    s = n // 2
+    while s > 0:
+        rx = (x & s) > 0
+        ry = (y & s) > 0
+        d += s * s * ((3 * rx) ^ ry)
+        # rotate the quadrant so the curve's next level runs the same way
+        flip = ~ry & rx
+        x = np.where(flip, s - 1 - x, x)
+        y = np.where(flip, s - 1 - y, y)
+        x, y = np.where(~ry, y, x), np.where(~ry, x, y)
+        s //= 2
+    return d
+
+
+def step_jitter(size: int = JITTER_TILE) -> np.ndarray:
+    """(size, size) step jitter in [0, 1) for pixel [y % size, x % size]: the R2 sequence along a Hilbert
+    curve (as XeGTAO draws its noise), so that neighbouring pixels, consecutive on the curve, take well-spread
+    values and no two tiles of 4x4 repeat."""
+    y, x = np.mgrid[0:size, 0:size]
+    return np.mod(0.5 + _hilbert_index(x, y, size) * _R2_A2, 1.0)
+
+
+def noise_tile() -> np.ndarray:
+    """(JITTER_TILE, JITTER_TILE, 4) uint8, the AO passes' u_noise: the 4x4 rotations (:func:`noise_texture`)
+    tiled in RG, hbao's and gtao's step jitter (:func:`step_jitter`) in B."""
+    tile = np.zeros((JITTER_TILE, JITTER_TILE, 4), np.uint8)
+    tile[..., :2] = np.tile(noise_texture(), (JITTER_TILE // 4, JITTER_TILE // 4, 1))
+    tile[..., 2] = np.clip(np.floor(step_jitter() * 255 + 0.5), 0, 255)
+    tile[..., 3] = 255
+    return tile

@@ -127,8 +127,8 @@ class Pipeline:
         check_method_uniforms(self._ao_progs)
         for guided in (False, True):
             self._upsample_program(False, "camera", guided)
-        noise = m.noise_texture()
-        self._noise = ctx.texture((noise.shape[1], noise.shape[0]), 2, noise.tobytes(), dtype="f1")
+        noise = m.noise_tile()
+        self._noise = ctx.texture((noise.shape[1], noise.shape[0]), 4, noise.tobytes(), dtype="f1")
         self._noise.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self._noise.repeat_x = self._noise.repeat_y = False
         self._kernels: dict[tuple[str, int], bytes] = {}

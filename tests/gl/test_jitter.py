@@ -1,0 +1,59 @@
+"""The step jitter of the hemisphere, hbao and gtao (service/render/methods.py: step_jitter, noise_tile): the
+tile's properties, and what it is for, no streaks on the cornell-box sample's grazing side walls."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.ndimage import uniform_filter1d
+
+from bench import reference_cache
+from bench.harness import ao_of
+from bench.samples import sample_job
+from service.render import methods, packing
+from service.scene.samples import get_sample
+
+
+def test_the_jitter_tile_spreads_every_4x4_block_and_never_repeats_one() -> None:
+    tile = methods.noise_tile()
+    assert tile.shape == (methods.JITTER_TILE, methods.JITTER_TILE, 4)
+    # the rotations stay the 4x4 tile the blur's 4-wide box cancels (and the twins read)
+    assert np.array_equal(tile[..., :2], np.tile(methods.noise_texture(), (16, 16, 1)))
+    j = methods.step_jitter()
+    assert j.min() >= 0 and j.max() < 1
+    blocks = j.reshape(16, 4, 16, 4).transpose(0, 2, 1, 3).reshape(-1, 16)
+    # R2 along a Hilbert curve: an aligned 4x4 block is 16 consecutive points of the sequence, whose largest
+    # gap is 0.129 of the unit interval (16 uniform random values: 0.25 on average)
+    s = np.sort(blocks, axis=1)
+    gaps = np.diff(np.concatenate([s, s[:, :1] + 1], axis=1), axis=1).max(axis=1)
+    assert gaps.max() < 0.135, gaps.max()
+    # and no two blocks hold the same jitters: a 4x4 tile of jitter marched every rotation with one ladder
+    assert len({tuple(np.round(b, 6)) for b in blocks}) == len(blocks)
+    assert np.array_equal(tile[..., 2], np.clip(np.floor(j * 255 + 0.5), 0, 255).astype(np.uint8))
+
+
+# The coherence along y (8 rows) of the signed error's horizontal high-pass over the side walls (normals
+# along +-x), at 512² against a 256-ray reference, mean of the two walls. Streaks make it high; grain, low.
+# Measured with this tile / before it (hbao and gtao jittered by a 4x4 Bayer value, the hemisphere's kernel
+# lengths the same in every pixel): hemisphere 0.54 / 0.77, hbao 0.41 / 0.65, gtao 0.23 / 0.67.
+STREAK_BOUND = {"hemisphere": 0.62, "hbao": 0.52, "gtao": 0.45}
+
+
+@pytest.mark.parametrize("method", sorted(STREAK_BOUND))
+def test_no_streaks_on_the_cornell_box_side_walls(pipeline, method: str) -> None:
+    s = get_sample("cornell-box")
+    job = sample_job("cornell-box", 512, method)
+    ref = reference_cache.reference(s.geometry, job.camera, s.radius, 256)["ao"]
+    res = pipeline.render(job)
+    err = ao_of(res) - ref
+    high = err - uniform_filter1d(err, 9, axis=1)
+    normal_x = packing.unpack_normal(res.gbuffer)[..., 0]
+    mask = packing.unpack_mask(res.gbuffer)
+    lag = 8
+    corr = []
+    for wall in (mask & (normal_x > 0.9), mask & (normal_x < -0.9)):
+        near = wall & np.roll(wall, 4, axis=1) & np.roll(wall, -4, axis=1)  # the high-pass's window on the wall
+        both = near[:-lag] & near[lag:]
+        assert both.sum() > 5000
+        corr.append(np.corrcoef(high[:-lag][both], high[lag:][both])[0, 1])
+    assert np.mean(corr) < STREAK_BOUND[method], corr
