@@ -3,6 +3,8 @@ tile's properties, and what it is for, no streaks on the cornell-box sample's gr
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.ndimage import uniform_filter1d
@@ -17,6 +19,8 @@ from service.scene.samples import get_sample
 def test_the_jitter_tile_spreads_every_4x4_block_and_never_repeats_one() -> None:
     tile = methods.noise_tile()
     assert tile.shape == (methods.JITTER_TILE, methods.JITTER_TILE, 4)
+    glsl = (Path(__file__).parents[2] / "shaders" / "packing.glsl").read_text()
+    assert f"const int JITTER_TILE = {methods.JITTER_TILE};" in glsl  # the shaders wrap at the same size
     # the rotations stay the 4x4 tile the blur's 4-wide box cancels (and the twins read)
     assert np.array_equal(tile[..., :2], np.tile(methods.noise_texture(), (16, 16, 1)))
     j = methods.step_jitter()
