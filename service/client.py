@@ -13,7 +13,9 @@
         bake["files"]["texture.png"]    # also vertex_ao.npy, mesh.glb, mesh.ply
 
 A render that names an unknown mesh id (another replica, or evicted) is retried once after re-uploading the
-mesh, when the client knows where it came from.
+mesh, when the client knows where it came from. A render whose response is cut off (the connection closed
+mid-body: a replica killed after its answer had begun, which a proxy cannot hand to another replica) is sent
+once more; renders are pure functions of the request.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from __future__ import annotations
 import base64
 import hashlib
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +47,18 @@ class ServiceError(RuntimeError):
         self.status, self.detail = status, detail
         msg = detail[0].get("msg") if isinstance(detail, list) and detail and isinstance(detail[0], dict) else detail
         super().__init__(f"HTTP {status}: {msg}")
+
+
+# What httpx raises when the connection closes before the response is whole.
+CUT = (httpx.RemoteProtocolError, httpx.ReadError)
+
+
+def _once_more_if_cut(send: Callable[[], httpx.Response]) -> httpx.Response:
+    """``send()``, and once more if its response was cut off (CUT)."""
+    try:
+        return send()
+    except CUT:
+        return send()
 
 
 def _file(mesh: MeshSource, name: str | None = None) -> tuple[str, bytes]:
@@ -120,11 +135,13 @@ class Client:
             headers.update(self._key(mesh_id))  # lets a load balancer keep a mesh on one replica
         elif mesh is not None:
             files = {"mesh": _file(mesh)}
-        r = self.http.post("/v1/render", data={"params": json.dumps(p)}, files=files, headers=headers)
+        r = _once_more_if_cut(
+            lambda: self.http.post("/v1/render", data={"params": json.dumps(p)}, files=files, headers=headers)
+        )
         if r.status_code == 404 and mesh_id in self._sources:
             f, form = self._sources[mesh_id]
             self._check(self.http.post("/v1/meshes", files={"mesh": f}, data=form, headers=headers))
-            r = self.http.post("/v1/render", data={"params": json.dumps(p)}, headers=headers)
+            r = _once_more_if_cut(lambda: self.http.post("/v1/render", data={"params": json.dumps(p)}, headers=headers))
         body = self._check(r).json()
         return body
 

@@ -4,7 +4,9 @@ only the server list and the paths of this temporary nginx differ.
 
 Checks: load spreads over both backends; one X-SSAO-Mesh-Id always reaches one backend (and an uploaded mesh
 is found there, not on the other); a bake's status and files come from the backend holding it, whatever
-the client's headers; a backend SIGKILLed mid-run costs no failed request (nginx retries on the survivor).
+the client's headers; a backend SIGKILLed mid-run costs no failed request (nginx retries on the survivor;
+an answer it had begun to pass on when the backend died is cut off, and the client sends that one again,
+as service.client does).
 The figures (requests, spread, failures, p50) are printed; run with -s to see them.
 """
 
@@ -33,6 +35,8 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
+
+from service.client import CUT
 
 ROOT = Path(__file__).resolve().parents[2]
 NGINX_DIR = ROOT / "deploy" / "nginx"
@@ -212,17 +216,25 @@ class Result:
     tried: int
     seconds: float
     body: str
+    cut: bool = False  # the first answer was cut off mid-body and the client sent it again
 
 
 def render(client: httpx.Client, url: str, mesh_key: str | None = None, params: str = PARAMS) -> Result:
     headers = {"X-SSAO-Mesh-Id": mesh_key} if mesh_key else {}
     t0 = time.perf_counter()
-    r = client.post(f"{url}/v1/render", files={"params": (None, params)}, headers=headers)
+    cut = False
+    try:
+        r = client.post(f"{url}/v1/render", files={"params": (None, params)}, headers=headers)
+    except CUT:
+        # A backend killed after its answer had begun (nginx had passed its headers on, so it cannot hand the
+        # request to the other replica): the client sends it again, as service.client does.
+        cut = True
+        r = client.post(f"{url}/v1/render", files={"params": (None, params)}, headers=headers)
     dt = time.perf_counter() - t0
     tried = [a.strip() for a in r.headers.get("x-upstream", "").split(",") if a.strip()]
     if r.status_code == 200:
         assert set(r.json()["images"]) >= {"ao", "normal", "depth"}
-    return Result(mesh_key, r.status_code, tried[-1] if tried else "", len(tried), dt, r.text[:300])
+    return Result(mesh_key, r.status_code, tried[-1] if tried else "", len(tried), dt, r.text[:300], cut)
 
 
 def load(url: str, n: int, threads: int, keys: list[str | None] | None = None, on_each=None) -> list[Result]:
@@ -253,7 +265,7 @@ def report(title: str, results: list[Result]) -> None:
     retried = sum(r.tried > 1 for r in results)
     print(
         f"{title}: requests={len(results)} ok={ok} failures={len(results) - ok} retried_by_nginx={retried} "
-        f"spread={spread} p50={p50:.1f} ms p95={p95:.1f} ms"
+        f"cut_and_resent={sum(r.cut for r in results)} spread={spread} p50={p50:.1f} ms p95={p95:.1f} ms"
     )
 
 
@@ -371,6 +383,9 @@ def test_scale_out_behind_nginx(cluster: Cluster) -> None:
     assert killed_at, "the backend was never killed"
     failed = [r for r in during if r.status != 200]
     assert not failed, f"{len(failed)} requests failed: {[(r.status, r.body) for r in failed[:3]]}"
+    # Only an answer under way at the kill can be cut (rare: the kill must land between the backend's header
+    # and body writes; seen once, in a CI run under load), at most one per client thread.
+    assert sum(r.cut for r in during) <= 4
     survivor = addrs[1]
     tail = during[-16:]  # well after the kill: only the survivor answers
     assert all(r.upstream == survivor for r in tail), Counter(r.upstream for r in tail)
