@@ -116,9 +116,9 @@ float bayer4(ivec2 q) {
 // striations away too at no accuracy cost (within 0.05 dB), but the pass is a full-screen pass of 4 taps:
 // 9-12 ms at 512² on llvmpipe, which doubles their blur (the hemisphere's 14.8 -> 26.8 ms against its AO
 // pass's 54, bunny front) past issue 12's third; for ssrt, whose AO pass costs more, blur / ao goes 0.13 ->
-// 0.23 at 512² and 0.14 -> 0.26 at 256². hbao and gtao take their step jitter from a 64x64 tile instead
-// (JITTER_TILE: a fine grain in place of the staircase, no extra pass); for ssrt that jitter without the
-// super-tile cost -0.57 / -0.19 dB.
+// 0.23 at 512² and 0.14 -> 0.26 at 256². hbao and gtao take their step jitter, and the hemisphere the turn
+// of its kernel lengths, from a 64x64 tile instead (JITTER_TILE: a fine grain in place of the staircase, no
+// extra pass); for ssrt that jitter without the super-tile cost -0.57 / -0.19 dB.
 // Only where R spans many texels: a quarter of a step moves a sample by about R / (4 x steps) texels, and
 // where that is under a texel the phases fetch much the same texels and averaging them only blurs (hbao and
 // gtao with the share 1 everywhere: -0.21 and -0.23 dB held-out, the tight views, R 11-20 texels, down to
