@@ -10,8 +10,9 @@
 x-ssao-environment: &ssao-environment
   SSAO_HOST: 0.0.0.0
   SSAO_PORT: "8000"
-  # One render worker and two llvmpipe threads per replica, matching its 2-CPU limit: scale with replicas.
-  SSAO_WORKERS: "1"
+  # Two render workers of two llvmpipe threads each per replica, for its 2-CPU limit (one frame's serial parts
+  # overlap the other's: service/settings.py); scale with replicas.
+  SSAO_WORKERS: "2"
   SSAO_LP_NUM_THREADS: "2"
   SSAO_QUEUE_SIZE: "8"
   SSAO_REQUEST_TIMEOUT_S: "60"

@@ -24,10 +24,19 @@ def available_cpus() -> int:
     return max(1, n)
 
 
+# A frame has serial parts whatever llvmpipe's thread count: the worker's Python, llvmpipe's vertex and
+# triangle setup on the calling thread, readback, PNG encoding. With a worker per core those of one frame
+# overlap another's, and each worker still spreads a lone frame over the cores (llvmpipe_threads). Measured on
+# 2 cores (512² bunny, default method, cached; three interleaved rounds, cells with < 3% CPU steal):
+# 1 worker x 2 threads (the earlier default) 11-12 renders/s at 8 clients, 84-99 ms for one client; 2 x 1
+# 14-17 renders/s, 118-122 ms; 2 x 2 14.6-14.8 renders/s, 86-92 ms. A worker holds ~390 MiB (bunny, three
+# methods), hence the cap; a GPU host sets SSAO_WORKERS to the frames its GPU should take at once.
+MAX_DEFAULT_WORKERS = 8
+MAX_DEFAULT_LP_THREADS = 4  # beyond a few threads llvmpipe's one frame scales poorly, and busy workers share
+
+
 def _default_workers() -> int:
-    # llvmpipe already spreads one frame over its own threads, so one worker per two cores keeps the
-    # machine busy without oversubscribing it; a GPU host overrides this with SSAO_WORKERS.
-    return max(1, available_cpus() // 2)
+    return max(1, min(available_cpus(), MAX_DEFAULT_WORKERS))
 
 
 class Settings(BaseSettings):
@@ -41,13 +50,15 @@ class Settings(BaseSettings):
     request_timeout_s: float = Field(60.0, gt=0, description="deadline of one render job; past it 504")
     worker_start_timeout_s: float = Field(60.0, gt=0)
     lp_num_threads: int | None = Field(
-        None, ge=1, description="LP_NUM_THREADS for llvmpipe in each worker; default: usable cores / workers"
+        None, ge=1, description="LP_NUM_THREADS for llvmpipe in each worker; default: usable cores, at most 4"
     )
 
     def llvmpipe_threads(self) -> int:
-        # The cores split between the workers: one worker uses them all for one frame, N workers do not
-        # oversubscribe them (docs/performance.md measured both). Ignored by GPU drivers.
-        return self.lp_num_threads or max(1, available_cpus() // self.workers)
+        # Every worker may spread its frame over all the cores: a lone request gets them all, and busy
+        # workers share them (2 workers x 2 threads on 2 cores lost ~5% of 2 x 1's renders/s at saturation
+        # and kept 1 x 2's single-client latency: _default_workers). Also the rtao tracer's threads. Ignored
+        # by GPU drivers.
+        return self.lp_num_threads or max(1, min(available_cpus(), MAX_DEFAULT_LP_THREADS))
 
     max_upload_bytes: int = Field(64 * 1024 * 1024, ge=1024, description="largest mesh upload")
     max_triangles: int = Field(2_000_000, ge=1)

@@ -1,6 +1,7 @@
-# ssao-service on Mesa llvmpipe (CPU). One render worker per pod with two llvmpipe threads, matching the
-# 2-CPU limit: scale with pods (hpa.yaml), not with SSAO_WORKERS. os.cpu_count() in a container sees the
-# node's cores, so the worker count is set here explicitly.
+# ssao-service on Mesa llvmpipe (CPU). Two render workers per pod, each with two llvmpipe threads, for the
+# 2-CPU limit: one frame's serial parts overlap the other's (+25% renders/s against one worker, the same
+# single-request latency: service/settings.py). Scale with pods (hpa.yaml), not with SSAO_WORKERS.
+# os.cpu_count() in a container sees the node's cores, so the counts are set here explicitly.
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -52,7 +53,7 @@ spec:
             - name: SSAO_PORT
               value: "8000"
             - name: SSAO_WORKERS
-              value: "1"
+              value: "2"
             - name: SSAO_LP_NUM_THREADS
               value: "2"
             - name: SSAO_QUEUE_SIZE
@@ -75,7 +76,7 @@ spec:
           resources:
             requests:
               cpu: "1"
-              memory: 1Gi
+              memory: 1536Mi  # the server ~260 MiB and two workers ~390 MiB each with a mesh in use
             limits:
               cpu: "2"
               memory: 4Gi

@@ -18,7 +18,10 @@ def add_parsers(sub: Any) -> None:
     s.add_argument("--host", metavar="ADDR", help="address to listen on (default: SSAO_HOST or 127.0.0.1)")
     s.add_argument("--port", type=int, metavar="N", help="port (default: SSAO_PORT or 8000)")
     s.add_argument(
-        "--workers", type=int, metavar="N", help="render worker processes (default: SSAO_WORKERS or cores/2)"
+        "--workers",
+        type=int,
+        metavar="N",
+        help="render worker processes (default: SSAO_WORKERS or the usable cores, at most 8)",
     )
     s.set_defaults(func=serve)
 
