@@ -37,7 +37,7 @@ uniform float u_radius;        // world units
 uniform float u_bias;          // lift of the ray origins along n, fraction of R
 uniform float u_max_thickness; // the deepest solid behind a front surface (along the view axis), fraction of R
 uniform float u_min_thickness; // the thinnest solid, in step lengths (R / steps)
-uniform float u_power;         // step distribution: t = ((k + jitter) / steps)^power * R
+uniform float u_power;         // step distribution: t ~ ((k + jitter) / steps)^power, the last at R
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
@@ -85,8 +85,14 @@ void main() {
     // linear in q for either part: h(q, d) = dot(na, q) + na0 + d (dot(nq, q) + nc) - np.
     // Written so for llvmpipe: a pow, a far_ray and a length a step cost 30% of the pass.
     float jitter = tile_jitter(px, share);
+    // Stretched so that the last point lies on R: at ((steps - 1 + jitter) / steps)^power R (0.905-1 R at 8
+    // steps) the rest of the ray was never tested and every occluder there missed, a bias towards open
+    // (pooled at 256², training / held-out, 24 samples: +0.0024 / +0.0038 -> +0.0003 / +0.0010, 34.34 /
+    // 34.63 -> 34.46 / 35.16 dB before retuning; every preset gained at full and half resolution). One
+    // factor for all the points (at most 1.105) keeps their stratification.
+    float reach = u_radius / pow(max((float(steps) - 1.0 + jitter) / float(steps), 1e-3), u_power);
     float lens[MAX_STEPS];
-    for (int k = 0; k < steps; ++k) lens[k] = pow((float(k) + jitter) / float(steps), u_power) * u_radius;
+    for (int k = 0; k < steps; ++k) lens[k] = pow((float(k) + jitter) / float(steps), u_power) * reach;
     vec3 origin = p + n * (u_bias * u_radius);
     float np = dot(n, p);
     vec3 base00 = texel_point(vec2(0.0), size, 0.0);

@@ -51,11 +51,11 @@ MEASURED = {
         "stanford-bunny/front": 0.0525,
     },
     "ssrt": {
-        "crease/front": 0.0125,
-        "sphere-floor/low": 0.0152,
-        "cornell/front": 0.0337,
-        "spot/three-quarter": 0.0159,
-        "stanford-bunny/front": 0.0305,
+        "crease/front": 0.0116,
+        "sphere-floor/low": 0.0129,
+        "cornell/front": 0.0282,
+        "spot/three-quarter": 0.0158,
+        "stanford-bunny/front": 0.03,
     },
     "rtao": {
         "crease/front": 0.0089,
