@@ -35,7 +35,12 @@
 //   - blocks (BLOCKS 1, 2: the usual step-1 5-tap blur without bent normals; gl_passes.blocked): the
 //     horizontal pass computes two pixels a fragment from 6 texels into half-width targets of the even and
 //     odd columns, the vertical one a 2x2 block from 12 (3 + 3 texels a pixel, not 5 + 5), written as one
-//     texel (gl_passes.read_ao unblocks it): 0.60x the one-texel passes, bit-identical output.
+//     texel (gl_passes.read_ao unblocks it): 0.60x the one-texel passes, bit-identical output;
+//   - stored pairs (BLOCKS 3: every other pass without bent normals where GL 4.2 is there: the a-trous at
+//     any step, any pass at half resolution, whose last keeps the guided texel for the upsample): two
+//     pixels a fragment from 6 texels, imageStore'd where they lie. rtao's a-trous (stanford-bunny/front,
+//     10 interleaved frames each): 512² at half resolution 10.7 -> 8.9 ms, 512² 59.0 -> 46.7 ms, cornell
+//     256² half 4.8 -> 3.7 ms; bit-identical output. Four pixels a fragment (8 texels) was no faster.
 // Measured and left: a 4-tap box (-1 .. 2: also removes the 4x4 noise tile, 8 taps, not 10) cost 0.86x
 // (0.90x with one texel a tap) but shifts AO half a pixel a pass: pooled PSNR at 256² (54 views) hemisphere
 // -0.015, hbao -0.045, gtao -0.08, ssrt -0.68 dB; the rational 1 / (1 + x + x²/2) for exp(-x) cost 7% more
@@ -46,7 +51,7 @@
 // The pipeline compiles one program per filter, normal encoding, bent-normal need and pass kind,
 // prepending
 //   #define TAP_COUNT n, TAP_OFFSETS int[n](...), NORMAL_SQUARINGS n, USE_EXTENT 0|1, GUIDE_OUT 0|1,
-//   BLOCKS 0|1|2, ORTHOGRAPHIC 0|1, VIEW_ENCODING 0|1 (and BENT)
+//   BLOCKS 0|1|2|3 (3: OUT_FORMAT and #version 420), ORTHOGRAPHIC 0|1, VIEW_ENCODING 0|1 (and BENT)
 // because llvmpipe runs both sides of a branch on a uniform; the tap loops are unrolled over constant
 // offsets, the neighbour's position is its depth times the centre's ray plus k ray steps, the power is
 // squarings.
@@ -82,7 +87,9 @@ uniform float u_normal_floor;  // floor of n0.nq: 1e-4, or 1 (no normal weight)
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
-#if BLOCKS == 1
+#if BLOCKS == 3
+layout(OUT_FORMAT) uniform writeonly image2D u_out;  // the pass's result, stored at its pixels
+#elif BLOCKS == 1
 layout(location = 0) out vec4 f_ao;   // guided texel of pixel (2x, y)
 layout(location = 1) out vec4 f_odd;  // and of (2x + 1, y)
 #elif BLOCKS == 2
@@ -215,6 +222,38 @@ void main() {
     float wc = DIAG_CENTRE + 4.0 * (1.0 - share);
     float ao = (t.r * wc + dot(w, vec4(t0.r, t1.r, t2.r, t3.r))) / (wc + w.x + w.y + w.z + w.w);
     f_ao = t.g >= 1.0 ? vec4(1.0, t.gba) : vec4(ao, t.gba);
+}
+#elif BLOCKS == 3
+// Either pass at any step s, two pixels a fragment: x0 and x0 + s along the pass's axis from the 6 texels
+// x0 - 2s .. x0 + 3s, each stored where it lies (imageStore, GL 4.2), so the result keeps the usual layout
+// for the next pass, the upsample or the readback. Fragment a of the axis: x0 = (a / s) 2s + a % s.
+void main() {
+    ivec2 f = ivec2(gl_FragCoord.xy);
+    ivec2 isize = textureSize(u_ao, 0);
+    vec2 size = vec2(isize);
+    int s = u_step;
+    bool along_x = u_direction.x == 1;
+    int a = along_x ? f.x : f.y;
+    int x0 = (a / s) * 2 * s + a % s;
+    ivec2 px = along_x ? ivec2(x0, f.y) : ivec2(f.x, x0);
+    ivec2 dir = u_direction * s;
+    int n = along_x ? isize.x : isize.y;
+    vec4 T[6];
+    bool ok[6];
+    for (int k = 0; k < 6; ++k) {
+        int x = x0 + (k - 2) * s;
+        ok[k] = x >= 0 && x < n;
+        T[k] = texelFetch(u_ao, clamp(px + dir * (k - 2), ivec2(0), isize - 1), 0);
+    }
+    float a0 = blur5(px, size, dir, T[2], T[0], T[1], T[3], T[4], bvec4(ok[0], ok[1], ok[3], ok[4]));
+    float a1 = blur5(px + dir, size, dir, T[3], T[1], T[2], T[4], T[5], bvec4(ok[1], ok[2], ok[4], ok[5]));
+#if GUIDE_OUT
+    if (ok[2]) imageStore(u_out, px, vec4(a0, T[2].gba));
+    if (ok[3]) imageStore(u_out, px + dir, vec4(a1, T[3].gba));
+#else
+    if (ok[2]) imageStore(u_out, px, vec4(a0));
+    if (ok[3]) imageStore(u_out, px + dir, vec4(a1));
+#endif
 }
 #elif BLOCKS == 1
 // The horizontal pass, two pixels a fragment (2x and 2x + 1 of row y): 6 texels for both, not 10; each

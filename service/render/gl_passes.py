@@ -44,9 +44,20 @@ def blur_program(
     guide_out: bool,
     blocks: int = 0,
     diagonal: bool = False,
+    out_format: str = "",
 ) -> moderngl.Program:
     defines = blur_defines(f, orthographic, encoding) + f"#define GUIDE_OUT {int(guide_out)}\n#define BLOCKS {blocks}\n"
-    return pl._cached("fullscreen.vert", "blur.frag", bent, defines + f"#define DIAGONAL {int(diagonal)}\n")
+    defines += f"#define DIAGONAL {int(diagonal)}\n"
+    if blocks == STORED_PAIRS:  # image stores: GLSL 4.20, and the image's format
+        defines += f"#define OUT_FORMAT {out_format}\n"
+        return pl._cached("fullscreen.vert", "blur.frag", bent, defines, "#version 420 core")
+    return pl._cached("fullscreen.vert", "blur.frag", bent, defines)
+
+
+# blur.frag's BLOCKS 3: two pixels a fragment at any step, each stored where it lies (GL 4.2 image stores).
+STORED_PAIRS = 3
+# The image format of each texture a pass may write (dtype, components) -> GLSL layout qualifier.
+IMAGE_FORMATS = {("nu2", 4): "rgba16", ("f4", 4): "rgba32f", ("f1", 1): "r8", ("f4", 1): "r32f"}
 
 
 def blocked(f: filters.Filter, bent: bool) -> bool:
@@ -156,6 +167,8 @@ def denoise(
         ao_tex = _super_tile(pl, job, f, ao_tex, uniforms, frame)
     if blocks and not guided and blocked(f, bent_tex is not None):
         return _denoise_blocked(pl, job, f, ao_tex, uniforms, frame), None
+    if bent_tex is None and pl.image_stores:
+        return _denoise_stored_pairs(pl, job, f, ao_tex, uniforms, frame, guided), None
     src, bsrc = ao_tex, bent_tex
     passes = f.passes()
     for k, (direction, step) in enumerate(passes):
@@ -176,6 +189,36 @@ def denoise(
         pl._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
         src, bsrc = dst, bdst
     return src, bsrc
+
+
+def _denoise_stored_pairs(
+    pl: Any, job: RenderJob, f: filters.Filter, ao_tex: moderngl.Texture, uniforms: dict, frame: Any, guided: bool
+) -> moderngl.Texture:
+    """blur.frag's stored pairs (BLOCKS 3): every pass two pixels a fragment, written with image stores into a
+    texture of the usual layout; the same weights and sums as a pixel a fragment, bit for bit."""
+    cam = job.camera
+    w, h = ao_tex.size
+    src = ao_tex
+    passes = f.passes()
+    for k, (direction, step) in enumerate(passes):
+        last = k == len(passes) - 1 and not guided
+        comps, dtype = (1, "f4" if job.ao_float else "f1") if last else (4, ao_tex.dtype)
+        fmt = IMAGE_FORMATS[dtype, comps]
+        prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, False, not last, STORED_PAIRS, out_format=fmt)
+        prog["u_kernel"].write(np.asarray(f.kernel, dtype="f4").tobytes())
+        set_uniforms(prog, {**uniforms, "u_direction": direction, "u_step": step, "u_out": 1})
+        dst = frame.texture((w, h), comps, dtype)
+        # The fragments: runs of `step` pairs, 2 x step pixels each, along the pass's axis.
+        along = w if direction == (1, 0) else h
+        runs = -(-along // (2 * step)) * step
+        grid = frame.texture((runs, h) if direction == (1, 0) else (w, runs), 1, "f1")  # only sized, never written
+        frame.own(pl.ctx.framebuffer([grid])).use()
+        src.use(0)
+        dst.bind_to_image(1, read=False, write=True)
+        pl._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
+        pl.ctx.memory_barrier()  # the stores reach what the next pass, the upsample or the readback reads
+        src = dst
+    return src
 
 
 def _super_tile(

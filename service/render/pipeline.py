@@ -99,6 +99,9 @@ class Pipeline:
     def __init__(self, ctx: moderngl.Context, mesh_cache_size: int = 8, gbuffer_format: GBufferFormat = PACKED) -> None:
         self.ctx = ctx
         self.gbuffer_format = gbuffer_format
+        # GL 4.2's image stores let the denoiser compute two pixels a fragment at any step (gl_passes:
+        # stored_pairs); a 3.3 context runs a pixel a fragment instead.
+        self.image_stores = ctx.version_code >= 420
         self.owns_context = False  # open_renderer's pipelines release their context with themselves
         for name in INCLUDES:
             ctx.includes[name] = read_shader(name)
@@ -140,22 +143,26 @@ class Pipeline:
         self.cpu_methods: dict[str, Callable[..., Any]] = {}
 
     # -- set-up ---------------------------------------------------------------------------------------
-    def _program(self, vert: str, frag: str, bent: bool = False, defines: str = "") -> moderngl.Program:
+    def _program(
+        self, vert: str, frag: str, bent: bool = False, defines: str = "", version: str = ""
+    ) -> moderngl.Program:
         source = read_shader(frag)
         if bent:  # the variant that also writes bent normals (see the shaders' BENT sections)
             defines = "#define BENT 1\n" + defines
-        if defines:
-            version, _, rest = source.partition("\n")  # after the #version line
-            source = f"{version}\n{defines}{rest}"
+        if defines or version:
+            first, _, rest = source.partition("\n")  # after the #version line (``version`` replaces it)
+            source = f"{version or first}\n{defines}{rest}"
         return self.ctx.program(vertex_shader=read_shader(vert), fragment_shader=source)
 
-    def _cached(self, vert: str, frag: str, bent: bool = False, defines: str = "") -> moderngl.Program:
-        """The program of these sources and constants, compiled on first use; a full-screen pass's comes with
-        its quad."""
-        key = (vert, frag, bent, defines)
+    def _cached(
+        self, vert: str, frag: str, bent: bool = False, defines: str = "", version: str = ""
+    ) -> moderngl.Program:
+        """The program of these sources and constants (and, given, another #version line for the fragment
+        shader), compiled on first use; a full-screen pass's comes with its quad."""
+        key = (vert, frag, bent, defines + version)
         prog = self._programs.get(key)
         if prog is None:
-            prog = self._programs[key] = self._program(vert, frag, bent, defines)
+            prog = self._programs[key] = self._program(vert, frag, bent, defines, version)
             if vert == "fullscreen.vert":
                 self._quad_vaos[id(prog)] = self.ctx.vertex_array(prog, [(self._quad, "2f", "in_ndc")])
         return prog

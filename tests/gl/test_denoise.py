@@ -287,3 +287,48 @@ def test_coarse_depth_schedule_in_gl_matches_its_twin(pipeline) -> None:
         16,
     )
     assert np.abs(fine - twin).mean() > 0.002, np.abs(fine - twin).mean()
+
+
+@pytest.mark.parametrize(
+    ("method", "size", "changes"),
+    [
+        ("rtao", (96, 80), {}),  # the a-trous at steps 1, 2, 4
+        ("rtao", (45, 31), {}),  # odd: runs of pairs cut by the image's last column and row
+        ("rtao", (97, 61), {"ao_scale": 0.5}),  # half resolution: the last pass keeps the guided texel
+        ("hemisphere", (96, 80), {"ao_scale": 0.5}),
+        ("ssrt", (96, 80), {"radius": 2.0, "ao_scale": 0.5}),  # after the super-tile pass
+        ("rtao", (45, 31), {"formats": {"ao": "float32"}}),  # RGBA32F guided texels, an R32F result
+        ("rtao", (96, 80), {"normal_encoding": "view"}),
+    ],
+)
+def test_stored_pairs_give_the_one_pixel_passes_bit_for_bit(pipeline, method: str, size, changes: dict) -> None:
+    """blur.frag's stored pairs (gl_passes.STORED_PAIRS: two pixels a fragment, image stores, GL 4.2), which run
+    every pass the blocked blur does not, against a pixel a fragment (what a GL 3.3 context runs)."""
+    assert pipeline.image_stores  # llvmpipe is GL 4.5, as NVIDIA's driver
+    radius = changes.pop("radius", 0.5)
+    job = dataclasses.replace(_room_job(method, size, blur=True, radius=radius), **changes)
+    stored = pipeline.render(job).ao
+    pipeline.image_stores = False
+    try:
+        one = pipeline.render(job).ao
+    finally:
+        pipeline.image_stores = True
+    assert stored is not None and one is not None and stored.shape == one.shape == (size[1], size[0])
+    assert np.array_equal(stored, one)
+    assert len(np.unique(one)) > 8  # a real AO image, not a constant
+
+
+def test_coarse_schedule_through_stored_pairs(pipeline) -> None:
+    """The coarse schedule (steps 1 and 2, no normal weight) runs as stored pairs too: bit for bit."""
+    g = _scene()
+    camera = make_camera(g, eye=(1.6, 1.1, 1.4), target=(-0.2, 0.4, -1.5), fov=70.0, width=61, height=45, far=10_000.0)
+    radius = 2.0 * camera.far / packing.DEPTH_LEVELS
+    mesh = MeshData(g.mesh_id, g.vertices, g.normals, g.faces)
+    job = RenderJob(g.mesh_id, camera, "hemisphere", 16, radius, True, ("ao",), mesh=mesh)
+    stored = pipeline.render(job).ao
+    pipeline.image_stores = False
+    try:
+        one = pipeline.render(job).ao
+    finally:
+        pipeline.image_stores = True
+    assert np.array_equal(stored, one) and len(np.unique(one)) > 8
