@@ -289,6 +289,21 @@ def test_coarse_depth_schedule_in_gl_matches_its_twin(pipeline) -> None:
     assert np.abs(fine - twin).mean() > 0.002, np.abs(fine - twin).mean()
 
 
+def _stored_and_one_pixel(pipeline, job: RenderJob) -> tuple[np.ndarray, np.ndarray]:
+    """The job's AO through stored pairs and through a pixel a fragment (what a GL 3.3 context runs): the same
+    bytes, and a real AO image, not a constant."""
+    assert pipeline.image_stores  # llvmpipe is GL 4.5, as NVIDIA's driver
+    stored = pipeline.render(job).ao
+    pipeline.image_stores = False
+    try:
+        one = pipeline.render(job).ao
+    finally:
+        pipeline.image_stores = True
+    assert stored is not None and one is not None and np.array_equal(stored, one)
+    assert len(np.unique(one)) > 8
+    return stored, one
+
+
 @pytest.mark.parametrize(
     ("method", "size", "changes"),
     [
@@ -304,18 +319,11 @@ def test_coarse_depth_schedule_in_gl_matches_its_twin(pipeline) -> None:
 def test_stored_pairs_give_the_one_pixel_passes_bit_for_bit(pipeline, method: str, size, changes: dict) -> None:
     """blur.frag's stored pairs (gl_passes.STORED_PAIRS: two pixels a fragment, image stores, GL 4.2), which run
     every pass the blocked blur does not, against a pixel a fragment (what a GL 3.3 context runs)."""
-    assert pipeline.image_stores  # llvmpipe is GL 4.5, as NVIDIA's driver
     radius = changes.pop("radius", 0.5)
-    job = dataclasses.replace(_room_job(method, size, blur=True, radius=radius), **changes)
-    stored = pipeline.render(job).ao
-    pipeline.image_stores = False
-    try:
-        one = pipeline.render(job).ao
-    finally:
-        pipeline.image_stores = True
-    assert stored is not None and one is not None and stored.shape == one.shape == (size[1], size[0])
-    assert np.array_equal(stored, one)
-    assert len(np.unique(one)) > 8  # a real AO image, not a constant
+    stored, one = _stored_and_one_pixel(
+        pipeline, dataclasses.replace(_room_job(method, size, blur=True, radius=radius), **changes)
+    )
+    assert stored.shape == one.shape == (size[1], size[0])
 
 
 def test_coarse_schedule_through_stored_pairs(pipeline) -> None:
@@ -325,10 +333,4 @@ def test_coarse_schedule_through_stored_pairs(pipeline) -> None:
     radius = 2.0 * camera.far / packing.DEPTH_LEVELS
     mesh = MeshData(g.mesh_id, g.vertices, g.normals, g.faces)
     job = RenderJob(g.mesh_id, camera, "hemisphere", 16, radius, True, ("ao",), mesh=mesh)
-    stored = pipeline.render(job).ao
-    pipeline.image_stores = False
-    try:
-        one = pipeline.render(job).ao
-    finally:
-        pipeline.image_stores = True
-    assert np.array_equal(stored, one) and len(np.unique(one)) > 8
+    _stored_and_one_pixel(pipeline, job)
