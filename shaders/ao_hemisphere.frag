@@ -2,7 +2,8 @@
 // Classic normal-oriented hemisphere SSAO (Crytek / LearnOpenGL lineage), reading only the packed G-buffer.
 // A kernel of points in the hemisphere about n (rotated per pixel by the 4x4 noise, its lengths turned by the
 // jitter tile) is tested against the depth buffer: a point behind the visible surface counts as occluded, if
-// that surface is near enough (range check). Kernel lengths, bias and range were tuned against the ray-traced reference (bench/tune.py).
+// that surface is near enough (range check). Kernel lengths, bias and range were tuned against the ray-traced
+// reference (bench/tune.py).
 #include "packing.glsl"
 const int MAX_SAMPLES = 256;
 

@@ -176,10 +176,7 @@ def denoise(
         prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, bent_tex is not None, not last)
         prog["u_kernel"].write(np.asarray(f.kernel, dtype="f4").tobytes())
         set_uniforms(prog, {**uniforms, "u_direction": direction, "u_step": step})
-        if last:
-            dst = frame.texture((w, h), 1, "f4" if job.ao_float else "f1")
-        else:
-            dst = frame.texture((w, h), 4, ao_tex.dtype)
+        dst = frame.texture((w, h), *_pass_format(job, ao_tex, last))
         bdst = None if bsrc is None else frame.texture((w, h), 4, "f2")
         fbo = frame.own(pl.ctx.framebuffer([dst] if bdst is None else [dst, bdst]))
         fbo.use()
@@ -189,6 +186,11 @@ def denoise(
         pl._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
         src, bsrc = dst, bdst
     return src, bsrc
+
+
+def _pass_format(job: RenderJob, ao_tex: moderngl.Texture, last: bool) -> tuple[int, str]:
+    """(components, dtype) of a denoiser pass's target: AO alone after the last pass, else the guided texel."""
+    return (1, "f4" if job.ao_float else "f1") if last else (4, ao_tex.dtype)
 
 
 def _denoise_stored_pairs(
@@ -202,7 +204,7 @@ def _denoise_stored_pairs(
     passes = f.passes()
     for k, (direction, step) in enumerate(passes):
         last = k == len(passes) - 1 and not guided
-        comps, dtype = (1, "f4" if job.ao_float else "f1") if last else (4, ao_tex.dtype)
+        comps, dtype = _pass_format(job, ao_tex, last)
         fmt = IMAGE_FORMATS[dtype, comps]
         prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, False, not last, STORED_PAIRS, out_format=fmt)
         prog["u_kernel"].write(np.asarray(f.kernel, dtype="f4").tobytes())
