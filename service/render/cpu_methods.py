@@ -1,13 +1,13 @@
 """AO methods computed on the CPU (Embree, service/render/raytrace.py), registered into a worker's Pipeline.
 
 - ``rtao``: the reference's estimator at a few rays a pixel, from the surface the rasteriser put in each
-  pixel: the pixel's ray meets the plane of the triangle the G-buffer pass wrote there (its index comes from
-  a target of its own), and the AO rays leave along that triangle's geometric normal, as the reference's do.
-  Rebuilding instead from the packed G-buffer's 16-bit depth and 8-bit interpolated normals capped it
-  (bench views, 256 rays, 256²: suzanne 26.6 dB, of which 16 dB came from the smooth normals; the nearest
-  depth cluster of docs/stability.md, RMSE 0.11, from the depth steps). Without triangle indices (a level
-  of detail was drawn, or a caller has none) it falls back to the G-buffer. The pipeline then runs the
-  a-trous filter over it.
+  pixel: the pixel's ray at the rasteriser's float view depth, and the AO rays leave about that triangle's
+  own normal (from the position's screen derivatives), as the reference's do about its geometric normal;
+  both from targets of the G-buffer pass of their own. Rebuilding instead from the packed G-buffer's 16-bit depth and
+  8-bit interpolated normals capped it (bench views, 256 rays, 256²: suzanne 26.6 dB, of which 16 dB came
+  from the smooth normals; the nearest depth cluster of docs/stability.md, RMSE 0.11, from the depth
+  steps). Without those targets (a caller has none) it falls back to the G-buffer. The pipeline then runs
+  the a-trous filter over it.
 - ``reference``: the ground truth through the API: one primary ray per pixel centre, the hit triangle's
   geometric normal turned towards the camera, many AO rays (service.render.raytrace.reference_ao).
 
@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from service.render import embree_native, packing, ray_kernels
-from service.render.job import MeshData, RenderJob
+from service.render.job import MeshData, RasterSurface, RenderJob
 from service.render.methods import METHODS
 from service.render.raytrace import BACKSTEP, Tracer, reference_ao
 from service.scene.camera import Camera, pixel_rays_world
@@ -138,39 +138,27 @@ def _with_bent(job: RenderJob, ao: np.ndarray, bent_world: np.ndarray | None, ma
     return ao, out
 
 
-def triangle_surface(
-    tracer: Tracer, job: RenderJob, mask: np.ndarray, triangles: np.ndarray
+def raster_points(
+    job: RenderJob, gbuffer: np.ndarray, surface: RasterSurface, backstep: float, lift: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """World points and unit normals of the surface pixels ``mask`` from the triangle each shows: the pixel
-    ray's hit on the triangle's plane, stepped back along the ray (BACKSTEP self-hit offsets, as the reference
-    does, so that a point on a concave edge leaves the other face's plane), and the geometric normal turned
-    to the camera. Also returns which pixels have that surface: not those whose triangle is degenerate, out
-    of range or seen edge-on (the caller rebuilds them from the G-buffer). One compiled loop
-    (ray_kernels.triangle_points): the whole-array NumPy version cost 24 ms at 256² on the Cornell box, a
-    quarter of an rtao frame at 4 rays; this ~2 ms."""
+    """Mask (H,W), world points and unit normals (M,3) of the G-buffer's surface pixels from ``surface``: the
+    pixel centre's ray at the float depth, stepped back ``backstep`` along the ray (the reference steps back
+    from its hit, so that a point on a concave edge leaves the other face's plane), then ``lift`` along the
+    triangle's own normal. One compiled loop (ray_kernels.depth_points)."""
     cam = job.camera
+    h, w = gbuffer.shape[:2]
+    word = np.ascontiguousarray(gbuffer).view("<u4").reshape(h, w)
+    mask = ((word >> 8) & 0xFF00 | (word >> 24)) != packing.BACKGROUND_CODE
+    col_ray, row_ray = _ray_tables(cam)
     c2w = cam.camera_to_world
     rot, t = np.ascontiguousarray(c2w[:3, :3]), np.ascontiguousarray(c2w[:3, 3])
-    col_ray, row_ray = _ray_tables(cam)
     count = int(np.count_nonzero(mask))
-    points, normals, exact = np.empty((count, 3)), np.empty((count, 3)), np.empty(count, dtype=np.bool_)
-    ray_kernels.triangle_points(
-        np.ascontiguousarray(mask),
-        np.ascontiguousarray(triangles),
-        col_ray,
-        row_ray,
-        rot,
-        t,
-        bool(cam.orthographic),
-        tracer.vertices,
-        tracer.faces,
-        tracer.face_normals,
-        BACKSTEP * tracer.epsilon,
-        points,
-        normals,
-        exact,
-    )
-    return points, normals, exact
+    points, normals = np.empty((count, 3)), np.empty((count, 3))
+    # (contiguous, as the kernel was compiled for at start: ray_kernels.warm_up)
+    depth, code = np.ascontiguousarray(surface.depth), np.ascontiguousarray(surface.texels[..., 1])
+    ortho = bool(cam.orthographic)
+    ray_kernels.depth_points(word, depth, code, col_ray, row_ray, ortho, rot, t, backstep, lift, points, normals)
+    return mask, points, normals
 
 
 def rtao(
@@ -178,7 +166,7 @@ def rtao(
     job: RenderJob,
     gbuffer: np.ndarray,
     mesh: MeshData | None,
-    triangles: np.ndarray | None = None,
+    surface: RasterSurface | None = None,
 ) -> CpuResult:
     if mesh is None:
         raise RuntimeError("rtao needs the mesh arrays")
@@ -186,19 +174,13 @@ def rtao(
     ao = np.ones((h, w), dtype=np.float32)
     tracer = tracers.get(mesh)
     offset = float(_params(job)["offset"]) * job.radius
-    # Rebuilt from the G-buffer, a point is lifted off the surface along the normal by the tuned offset plus
-    # one depth quantum, the most the 16-bit depth leaves a rebuilt point behind the surface (a point below
-    # it sees its own surface from behind and reads as occluded).
-    glift = offset + job.camera.far / packing.DEPTH_LEVELS
-    if triangles is None:
-        mask, points, normals = gbuffer_surface(job, gbuffer, glift)
+    if surface is None:
+        # Rebuilt from the G-buffer, a point is lifted off the surface along the normal by the tuned offset
+        # plus one depth quantum, the most the 16-bit depth leaves a rebuilt point behind the surface (a
+        # point below it sees its own surface from behind and reads as occluded).
+        mask, points, normals = gbuffer_surface(job, gbuffer, offset + job.camera.far / packing.DEPTH_LEVELS)
     else:
-        mask = packing.unpack_mask(gbuffer)
-        points, normals, exact = triangle_surface(tracer, job, mask, triangles)
-        points += offset * normals
-        if not exact.all():
-            _, gpoints, gnormals = gbuffer_surface(job, gbuffer, glift)
-            points[~exact], normals[~exact] = gpoints[~exact], gnormals[~exact]
+        mask, points, normals = raster_points(job, gbuffer, surface, BACKSTEP * tracer.epsilon, offset)
     if not mask.any():
         return _with_bent(job, ao, None, mask)
     got = tracer.ambient_occlusion(
@@ -222,7 +204,7 @@ def reference(
     job: RenderJob,
     gbuffer: np.ndarray,
     mesh: MeshData | None,
-    triangles: np.ndarray | None = None,
+    surface: RasterSurface | None = None,
 ) -> CpuResult:
     if mesh is None:
         raise RuntimeError("reference needs the mesh arrays")
@@ -250,5 +232,7 @@ def register_cpu_methods(pipeline: Any) -> None:
     ray_kernels.warm_up()  # compile or load the kernels now, not in the first rtao request
     embree_native.warm_up()
     tracers = TracerCache(getattr(pipeline, "mesh_cache_size", 8))
-    pipeline.cpu_methods["rtao"] = lambda job, gbuf, mesh, tri=None: rtao(tracers, job, gbuf, mesh, tri)
-    pipeline.cpu_methods["reference"] = lambda job, gbuf, mesh, tri=None: reference(tracers, job, gbuf, mesh, tri)
+    pipeline.cpu_methods["rtao"] = lambda job, gbuf, mesh, surface=None: rtao(tracers, job, gbuf, mesh, surface)
+    pipeline.cpu_methods["reference"] = lambda job, gbuf, mesh, surface=None: reference(
+        tracers, job, gbuf, mesh, surface
+    )

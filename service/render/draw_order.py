@@ -20,9 +20,8 @@ in its own order, 1.00-1.05x; the rocker arm's level 1.00x); medians and minima 
 llvmpipe threads, loaded 2-core AMD EPYC. The images are the same bit for bit: each vertex is shaded as
 before and each triangle keeps its corners' order.
 
-Only the draw order changes: the GPU copy's index buffer and the order of its vertex buffers. The
-triangle-index target maps back to the mesh's own face numbers (``face_order``), and the ranges the G-buffer
-draws apart (a solid part culled, the rest, occluder-only faces) keep their places. Chosen once, when a
+Only the draw order changes: the GPU copy's index buffer and the order of its vertex buffers; the ranges
+the G-buffer draws apart (a solid part culled, the rest, occluder-only faces) keep their places. Chosen once, when a
 worker uploads the mesh: 35 ms for the bunny (and 5 ms for its vertex order)."""
 
 from __future__ import annotations

@@ -268,7 +268,7 @@ def blur_defines(f: filters.Filter, orthographic: bool, encoding: str) -> str:
 
 
 # The full-resolution targets a half-resolution AO pass reads, picked at every other texel.
-HALF_TARGETS = ("face", "back", "back2", "triangles")
+HALF_TARGETS = ("face", "back", "back2", "raster")
 
 
 def downsample(pl: Any, src: moderngl.Texture, size: tuple[int, int], frame: Any) -> moderngl.Texture:
@@ -292,7 +292,7 @@ def half_resolution_ao(
     frame: Any,
 ) -> moderngl.Texture:
     """AO and its denoiser at half resolution, on every other texel of the full-resolution G-buffer (and
-    back layer, face normals, triangle indices), then up to full resolution guided by the G-buffer
+    back layer, face normals, the traced surface), then up to full resolution guided by the G-buffer
     (shaders/upsample.frag). The mesh is rasterised once, at full resolution."""
     cam = job.camera
     half = dataclasses.replace(job, camera=upsample.half_camera(cam))

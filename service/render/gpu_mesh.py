@@ -56,9 +56,8 @@ class GpuMesh:
     # and the vertices (on the CPU, the mesh's own array) to tell where the camera is.
     solid: solid.Solid = solid.NOT_SOLID
     vertices: np.ndarray | None = None
-    # The draw order of the faces when it is not the mesh's own (render/draw_order.py): position in the
-    # index buffer -> the mesh's face number, for the triangle-index target.
-    face_order: np.ndarray | None = None
+    # Whether the faces are drawn in another order than the mesh's own (render/draw_order.py).
+    reordered: bool = False
     # Decimated levels (render/lod.py): their arrays, built on first need, and their GPU copies by level.
     lods: lod.MeshLods | None = None
     levels: dict[int, GpuMesh] = field(default_factory=dict)
@@ -124,8 +123,7 @@ class GpuMesh:
         """Draw the first ``triangles`` triangles with ``prog``; of the solid part only the faces ``keep`` says
         ("front": what the view sees of a solid, for the G-buffer and the second peel; "back": where rays
         leave one, for the first peel) when culled_faces allows it: half the triangles a rasteriser shades.
-        gl_PrimitiveID counts culled triangles too; a program that offsets it (u_first_triangle) is told
-        where the second draw starts. Whether faces were culled: for an open solid (Solid.capped) the layer
+        Whether faces were culled: for an open solid (Solid.capped) the layer
         is exact only if caps_seen then says no, else draw_rest completes it."""
         vao = self.vao(prog)
         cull = self.culled_faces(cam)
@@ -137,8 +135,6 @@ class GpuMesh:
             vao.render(moderngl.TRIANGLES, vertices=3 * solid)
             self.ctx.disable(moderngl.CULL_FACE)
         if triangles > solid:
-            if "u_first_triangle" in prog:
-                prog["u_first_triangle"].value = solid
             vao.render(moderngl.TRIANGLES, vertices=3 * (triangles - solid), first=3 * solid)
         return bool(solid)
 
@@ -154,8 +150,6 @@ class GpuMesh:
         self.ctx.enable(moderngl.CULL_FACE)
         self.ctx.front_face = "ccw"
         self.ctx.cull_face = flip[culled] if keep == "front" else culled
-        if "u_first_triangle" in prog:
-            prog["u_first_triangle"].value = 0
         vao.render(moderngl.TRIANGLES, vertices=3 * min(self.solid.faces, triangles))
         self.ctx.disable(moderngl.CULL_FACE)
         self.ctx.scissor = None
@@ -242,14 +236,6 @@ class GpuMeshes:
     def data(self, mesh_id: str) -> MeshData | None:
         return self._data.get(mesh_id)
 
-    def face_numbers(self, mesh_id: str, drawn: np.ndarray) -> np.ndarray:
-        """The mesh's own face numbers of triangles ``drawn`` (their positions in its GPU index buffer; any
-        value where no triangle was drawn)."""
-        gm = self._gpu.get(mesh_id)
-        if gm is None or gm.face_order is None:
-            return drawn
-        return gm.face_order[np.minimum(drawn, len(gm.face_order) - 1)]
-
     def get(self, job: RenderJob) -> GpuMesh:
         cached = self._gpu.get(job.mesh_id)
         if cached is not None:
@@ -302,7 +288,7 @@ class GpuMeshes:
             closed,
             vertices if closed.winding else None,
             occlusion=self.occlusion,
-            face_order=order,
+            reordered=order is not None,
             index_size=index_size,
         )
         if closed.capped:

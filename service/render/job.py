@@ -115,3 +115,23 @@ def crop_result(result: RenderResult, crop: tuple[int, int]) -> RenderResult:
     rows, cols = slice(gy, h - gy), slice(gx, w - gx)
     cropped = {k: None if (a := getattr(result, k)) is None else a[rows, cols].copy() for k in _PER_PIXEL}
     return dataclasses.replace(result, **cropped)
+
+
+@dataclass(frozen=True)
+class RasterSurface:
+    """What the G-buffer pass wrote for a method that traces from the rasterised surface (Method.
+    raster_surface): texels (H,W,2) uint32, row 0 at the top, of the float view depth's bits (world units
+    along -z) and the triangle's own camera-space normal turned to the viewer, octahedral in 2 x 16 bits
+    (packing.oct_decode16)."""
+
+    texels: np.ndarray
+
+    @property
+    def depth(self) -> np.ndarray:
+        return self.texels[..., 0].view(np.float32)
+
+    @property
+    def normal(self) -> np.ndarray:
+        from service.render.packing import oct_decode16
+
+        return oct_decode16(self.texels[..., 1])

@@ -43,6 +43,12 @@ MIN_MESH_TRIANGLES = 4 * MIN_TRIANGLES
 # -0.03 / +0.02, -0.02 / +0.16 (at 0: about the same). The normal output pays a little: mean angle to the
 # full mesh's normals 2.4 -> 2.9 degrees on the bunny's front view at level 2.
 LEVEL_CREASE_DEG = 10.0
+# Faces the density estimate projects for a larger mesh: a fixed random sample, whose median stands for the
+# mesh's (a level is a factor of two in density). Projecting all of the bunny's 69k faces cost 3.6 ms a
+# frame, as much as its decimated level saved in the 256² G-buffer.
+ESTIMATE_FACES = 4096
+# A view that frames fewer of the sampled faces than this (a close-up of a small part) projects them all.
+MIN_SAMPLED_IN_VIEW = 512
 # Mean |cos| between a random face and the view direction: a face's projected area is its area times
 # |cos| (a closed mesh shows half of its faces; the others cost setup all the same).
 _MEAN_COS = 0.5
@@ -71,6 +77,7 @@ class MeshLods:
     _welded: tuple[np.ndarray, np.ndarray] | None = None
     _centroids: np.ndarray | None = None
     _areas: np.ndarray | None = None
+    _sample: np.ndarray | None = None
 
     @property
     def triangles(self) -> int:
@@ -83,6 +90,15 @@ class MeshLods:
             cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
             self._areas = 0.5 * np.sqrt((cross * cross).sum(axis=1))
         return self._centroids, self._areas
+
+    def face_sample(self) -> np.ndarray:
+        """Indices of ESTIMATE_FACES faces drawn at random (the same for every view of the mesh), or of all
+        of them when there are no more."""
+        if self._sample is None:
+            n = self.triangles
+            rng = np.random.default_rng(0)
+            self._sample = np.arange(n) if n <= ESTIMATE_FACES else np.sort(rng.choice(n, ESTIMATE_FACES, False))
+        return self._sample
 
     def level(self, k: int) -> Level:
         """Level k >= 1: about triangles / 2**k, built on first need."""
@@ -118,8 +134,20 @@ def pixels_per_triangle(lods: MeshLods, camera: Camera) -> tuple[float, int]:
     """(median projected pixels a face in view covers, faces in view): each face's area times fx * fy / z²
     at its centroid, times the mean |cos| of a face to the view; faces whose centroid is behind the camera
     or outside the frustum (with a margin of half the image) are not in view. The median, not the mean: a
-    scan on a two-triangle floor has a mean set by the floor."""
+    scan on a two-triangle floor has a mean set by the floor. Estimated from lods.face_sample() (the count
+    scaled up) unless the view frames too few of those faces."""
     centroids, areas = lods.face_stats()
+    sample = lods.face_sample()
+    px, n = _projected_pixels(centroids[sample], areas[sample], camera)
+    if len(sample) < lods.triangles:
+        if n >= MIN_SAMPLED_IN_VIEW:
+            return float(np.median(px)), round(n * lods.triangles / len(sample))
+        px, n = _projected_pixels(centroids, areas, camera)
+    return (float(np.median(px)), n) if n else (float("inf"), 0)
+
+
+def _projected_pixels(centroids: np.ndarray, areas: np.ndarray, camera: Camera) -> tuple[np.ndarray, int]:
+    """The estimated pixels of the faces in view (see pixels_per_triangle), and how many there are."""
     view = camera.view
     rot = np.ascontiguousarray(view[:3, :3])
     c = centroids @ rot.T + view[:3, 3]
@@ -130,12 +158,9 @@ def pixels_per_triangle(lods: MeshLods, camera: Camera) -> tuple[float, int]:
     ndc_x = sx * c[:, 0] / zs + ox
     ndc_y = sy * c[:, 1] / zs + oy
     ok &= (np.abs(ndc_x) <= 1.5) & (np.abs(ndc_y) <= 1.5)
-    n = int(ok.sum())
-    if n == 0:
-        return float("inf"), 0
     # pixels per unit NDC^2 is (W/2)(H/2); a camera-space area A at depth z spans sx*sy*A/z² NDC^2
     px = areas[ok] * (sx * sy * camera.width * camera.height / 4) / (zs[ok] ** 2) * _MEAN_COS
-    return float(np.median(px)), n
+    return px, int(ok.sum())
 
 
 def choose_level(lods: MeshLods, camera: Camera, target_pixels: float | None = None) -> tuple[int, float]:

@@ -25,10 +25,12 @@ class Method:
     description: str = ""
     blurred: bool = True  # False: the denoiser is skipped whatever the request says (the reference)
     denoiser: str = "blur"  # service/render/denoise.py: FILTERS
-    triangles: bool = False  # the AO pass needs each pixel's triangle index (a second G-buffer target)
+    # a CPU method that traces from the rasterised surface: the G-buffer pass also writes the float view depth
+    # and the triangles' own normals (cpu_methods.RasterSurface)
+    raster_surface: bool = False
     back_layer: bool = False  # the AO pass reads the back layer (one more raster pass, gbuffer_back.frag)
     second_peel: bool = False  # and the layer behind it, where the next solid begins (one more again)
-    face_normals: bool = False  # the AO pass reads the triangles' own normals (a third G-buffer target)
+    face_normals: bool = False  # the AO pass reads the triangles' own normals (a second G-buffer target)
     defines: tuple[tuple[str, int], ...] = ()  # compile-time constants of its shader (#define NAME value)
     steps_per_ray: int = 1  # samples a ray: the denoiser's noise follows rays = samples / steps_per_ray
 
@@ -135,9 +137,9 @@ RTAO = Method(
     params={"offset": 0.001},
     max_samples=256,
     denoiser="atrous",
-    triangles=True,
-    description="ray-traced AO on the CPU (Embree), few rays a pixel from the rasterised triangle's own plane "
-    "and geometric normal (as the reference), then an edge-aware a-trous filter",
+    raster_surface=True,
+    description="ray-traced AO on the CPU (Embree), few rays a pixel from the rasterised point (float depth) "
+    "about the triangle's own normal (as the reference), then an edge-aware a-trous filter",
 )
 
 REFERENCE = Method(

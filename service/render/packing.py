@@ -223,3 +223,28 @@ def normal_image_view(texels: np.ndarray, to_eye: np.ndarray) -> np.ndarray:
     """:func:`normal_image` of a view-encoded G-buffer: the same camera-space rgb = n*0.5+0.5 (z may now be
     < 0, blue < 128), alpha 255 on the surface, 0 on background."""
     return _served_normals(unpack_normal_view(texels, to_eye), unpack_mask(texels))
+
+
+def oct_encode16(n: np.ndarray) -> np.ndarray:
+    """(..., 3) unit vectors -> (...,) uint32 codes: octahedral coordinates in 2 x 16 bits, x in the low half
+    (shaders/gbuffer.frag: oct_encode16, in float32 as there)."""
+    n = np.asarray(n, dtype=np.float32)
+    n = n / (np.abs(n[..., 0]) + np.abs(n[..., 1]) + np.abs(n[..., 2]))[..., None]
+    sign = np.where(n[..., :2] >= 0, np.float32(1), np.float32(-1))
+    e = np.where((n[..., 2] < 0)[..., None], (1 - np.abs(n[..., [1, 0]])) * sign, n[..., :2])
+    q = np.floor(np.clip(e * np.float32(0.5) + np.float32(0.5), 0, 1) * np.float32(65535) + np.float32(0.5))
+    q = q.astype(np.uint32)
+    return q[..., 0] | (q[..., 1] << 16)
+
+
+def oct_decode16(code: np.ndarray) -> np.ndarray:
+    """oct_encode16's codes -> (..., 3) float64 unit vectors (ray_kernels.depth_points decodes the same way)."""
+    code = np.asarray(code, dtype=np.uint32)
+    x = (code & 0xFFFF).astype(np.float64) / 65535.0 * 2.0 - 1.0
+    y = (code >> 16).astype(np.float64) / 65535.0 * 2.0 - 1.0
+    z = 1.0 - np.abs(x) - np.abs(y)
+    fold = np.maximum(-z, 0.0)
+    x = x + np.where(x >= 0.0, -fold, fold)
+    y = y + np.where(y >= 0.0, -fold, fold)
+    length = np.sqrt(x * x + y * y + z * z)
+    return np.stack([x / length, y / length, z / length], axis=-1)

@@ -24,7 +24,7 @@ from service.render import methods as m
 from service.render.gl_passes import set_uniforms as _set_uniforms
 from service.render.gl_passes import variant_defines
 from service.render.gpu_mesh import GpuMesh, GpuMeshes, RenderError
-from service.render.job import MeshData, RenderJob, RenderResult
+from service.render.job import MeshData, RasterSurface, RenderJob, RenderResult
 from service.render.shaders import INCLUDES, read_shader
 from service.scene.camera import Camera
 
@@ -33,7 +33,7 @@ _CLEAR = (128 / 255, 128 / 255, 1.0, 1.0)
 # The G-buffer pass's optional targets (shaders/gbuffer.frag): only those a frame asks for are attached, at
 # consecutive locations after the packed G-buffer's. A dummy target, written 0, cost rtao's G-buffer (the
 # triangle index only) a face target and its half-resolution downsample. (name, components, dtype)
-GBUFFER_TARGETS = (("face", 2, "f1"), ("triangles", 1, "u4"), ("surface", 2, "f4"))
+GBUFFER_TARGETS = (("face", 2, "f1"), ("surface", 2, "f4"), ("raster", 2, "u4"))
 
 
 def create_context() -> moderngl.Context:
@@ -137,9 +137,9 @@ class Pipeline:
         self._kernels: dict[tuple[str, int], bytes] = {}
         self.meshes = GpuMeshes(ctx, mesh_cache_size)
         self.mesh_cache_size = mesh_cache_size
-        # CPU-side AO methods (rtao, reference) register here: (job, gbuffer, mesh, triangles) -> (H,W) float
-        # AO (or AO and bent normals); triangles is each pixel's triangle index (H,W) in the full mesh for a
-        # method that asks for it, None when it did not or a level of detail was drawn.
+        # CPU-side AO methods (rtao, reference) register here: (job, gbuffer, mesh, raster) -> (H,W) float
+        # AO (or AO and bent normals); raster is the rasterised surface (cpu_methods.RasterSurface) for a
+        # method that asks for it (Method.raster_surface), None when it did not or a level of detail was drawn.
         self.cpu_methods: dict[str, Callable[..., Any]] = {}
 
     # -- set-up ---------------------------------------------------------------------------------------
@@ -293,25 +293,25 @@ class Pipeline:
         writes, when asked for (GBUFFER_TARGETS): "surface", a float target (view depth in world units,
         which geometry: 0 the mesh, 1 occluder-only; 0 where nothing was drawn) for float depth or a mesh
         with occluder-only faces; "face", the triangle's own normal, for a method that casts about it;
-        "triangles", the triangle's index in the full mesh, for one that traces from it (not when a level of
-        detail is drawn: its triangles are not the mesh's)."""
+        "raster", the float depth and that normal (cpu_methods.RasterSurface), for one that traces from the
+        rasterised surface (Method.raster_surface), but not from a level of detail: its surface is not the
+        traced mesh's."""
         cam = job.camera
         w, h = cam.width, cam.height
         ctx = self.ctx
         meth = m.METHODS[job.method]
         gtex = frame.texture((w, h), 4, self.gbuffer_format.dtype)
+        raster = job.needs_ao and meth.raster_surface and level == 0
         wanted = {
             "face": job.needs_ao and meth.face_normals,
             "surface": job.float_depth or bool(gm.hidden),
-            "triangles": job.needs_ao and meth.triangles and level == 0,
+            "raster": raster,
         }
         extra = {name: frame.texture((w, h), comps, dtype) for name, comps, dtype in GBUFFER_TARGETS if wanted[name]}
         depth = frame.own(ctx.depth_renderbuffer((w, h)))
         gfbo = frame.own(ctx.framebuffer([gtex, *extra.values()], depth))
         surf = extra.get("surface")
         ctx.viewport = (0, 0, w, h)
-        # (Background texels of the integer triangle target are left undefined; the packed G-buffer's mask
-        # says which texels hold a triangle.)
         gfbo.clear(*_CLEAR, depth=1.0)
         if surf is not None:
             # fbo.clear gives every attachment the same colour: the surface target is cleared to 0 alone.
@@ -333,7 +333,6 @@ class Pipeline:
                 "u_ndc_scale": cam.scale,
                 "u_ndc_offset": cam.offset,
                 "u_object": 0,
-                "u_first_triangle": 0,
             },
         )
         if cam.visible:
@@ -344,7 +343,7 @@ class Pipeline:
             if gm.hidden:
                 # One-sided: wound so (v1-v0)x(v2-v0) is its normal, i.e. counter-clockwise seen from the
                 # side it faces; from behind (an invisible floor seen from below) it must hide nothing.
-                _set_uniforms(prog, {"u_object": 1, "u_first_triangle": seen})
+                _set_uniforms(prog, {"u_object": 1})
                 ctx.enable(moderngl.CULL_FACE)
                 ctx.front_face, ctx.cull_face = "ccw", "back"
                 vao.render(moderngl.TRIANGLES, vertices=3 * gm.hidden, first=3 * seen)
@@ -397,12 +396,12 @@ class Pipeline:
             fn = self.cpu_methods.get(job.method)
             if fn is None:
                 raise RenderError(f"method {job.method!r} is not available in this worker")
-            tri = None
-            if meth.triangles and "triangles" in extra:
-                raw = extra["triangles"].read(alignment=1)
-                tri = self.meshes.face_numbers(job.mesh_id, np.frombuffer(raw, dtype=np.uint32).reshape(h, w)[::-1])
+            raster = None
+            if meth.raster_surface and "raster" in extra:
+                texels = np.frombuffer(extra["raster"].read(alignment=1), dtype=np.uint32).reshape(h, w, 2)
+                raster = RasterSurface(np.ascontiguousarray(texels[::-1]))
             frame.lap("gbuffer_readback")
-            got = fn(job, gbuf, self.mesh_data(job.mesh_id), tri)
+            got = fn(job, gbuf, self.mesh_data(job.mesh_id), raster)
             ao, bent_cpu = got if isinstance(got, tuple) else (got, None)
             if job.blur:
                 out.write(packing.guided(ao[::-1], gbuf[::-1], out.dtype).tobytes(), alignment=1)

@@ -243,121 +243,87 @@ def surface_points_numpy(
 
 
 @numba.njit(nogil=True, cache=True)
-def triangle_points(
-    mask: np.ndarray,
-    triangles: np.ndarray,
+def depth_points(
+    word: np.ndarray,
+    depth: np.ndarray,
+    normal_code: np.ndarray,
     col_ray: np.ndarray,
     row_ray: np.ndarray,
+    orthographic: bool,
     rot: np.ndarray,
     t: np.ndarray,
-    orthographic: bool,
-    vertices: np.ndarray,
-    faces: np.ndarray,
-    face_normals: np.ndarray,
     backstep: float,
+    lift: float,
     points_out: np.ndarray,
     normals_out: np.ndarray,
-    exact_out: np.ndarray,
-) -> None:  # pragma: no cover - compiled; triangle_points_numpy is its twin
-    """For the surface pixels ``mask`` (H,W) in row-major order: where the pixel's centre ray meets the plane
-    of the triangle ``triangles`` (H,W) puts there, stepped back ``backstep`` along the ray, and that
-    triangle's geometric normal turned against the ray (M,3) float64; exact_out (M,) False where the
-    triangle is out of range, degenerate or seen edge-on, or the plane lies behind the ray's origin.
-    col_ray, row_ray: the camera-space ray's x per column and y per row at z = -1 (camera.pixel_rays_camera);
-    rot, t: camera-to-world. Perspective rays leave the eye t; orthographic ones the pixel's point on the
-    camera plane, along -z."""
-    h, w = mask.shape
-    n_faces = faces.shape[0]
-    zx, zy, zz = -rot[0, 2], -rot[1, 2], -rot[2, 2]
-    zlen = np.sqrt(zx * zx + zy * zy + zz * zz)
+) -> None:  # pragma: no cover - compiled; depth_points_numpy is its twin
+    """World points and unit normals (M,3) float64 of the surface texels of ``word`` (the packed G-buffer as
+    surface_points reads it: depth code B << 8 | A, 65535 = background), in row-major order, from the
+    rasteriser's float view depth ``depth`` (H,W) (world units along -z) and camera-space normal
+    ``normal_code`` (H,W) uint32 (packing.oct_decode16, the same float64 steps): the pixel centre's ray at
+    that depth, stepped back ``backstep`` along the ray, then ``lift`` along the normal. col_ray, row_ray:
+    the camera-space ray's x per column and y per row at z = -1 (camera.pixel_rays_camera); orthographic rays
+    leave the pixel's point on the camera plane along -z; rot, t: camera-to-world."""
+    h, w = word.shape
     i = 0
     for r in range(h):
         for c in range(w):
-            if not mask[r, c]:
+            texel = word[r, c]
+            if ((texel >> 8) & 0xFF00) | (texel >> 24) == 0xFFFF:
                 continue
-            x, y = col_ray[c], row_ray[r]
+            d = np.float64(depth[r, c])
             if orthographic:
-                ox = rot[0, 0] * x + rot[0, 1] * y + t[0]
-                oy = rot[1, 0] * x + rot[1, 1] * y + t[1]
-                oz = rot[2, 0] * x + rot[2, 1] * y + t[2]
-                dx, dy, dz = zx / zlen, zy / zlen, zz / zlen
+                px, py, pz = col_ray[c], row_ray[r], -d + backstep
             else:
-                ox, oy, oz = t[0], t[1], t[2]
-                dx = rot[0, 0] * x + rot[0, 1] * y - rot[0, 2]
-                dy = rot[1, 0] * x + rot[1, 1] * y - rot[1, 2]
-                dz = rot[2, 0] * x + rot[2, 1] * y - rot[2, 2]
-                length = np.sqrt(dx * dx + dy * dy + dz * dz)
-                dx, dy, dz = dx / length, dy / length, dz / length
-            tri = np.int64(triangles[r, c])
-            ok = tri < n_faces
-            if not ok:
-                tri = 0
-            nx, ny, nz = face_normals[tri, 0], face_normals[tri, 1], face_normals[tri, 2]
-            nd = nx * dx + ny * dy + nz * dz
-            ok = ok and abs(nd) > 1e-6  # degenerate triangles have n = 0
-            v = faces[tri, 0]
-            ax = np.float64(vertices[v, 0]) - ox
-            ay = np.float64(vertices[v, 1]) - oy
-            az = np.float64(vertices[v, 2]) - oz
-            dist = (ax * nx + ay * ny + az * nz) / (nd if ok else 1.0)
-            ok = ok and dist > 0
-            step = dist - backstep
-            points_out[i, 0] = ox + step * dx
-            points_out[i, 1] = oy + step * dy
-            points_out[i, 2] = oz + step * dz
-            flip = -1.0 if nd > 0 else 1.0
-            normals_out[i, 0] = nx * flip
-            normals_out[i, 1] = ny * flip
-            normals_out[i, 2] = nz * flip
-            exact_out[i] = ok
+                px, py, pz = col_ray[c] * d, row_ray[r] * d, -d
+                scale = 1.0 - backstep / np.sqrt(px * px + py * py + pz * pz)
+                px, py, pz = px * scale, py * scale, pz * scale
+            code = normal_code[r, c]
+            nx = np.float64(code & 0xFFFF) / 65535.0 * 2.0 - 1.0
+            ny = np.float64(code >> 16) / 65535.0 * 2.0 - 1.0
+            nz = 1.0 - abs(nx) - abs(ny)
+            fold = max(-nz, 0.0)
+            nx = nx - fold if nx >= 0.0 else nx + fold
+            ny = ny - fold if ny >= 0.0 else ny + fold
+            length = np.sqrt(nx * nx + ny * ny + nz * nz)
+            nx, ny, nz = nx / length, ny / length, nz / length
+            for k in range(3):
+                wn = rot[k, 0] * nx + rot[k, 1] * ny + rot[k, 2] * nz
+                points_out[i, k] = rot[k, 0] * px + rot[k, 1] * py + rot[k, 2] * pz + t[k] + lift * wn
+                normals_out[i, k] = wn
             i += 1
 
 
-def triangle_points_numpy(
-    mask: np.ndarray,
-    triangles: np.ndarray,
+def depth_points_numpy(
+    word: np.ndarray,
+    depth: np.ndarray,
+    normal_code: np.ndarray,
     col_ray: np.ndarray,
     row_ray: np.ndarray,
+    orthographic: bool,
     rot: np.ndarray,
     t: np.ndarray,
-    orthographic: bool,
-    vertices: np.ndarray,
-    faces: np.ndarray,
-    face_normals: np.ndarray,
     backstep: float,
+    lift: float,
     points_out: np.ndarray,
     normals_out: np.ndarray,
-    exact_out: np.ndarray,
 ) -> None:
-    """NumPy twin of :func:`triangle_points`, the same float64 operations in the same order."""
-    rows, cols = np.nonzero(mask)
-    x, y = col_ray[cols], row_ray[rows]
+    """NumPy twin of :func:`depth_points`, the same float64 operations in the same order."""
+    from service.render.packing import oct_decode16
+
+    code = ((word >> 8) & 0xFF00) | (word >> 24)
+    rows, cols = np.nonzero(code != 0xFFFF)
+    d = depth[rows, cols].astype(np.float64)
     if orthographic:
-        o = [rot[k, 0] * x + rot[k, 1] * y + t[k] for k in range(3)]
-        z = [-rot[k, 2] for k in range(3)]
-        zlen = np.sqrt(z[0] * z[0] + z[1] * z[1] + z[2] * z[2])
-        d = [np.full(len(x), z[k] / zlen) for k in range(3)]
+        p = (col_ray[cols], row_ray[rows], -d + backstep)
     else:
-        o = [np.full(len(x), t[k]) for k in range(3)]
-        d = [rot[k, 0] * x + rot[k, 1] * y - rot[k, 2] for k in range(3)]
-        length = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-        d = [dk / length for dk in d]
-    tri = triangles[rows, cols].astype(np.int64)
-    ok = tri < len(faces)
-    tri[~ok] = 0
-    n = [face_normals[tri, k] for k in range(3)]
-    nd = n[0] * d[0] + n[1] * d[1] + n[2] * d[2]
-    ok &= np.abs(nd) > 1e-6
-    v = faces[tri, 0]
-    a = [vertices[v, k].astype(np.float64) - o[k] for k in range(3)]
-    dist = (a[0] * n[0] + a[1] * n[1] + a[2] * n[2]) / np.where(ok, nd, 1.0)
-    ok &= dist > 0
-    step = dist - backstep
-    flip = np.where(nd > 0, -1.0, 1.0)
+        p = (col_ray[cols] * d, row_ray[rows] * d, -d)
+        scale = 1.0 - backstep / np.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
+        p = (p[0] * scale, p[1] * scale, p[2] * scale)
+    n = oct_decode16(normal_code[rows, cols]).T
     for k in range(3):
-        points_out[:, k] = o[k] + step * d[k]
-        normals_out[:, k] = n[k] * flip
-    exact_out[:] = ok
+        normals_out[:, k] = rot[k, 0] * n[0] + rot[k, 1] * n[1] + rot[k, 2] * n[2]
+        points_out[:, k] = rot[k, 0] * p[0] + rot[k, 1] * p[1] + rot[k, 2] * p[2] + t[k] + lift * normals_out[:, k]
 
 
 def warm_up() -> None:
@@ -371,7 +337,6 @@ def warm_up() -> None:
     one, p3 = np.zeros(1), np.zeros((1, 3))
     word = np.zeros((1, 1), np.uint32)
     surface_points(word, one, one, 1.0, np.eye(3), np.zeros(3), np.zeros((1, 3)), 0.0, p3, p3.copy())
-    on, tri = np.ones((1, 1), np.bool_), np.zeros((1, 1), np.uint32)
-    v, f = np.zeros((3, 3), _F32), np.zeros((1, 3), np.int32)
+    depth = np.ones((1, 1), _F32)
     for ortho in (False, True):
-        triangle_points(on, tri, one, one, np.eye(3), np.zeros(3), ortho, v, f, p3, 0.0, p3, p3.copy(), on[0].copy())
+        depth_points(word, depth, word, one, one, ortho, np.eye(3), np.zeros(3), 0.0, 0.0, p3, p3.copy())

@@ -54,6 +54,34 @@ def test_density_estimate_matches_the_rasterised_coverage(pipeline) -> None:
         assert estimate == pytest.approx(covered / (len(g.faces) / 2), rel=0.25)
 
 
+def test_density_estimate_from_a_sample_of_faces(monkeypatch) -> None:
+    """The estimate from ESTIMATE_FACES faces is the all-faces one within a few percent, on spheres of four
+    face sizes side by side (a spread of areas, so the median is not the same for any sample); a close-up
+    that frames too few sampled faces projects every face."""
+    parts = [
+        trimesh.creation.icosphere(subdivisions=sub, radius=r).apply_translation((x, 0, 0))
+        for sub, r, x in ((5, 0.5, -2.0), (4, 0.5, -0.7), (5, 1.0, 0.7), (3, 0.3, 6.0))
+    ]
+    mesh = trimesh.util.concatenate(parts)
+    g = geometry_from_arrays(mesh.vertices, mesh.faces, normals="smooth", mesh_id="lod-spread")
+    assert len(g.faces) > 8 * lod.ESTIMATE_FACES
+    lods = lod.MeshLods(g.vertices, g.faces)
+    assert len(lods.face_sample()) == lod.ESTIMATE_FACES
+    views = [((2, 1, 9), (2, 0, 0)), ((3, 2, 4), (0, 0, 0)), ((6, 0.1, 0.9), (6, 0, 0))]
+    estimates = []
+    for eye, target in views:
+        camera = make_camera(g, eye=eye, target=target, width=256, height=256)
+        sampled, n_sampled = lod.pixels_per_triangle(lods, camera)
+        with monkeypatch.context() as mp:
+            mp.setattr(lod, "ESTIMATE_FACES", len(g.faces))
+            full_lods = lod.MeshLods(g.vertices, g.faces)
+            full, n_full = lod.pixels_per_triangle(full_lods, camera)
+        assert sampled == pytest.approx(full, rel=0.05) and n_sampled == pytest.approx(n_full, rel=0.05)
+        estimates.append((sampled, full))
+    assert estimates[-1][0] == estimates[-1][1]  # the close-up of the small sphere far right: all faces
+    assert estimates[0][0] != estimates[0][1]  # the whole row: from the sample
+
+
 def test_level_follows_the_density() -> None:
     g = _dense_sphere_on_floor()
     lods = lod.MeshLods(g.vertices, g.faces)

@@ -190,3 +190,16 @@ def test_glsl_view_decoding_agrees_with_the_camera_one_where_both_are_exact(pipe
     d = np.abs(a.astype(int) - b.astype(int))
     # measured: mean 0.1-0.3 codes; the hemisphere's binary depth tests flip on a few pixels
     assert d.mean() < 1.0 and np.percentile(d, 99) <= 12, (d.mean(), np.percentile(d, 99))
+
+
+def test_octahedral_normals_in_two_16_bit_halves() -> None:
+    """packing.oct_encode16 / oct_decode16 (rtao's traced surface, shaders/gbuffer.frag): every direction,
+    the poles, axes and the lower hemisphere's folds included, back within 0.005 degrees."""
+    rng = np.random.default_rng(11)
+    n = rng.normal(size=(20000, 3))
+    axes = np.vstack([np.eye(3), -np.eye(3), [[1, 1, 0], [-1, 0, -1], [0, -1, -1e-9]]])
+    n = np.vstack([n, axes])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    back = packing.oct_decode16(packing.oct_encode16(n))
+    angle = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", back, n), -1, 1)))
+    assert np.allclose(np.linalg.norm(back, axis=1), 1) and angle.max() < 0.005

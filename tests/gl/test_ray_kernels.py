@@ -140,51 +140,51 @@ def test_rtao_pass_equals_tracing_the_rebuilt_surface(pipeline) -> None:
 
 
 @pytest.mark.parametrize("orthographic", [False, True])
-def test_triangle_points_match_the_numpy_twin_and_lie_on_their_triangles(orthographic: bool) -> None:
-    from service.render.cpu_methods import triangle_surface
-
+def test_depth_points_match_the_numpy_twin(orthographic: bool) -> None:
     rng = np.random.default_rng(7)
-    g = combine([box((2, 2, 2), (0, 0, 0)), box((1, 3, 1), (1.5, 0, 0))], "kernels-tri")
-    faces = np.vstack([g.faces, [[0, 0, 0]]])  # a degenerate face: no plane, rebuilt from the G-buffer
-    tracer = rt.Tracer(g.vertices, faces)
-    cam = make_camera(g, eye=(3.0, 2.0, 4.0), target=(0, 0, 0), width=53, height=37)
-    if orthographic:
-        from dataclasses import replace
-
-        cam = replace(cam, orthographic=True)
-    mask = rng.random((37, 53)) < 0.7
-    triangles = rng.integers(0, len(faces) + 3, (37, 53)).astype(np.uint32)  # some out of range
-    job = RenderJob("m", cam, "rtao", 4, 0.1, True, ("ao",))
-    points, normals, exact = triangle_surface(tracer, job, mask, triangles)
-    c2w = cam.camera_to_world
-    args = (
-        mask,
-        triangles,
-        rng.normal(size=53),
-        rng.normal(size=37),
-        np.ascontiguousarray(c2w[:3, :3]),
-        np.ascontiguousarray(c2w[:3, 3]),
-        orthographic,
-        tracer.vertices,
-        tracer.faces,
-        tracer.face_normals,
-        1e-4,
-    )
-    m = int(mask.sum())
-    a = [np.zeros((m, 3)), np.zeros((m, 3)), np.zeros(m, bool)]
-    b = [np.zeros((m, 3)), np.zeros((m, 3)), np.zeros(m, bool)]
-    ray_kernels.triangle_points(*args, *a)
-    ray_kernels.triangle_points_numpy(*args, *b)
+    word = rng.integers(0, 1 << 32, (37, 53), dtype=np.uint64).astype(np.uint32)
+    word[rng.random((37, 53)) < 0.3] |= np.uint32(0xFFFF0000)  # background texels
+    depth = rng.uniform(0.5, 9.0, (37, 53)).astype(np.float32)
+    rot, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    code = rng.integers(0, 1 << 32, (37, 53), dtype=np.uint64).astype(np.uint32)
+    args = (word, depth, code, rng.normal(size=53), rng.normal(size=37), orthographic, rot, rng.normal(size=3))
+    m = int(np.count_nonzero(((word >> 8) & 0xFF00 | (word >> 24)) != 0xFFFF))
+    a = [np.zeros((m, 3)), np.zeros((m, 3))]
+    b = [np.zeros((m, 3)), np.zeros((m, 3))]
+    ray_kernels.depth_points(*args, 1e-3, 0.01, *a)
+    ray_kernels.depth_points_numpy(*args, 1e-3, 0.01, *b)
     assert all(x.tobytes() == y.tobytes() for x, y in zip(a, b, strict=True))
-    # what it means: exact points lie on their triangle's plane (less the back-step) with the unit normal
-    # turned towards the camera; the degenerate and out-of-range triangles are not exact
-    tri = triangles[mask].astype(np.int64)
-    bad = tri >= len(g.faces)
-    assert not exact[bad].any() and exact[~bad].mean() > 0.9
-    sel = exact
-    v0 = tracer.vertices[tracer.faces[tri[sel], 0]].astype(np.float64)
-    n = normals[sel]
-    off = np.einsum("ij,ij->i", points[sel] - v0, n)
-    assert np.allclose(np.linalg.norm(n, axis=1), 1) and np.all(np.abs(off) < 1e-3)
-    to_eye = np.broadcast_to(c2w[:3, 2], n.shape) if orthographic else cam.eye - points[sel]
-    assert np.all(np.einsum("ij,ij->i", n, to_eye) > 0)
+
+
+@pytest.mark.parametrize("encoding", ["camera", "view"])
+def test_rtao_traces_from_the_rasterised_surface(pipeline, monkeypatch, encoding: str) -> None:
+    """The points rtao starts from (cpu_methods.raster_points) lie on the mesh where a primary ray from the
+    pixel centre meets it, and leave about that triangle's geometric normal turned to the camera."""
+    from service.render import cpu_methods
+    from service.scene.camera import pixel_rays_world
+
+    g = combine([box((4, 0.2, 4), (0, -0.1, 0)), box((1, 1, 1), (0.3, 0.5, 0))], f"kernels-raster-{encoding}")
+    camera = make_camera(g, eye=(2.0, 2.0, 2.5), target=(0, 0.3, 0), width=48, height=40)
+    got: dict = {}
+    real = pipeline.cpu_methods["rtao"]
+
+    def spy(job, gbuf, mesh, raster=None):
+        got.update(job=job, gbuf=gbuf.copy(), raster=raster)
+        return real(job, gbuf, mesh, raster)
+
+    monkeypatch.setitem(pipeline.cpu_methods, "rtao", spy)
+    render(pipeline, g, camera, method="rtao", outputs=("ao",), normal_encoding=encoding)
+    assert got["raster"] is not None
+    mask, points, normals = cpu_methods.raster_points(got["job"], got["gbuf"], got["raster"], 0.0, 0.0)
+    tracer = rt.Tracer(g.vertices, g.faces)
+    origins, dirs = pixel_rays_world(camera)
+    t, _, n = tracer.first_hit(origins[mask.ravel()], dirs[mask.ravel()])
+    hit = np.isfinite(t)
+    assert hit.mean() > 0.98
+    unit = dirs[mask.ravel()] / np.linalg.norm(dirs[mask.ravel()], axis=1, keepdims=True)
+    exact = origins[mask.ravel()] + t[:, None].astype(np.float64) * unit
+    dist = np.linalg.norm(points - exact, axis=1)[hit]
+    assert np.quantile(dist, 0.99) < 1e-4 * camera.far  # float depth: no 16-bit steps (far/65535 = 1.5e-5 far)
+    facing = np.where((np.einsum("ij,ij->i", n, unit) > 0)[:, None], -n, n)
+    cos = np.einsum("ij,ij->i", normals[hit], facing[hit])
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.05  # the face normal, 2 x 16 bits

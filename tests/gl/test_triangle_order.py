@@ -1,7 +1,6 @@
-"""Triangles drawn in another order than the file's (service/render/draw_order.py): the same images, and
-rtao's triangle-index target maps back to the mesh's own faces (its rays start on the right triangle); the
-GPU copy's vertices in first-use order, and 16-bit indices, give the same images as the mesh's own vertex
-order and 32-bit indices."""
+"""Triangles drawn in another order than the file's (service/render/draw_order.py) give the same images (rtao's
+rays start from the same rasterised surface); so do the GPU copy's vertices in first-use order, and 16-bit
+indices, against the mesh's own vertex order and 32-bit indices."""
 
 from __future__ import annotations
 
@@ -32,10 +31,10 @@ def test_a_reordered_mesh_renders_as_in_file_order(pipeline, monkeypatch, method
     faces = np.asarray(knot.faces)[rng.permutation(len(knot.faces))]  # scattered: the draw order sorts it
     g = geometry_from_arrays(np.asarray(knot.vertices), faces, normals="smooth", mesh_id=f"order-{method}")
     sorted_ = pipeline.render(_job(g, method, g.mesh_id))
-    assert pipeline.meshes._gpu[g.mesh_id].face_order is not None
+    assert pipeline.meshes._gpu[g.mesh_id].reordered
     monkeypatch.setattr(draw_order, "MIN_SAVING", 10.0)  # the file's order from here on
     filed = pipeline.render(_job(g, method, g.mesh_id + ":file-order"))
-    assert pipeline.meshes._gpu[g.mesh_id + ":file-order"].face_order is None
+    assert not pipeline.meshes._gpu[g.mesh_id + ":file-order"].reordered
     np.testing.assert_array_equal(sorted_.gbuffer, filed.gbuffer)
     np.testing.assert_array_equal(sorted_.ao, filed.ao)
 
