@@ -3,7 +3,7 @@
 // texel: half texel q is full texel 2q, at that texel's own centre ray (upsample.half_camera), so the values
 // are exact and the mesh is rasterised once. Rasterising a half-resolution G-buffer of its own cost a second
 // geometry pass (and a second back layer for ssrt): 20-30 ms of a 256² frame of a 70k-triangle mesh on
-// llvmpipe. Compiled for float and for integer (the triangle index) targets.
+// llvmpipe. Compiled for float and for integer (rtao's traced surface) targets.
 #ifdef INTEGER
 uniform usampler2D u_src;
 out uvec4 f_out;

@@ -31,8 +31,8 @@ from service.scene.camera import Camera
 # Clear value of the G-buffer: normal (0,0) and depth code 65535, i.e. texel (128,128,255,255).
 _CLEAR = (128 / 255, 128 / 255, 1.0, 1.0)
 # The G-buffer pass's optional targets (shaders/gbuffer.frag): only those a frame asks for are attached, at
-# consecutive locations after the packed G-buffer's. A dummy target, written 0, cost rtao's G-buffer (the
-# triangle index only) a face target and its half-resolution downsample. (name, components, dtype)
+# consecutive locations after the packed G-buffer's. A dummy target, written 0, cost rtao's G-buffer (then
+# the triangle index only) a face target and its half-resolution downsample. (name, components, dtype)
 GBUFFER_TARGETS = (("face", 2, "f1"), ("surface", 2, "f4"), ("raster", 2, "u4"))
 
 

@@ -397,7 +397,7 @@ def test_wide_fov_normals_and_the_view_encoding(measured) -> None:
         assert cam_nz["percent"] > 0.05  # the case provokes it (in thin bands: 0.1-0.2% of the pixels)
         assert cam_nz["max deg"] > 5.0  # the camera encoding mirrors those normals (measured 7-27 degrees)
         assert view_nz["max deg"] < 1.5  # the view encoding keeps them (measured 0.4)
-        # rtao leaves along the rasterised triangle's own normal (cpu_methods.triangle_surface), so the
+        # rtao leaves along the rasterised triangle's own normal (cpu_methods.raster_points), so the
         # encoding reaches it only through the denoiser's guide: never worse with the view encoding
         assert view_nz["rtao rmse"] <= cam_nz["rtao rmse"] + 0.002
 
