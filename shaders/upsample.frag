@@ -9,9 +9,15 @@
 // With GUIDED_AO 1 (the denoiser ran: its last pass kept the guided texel, packing.glsl's guided_ao) a half
 // texel holds its AO and depth together: one fetch a sample instead of the AO and the full G-buffer at 2q,
 // and the AO reaches the upsample in 16 bits, not 8.
+// With STORED_QUADS 1 (GL 4.2: compiled with #version 420) a fragment per half texel q writes the four full
+// pixels 2q + (0|1, 0|1) with image stores: they read the same 2x2 half texels, so a fragment fetches 4
+// of them instead of 16, and weighs them as the one-pixel pass does, bit for bit.
 #include "packing.glsl"
 #ifndef GUIDED_AO
 #define GUIDED_AO 0
+#endif
+#ifndef STORED_QUADS
+#define STORED_QUADS 0
 #endif
 uniform sampler2D u_ao;             // half resolution, NEAREST: R8, or (GUIDED_AO) the guided texel
 uniform sampler2D u_gbuffer;        // the full-resolution G-buffer (NEAREST, texelFetch)
@@ -19,46 +25,83 @@ uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
 uniform float u_plane_sigma;
+#if STORED_QUADS
+layout(r8) uniform writeonly image2D u_out;  // the full-resolution AO, stored at its pixels
+#else
 out float f_ao;
+#endif
 
-void main() {
-    ivec2 px = ivec2(gl_FragCoord.xy);
-    vec2 size = vec2(textureSize(u_gbuffer, 0));
-    ivec2 hsize = textureSize(u_ao, 0);
-    vec4 t = texelFetch(u_gbuffer, px, 0);
-    if (is_background(t)) { f_ao = 1.0; return; }
+// The 2x2 half texels from q0: whether each holds a surface, its point (at the full texel it was computed
+// at) and its AO.
+struct Taps {
+    bool ok[4];
+    vec3 p[4];
+    float ao[4];
+};
+
+Taps fetch_taps(ivec2 q0, vec2 size) {
+    Taps taps;
+    for (int k = 0; k < 4; ++k) {
+        ivec2 q = q0 + ivec2(k & 1, k >> 1);
+        ivec2 fq = min(2 * q, ivec2(size) - 1);  // the full texel it was computed at
+#if GUIDED_AO
+        vec4 g = texelFetch(u_ao, q, 0);
+        taps.ok[k] = g.g < 1.0;  // not the background's depth/far
+        taps.p[k] = point_at_depth(fq, g.g, size, u_ndc_scale, u_ndc_offset, u_far);
+        taps.ao[k] = g.r;
+#else
+        vec4 tq = texelFetch(u_gbuffer, fq, 0);
+        taps.ok[k] = !is_background(tq);
+        taps.p[k] = texel_position(fq, tq, size, u_ndc_scale, u_ndc_offset, u_far);
+        taps.ao[k] = texelFetch(u_ao, q, 0).r;
+#endif
+    }
+    return taps;
+}
+
+// Full pixel px's AO (its G-buffer texel t, a surface) from the taps around it (q0: the first of them).
+float upsampled(ivec2 px, vec4 t, vec2 size, ivec2 q0, Taps taps) {
     vec3 p = texel_position(px, t, size, u_ndc_scale, u_ndc_offset, u_far);
     vec3 n = gbuffer_normal(t, px, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
     float depth = max(-p.z, 1e-6);
     // this pixel's centre in half-resolution texel coordinates (texel centres at integers: q at full 2q)
     vec2 uv = vec2(px) * 0.5;
-    ivec2 q0 = clamp(ivec2(floor(uv)), ivec2(0), hsize - 2);
     vec2 f = clamp(uv - vec2(q0), 0.0, 1.0);
     float sum = 0.0;
     float wsum = 0.0;
     float best = 1e30;
     float best_ao = 1.0;
     for (int k = 0; k < 4; ++k) {
+        if (!taps.ok[k]) continue;
         ivec2 d = ivec2(k & 1, k >> 1);
-        ivec2 q = q0 + d;
-        ivec2 fq = min(2 * q, ivec2(size) - 1);  // the full texel it was computed at
-#if GUIDED_AO
-        vec4 g = texelFetch(u_ao, q, 0);
-        if (g.g >= 1.0) continue;  // the background's depth/far
-        vec3 pq = point_at_depth(fq, g.g, size, u_ndc_scale, u_ndc_offset, u_far);
-        float ao = g.r;
-#else
-        vec4 tq = texelFetch(u_gbuffer, fq, 0);
-        if (is_background(tq)) continue;
-        vec3 pq = texel_position(fq, tq, size, u_ndc_scale, u_ndc_offset, u_far);
-        float ao = texelFetch(u_ao, q, 0).r;
-#endif
-        float dist = abs(dot(n, pq - p)) / depth;
+        float dist = abs(dot(n, taps.p[k] - p)) / depth;
         float wb = (d.x == 1 ? f.x : 1.0 - f.x) * (d.y == 1 ? f.y : 1.0 - f.y);
         float w = wb * exp(-dist / u_plane_sigma);
-        sum += ao * w;
+        sum += taps.ao[k] * w;
         wsum += w;
-        if (dist < best) { best = dist; best_ao = ao; }
+        if (dist < best) { best = dist; best_ao = taps.ao[k]; }
     }
-    f_ao = wsum > 1e-4 ? sum / wsum : best_ao;
+    return wsum > 1e-4 ? sum / wsum : best_ao;
+}
+
+void main() {
+    vec2 size = vec2(textureSize(u_gbuffer, 0));
+    ivec2 hsize = textureSize(u_ao, 0);
+#if STORED_QUADS
+    ivec2 q = ivec2(gl_FragCoord.xy);
+    ivec2 q0 = clamp(q, ivec2(0), hsize - 2);  // floor(px / 2) for px = 2q and 2q + 1, clamped as below
+    Taps taps = fetch_taps(q0, size);
+    for (int k = 0; k < 4; ++k) {
+        ivec2 px = 2 * q + ivec2(k & 1, k >> 1);
+        if (px.x >= int(size.x) || px.y >= int(size.y)) continue;
+        vec4 t = texelFetch(u_gbuffer, px, 0);
+        imageStore(u_out, px, vec4(is_background(t) ? 1.0 : upsampled(px, t, size, q0, taps)));
+    }
+#else
+    ivec2 px = ivec2(gl_FragCoord.xy);
+    vec4 t = texelFetch(u_gbuffer, px, 0);
+    if (is_background(t)) { f_ao = 1.0; return; }
+    ivec2 q0 = clamp(ivec2(floor(vec2(px) * 0.5)), ivec2(0), hsize - 2);
+    f_ao = upsampled(px, t, size, q0, fetch_taps(q0, size));
+#endif
 }

@@ -312,21 +312,29 @@ def half_resolution_ao(
         ao_half, _ = pl._blur_pass(half, ao_half, None, frame, guided=True)
         frame.lap("blur")
     out = frame.texture((cam.width, cam.height), 1)
-    frame.own(pl.ctx.framebuffer([out])).use()
+    # Stored quads where image stores are (GL 4.2): a fragment per half texel writes its four full pixels
+    # (shaders/upsample.frag); else a pixel a fragment. The pass at 512² on llvmpipe (medians of 5 rounds in
+    # turn): bunny 11.1 -> 10.0 ms, Cornell box 8.9 -> 7.3; at 256² 2.63 -> 2.47.
+    quads = bool(pl.image_stores)
+    if quads:
+        frame.own(pl.ctx.framebuffer([frame.texture(size, 1, "f1")])).use()  # the grid: only sized, never written
+        out.bind_to_image(2, read=False, write=True)
+    else:
+        frame.own(pl.ctx.framebuffer([out])).use()
     ao_half.use(0)
     gtex.use(1)
-    prog = pl._upsample_program(cam.orthographic, job.normal_encoding, job.blur)
-    set_uniforms(
-        prog,
-        {
-            "u_ao": 0,
-            "u_gbuffer": 1,
-            "u_ndc_scale": cam.scale,
-            "u_ndc_offset": cam.offset,
-            "u_far": cam.far,
-            "u_plane_sigma": upsample.PLANE_SIGMA,
-        },
-    )
+    prog = pl._upsample_program(cam.orthographic, job.normal_encoding, job.blur, quads)
+    uniforms = {
+        "u_ao": 0,
+        "u_gbuffer": 1,
+        "u_ndc_scale": cam.scale,
+        "u_ndc_offset": cam.offset,
+        "u_far": cam.far,
+        "u_plane_sigma": upsample.PLANE_SIGMA,
+    }
+    set_uniforms(prog, {**uniforms, "u_out": 2} if quads else uniforms)
     pl._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
+    if quads:
+        pl.ctx.memory_barrier()  # the stores reach the readback
     frame.lap("upsample")
     return out

@@ -100,7 +100,7 @@ class Pipeline:
         self.ctx = ctx
         self.gbuffer_format = gbuffer_format
         # GL 4.2's image stores let the denoiser compute two pixels a fragment at any step (gl_passes:
-        # stored_pairs); a 3.3 context runs a pixel a fragment instead.
+        # stored_pairs) and the half-resolution upsample four; a 3.3 context runs a pixel a fragment instead.
         self.image_stores = ctx.version_code >= 420
         self.owns_context = False  # open_renderer's pipelines release their context with themselves
         for name in INCLUDES:
@@ -129,7 +129,7 @@ class Pipeline:
         }
         check_method_uniforms(self._ao_progs)
         for guided in (False, True):
-            self._upsample_program(False, "camera", guided)
+            self._upsample_program(False, "camera", guided, self.image_stores)
         noise = m.noise_tile()
         self._noise = ctx.texture((noise.shape[1], noise.shape[0]), 4, noise.tobytes(), dtype="f1")
         self._noise.filter = (moderngl.NEAREST, moderngl.NEAREST)
@@ -187,8 +187,14 @@ class Pipeline:
         code, the normal bytes and AO finer than 8 bits; float AO and a float G-buffer keep their floats."""
         return "f4" if job.ao_float or self.gbuffer_format.dtype != "f1" else "nu2"
 
-    def _upsample_program(self, orthographic: bool, encoding: str, guided: bool) -> moderngl.Program:
+    def _upsample_program(
+        self, orthographic: bool, encoding: str, guided: bool, quads: bool = False
+    ) -> moderngl.Program:
+        """The upsample (shaders/upsample.frag); with ``quads``, its stored quads (GL 4.2 image stores)."""
         defines = variant_defines(orthographic, encoding) + f"#define GUIDED_AO {int(guided)}\n"
+        if quads:
+            defines += "#define STORED_QUADS 1\n"
+            return self._cached("fullscreen.vert", "upsample.frag", defines=defines, version="#version 420 core")
         return self._cached("fullscreen.vert", "upsample.frag", defines=defines)
 
     @property

@@ -138,7 +138,7 @@ def find(vertices: np.ndarray, faces: np.ndarray) -> Solid:
 
 
 def find_reordered(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, Solid]:
-    """For a mesh whose face order is free (a level of detail: nothing maps its faces back to the mesh's): its faces with
+    """For a mesh whose face order is free (a level of detail: nothing maps its faces back): its faces with
     every face whose reverse is also a face (a fin folded back on itself: the decimated bunny at 1/4 of its
     triangles has one such pair, and no solid without it) moved last, and the solids the others close
     (Solid.faces counts those). The fins are drawn with every face; the rest is culled as any solid."""

@@ -312,13 +312,15 @@ def _stored_and_one_pixel(pipeline, job: RenderJob) -> tuple[np.ndarray, np.ndar
         ("rtao", (97, 61), {"ao_scale": 0.5}),  # half resolution: the last pass keeps the guided texel
         ("hemisphere", (96, 80), {"ao_scale": 0.5}),
         ("ssrt", (96, 80), {"radius": 2.0, "ao_scale": 0.5}),  # after the super-tile pass
+        ("hemisphere", (97, 61), {"ao_scale": 0.5, "blur": False}),  # the upsample's stored quads alone
         ("rtao", (45, 31), {"formats": {"ao": "float32"}}),  # RGBA32F guided texels, an R32F result
         ("rtao", (96, 80), {"normal_encoding": "view"}),
     ],
 )
 def test_stored_pairs_give_the_one_pixel_passes_bit_for_bit(pipeline, method: str, size, changes: dict) -> None:
     """blur.frag's stored pairs (gl_passes.STORED_PAIRS: two pixels a fragment, image stores, GL 4.2), which run
-    every pass the blocked blur does not, against a pixel a fragment (what a GL 3.3 context runs)."""
+    every pass the blocked blur does not, and at half resolution upsample.frag's stored quads (four full
+    pixels a fragment), against a pixel a fragment (what a GL 3.3 context runs)."""
     radius = changes.pop("radius", 0.5)
     stored, one = _stored_and_one_pixel(
         pipeline, dataclasses.replace(_room_job(method, size, blur=True, radius=radius), **changes)
