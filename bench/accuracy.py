@@ -331,6 +331,7 @@ def main(argv: list[str] | None = None) -> None:
             }
         },
     }
+    mark_incumbents(method_table, hw, renderer)
     table_path.write_text(json.dumps(method_table, indent=2) + "\n")
     auto.load_table.cache_clear()
     # What a request naming no method gets: at the chart's size with 8-bit AO (half resolution allowed), and
@@ -355,6 +356,30 @@ def main(argv: list[str] | None = None) -> None:
     (out_docs / "accuracy.md").write_text(text)
     print(text)
     log(f"wrote {out_docs / 'accuracy.md'}, {out_docs / 'speed_vs_accuracy.png'}, {table_path} in {runtime:.0f} s")
+
+
+# The requests whose default the chart decides (service/request/plan.py): blur on or off, half resolution
+# allowed or not.
+DEFAULT_CASES = ((True, ("full", "half")), (True, ("full",)), (False, ("full", "half")), (False, ("full",)))
+
+
+def mark_incumbents(method_table: dict, hw: str, renderer: str) -> None:
+    """Mark "incumbent" the entries of ``method_table`` (class ``hw``) that the table in use (the last chart's)
+    gives as the default for each of DEFAULT_CASES: auto.DEFAULT_COST_BAND keeps them unless they have
+    clearly left the budget."""
+    try:
+        if hw not in auto.load_table()["classes"]:  # its defaults would be another class's
+            return
+        old = [auto.default_choice(renderer, blur, res) for blur, res in DEFAULT_CASES]
+    except (OSError, KeyError, StopIteration, ValueError):  # no usable table yet
+        return
+    chosen = {
+        (c.method, c.preset, "half" if c.ao_scale < 1 else "full", blur)
+        for c, (blur, _) in zip(old, DEFAULT_CASES, strict=True)
+    }
+    for e in method_table["classes"][hw]["entries"]:
+        if (e["method"], e["preset"], e.get("resolution", "full"), bool(e["blur"])) in chosen:
+            e["incumbent"] = True
 
 
 def report(args, table, rows, floats, t, ref_ms, front, defaults, renderer, hw, views, timing_views, repeats) -> str:

@@ -120,6 +120,16 @@ def choose(
 # in use. The old default is the yardstick because a user who names no method expects its cost.
 DEFAULT_BASELINE = ("hemisphere", "medium")
 DEFAULT_COST_FACTOR = 1.5
+# A band about that bound, so that the default does not flip with the machine's noise between two runs of
+# the chart: an entry the last chart chose (marked "incumbent" in the table by bench.accuracy) keeps its place
+# up to (1 + band) x the budget, any other must come in under (1 - band) x. rtao/high@half measured 1.42x,
+# 1.59x and 1.31-1.38x of the old default in runs a few days apart on this 2-core host, and the default
+# went back and forth with it.
+DEFAULT_COST_BAND = 0.05
+
+
+def _within_budget(e: dict[str, Any], budget: float) -> bool:
+    return e["ms"] <= budget * (1 + DEFAULT_COST_BAND if e.get("incumbent") else 1 - DEFAULT_COST_BAND)
 
 
 def default_choice(renderer: str | None, blur: bool = True, resolutions: tuple[str, ...] = ("full",)) -> Choice:
@@ -128,11 +138,11 @@ def default_choice(renderer: str | None, blur: bool = True, resolutions: tuple[s
     size = chart_size()
     base = next(e for e in full if (e["method"], e["preset"]) == DEFAULT_BASELINE)
     budget = DEFAULT_COST_FACTOR * base["ms"]
-    affordable = [e for e in entries if e["ms"] <= budget and e["method"] not in ("reference",)]
+    affordable = [e for e in entries if _within_budget(e, budget) and e["method"] not in ("reference",)]
     e = max(affordable, key=lambda e: (e["psnr"], -e["ms"]))
     note = (
         f"default (no method given): {_label(e)}): the most accurate "
-        f"the measured chart offers at no more than {DEFAULT_COST_FACTOR:g}x the time of "
+        f"the measured chart offers at about {DEFAULT_COST_FACTOR:g}x the time of "
         f"{'/'.join(DEFAULT_BASELINE)}; held-out PSNR {e['psnr']:.1f} dB (hemisphere {base['psnr']:.1f} dB), "
         f"{e['ms']:.0f} ms per {_frame(size)} (hemisphere {base['ms']:.0f} ms) on {used} GL "
         f"({cls['renderer']}){fallback}"

@@ -223,17 +223,45 @@ def test_auto_through_the_api_reports_its_choice(client) -> None:
     assert meta["note"].startswith("auto: ") and c.psnr >= target
 
 
+def _limit(e: dict, budget: float) -> float:
+    """An entry's cost bound about the budget: wider for the last chart's choice (auto.DEFAULT_COST_BAND)."""
+    return budget * (1 + auto.DEFAULT_COST_BAND if e.get("incumbent") else 1 - auto.DEFAULT_COST_BAND)
+
+
 def test_default_is_the_most_accurate_entry_within_the_cost_budget() -> None:
-    """What a request naming no method gets: the best held-out PSNR the table offers at no more than
-    DEFAULT_COST_FACTOR x the old default's (hemisphere medium) time."""
+    """What a request naming no method gets: the best held-out PSNR the table offers at about
+    DEFAULT_COST_FACTOR x the old default's (hemisphere medium) time (within the band about it)."""
     for blur in (True, False):
         entries = _entries(blur)
         base = next(e for e in entries if (e["method"], e["preset"]) == auto.DEFAULT_BASELINE)
+        budget = auto.DEFAULT_COST_FACTOR * base["ms"]
         c = auto.default_choice("llvmpipe (LLVM 15.0.6, 256 bits)", blur)
-        assert c.ms <= auto.DEFAULT_COST_FACTOR * base["ms"]
-        assert all(e["psnr"] <= c.psnr for e in entries if e["ms"] <= auto.DEFAULT_COST_FACTOR * base["ms"])
+        assert c.ms <= budget * (1 + auto.DEFAULT_COST_BAND)
+        assert all(e["psnr"] <= c.psnr for e in entries if e["ms"] <= _limit(e, budget))
         assert c.psnr >= base["psnr"]  # never worse than the old default
         assert c.note.startswith("default (no method given): ") and f"{c.method}/{c.preset}" in c.note
+
+
+def test_the_default_keeps_its_place_within_the_band(monkeypatch) -> None:
+    """The band about the budget: the last chart's choice (incumbent) stays while it costs up to 1.05 x the
+    budget; another entry must come in under 0.95 x to take its place, however accurate."""
+    base = {"method": "hemisphere", "preset": "medium", "samples": 16, "blur": True, "ms": 20.0, "psnr": 24.0}
+
+    def entry(preset: str, ms: float, psnr: float, incumbent: bool = False) -> dict:
+        e = {"method": "rtao", "preset": preset, "samples": 8, "blur": True, "ms": ms, "psnr": psnr}
+        return {**e, "incumbent": True} if incumbent else e
+
+    def pick(*entries: dict) -> str:
+        table = {"size": 256, "classes": {"software": {"renderer": "llvmpipe", "entries": [base, *entries]}}}
+        monkeypatch.setattr(auto, "load_table", lambda: table)
+        return auto.default_choice("llvmpipe").preset
+
+    budget = auto.DEFAULT_COST_FACTOR * base["ms"]  # 30 ms
+    assert pick(entry("medium", 27.0, 35.0, True), entry("high", 29.0, 37.0)) == "medium"  # 29 > 0.95 x 30
+    assert pick(entry("medium", 27.0, 35.0, True), entry("high", 28.0, 37.0)) == "high"  # 28 < 28.5
+    assert pick(entry("medium", 27.0, 35.0), entry("high", 31.0, 37.0, True)) == "high"  # 31 < 1.05 x 30
+    assert pick(entry("medium", 27.0, 35.0), entry("high", 32.0, 37.0, True)) == "medium"  # 32 > 31.5
+    assert budget == 30.0
 
 
 def test_default_in_planning_and_through_the_api(client) -> None:
@@ -323,7 +351,8 @@ def test_default_may_take_a_half_resolution_entry_where_the_request_allows_it() 
     base = next(e for e in _entries(True) if (e["method"], e["preset"]) == auto.DEFAULT_BASELINE)
     budget = auto.DEFAULT_COST_FACTOR * base["ms"]
     c = auto.default_choice("llvmpipe", True, both)
-    assert c.ms <= budget and all(e["psnr"] <= c.psnr for e in entries if e["ms"] <= budget)
+    assert c.ms <= budget * (1 + auto.DEFAULT_COST_BAND)
+    assert all(e["psnr"] <= c.psnr for e in entries if e["ms"] <= _limit(e, budget))
     assert c.psnr >= auto.default_choice("llvmpipe", True).psnr
     assert ("at half resolution" in c.note) == (c.ao_scale == 0.5)
 
@@ -347,3 +376,32 @@ def test_default_may_take_a_half_resolution_entry_where_the_request_allows_it() 
         assert (job.method, job.samples, job.ao_scale) == (full.method, full.samples, 1.0), given
     assert job_for(ao_resolution="half").ao_scale == 0.5
     assert job_for(method="gtao").ao_scale == 1.0  # a named method: full unless half is asked for
+
+
+def test_a_new_chart_marks_the_defaults_it_replaces(monkeypatch) -> None:
+    """bench.accuracy.mark_incumbents: the entries of a new table that the table in use gives as defaults
+    (blur on or off, half resolution allowed or not) are marked, and only they; a class the table in use
+    does not measure marks nothing."""
+    import copy
+
+    from bench.accuracy import DEFAULT_CASES, mark_incumbents
+
+    new = copy.deepcopy(auto.load_table())
+    for e in new["classes"]["software"]["entries"]:
+        e.pop("incumbent", None)
+    mark_incumbents(new, "software", "llvmpipe")
+    marked = {
+        (e["method"], e["preset"], e.get("resolution", "full"), e["blur"])
+        for e in new["classes"]["software"]["entries"]
+        if e.get("incumbent")
+    }
+    chosen = set()
+    for blur, res in DEFAULT_CASES:
+        c = auto.default_choice("llvmpipe", blur, res)
+        chosen.add((c.method, c.preset, "half" if c.ao_scale < 1 else "full", blur))
+    assert marked == chosen and len(marked) >= 2
+    gpu = {"classes": {"gpu": copy.deepcopy(new["classes"]["software"])}}
+    for e in gpu["classes"]["gpu"]["entries"]:
+        e.pop("incumbent", None)
+    mark_incumbents(gpu, "gpu", "NVIDIA H100")
+    assert not any(e.get("incumbent") for e in gpu["classes"]["gpu"]["entries"])
