@@ -423,8 +423,11 @@ def report(args, table, rows, floats, t, ref_ms, front, defaults, renderer, hw, 
         f"{default.psnr:.2f} dB pooled held-out at {default.ms:.1f} ms, {default.ms / base['ms']:.2f}x the old "
         f"default {'/'.join(auto.DEFAULT_BASELINE)} ({base['psnr']:.2f} dB, {base['ms']:.1f} ms). `meta.note` "
         "says this. Chosen by `service/render/auto.py::default_choice`: the most accurate entry of the table "
-        f"at no more than {auto.DEFAULT_COST_FACTOR:g}x the old default's time (half-resolution entries where "
-        f"the request allows them: 8-bit AO, no bent normals, perspective, at least {SIZE} pixels a side)."
+        f"at about {auto.DEFAULT_COST_FACTOR:g}x the old default's time (half-resolution entries where "
+        f"the request allows them: 8-bit AO, no bent normals, perspective, at least {SIZE} pixels a side). "
+        f"About: the last chart's choice keeps its place up to {1 + auto.DEFAULT_COST_BAND:.2f}x the bound, "
+        f"another entry must come in under {1 - auto.DEFAULT_COST_BAND:.2f}x (auto.DEFAULT_COST_BAND), so "
+        "that the default does not flip with the machine's noise between runs."
     )
     add(
         f"- Where half resolution does not serve (bent normals, float AO, orthographic views, smaller images): "
