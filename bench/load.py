@@ -345,6 +345,11 @@ def targets(r: dict[str, Any], lim: dict[str, Any] | None) -> str:
     return "\n".join(out)
 
 
+def _statuses(statuses: dict) -> str:
+    """HTTP status -> count, as "200: 86, 503: 2" (the results file's JSON keys are strings)."""
+    return ", ".join(f"{int(k)}: {v}" for k, v in sorted(statuses.items(), key=lambda kv: int(kv[0])))
+
+
 def tables(r: dict[str, Any], lim: dict[str, Any] | None = None) -> str:
     out = [
         f"\nMachine: {r['machine']}. Software GL (llvmpipe). {r['seconds_per_cell']:g} s per cell, 512x512 AO PNG "
@@ -368,7 +373,7 @@ def tables(r: dict[str, Any], lim: dict[str, Any] | None = None) -> str:
         mesh = "cached (mesh_id)" if c["cached"] else "uploaded each time"
         out.append(
             f"| {c['workers']} | {mesh} | {c['clients']} | {c['renders_per_s']:.2f} | {c['p50_ms']:.0f} | "
-            f"{c['p95_ms']:.0f} | {c['p99_ms']:.0f} | {c['statuses']} |"
+            f"{c['p95_ms']:.0f} | {c['p99_ms']:.0f} | {_statuses(c['statuses'])} |"
         )
     if "orbit" in r:
         o = r["orbit"]
