@@ -271,6 +271,15 @@ def blur_defines(f: filters.Filter, orthographic: bool, encoding: str) -> str:
 HALF_TARGETS = ("face", "back", "back2", "raster")
 
 
+def upsample_program(pl: Any, orthographic: bool, encoding: str, guided: bool, quads: bool) -> moderngl.Program:
+    """The upsample (shaders/upsample.frag); with ``quads``, its stored quads (GL 4.2 image stores)."""
+    defines = variant_defines(orthographic, encoding) + f"#define GUIDED_AO {int(guided)}\n"
+    if quads:
+        defines += "#define STORED_QUADS 1\n"
+        return pl._cached("fullscreen.vert", "upsample.frag", defines=defines, version="#version 420 core")
+    return pl._cached("fullscreen.vert", "upsample.frag", defines=defines)
+
+
 def downsample(pl: Any, src: moderngl.Texture, size: tuple[int, int], frame: Any) -> moderngl.Texture:
     """Texel 2q of ``src`` at texel q of a new texture of ``size`` (shaders/downsample.frag): exact values."""
     integer = src.dtype.startswith("u") or src.dtype.startswith("i")
@@ -323,7 +332,7 @@ def half_resolution_ao(
         frame.own(pl.ctx.framebuffer([out])).use()
     ao_half.use(0)
     gtex.use(1)
-    prog = pl._upsample_program(cam.orthographic, job.normal_encoding, job.blur, quads)
+    prog = upsample_program(pl, cam.orthographic, job.normal_encoding, job.blur, quads)
     uniforms = {
         "u_ao": 0,
         "u_gbuffer": 1,

@@ -129,7 +129,7 @@ class Pipeline:
         }
         check_method_uniforms(self._ao_progs)
         for guided in (False, True):
-            self._upsample_program(False, "camera", guided, self.image_stores)
+            gl_passes.upsample_program(self, False, "camera", guided, self.image_stores)
         noise = m.noise_tile()
         self._noise = ctx.texture((noise.shape[1], noise.shape[0]), 4, noise.tobytes(), dtype="f1")
         self._noise.filter = (moderngl.NEAREST, moderngl.NEAREST)
@@ -186,16 +186,6 @@ class Pipeline:
         """The guided AO texel's format (4 components, shaders/blur.frag): RGBA16 UNORM holds the 16-bit depth
         code, the normal bytes and AO finer than 8 bits; float AO and a float G-buffer keep their floats."""
         return "f4" if job.ao_float or self.gbuffer_format.dtype != "f1" else "nu2"
-
-    def _upsample_program(
-        self, orthographic: bool, encoding: str, guided: bool, quads: bool = False
-    ) -> moderngl.Program:
-        """The upsample (shaders/upsample.frag); with ``quads``, its stored quads (GL 4.2 image stores)."""
-        defines = variant_defines(orthographic, encoding) + f"#define GUIDED_AO {int(guided)}\n"
-        if quads:
-            defines += "#define STORED_QUADS 1\n"
-            return self._cached("fullscreen.vert", "upsample.frag", defines=defines, version="#version 420 core")
-        return self._cached("fullscreen.vert", "upsample.frag", defines=defines)
 
     @property
     def renderer(self) -> str:
