@@ -3,11 +3,11 @@
 - ``rtao``: the reference's estimator at a few rays a pixel, from the surface the rasteriser put in each
   pixel: the pixel's ray at the rasteriser's float view depth, and the AO rays leave about that triangle's
   own normal (from the position's screen derivatives), as the reference's do about its geometric normal;
-  both from targets of the G-buffer pass of their own. Rebuilding instead from the packed G-buffer's 16-bit depth and
-  8-bit interpolated normals capped it (bench views, 256 rays, 256²: suzanne 26.6 dB, of which 16 dB came
-  from the smooth normals; the nearest depth cluster of docs/stability.md, RMSE 0.11, from the depth
-  steps). Without those targets (a caller has none) it falls back to the G-buffer. The pipeline then runs
-  the a-trous filter over it.
+  both come from a target of the G-buffer pass (job.RasterSurface). Rebuilding instead from the packed
+  G-buffer's 16-bit depth and 8-bit interpolated normals capped it (bench views, 256 rays, 256²: suzanne
+  26.6 dB, of which 16 dB came from the smooth normals; the nearest depth cluster of docs/stability.md, RMSE
+  0.11, from the depth steps). Without that target (a caller has none) it falls back to the G-buffer. The
+  pipeline then runs the a-trous filter over it.
 - ``reference``: the ground truth through the API: one primary ray per pixel centre, the hit triangle's
   geometric normal turned towards the camera, many AO rays (service.render.raytrace.reference_ao).
 

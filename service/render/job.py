@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from service.render import packing
 from service.scene.camera import Camera
 from service.scene.geometry import Geometry
 from service.scene.solid import NOT_SOLID, Solid
@@ -132,6 +133,4 @@ class RasterSurface:
 
     @property
     def normal(self) -> np.ndarray:
-        from service.render.packing import oct_decode16
-
-        return oct_decode16(self.texels[..., 1])
+        return packing.oct_decode16(self.texels[..., 1])

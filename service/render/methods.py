@@ -26,7 +26,7 @@ class Method:
     blurred: bool = True  # False: the denoiser is skipped whatever the request says (the reference)
     denoiser: str = "blur"  # service/render/denoise.py: FILTERS
     # a CPU method that traces from the rasterised surface: the G-buffer pass also writes the float view depth
-    # and the triangles' own normals (cpu_methods.RasterSurface)
+    # and the triangles' own normals (job.RasterSurface)
     raster_surface: bool = False
     back_layer: bool = False  # the AO pass reads the back layer (one more raster pass, gbuffer_back.frag)
     second_peel: bool = False  # and the layer behind it, where the next solid begins (one more again)

@@ -138,7 +138,7 @@ class Pipeline:
         self.meshes = GpuMeshes(ctx, mesh_cache_size)
         self.mesh_cache_size = mesh_cache_size
         # CPU-side AO methods (rtao, reference) register here: (job, gbuffer, mesh, raster) -> (H,W) float
-        # AO (or AO and bent normals); raster is the rasterised surface (cpu_methods.RasterSurface) for a
+        # AO (or AO and bent normals); raster is the rasterised surface (job.RasterSurface) for a
         # method that asks for it (Method.raster_surface), None when it did not or a level of detail was drawn.
         self.cpu_methods: dict[str, Callable[..., Any]] = {}
 
@@ -289,7 +289,7 @@ class Pipeline:
         writes, when asked for (GBUFFER_TARGETS): "surface", a float target (view depth in world units,
         which geometry: 0 the mesh, 1 occluder-only; 0 where nothing was drawn) for float depth or a mesh
         with occluder-only faces; "face", the triangle's own normal, for a method that casts about it;
-        "raster", the float depth and that normal (cpu_methods.RasterSurface), for one that traces from the
+        "raster", the float depth and that normal (job.RasterSurface), for one that traces from the
         rasterised surface (Method.raster_surface), but not from a level of detail: its surface is not the
         traced mesh's."""
         cam = job.camera
