@@ -155,7 +155,7 @@ def raster_points(
     count = int(np.count_nonzero(mask))
     points, normals = np.empty((count, 3)), np.empty((count, 3))
     # (contiguous, as the kernel was compiled for at start: ray_kernels.warm_up)
-    depth, code = np.ascontiguousarray(surface.depth), np.ascontiguousarray(surface.texels[..., 1])
+    depth, code = np.ascontiguousarray(surface.depth), np.ascontiguousarray(surface.normal_code)
     ortho = bool(cam.orthographic)
     ray_kernels.depth_points(word, depth, code, col_ray, row_ray, ortho, rot, t, backstep, lift, points, normals)
     return mask, points, normals

@@ -8,7 +8,6 @@ from typing import Any
 
 import numpy as np
 
-from service.render import packing
 from service.scene.camera import Camera
 from service.scene.geometry import Geometry
 from service.scene.solid import NOT_SOLID, Solid
@@ -132,5 +131,5 @@ class RasterSurface:
         return self.texels[..., 0].view(np.float32)
 
     @property
-    def normal(self) -> np.ndarray:
-        return packing.oct_decode16(self.texels[..., 1])
+    def normal_code(self) -> np.ndarray:
+        return self.texels[..., 1]

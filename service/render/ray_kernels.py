@@ -17,6 +17,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from service.render import packing
+
 _F32 = np.float32
 
 
@@ -309,8 +311,6 @@ def depth_points_numpy(
     normals_out: np.ndarray,
 ) -> None:
     """NumPy twin of :func:`depth_points`, the same float64 operations in the same order."""
-    from service.render.packing import oct_decode16
-
     code = ((word >> 8) & 0xFF00) | (word >> 24)
     rows, cols = np.nonzero(code != 0xFFFF)
     d = depth[rows, cols].astype(np.float64)
@@ -320,7 +320,7 @@ def depth_points_numpy(
         p = (col_ray[cols] * d, row_ray[rows] * d, -d)
         scale = 1.0 - backstep / np.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])
         p = (p[0] * scale, p[1] * scale, p[2] * scale)
-    n = oct_decode16(normal_code[rows, cols]).T
+    n = packing.oct_decode16(normal_code[rows, cols]).T
     for k in range(3):
         normals_out[:, k] = rot[k, 0] * n[0] + rot[k, 1] * n[1] + rot[k, 2] * n[2]
         points_out[:, k] = rot[k, 0] * p[0] + rot[k, 1] * p[1] + rot[k, 2] * p[2] + t[k] + lift * normals_out[:, k]

@@ -184,7 +184,9 @@ def test_rtao_traces_from_the_rasterised_surface(pipeline, monkeypatch, encoding
     unit = dirs[mask.ravel()] / np.linalg.norm(dirs[mask.ravel()], axis=1, keepdims=True)
     exact = origins[mask.ravel()] + t[:, None].astype(np.float64) * unit
     dist = np.linalg.norm(points - exact, axis=1)[hit]
-    assert np.quantile(dist, 0.99) < 1e-4 * camera.far  # float depth: no 16-bit steps (far/65535 = 1.5e-5 far)
+    # float depth: measured 1.5e-7 far at most; a point rebuilt from the 16-bit code is off by up to half a
+    # step, 7.6e-6 far
+    assert dist.max() < 1e-6 * camera.far
     facing = np.where((np.einsum("ij,ij->i", n, unit) > 0)[:, None], -n, n)
     cos = np.einsum("ij,ij->i", normals[hit], facing[hit])
     assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.05  # the face normal, 2 x 16 bits
