@@ -100,10 +100,9 @@ def _rays_case(bench: Bench, name: str, size: int, repeats: int, pool: ThreadPoo
 
     lift = METHODS["rtao"].params["offset"] * job.radius + job.camera.far / 65535
     mask, points, normals = cm.gbuffer_surface(job, gbuf, lift)
-    ids = np.flatnonzero(mask)
 
-    def traced() -> None:
-        tracer.ambient_occlusion(points, normals, job.radius, job.samples, point_ids=ids)
+    def traced() -> None:  # the same phased trace as rtao's (cpu_methods.phased_ao): the same rays
+        cm.phased_ao(tracer, mask, points, normals, job.radius, job.samples, job.seed)
 
     best = _interleaved({"raw": raw, "tracer": traced, "rtao": lambda: cm.rtao(tracers, job, gbuf, job.mesh)}, repeats)
     row = {

@@ -26,9 +26,10 @@ CACHE_DIR = Path(__file__).resolve().parents[1] / ".cache" / "reference"
 @cache
 def _code_hash() -> str:
     import service.render.raytrace as rt
-    from service.render import ray_kernels
+    from service.render import ray_kernels, ray_pattern
 
-    return hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in (rt, ray_kernels))).hexdigest()
+    modules = (rt, ray_kernels, ray_pattern)
+    return hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in modules)).hexdigest()
 
 
 def reference_key(geometry: Geometry, camera: Camera, radius: float, rays: int, seed: int = 0) -> str:

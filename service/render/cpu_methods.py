@@ -22,9 +22,10 @@ from functools import cache
 from typing import Any
 
 import numpy as np
+from scipy.ndimage import maximum_filter
 
 from service.render import embree_native, packing, ray_kernels
-from service.render.job import MeshData, RasterSurface, RenderJob
+from service.render.job import CpuAO, MeshData, RasterSurface, RenderJob
 from service.render.methods import METHODS
 from service.render.raytrace import BACKSTEP, Tracer, reference_ao
 from service.scene.camera import Camera, pixel_rays_world
@@ -123,19 +124,78 @@ def gbuffer_surface(
     return mask, points, normals
 
 
-CpuResult = np.ndarray | tuple[np.ndarray, np.ndarray]
-
-
-def _with_bent(job: RenderJob, ao: np.ndarray, bent_world: np.ndarray | None, mask: np.ndarray) -> CpuResult:
-    """AO alone, or (AO, (H,W,3) camera-space bent normals) when the job asks for bent normals."""
+def _with_bent(job: RenderJob, ao: np.ndarray, bent_world: np.ndarray | None, mask: np.ndarray, rays: int) -> CpuAO:
+    """AO, with (H,W,3) camera-space bent normals when the job asks for them."""
     if not job.bent_normal:
-        return ao
+        return CpuAO(ao, None, rays)
     out = np.zeros((*ao.shape, 3), dtype=np.float32)
     if bent_world is not None:
         # float32 on both sides: a float32 @ float64 product takes numpy's slow mixed path (41 ms at 512²).
         rot = np.ascontiguousarray(job.camera.view[:3, :3].T, dtype=np.float32)
         out[mask] = np.asarray(bent_world, dtype=np.float32) @ rot
-    return ao, out
+    return CpuAO(ao, out, rays)
+
+
+# rtao's phased trace: a first part of each pixel's rays everywhere, the rest only where some pixel of a window
+# about it saw an occluder in its first part; elsewhere the neighbourhood is open and the pixel keeps the
+# first part's answer (1). The parts are of one pattern (ray_pattern.progressive_order), so a pixel traced in
+# both gets its whole pattern, ray for ray what one trace gives. The first part is a quarter of the rays,
+# and the window the smallest odd square holding DECISION_RAYS first-part rays (4 rays: 1 ray, 11 x 11;
+# 8: 2, 7 x 7; 16: 4, 5 x 5; 32: 8, 5 x 5). Measured on the bench views (54 at 256², against the
+# 512-ray truth; pooled PSNR training / held-out, then the share of rays traced):
+#   at half resolution: 4 rays 34.37 / 33.54 -> 34.37 / 33.54 dB at 0.53; 8 rays 36.07 / 35.54 -> 36.07 /
+#   35.51 at 0.50; 16 rays 37.43 / 37.28 -> 37.43 / 37.27 at 0.49; 32 rays 38.42 / 38.67 -> 38.43 / 38.67
+#   at 0.50; at full resolution: 4 rays 37.77 / 36.85 -> 37.78 / 36.85 at 0.50; 8 rays 39.62 / 38.90 ->
+#   39.63 / 38.90 at 0.48; 16 rays 41.43 / 40.97 -> 41.44 / 40.96 at 0.48.
+# Fewer decision rays cost accuracy (16 rays, first 4 in 3 x 3, 36 rays: -0.15 dB held-out; 8 rays, first 2
+# in 5 x 5: -0.06), a first half more rays (16 rays, first 8: 0.67 of the rays for the same accuracy).
+# 65% of the bench views' surface pixels lie in a 3 x 3 neighbourhood open to 512 rays (the Cornell box's
+# wide view 4%, the fandisk's tight ones 90-94%): those rays told nothing.
+FIRST_PART = 4  # the first part: rays // FIRST_PART, at least 1
+DECISION_RAYS = 96  # first-part rays in the window that decides
+MIN_PHASED_RAYS = 4  # fewer rays: one trace
+
+
+def phase_plan(rays: int) -> tuple[int, int] | None:
+    """(rays of the first part, the window's side), or None where the rays are traced in one part."""
+    if rays < MIN_PHASED_RAYS:
+        return None
+    first = max(1, rays // FIRST_PART)
+    side = 3
+    while first * side * side < DECISION_RAYS:
+        side += 2
+    return first, side
+
+
+def phased_ao(
+    tracer: Tracer,
+    mask: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    radius: float,
+    rays: int,
+    seed: int,
+) -> tuple[np.ndarray, int]:
+    """(M,) float32 AO of the surface pixels of ``mask`` (H,W) at ``points``/``normals`` (M,3), in row-major
+    order, from the phased trace (above), and the rays traced."""
+    ids = np.flatnonzero(mask)
+    plan = phase_plan(rays)
+    if plan is None:
+        return tracer.ambient_occlusion(points, normals, radius, rays, seed=seed, point_ids=ids), len(ids) * rays
+    first, side = plan
+    got = tracer.ambient_occlusion(points, normals, radius, rays, seed=seed, point_ids=ids, part=(0, first))
+    seen = np.zeros(mask.shape, dtype=bool)
+    seen[mask] = got < 1.0
+    need = maximum_filter(seen, size=side, mode="constant")[mask]
+    if not need.any():
+        return got, len(ids) * first
+    rest = tracer.ambient_occlusion(
+        points[need], normals[need], radius, rays, seed=seed, point_ids=ids[need], part=(first, rays)
+    )
+    # Open rays counted, not fractions added: the parts' fractions are k / n in float32.
+    open_rays = np.rint(got[need] * first) + np.rint(rest * (rays - first))
+    got[need] = (open_rays / rays).astype(np.float32)
+    return got, len(ids) * first + int(np.count_nonzero(need)) * (rays - first)
 
 
 def raster_points(
@@ -167,7 +227,7 @@ def rtao(
     gbuffer: np.ndarray,
     mesh: MeshData | None,
     surface: RasterSurface | None = None,
-) -> CpuResult:
+) -> CpuAO:
     if mesh is None:
         raise RuntimeError("rtao needs the mesh arrays")
     h, w = gbuffer.shape[:2]
@@ -182,21 +242,15 @@ def rtao(
     else:
         mask, points, normals = raster_points(job, gbuffer, surface, BACKSTEP * tracer.epsilon, offset)
     if not mask.any():
-        return _with_bent(job, ao, None, mask)
-    got = tracer.ambient_occlusion(
-        points,
-        normals,
-        job.radius,
-        job.samples,
-        seed=job.seed,
-        point_ids=np.flatnonzero(mask),
-        bent=job.bent_normal,
-    )
-    if job.bent_normal:
-        ao[mask], bent = got
-        return _with_bent(job, ao, bent, mask)
-    ao[mask] = got
-    return ao
+        return _with_bent(job, ao, None, mask, 0)
+    if job.bent_normal:  # every direction's answer sums into the bent normal: one trace
+        ids = np.flatnonzero(mask)
+        ao[mask], bent = tracer.ambient_occlusion(
+            points, normals, job.radius, job.samples, seed=job.seed, point_ids=ids, bent=True
+        )
+        return _with_bent(job, ao, bent, mask, len(ids) * job.samples)
+    ao[mask], traced = phased_ao(tracer, mask, points, normals, job.radius, job.samples, job.seed)
+    return CpuAO(ao, None, traced)
 
 
 def reference(
@@ -205,7 +259,7 @@ def reference(
     gbuffer: np.ndarray,
     mesh: MeshData | None,
     surface: RasterSurface | None = None,
-) -> CpuResult:
+) -> CpuAO:
     if mesh is None:
         raise RuntimeError("reference needs the mesh arrays")
     cam = job.camera
@@ -225,7 +279,7 @@ def reference(
     mask = packing.unpack_mask(gbuffer)
     ao = np.where(mask, ref["ao"].reshape(cam.height, cam.width), np.float32(1.0))
     bent = ref["bent"].reshape(cam.height, cam.width, 3)[mask] if job.bent_normal else None
-    return _with_bent(job, ao, bent, mask)
+    return _with_bent(job, ao, bent, mask, int(np.count_nonzero(ref["hit"])) * job.samples)
 
 
 def register_cpu_methods(pipeline: Any) -> None:

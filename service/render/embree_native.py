@@ -343,12 +343,17 @@ def occlusion_ao(
     out: np.ndarray,
 ) -> None:  # pragma: no cover - compiled; occlusion_rays + embreex's run + open_fraction are its twin
     """out[p] for points [start, stop): the open fraction of the rays ray_kernels.occlusion_rays makes for
-    them (the same arguments), each of length ``radius``."""
+    them (the same arguments), each of length ``radius``.
+
+    A packet takes the next 8 rays of the batch, across points: with a point's own rays alone, a pattern of
+    4 (a phased trace's first part, cpu_methods.phased_ao) half-filled its packets and cost 0.68x the time
+    of 8 (512² bunny, 188k points)."""
     rays = base_u.shape[0]
     batch = max(1, BATCH_RAYS // rays)
     orig = np.empty((batch * rays, 3), _F32)
     dirs = np.empty((batch * rays, 3), _F32)
     tfar = np.full(batch * rays, _F32(radius), _F32)
+    n_open = np.zeros(batch, np.int64)
     lanes, valid, ray_ptr, valid_ptr = _packet()
     n_rays = _F32(rays)
     for s in range(start, stop, batch):
@@ -356,15 +361,16 @@ def occlusion_ao(
         ray_kernels.occlusion_rays(
             points, normals, offset, shift, cos_a, sin_a, base_u, cos_phi, sin_phi, s, e, orig, dirs
         )
+        n_open[:] = 0
+        total = (e - s) * rays
+        for j in range(0, total, 8):
+            count = min(8, total - j)
+            _trace8(_U64(fn), _U64(scene), lanes, valid, ray_ptr, valid_ptr, orig, dirs, j, count, tfar)
+            for k in range(count):
+                if not lanes[64 + k] < _F32(0.0):
+                    n_open[(j + k) // rays] += 1
         for i in range(e - s):
-            n_open = 0
-            for j in range(0, rays, 8):
-                count = min(8, rays - j)
-                _trace8(_U64(fn), _U64(scene), lanes, valid, ray_ptr, valid_ptr, orig, dirs, i * rays + j, count, tfar)
-                for k in range(count):
-                    if not lanes[64 + k] < _F32(0.0):
-                        n_open += 1
-            out[s + i] = _F32(n_open) / n_rays
+            out[s + i] = _F32(n_open[i]) / n_rays
 
 
 def warm_up() -> None:

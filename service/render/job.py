@@ -101,6 +101,7 @@ class RenderResult:
     lod_level: int = 0  # 0: the mesh itself; k: the level of about triangles / 2**k (render/lod.py)
     lod_triangles: int = 0  # triangles rasterised
     pixels_per_triangle: float = float("nan")  # the full mesh's, estimated for this view (nan: not estimated)
+    rays_traced: int = 0  # AO rays a CPU method traced (rtao's phased trace: cpu_methods.phased_ao); 0 on GL
 
 
 _PER_PIXEL = ("gbuffer", "ao", "to_eye", "depth", "position", "bent")
@@ -133,3 +134,14 @@ class RasterSurface:
     @property
     def normal_code(self) -> np.ndarray:
         return self.texels[..., 1]
+
+
+@dataclass(frozen=True)
+class CpuAO:
+    """What a CPU method (service/render/cpu_methods.py) gives the pipeline: AO (H,W) float32 in [0, 1], row
+    0 at the top; bent normals (H,W,3) float32 in camera space when the job asked for them; the AO rays it
+    traced (RenderResult.rays_traced)."""
+
+    ao: np.ndarray
+    bent: np.ndarray | None = None
+    rays: int = 0

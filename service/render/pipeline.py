@@ -73,6 +73,7 @@ class _Frame:
     timings: dict[str, float] = field(default_factory=dict)
     t0: float = field(default_factory=time.perf_counter)
     gbuffer: np.ndarray | None = None  # the G-buffer once read back (a CPU method's pass reads it first)
+    rays: int = 0  # AO rays a CPU method traced
 
     def own(self, obj: Any) -> Any:
         self.owned.append(obj)
@@ -280,6 +281,7 @@ class Pipeline:
             lod_level=level,
             lod_triangles=draw.triangles,
             pixels_per_triangle=density,
+            rays_traced=frame.rays,
         )
 
     def _gbuffer_pass(
@@ -398,7 +400,7 @@ class Pipeline:
                 raster = RasterSurface(np.ascontiguousarray(texels[::-1]))
             frame.lap("gbuffer_readback")
             got = fn(job, gbuf, self.mesh_data(job.mesh_id), raster)
-            ao, bent_cpu = got if isinstance(got, tuple) else (got, None)
+            ao, bent_cpu, frame.rays = got.ao, got.bent, got.rays
             if job.blur:
                 out.write(packing.guided(ao[::-1], gbuf[::-1], out.dtype).tobytes(), alignment=1)
             elif job.ao_float:

@@ -44,7 +44,7 @@ def occlusion_rays(
     float64, then rounded to float32: the self-hit offset is far below float32's step at the coordinates);
     the frame is built from the normal rounded to float32. shift, cos_a, sin_a (N,) float32: each point's
     Cranley-Patterson shift of the radial coordinate and the rotation of its tangent frame; base_u, cos_phi,
-    sin_phi (rays,) float32: the Hammersley disk pattern (raytrace._hammersley_disk)."""
+    sin_phi (rays,) float32: the Hammersley disk pattern (ray_pattern.hammersley_disk)."""
     rays = base_u.shape[0]
     one = _F32(1.0)
     xs, ys, zs = np.empty(rays, _F32), np.empty(rays, _F32), np.empty(rays, _F32)
@@ -53,7 +53,7 @@ def occlusion_rays(
         nx = _F32(normals[0, p])
         ny = _F32(normals[1, p])
         nz = _F32(normals[2, p])
-        # Duff et al. 2017 basis about n, then rotated by the point's angle (raytrace._frame_rows)
+        # Duff et al. 2017 basis about n, then rotated by the point's angle (ray_pattern.frame_rows)
         sign = one if nz >= _F32(0.0) else -one
         a = -one / (sign + nz)
         b = nx * ny * a
@@ -138,7 +138,7 @@ _U64 = np.uint64
 
 
 @numba.njit(nogil=True, cache=True)
-def _splitmix64(x: np.uint64) -> np.uint64:  # pragma: no cover - compiled; raytrace._splitmix64 is its twin
+def _splitmix64(x: np.uint64) -> np.uint64:  # pragma: no cover - compiled; ray_pattern.splitmix64 is its twin
     z = x + _U64(0x9E3779B97F4A7C15)
     z = (z ^ (z >> _U64(30))) * _U64(0xBF58476D1CE4E5B9)
     z = (z ^ (z >> _U64(27))) * _U64(0x94D049BB133111EB)
@@ -148,8 +148,8 @@ def _splitmix64(x: np.uint64) -> np.uint64:  # pragma: no cover - compiled; rayt
 @numba.njit(nogil=True, cache=True)
 def point_randoms(
     ids: np.ndarray, key: np.uint64, start: int, stop: int, shift_out: np.ndarray, angle_out: np.ndarray
-) -> None:  # pragma: no cover - compiled; raytrace._point_randoms is its twin
-    """shift_out/angle_out[start:stop] = raytrace._point_randoms(seed, ids[start:stop]), key = the seed's
+) -> None:  # pragma: no cover - compiled; ray_pattern.point_randoms is its twin
+    """shift_out/angle_out[start:stop] = ray_pattern.point_randoms(seed, ids[start:stop]), key = the seed's
     hash: the radial CP shift in [0, 1) and the frame rotation in [0, 2pi), float32, from the top 24 bits."""
     scale = _F32(1.0 / (1 << 24))
     two_pi = _F32(2.0 * np.pi)

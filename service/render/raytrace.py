@@ -11,7 +11,8 @@ Estimator: cosine-weighted directions (Malley's method: a point on the unit disk
 density cos(theta)/pi), so AO is just the fraction of unoccluded rays. The disk points come from a
 Hammersley set (stratified), randomised per point by a Cranley-Patterson shift and a rotation about the
 normal, both drawn from a counter-based hash of (seed, point index): neighbouring pixels get decorrelated
-patterns, and the result does not depend on chunking or thread count (bit-identical repeats).
+patterns, and the result does not depend on chunking or thread count (bit-identical repeats). The
+pattern lives in service/render/ray_pattern.py.
 
 embreex facts this module relies on (measured with embreex 4.4.0.post1, checked again in the tests):
 - ``run`` takes float32 arrays only (float64 raises); ``dists`` (tfar) is in units of the direction's
@@ -39,7 +40,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from embreex import mesh_construction, rtcore_scene
 
-from service.render import embree_native, ray_kernels
+from service.render import embree_native, ray_kernels, ray_pattern
 from service.settings import available_cpus
 
 # Rays per traced batch: bounds memory (about 100 bytes a ray of temporaries) while keeping embreex's
@@ -56,10 +57,6 @@ EPS_REL = 2e-6
 # to it (measured on the cornell-box sample, symmetric view: 157 black pixels at 0, none at 1 or 4).
 BACKSTEP = 4.0
 
-_U64 = np.uint64
-_TWO_NEG_24 = np.float32(1.0 / (1 << 24))
-
-
 # Threads that trace (set by the worker process: its share of the cores beside llvmpipe); None = every core
 # this process may use.
 _THREADS: int | None = None
@@ -73,76 +70,6 @@ def set_threads(n: int | None) -> None:
 
 def _workers() -> int:
     return _THREADS or available_cpus()
-
-
-def _splitmix64(x: np.ndarray) -> np.ndarray:
-    """SplitMix64 finaliser on a uint64 array: a counter-based generator, so point i's random numbers depend
-    only on (seed, i) and never on how points are chunked or which thread runs them."""
-    z = x + _U64(0x9E3779B97F4A7C15)
-    z = (z ^ (z >> _U64(30))) * _U64(0xBF58476D1CE4E5B9)
-    z = (z ^ (z >> _U64(27))) * _U64(0x94D049BB133111EB)
-    return z ^ (z >> _U64(31))
-
-
-def _uniform24(h: np.ndarray) -> np.ndarray:
-    # Top 24 bits -> float32 in [0, 1), exactly representable (no rounding up to 1.0).
-    return (h >> _U64(40)).astype(np.float32) * _TWO_NEG_24
-
-
-def _seed_key(seed: int) -> np.uint64:
-    return _splitmix64(np.array([seed & 0xFFFFFFFFFFFFFFFF], dtype=_U64))[0]
-
-
-def _point_randoms(seed: int, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(shift, angle) per point id: Cranley-Patterson shift of the radial coordinate in [0, 1) and rotation
-    angle about the normal in [0, 2pi), both float32 (NumPy's float32 sin/cos are SIMD-vectorised: 0.14 ns
-    against 3.1 ns a ray at 8 rays for float64, a quarter of the whole direction generation)."""
-    h1 = _splitmix64(ids.astype(_U64) ^ _seed_key(seed))
-    h2 = _splitmix64(h1)
-    return _uniform24(h1), _uniform24(h2) * np.float32(2.0 * math.pi)
-
-
-def _radical_inverse2(i: np.ndarray) -> np.ndarray:
-    """Van der Corput radical inverse in base 2 of uint32 indices, as float64 in [0, 1)."""
-    x = i.astype(np.uint32)
-    x = ((x & 0x55555555) << 1) | ((x >> 1) & 0x55555555)
-    x = ((x & 0x33333333) << 2) | ((x >> 2) & 0x33333333)
-    x = ((x & 0x0F0F0F0F) << 4) | ((x >> 4) & 0x0F0F0F0F)
-    x = ((x & 0x00FF00FF) << 8) | ((x >> 8) & 0x00FF00FF)
-    x = (x << 16) | (x >> 16)
-    return x.astype(np.float64) * (1.0 / 4294967296.0)
-
-
-def _hammersley_disk(rays: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Base pattern: Hammersley points (u_i, v_i) = ((i+0.5)/n, radical_inverse(i)), mapped to the disk by the
-    equal-area polar map r = sqrt(u), phi = 2pi v. Returns u (float32, to be CP-shifted per point) and
-    cos/sin(phi) (float32). A CP shift of v is a rotation about the normal, so it is applied to the tangent
-    frame per point instead of per ray."""
-    i = np.arange(rays)
-    u = ((i + 0.5) / rays).astype(np.float32)
-    phi = 2.0 * math.pi * _radical_inverse2(i)
-    return u, np.cos(phi).astype(np.float32), np.sin(phi).astype(np.float32)
-
-
-def _frame_rows(n: np.ndarray, angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Tangent T and bitangent B, as (3, N) rows in the dtype of ``n``, of the orthonormal frame about each
-    unit normal of the (3, N) rows ``n``, rotated by ``angle`` about it. Branchless basis of Duff et al. 2017
-    ("Building an Orthonormal Basis, Revisited"): no singularity."""
-    nx, ny, nz = n
-    one = n.dtype.type(1.0)
-    sign = np.where(nz >= 0, one, -one)
-    a = -one / (sign + nz)
-    b = nx * ny * a
-    t = (one + sign * nx * nx * a, sign * b, -sign * nx)
-    bt = (b, sign + ny * ny * a, -ny)
-    c, s = np.cos(angle).astype(n.dtype), np.sin(angle).astype(n.dtype)
-    return np.stack([c * t[k] + s * bt[k] for k in range(3)]), np.stack([c * bt[k] - s * t[k] for k in range(3)])
-
-
-def _frames(normals: np.ndarray, angle: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Orthonormal (T, B, N) per unit normal of (N, 3) ``normals``, T and B rotated by ``angle`` about N."""
-    t, b = _frame_rows(np.ascontiguousarray(normals.T), angle)
-    return t.T, b.T, normals
 
 
 def _unit(v: np.ndarray, name: str) -> np.ndarray:
@@ -347,11 +274,16 @@ class Tracer:
         *,
         point_ids: np.ndarray | None = None,
         bent: bool = False,
+        part: tuple[int, int] | None = None,
     ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """(N,) float32 AO in [0, 1] at surface points with (not necessarily unit) normals: the fraction of
         ``rays`` cosine-distributed, stratified directions with no geometry within ``radius``.
         Each point's pattern is keyed on (seed, point id); ids default to 0..N-1. reference_ao passes pixel
         indices, so a pixel keeps its pattern whatever other pixels hit. Deterministic in all inputs.
+
+        ``part`` (start, stop): trace only the directions start .. stop - 1 of the ``rays``-direction
+        pattern in its progressive order (:func:`ray_pattern.progressive_order`), and return the open fraction of
+        those; the parts of one point together trace its whole pattern, ray for ray (not with ``bent``).
 
         ``bent``: also return (N, 3) float32 bent normals (world space, not normalised): the mean unoccluded
         direction E[w V] = E[w] - E[w (1 - V)], the first term exact (2/3 n) and the second the occluded
@@ -378,12 +310,19 @@ class Tracer:
         if self._scene is None:
             return (ao, bent_out) if bent_out is not None else ao  # nothing to hit
         scene = self._scene
-        base_u, cos_phi, sin_phi = _hammersley_disk(rays)
+        base_u, cos_phi, sin_phi = ray_pattern.hammersley_disk(rays)
+        if part is not None:
+            start, stop = part
+            if bent or not 0 <= start < stop <= rays:
+                raise ValueError(f"part must be 0 <= start < stop <= rays ({rays}), without bent; got {part}")
+            take = ray_pattern.progressive_order(rays)[start:stop]
+            base_u, cos_phi, sin_phi = (np.ascontiguousarray(a[take]) for a in (base_u, cos_phi, sin_phi))
+            rays = stop - start
         chunk = max(1, min(CHUNK_RAYS // rays, n_pts))
         # tfar is only read by Embree: one array for every chunk and thread.
         tfar = np.full(chunk * rays, radius, dtype=np.float32)
         shift, angle, cos_a, sin_a = (np.empty(n_pts, np.float32) for _ in range(4))
-        key = _seed_key(seed)
+        key = ray_pattern.seed_key(seed)
         ids64 = ids.astype(np.int64, copy=False)
 
         # The fused loop, unless bent normals need every ray's direction (or a caller swapped the scene).

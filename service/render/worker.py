@@ -48,6 +48,7 @@ def render_payload(pipeline: Any, job: RenderJob) -> dict[str, Any]:
         "triangles": result.lod_triangles,
         "pixels_per_triangle": None if ppt != ppt else round(ppt, 3),  # nan: not estimated
     }
+    payload["rays_traced"] = result.rays_traced
     # the fraction of surface texels: depth code (B, A) not the background's 65535, one word a texel
     word = np.ascontiguousarray(result.gbuffer).view("<u4")
     payload["coverage"] = float(np.count_nonzero((word >> 16) != 0xFFFF) / word.size)

@@ -208,6 +208,7 @@ def view_meta(job: RenderJob, payload: dict[str, Any], r: Resolved, renderer: st
         "camera": camera_meta(c, job.crop),
         "ground": r.ground,
         "lod": payload.get("lod"),
+        "rays_traced": payload.get("rays_traced", 0),
         "ao_resolution": "half" if job.ao_scale < 1 else "full",
         "timings_ms": {"parse": r.parse_ms, "queue": payload.get("queue_ms", 0.0), **payload["timings_ms"]},
     }

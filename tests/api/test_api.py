@@ -59,6 +59,16 @@ def test_first_request_needs_no_file(client) -> None:
     assert np.array_equal(surface, depth != 65535)
     assert np.all(ao[~surface] == 255)
     assert ao[surface].min() < 200  # the still life has contact shadows
+    # the AO rays traced on the CPU: rtao's phased trace takes fewer than every AO texel's rays (the still
+    # life's open floor), the screen-space methods none
+    texels = surface.sum() * (c.ao_scale**2)
+    if c.method == "rtao":
+        assert 0.25 * texels * c.samples < meta["rays_traced"] < 0.9 * texels * c.samples
+    else:
+        assert meta["rays_traced"] == 0
+    params = {"method": "hemisphere", "outputs": ["ao"], "width": 64, "height": 64}
+    hemi = client.post("/v1/render", data={"params": json.dumps(params)}).json()["meta"]
+    assert hemi["rays_traced"] == 0
 
 
 def test_spot_curl_example(client) -> None:

@@ -92,7 +92,7 @@ def test_convex_object_is_open_and_has_no_nan(pipeline, method: str, radius: flo
             ("ao",),
             mesh=MeshData.of(g),
         )
-        raw = pipeline.cpu_methods[method](job, res.gbuffer, pipeline.mesh_data(g.mesh_id))
+        raw = pipeline.cpu_methods[method](job, res.gbuffer, pipeline.mesh_data(g.mesh_id)).ao
         assert raw.dtype == np.float32 and np.all(np.isfinite(raw))
 
 

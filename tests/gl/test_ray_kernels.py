@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import service.render.raytrace as rt
-from service.render import packing, ray_kernels
-from service.render.cpu_methods import TracerCache, gbuffer_surface, rtao
+from service.render import packing, ray_kernels, ray_pattern
+from service.render.cpu_methods import TracerCache, gbuffer_surface, phase_plan, phased_ao, rtao
 from service.render.job import MeshData, RenderJob
 from service.render.methods import METHODS
 from service.scene.samples import box, combine
@@ -28,10 +28,10 @@ def test_occlusion_rays_match_the_numpy_twin(rays: int) -> None:
     n = 501
     points = rng.uniform(-50, 50, (n, 3))
     normals = np.ascontiguousarray(_normals(rng, n).T)
-    shift, angle = rt._point_randoms(7, np.arange(n))
+    shift, angle = ray_pattern.point_randoms(7, np.arange(n))
     shift[:3] = [0.0, np.nextafter(np.float32(1), np.float32(0)), 0.5]  # the wrap at u = 1 and its edges
     cos_a, sin_a = np.cos(angle), np.sin(angle)
-    base_u, cos_phi, sin_phi = rt._hammersley_disk(rays)
+    base_u, cos_phi, sin_phi = ray_pattern.hammersley_disk(rays)
     out = [np.full((n * rays, 3), np.nan, np.float32) for _ in range(4)]
     for start, stop in ((0, n), (17, 230)):  # a chunk that does not start at 0 writes from row 0
         args = (points, normals, 1e-4, shift, cos_a, sin_a, base_u, cos_phi, sin_phi, start, stop)
@@ -51,8 +51,8 @@ def test_point_randoms_match_the_numpy_twin() -> None:
     ids = np.concatenate([np.arange(1000), [2**31, 2**40 + 3, 2**62]]).astype(np.int64)
     for seed in (0, 1, 2**63 + 5):
         shift, angle = np.zeros(len(ids), np.float32), np.zeros(len(ids), np.float32)
-        ray_kernels.point_randoms(ids, rt._seed_key(seed), 0, len(ids), shift, angle)
-        s2, a2 = rt._point_randoms(seed, ids)
+        ray_kernels.point_randoms(ids, ray_pattern.seed_key(seed), 0, len(ids), shift, angle)
+        s2, a2 = ray_pattern.point_randoms(seed, ids)
         assert shift.tobytes() == s2.tobytes() and angle.tobytes() == a2.tobytes()
         assert shift.min() >= 0 and shift.max() < 1 and angle.min() >= 0 and angle.max() < 2 * np.pi
 
@@ -121,22 +121,65 @@ def test_thread_count_is_what_the_worker_sets_and_changes_nothing(monkeypatch: p
     assert rt._workers() == available_cpus()
 
 
-def test_rtao_pass_equals_tracing_the_rebuilt_surface(pipeline) -> None:
-    """rtao = the tracer at the G-buffer's rebuilt points, lifted along their normals, keyed by pixel index."""
-    g = combine([box((4, 0.2, 4), (0, -0.1, 0)), box((1, 1, 1), (0.3, 0.5, 0))], "kernels-rtao")
-    camera = make_camera(g, eye=(2.0, 2.0, 2.5), target=(0, 0.3, 0), width=48, height=40)
-    res = render(pipeline, g, camera, method="rtao", outputs=("ao",))
+def _floor_and_box(name: str, width: int = 48, height: int = 40, radius: float = 0.4):
+    g = combine([box((4, 0.2, 4), (0, -0.1, 0)), box((1, 1, 1), (0.3, 0.5, 0))], name)
+    camera = make_camera(g, eye=(2.0, 2.0, 2.5), target=(0, 0.3, 0), width=width, height=height)
     mesh = MeshData(g.mesh_id, g.vertices, g.normals, g.faces)
+    return g, camera, mesh
+
+
+def test_rtao_pass_equals_tracing_the_rebuilt_surface(pipeline) -> None:
+    """rtao = the phased trace at the G-buffer's rebuilt points, lifted along their normals, keyed by pixel
+    index (without the rasterised surface: the fall back)."""
+    g, camera, mesh = _floor_and_box("kernels-rtao")
+    res = render(pipeline, g, camera, method="rtao", outputs=("ao",))
     job = RenderJob(g.mesh_id, camera, "rtao", 8, 0.4, True, ("ao",), mesh=mesh)
     tracers = TracerCache(2)
-    ao = rtao(tracers, job, res.gbuffer, mesh)
+    got = rtao(tracers, job, res.gbuffer, mesh)
     lift = METHODS["rtao"].params["offset"] * 0.4 + camera.far / packing.DEPTH_LEVELS
     mask, points, normals = gbuffer_surface(job, res.gbuffer)
-    direct = tracers.get(mesh).ambient_occlusion(
-        points + lift * normals, normals, 0.4, 8, point_ids=np.flatnonzero(mask)
-    )
-    assert np.array_equal(ao[mask], direct) and np.all(ao[~mask] == 1)
-    assert 0.2 < ao[mask].mean() < 1  # the box occludes the floor
+    direct, traced = phased_ao(tracers.get(mesh), mask, points + lift * normals, normals, 0.4, 8, 0)
+    assert np.array_equal(got.ao[mask], direct) and np.all(got.ao[~mask] == 1) and got.rays == traced
+    assert 0.2 < got.ao[mask].mean() < 1  # the box occludes the floor
+
+
+@pytest.mark.parametrize("rays", [4, 8, 16, 32])
+def test_the_phased_trace_skips_only_open_neighbourhoods(pipeline, rays: int) -> None:
+    """cpu_methods.phased_ao: a pixel traced in both parts gets what one trace of its whole pattern gives,
+    bit for bit; a pixel left after the first part is open (1), and so is every first part in its window;
+    on a floor beside a box (radius 0.3: most of the floor is open), it traces fewer rays
+    than one trace, and its AO stays next to one trace's."""
+    g, camera, mesh = _floor_and_box("kernels-phased", 96, 80)
+    res = render(pipeline, g, camera, method="gtao", outputs=("ao",))
+    job = RenderJob(g.mesh_id, camera, "rtao", rays, 0.3, True, ("ao",), mesh=mesh)
+    mask, points, normals = gbuffer_surface(job, res.gbuffer, 1e-3)
+    tracer, ids = rt.Tracer(g.vertices, g.faces), np.flatnonzero(mask)
+    phased, traced = phased_ao(tracer, mask, points, normals, 0.3, rays, 5)
+    one = tracer.ambient_occlusion(points, normals, 0.3, rays, seed=5, point_ids=ids)
+    first_rays, side = phase_plan(rays)
+    first = tracer.ambient_occlusion(points, normals, 0.3, rays, seed=5, point_ids=ids, part=(0, first_rays))
+    seen = np.zeros(mask.shape, bool)
+    seen[mask] = first < 1
+    # the window about each pixel, by brute force
+    pad = side // 2
+    padded = np.pad(seen, pad)
+    window = np.zeros(mask.shape, bool)
+    for dy in range(side):
+        for dx in range(side):
+            window |= padded[dy : dy + mask.shape[0], dx : dx + mask.shape[1]]
+    need = window[mask]
+    assert np.array_equal(phased[need], one[need])
+    assert np.all(phased[~need] == 1) and np.all(first[~need] == 1)
+    assert traced == len(ids) * first_rays + int(need.sum()) * (rays - first_rays)
+    # measured: 17-24% of the pixels traced in both parts, 0.38-0.43 of one trace's rays
+    assert 0.1 < need.mean() < 0.5 and traced < 0.6 * len(ids) * rays
+    # a skipped pixel whose one trace saw an occluder: measured once in 4967 (16 rays, by 1/16)
+    assert np.abs(phased - one).mean() < 1e-3
+
+
+def test_phase_plans() -> None:
+    """A quarter of the rays first, in a window of at least 96 first-part rays; under 4 rays, one part."""
+    assert [phase_plan(n) for n in (1, 3, 4, 8, 16, 32, 64)] == [None, None, (1, 11), (2, 7), (4, 5), (8, 5), (16, 3)]
 
 
 @pytest.mark.parametrize("orthographic", [False, True])

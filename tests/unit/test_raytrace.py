@@ -15,6 +15,7 @@ AO(p) = 1/pi ∫_hemisphere V_R(p, w) max(0, n·w) dw. Two facts carry every der
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -25,6 +26,7 @@ from scipy import integrate
 from scipy.spatial.transform import Rotation
 
 import service.render.raytrace as rt
+from service.render import ray_pattern
 from service.render.raytrace import Tracer, camera_facing, reference_ao
 
 # ---------------------------------------------------------------------------------------------------------
@@ -299,6 +301,44 @@ def test_deterministic_and_independent_of_chunking(monkeypatch: pytest.MonkeyPat
     assert tracer.ambient_occlusion(p, n, 0.7, 32, seed=5).tobytes() == a.tobytes()
 
 
+@pytest.mark.parametrize("rays", [4, 8, 12, 16, 32, 64])
+def test_parts_trace_the_whole_pattern_ray_for_ray(monkeypatch: pytest.MonkeyPatch, rays: int) -> None:
+    """ambient_occlusion's parts (the phased trace's, cpu_methods.phased_ao) are of one pattern: the open rays
+    of any split add up to one trace's, on the fused native loop and on embreex's buffers; the leading parts
+    of the progressive order spread over the disk (the pattern's own order crowds its first part at the
+    centre: the first quarter's closest pair is 1.2-2.3x nearer, measured for 8-64 rays)."""
+    tracer, p, n, _ = _clutter_points(1500)
+    order = ray_pattern.progressive_order(rays)
+    assert sorted(order.tolist()) == list(range(rays)) and order[0] == 0
+    u, cos_phi, sin_phi = ray_pattern.hammersley_disk(rays)
+    xy = np.sqrt(u.astype(np.float64))[:, None] * np.stack([cos_phi, sin_phi], axis=1)
+
+    def closest(k: np.ndarray) -> float:
+        d = np.linalg.norm(xy[k][:, None] - xy[k][None], axis=2)
+        return float(d[~np.eye(len(k), dtype=bool)].min())
+
+    for k in sorted({max(2, rays // 4), rays // 2}):
+        assert closest(order[:k]) > 1.2 * closest(np.arange(k)) or rays == 4, k
+    one = tracer.ambient_occlusion(p, n, 0.7, rays, seed=3)
+    assert 0.3 < one.mean() < 0.99
+    plain = Tracer(tracer.vertices, tracer.faces)
+    monkeypatch.setattr(plain, "_scene", rtcore_scene.EmbreeScene())  # embreex, not the fused loop
+    mesh_construction.TriangleMesh(plain._scene, tracer.vertices, tracer.faces)
+    for t in (tracer, plain):
+        for cuts in ((rays // 4,), (1, rays // 2), (rays - 1,)):
+            bounds = (0, *cuts, rays)
+            opened = sum(
+                np.rint(t.ambient_occlusion(p, n, 0.7, rays, seed=3, part=(a, b)) * (b - a))
+                for a, b in itertools.pairwise(bounds)
+            )
+            assert np.array_equal(opened, np.rint(one * rays)), (t, cuts)
+    for bad in ((0, 0), (2, 1), (-1, 2), (0, rays + 1)):
+        with pytest.raises(ValueError, match="part"):
+            tracer.ambient_occlusion(p, n, 0.7, rays, part=bad)
+    with pytest.raises(ValueError, match="part"):
+        tracer.ambient_occlusion(p, n, 0.7, rays, part=(0, 1), bent=True)
+
+
 @pytest.mark.parametrize("rays", [1, 2, 3, 5, 16, 17, 100])
 def test_shapes_and_quantisation(rays: int) -> None:
     tracer, p, n, _ = _clutter_points(257)
@@ -433,7 +473,7 @@ def _plain_mc(tracer: Tracer, p: np.ndarray, n: np.ndarray, radius: float, rays:
     rng = np.random.default_rng(11)
     u = rng.random((len(p), rays))
     phi = 2 * math.pi * rng.random((len(p), rays))
-    t_axis, b_axis, n_axis = rt._frames(n / np.linalg.norm(n, axis=1, keepdims=True), np.zeros(len(p)))
+    t_axis, b_axis, n_axis = ray_pattern.frames(n / np.linalg.norm(n, axis=1, keepdims=True), np.zeros(len(p)))
     r = np.sqrt(u)
     local = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(1 - u)], axis=-1)
     dirs = local[..., 0:1] * t_axis[:, None] + local[..., 1:2] * b_axis[:, None] + local[..., 2:3] * n_axis[:, None]
