@@ -359,7 +359,8 @@ def tables(r: dict[str, Any]) -> str:
             "\n## Rays against Embree's own rate\n",
             "rtao's CPU pass (G-buffer decode, ray generation, tracing; `tracer` is the ray generation and "
             "tracing alone) beside raw embreex tracing the very same rays, float32, on the same threads, "
-            "interleaved in one loop (best of N each).\n",
+            "interleaved in one loop (best of N each). `rays` are those its phased trace traced "
+            "(service/render/cpu_methods.py: phased_ao), about half of every pixel's.\n",
             rays_table(r["rays"]),
             "\n## Triangles against pixels: levels of detail\n",
             "The G-buffer pass (best of N runs, interleaved) of a dense mesh in full, at the level the view picks "
