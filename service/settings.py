@@ -53,6 +53,14 @@ class Settings(BaseSettings):
         None, ge=1, description="LP_NUM_THREADS for llvmpipe in each worker; default: usable cores, at most 4"
     )
 
+    # The render workers run below the server's CPU priority, so that its event loop (health checks, queueing,
+    # 503s, writing responses) gets a core at once while every worker is busy. Measured with
+    # tests/system/test_server.py's load (3 clients of 1024² renders, 2 workers, 2 cores): /healthz p50
+    # 0.19-0.22 s at 0, 0.14 s at 2, 0.08 s at 5. A lone render is unchanged: the server idles meanwhile.
+    worker_nice: int = Field(
+        5, ge=0, le=19, description="how much lower the render workers' CPU priority is than the server's"
+    )
+
     def llvmpipe_threads(self) -> int:
         # Every worker may spread its frame over all the cores: a lone request gets them all, and busy
         # workers share them (2 workers x 2 threads on 2 cores lost ~5% of 2 x 1's renders/s at saturation
@@ -87,7 +95,9 @@ class Settings(BaseSettings):
     bake_max_rays: int = Field(1 << 30, ge=1, description="(texels + vertices) x samples of one bake")
     bake_result_bytes: int = Field(1 << 30, ge=0, description="files of finished bakes kept in memory")
     bake_source_bytes: int = Field(256 << 20, ge=0, description="uploaded mesh files kept for bakes by mesh_id")
-    bake_nice: int = Field(10, ge=0, le=19, description="how much lower the bake workers' CPU priority is")
+    bake_nice: int = Field(
+        10, ge=0, le=19, description="how much lower the bake workers' CPU priority is (> worker_nice: under renders)"
+    )
 
     api_keys: list[str] = Field(default_factory=list, description="if set, X-API-Key must match one")
     cors_origins: list[str] = Field(default_factory=list)

@@ -36,6 +36,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             mesh_cache=settings.worker_mesh_cache,
             lp_num_threads=settings.llvmpipe_threads(),
             on_event=metrics.on_pool_event,
+            nice=settings.worker_nice,
         )
         app.state.pool = pool
         metrics.bind(pool, app.state.mesh_cache)

@@ -166,12 +166,13 @@ class RenderPool:
         mesh_cache: int = 8,
         lp_num_threads: int | None = None,
         on_event: Callable[[str, dict[str, Any]], None] | None = None,
+        nice: int = 0,
     ) -> None:
         self.size = size
         self.queue_size = queue_size
         self.job_timeout_s = job_timeout_s
         self.start_timeout_s = start_timeout_s
-        config = {"mesh_cache": mesh_cache, "lp_num_threads": lp_num_threads}
+        config = {"mesh_cache": mesh_cache, "lp_num_threads": lp_num_threads, "nice": nice}
         self.workers = [Worker(i, config, mesh_cache) for i in range(size)]
         self._queue: asyncio.Queue[_Item] | None = None
         self._slots: list[asyncio.Task[None]] = []

@@ -59,6 +59,8 @@ def main(conn: Connection, config: dict[str, Any]) -> None:
     # Mesa otherwise never reuses a freed GL name, which would hide leaks from gl_name_probe (other drivers
     # reuse names anyway; the variable is a Mesa driconf option and does nothing elsewhere).
     os.environ.setdefault("force_gl_names_reuse", "true")
+    if config.get("nice"):  # below the server's priority (settings.worker_nice)
+        os.nice(int(config["nice"]))
     if config.get("lp_num_threads"):
         os.environ["LP_NUM_THREADS"] = str(config["lp_num_threads"])
     try:

@@ -5,16 +5,18 @@ from __future__ import annotations
 import base64
 import io
 import json
+import os
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 from PIL import Image
 
-from tests.conftest import ServerProcess
+from tests.conftest import ServerProcess, processes
 
 pytestmark = pytest.mark.slow
 
@@ -94,6 +96,16 @@ def test_health_answers_while_every_worker_is_busy(server) -> None:
     # Not a speed limit: a frozen loop would make /healthz wait a whole render; it must not come close.
     assert latencies[len(latencies) // 2] < render_median / 10, (latencies, render_median)
     assert latencies[-1] < render_median / 2, (latencies, render_median)
+
+
+def test_the_render_workers_run_below_the_server(server) -> None:
+    """settings.worker_nice: each render worker's CPU priority is 5 below the server's, so that the server's
+    loop gets a core at once while they are busy (the test above); bake workers are further below."""
+    kids = [pid for pid, (ppid, _) in processes().items() if ppid == server.proc.pid]
+    spawned = [pid for pid in kids if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes()]
+    base = os.getpriority(os.PRIO_PROCESS, server.proc.pid)
+    nices = sorted(os.getpriority(os.PRIO_PROCESS, pid) - base for pid in spawned)
+    assert nices[:2] == [5, 5] and all(n in (5, 10) for n in nices), nices
 
 
 def test_cpu_seconds_counts_the_workers_renders(server) -> None:
