@@ -22,7 +22,6 @@ from functools import cache
 from typing import Any
 
 import numpy as np
-from scipy.ndimage import maximum_filter
 
 from service.render import embree_native, packing, ray_kernels
 from service.render.job import CpuAO, MeshData, RasterSurface, RenderJob
@@ -180,22 +179,22 @@ def phased_ao(
     order, from the phased trace (above), and the rays traced."""
     ids = np.flatnonzero(mask)
     plan = phase_plan(rays)
+    prepared = tracer.prepare(points, normals, seed, point_ids=ids)
     if plan is None:
-        return tracer.ambient_occlusion(points, normals, radius, rays, seed=seed, point_ids=ids), len(ids) * rays
+        return tracer.occlusion(prepared, radius, rays), len(ids) * rays
     first, side = plan
-    got = tracer.ambient_occlusion(points, normals, radius, rays, seed=seed, point_ids=ids, part=(0, first))
-    seen = np.zeros(mask.shape, dtype=bool)
-    seen[mask] = got < 1.0
-    need = maximum_filter(seen, size=side, mode="constant")[mask]
-    if not need.any():
+    got = tracer.occlusion(prepared, radius, rays, part=(0, first))
+    need = np.empty(len(ids), np.int64)
+    need = need[: ray_kernels.window_need(mask, got, side, need)]
+    if not len(need):
         return got, len(ids) * first
-    rest = tracer.ambient_occlusion(
-        points[need], normals[need], radius, rays, seed=seed, point_ids=ids[need], part=(first, rays)
-    )
+    # The second part reads the prepared arrays through the index: a gathered copy, checked and given its
+    # randoms again, cost 2-3 ms serial at 65-190k points (cornell 256², bunny 512²).
+    rest = tracer.occlusion(prepared, radius, rays, part=(first, rays), index=need)
     # Open rays counted, not fractions added: the parts' fractions are k / n in float32.
     open_rays = np.rint(got[need] * first) + np.rint(rest * (rays - first))
     got[need] = (open_rays / rays).astype(np.float32)
-    return got, len(ids) * first + int(np.count_nonzero(need)) * (rays - first)
+    return got, len(ids) * first + len(need) * (rays - first)
 
 
 def raster_points(

@@ -6,7 +6,7 @@ indexing of untyped arrays, 105 of the 130 ms a 70k-triangle scene took to build
 Stanford bunny, 2-core EPYC); and its ``run`` needs every ray in a float32 buffer, 24 bytes written and read
 again a ray. Here the buffers are Embree's own (``rtcSetNewGeometryBuffer``, filled by one NumPy copy each)
 and :func:`occlusion_ao` makes a point's rays (``ray_kernels.occlusion_rays``, bit for bit) in an L2-sized
-batch, traces them eight at a time (``rtcOccluded8``: the eight share an origin; 15-25% over one ray a call
+batch, traces them eight at a time (``rtcOccluded8``: neighbouring points' rays; 15-25% over one ray a call
 on the bunny's 2.3 M rays) and keeps only the open fraction.
 
 Same flags as embreex (``RTC_SCENE_FLAG_ROBUST``, the default build quality), the same vertex layout (16-byte
@@ -340,10 +340,11 @@ def occlusion_ao(
     radius: float,
     start: int,
     stop: int,
+    index: np.ndarray,
     out: np.ndarray,
 ) -> None:  # pragma: no cover - compiled; occlusion_rays + embreex's run + open_fraction are its twin
-    """out[p] for points [start, stop): the open fraction of the rays ray_kernels.occlusion_rays makes for
-    them (the same arguments), each of length ``radius``.
+    """out[k] for k in [start, stop): the open fraction of the rays ray_kernels.occlusion_rays makes for
+    point k, or for point index[k] with a non-empty ``index`` (the same arguments), each of length ``radius``.
 
     A packet takes the next 8 rays of the batch, across points: with a point's own rays alone, a pattern of
     4 (a phased trace's first part, cpu_methods.phased_ao) half-filled its packets and cost 0.68x the time
@@ -359,7 +360,7 @@ def occlusion_ao(
     for s in range(start, stop, batch):
         e = min(stop, s + batch)
         ray_kernels.occlusion_rays(
-            points, normals, offset, shift, cos_a, sin_a, base_u, cos_phi, sin_phi, s, e, orig, dirs
+            points, normals, offset, shift, cos_a, sin_a, base_u, cos_phi, sin_phi, s, e, index, orig, dirs
         )
         n_open[:] = 0
         total = (e - s) * rays
@@ -394,5 +395,6 @@ def warm_up() -> None:
         2.0,
         0,
         1,
+        np.zeros(0, np.int64),
         f1.copy(),
     )

@@ -35,10 +35,13 @@ def occlusion_rays(
     sin_phi: np.ndarray,
     start: int,
     stop: int,
+    index: np.ndarray,
     orig_out: np.ndarray,
     dir_out: np.ndarray,
 ) -> None:  # pragma: no cover - compiled; occlusion_rays_numpy is its twin
-    """Cosine-distributed occlusion rays of points [start, stop) into orig_out/dir_out (m, 3) float32.
+    """Cosine-distributed occlusion rays of points [start, stop) into orig_out/dir_out (m, 3) float32; with a
+    non-empty (K,) int64 ``index``, of points index[start:stop] (a phased trace's second part,
+    cpu_methods.phased_ao, reads the first part's arrays in place instead of gathering a copy).
 
     points (N,3) float64, normals (3,N) float64 unit rows: each ray starts at point + offset * normal (in
     float64, then rounded to float32: the self-hit offset is far below float32's step at the coordinates);
@@ -48,8 +51,9 @@ def occlusion_rays(
     rays = base_u.shape[0]
     one = _F32(1.0)
     xs, ys, zs = np.empty(rays, _F32), np.empty(rays, _F32), np.empty(rays, _F32)
+    indexed = index.shape[0] > 0
     for i in range(stop - start):
-        p = start + i
+        p = index[start + i] if indexed else start + i
         nx = _F32(normals[0, p])
         ny = _F32(normals[1, p])
         nz = _F32(normals[2, p])
@@ -107,22 +111,24 @@ def occlusion_rays_numpy(
     sin_phi: np.ndarray,
     start: int,
     stop: int,
+    index: np.ndarray,
     orig_out: np.ndarray,
     dir_out: np.ndarray,
 ) -> None:
     """NumPy twin of :func:`occlusion_rays` (the same float32 operations in the same order)."""
     rays, k = len(base_u), stop - start
     one = _F32(1.0)
-    nx, ny, nz = (normals[c, start:stop].astype(_F32) for c in range(3))
+    sel = index[start:stop] if len(index) else np.arange(start, stop)
+    nx, ny, nz = (normals[c, sel].astype(_F32) for c in range(3))
     sign = np.where(nz >= 0, one, -one)
     a = -one / (sign + nz)
     b = nx * ny * a
     t = (one + sign * nx * nx * a, sign * b, -sign * nx)
     bt = (b, sign + ny * ny * a, -ny)
-    c, s = cos_a[start:stop], sin_a[start:stop]
+    c, s = cos_a[sel], sin_a[sel]
     tangent = [c * t[i] + s * bt[i] for i in range(3)]
     bitangent = [c * bt[i] - s * t[i] for i in range(3)]
-    u = base_u[None, :] + shift[start:stop, None]  # (k, rays)
+    u = base_u[None, :] + shift[sel, None]  # (k, rays)
     u = np.where(u >= one, u - one, u)
     r = np.sqrt(u)
     x, y = r * cos_phi[None, :], r * sin_phi[None, :]
@@ -130,7 +136,7 @@ def occlusion_rays_numpy(
     d = dir_out[: k * rays].reshape(k, rays, 3)
     for i, n_i in enumerate((nx, ny, nz)):
         d[:, :, i] = x * tangent[i][:, None] + y * bitangent[i][:, None] + z * n_i[:, None]
-    origins = (points[start:stop] + offset * normals[:, start:stop].T).astype(_F32)
+    origins = (points[sel] + offset * normals[:, sel].T).astype(_F32)
     orig_out[: k * rays].reshape(k, rays, 3)[:] = origins[:, None, :]
 
 
@@ -158,6 +164,100 @@ def point_randoms(
         h2 = _splitmix64(h1)
         shift_out[p] = _F32(h1 >> _U64(40)) * scale
         angle_out[p] = _F32(h2 >> _U64(40)) * scale * two_pi
+
+
+@numba.njit(nogil=True, cache=True)
+def unit_rows(
+    points: np.ndarray, normals: np.ndarray, start: int, stop: int, rows_out: np.ndarray
+) -> int:  # pragma: no cover - compiled; unit_rows_numpy is its twin
+    """rows_out[:, p] = normals[p] / |normals[p]| for p in [start, stop) (points, normals (N, 3) float64,
+    rows_out (3, N)); 0, or 1 where a point is not finite, 2 where a normal is not finite or zero (its row
+    then 0). In the tracer's chunks: the whole-array NumPy checks and division ran serial, 2-3 ms at 190-255k
+    points, a tenth of the phased trace of a 512² view."""
+    bad = 0
+    for p in range(start, stop):
+        if not (np.isfinite(points[p, 0]) and np.isfinite(points[p, 1]) and np.isfinite(points[p, 2])):
+            bad = 1
+        x, y, z = normals[p, 0], normals[p, 1], normals[p, 2]
+        length = np.sqrt(x * x + y * y + z * z)
+        if np.isfinite(length) and length > 0.0:
+            rows_out[0, p], rows_out[1, p], rows_out[2, p] = x / length, y / length, z / length
+        else:
+            rows_out[0, p], rows_out[1, p], rows_out[2, p] = 0.0, 0.0, 0.0
+            bad = 2 if bad == 0 else bad
+    return bad
+
+
+def unit_rows_numpy(points: np.ndarray, normals: np.ndarray, start: int, stop: int, rows_out: np.ndarray) -> int:
+    """NumPy twin of :func:`unit_rows`."""
+    p, v = points[start:stop], normals[start:stop]
+    length = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
+    good = np.isfinite(length) & (length > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rows_out[:, start:stop] = np.where(good, v.T / length, 0.0)
+    return 1 if not np.isfinite(p).all() else 0 if good.all() else 2
+
+
+@numba.njit(nogil=True, cache=True)
+def window_need(
+    mask: np.ndarray, first: np.ndarray, side: int, need_out: np.ndarray
+) -> int:  # pragma: no cover - compiled; window_need_numpy is its twin
+    """The phased trace's decision (cpu_methods.phased_ao): the positions k, in need_out[:count] (ascending),
+    of the surface pixels of ``mask`` (H, W) with some pixel of the side x side window about them whose
+    first-part AO ``first`` (M,) (row-major over the mask) is under 1. Separable counts (a row's window, then a
+    column's); scipy's maximum_filter and the masks about it took 0.8-3 ms serial at 65-262k pixels."""
+    h, w = mask.shape
+    r = side // 2
+    seen = np.zeros((h, w), np.int32)
+    k = 0
+    for y in range(h):
+        for x in range(w):
+            if mask[y, x]:
+                if first[k] < _F32(1.0):
+                    seen[y, x] = 1
+                k += 1
+    rows = np.zeros((h, w), np.int32)  # seen pixels within r along the row
+    for y in range(h):
+        run = 0
+        for x in range(min(r, w)):
+            run += seen[y, x]
+        for x in range(w):
+            if x + r < w:
+                run += seen[y, x + r]
+            rows[y, x] = run
+            if x - r >= 0:
+                run -= seen[y, x - r]
+    col = np.zeros(w, np.int32)
+    for y in range(min(r, h)):
+        for x in range(w):
+            col[x] += rows[y, x]
+    k = 0
+    count = 0
+    for y in range(h):
+        if y + r < h:
+            for x in range(w):
+                col[x] += rows[y + r, x]
+        for x in range(w):
+            if mask[y, x]:
+                if col[x] > 0:
+                    need_out[count] = k
+                    count += 1
+                k += 1
+        if y - r >= 0:
+            for x in range(w):
+                col[x] -= rows[y - r, x]
+    return count
+
+
+def window_need_numpy(mask: np.ndarray, first: np.ndarray, side: int, need_out: np.ndarray) -> int:
+    """NumPy twin of :func:`window_need` (scipy's maximum_filter)."""
+    from scipy.ndimage import maximum_filter
+
+    seen = np.zeros(mask.shape, dtype=bool)
+    seen[mask] = first < 1.0
+    need = np.flatnonzero(maximum_filter(seen, size=side, mode="constant")[mask])
+    need_out[: len(need)] = need
+    return len(need)
 
 
 @numba.njit(nogil=True, cache=True)
@@ -331,9 +431,12 @@ def warm_up() -> None:
     worker pays it at start, not in its first request."""
     f1, f3 = np.zeros(1, _F32), np.zeros((1, 3), _F32)
     unit = np.array([[0.0], [0.0], [1.0]])
-    occlusion_rays(np.zeros((1, 3)), unit, 1e-6, f1, f1, f1, f1, f1, f1, 0, 1, f3.copy(), f3.copy())
+    no_index = np.zeros(0, np.int64)
+    occlusion_rays(np.zeros((1, 3)), unit, 1e-6, f1, f1, f1, f1, f1, f1, 0, 1, no_index, f3.copy(), f3.copy())
     point_randoms(np.zeros(1, np.int64), _U64(1), 0, 1, f1.copy(), f1.copy())
     open_fraction(np.zeros(1, np.int32), 1, f1.copy(), 0)
+    unit_rows(np.zeros((1, 3)), np.ones((1, 3)), 0, 1, np.zeros((3, 1)))
+    window_need(np.ones((1, 1), np.bool_), f1, 3, np.zeros(1, np.int64))
     one, p3 = np.zeros(1), np.zeros((1, 3))
     word = np.zeros((1, 1), np.uint32)
     surface_points(word, one, one, 1.0, np.eye(3), np.zeros(3), np.zeros((1, 3)), 0.0, p3, p3.copy())

@@ -36,6 +36,7 @@ import math
 import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
 from embreex import mesh_construction, rtcore_scene
@@ -80,18 +81,6 @@ def _unit(v: np.ndarray, name: str) -> np.ndarray:
     if not (np.all(np.isfinite(length)) and np.all(length > 0)):
         raise ValueError(f"{name} must be finite and non-zero")
     return v / length
-
-
-def _unit_rows(v: np.ndarray, name: str) -> np.ndarray:
-    """:func:`_unit` of (N, 3) ``v`` as (3, N) float64 rows: the same values, computed a component at a time
-    (NumPy's loops over the 3-long rows of (N, 3) cost ~20 ns a point, a fifth of a ray's generation)."""
-    if v.ndim != 2 or v.shape[1] != 3:
-        raise ValueError(f"{name} must be (N, 3), got {v.shape}")
-    rows = np.ascontiguousarray(v.T, dtype=np.float64)
-    length = np.sqrt(rows[0] * rows[0] + rows[1] * rows[1] + rows[2] * rows[2])
-    if not (np.isfinite(length).all() and (length > 0).all()):
-        raise ValueError(f"{name} must be finite and non-zero")
-    return np.divide(rows, length, out=rows)
 
 
 def _points(p: np.ndarray, name: str) -> np.ndarray:
@@ -151,6 +140,18 @@ class _RayBuffers(threading.local):
 
 
 _BUFFERS = _RayBuffers()
+
+
+@dataclass(frozen=True)
+class AOPoints:
+    """Surface points ready to trace (Tracer.prepare): (N, 3) float64 points, (3, N) float64 unit normal rows,
+    and each point's (N,) float32 Cranley-Patterson shift and the cosine and sine of its frame's rotation."""
+
+    points: np.ndarray
+    normal_rows: np.ndarray
+    shift: np.ndarray
+    cos_a: np.ndarray
+    sin_a: np.ndarray
 
 
 class Tracer:
@@ -288,63 +289,100 @@ class Tracer:
         ``bent``: also return (N, 3) float32 bent normals (world space, not normalised): the mean unoccluded
         direction E[w V] = E[w] - E[w (1 - V)], the first term exact (2/3 n) and the second the occluded
         rays' directions summed / rays, so an open point's bent normal is its normal exactly."""
-        p = _points(points, "points")
+        if bent and part is not None:
+            raise ValueError("part is not for bent normals")
+        prepared = self.prepare(points, normals, seed, point_ids=point_ids)
+        return self.occlusion(prepared, radius, rays, part=part, bent=bent)
+
+    def prepare(
+        self, points: np.ndarray, normals: np.ndarray, seed: int = 0, *, point_ids: np.ndarray | None = None
+    ) -> AOPoints:
+        """Points checked, their normals as unit rows and each point's random shift and rotation made, once for
+        every :meth:`occlusion` part that traces them (see :meth:`ambient_occlusion` for the arguments)."""
+        p = np.ascontiguousarray(points, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise ValueError(f"points must be (N, 3), got {p.shape}")
         n_pts = len(p)
-        if n_pts == 0:
-            empty = np.zeros(0, dtype=np.float32)
-            return (empty, np.zeros((0, 3), dtype=np.float32)) if bent else empty
-        nrm = np.asarray(normals, dtype=np.float64)
+        nrm = np.ascontiguousarray(normals, dtype=np.float64)
         if nrm.shape != p.shape:
             raise ValueError("points and normals must have the same shape")
-        n_rows = _unit_rows(nrm, "normals")
+        ids = np.arange(n_pts) if point_ids is None else np.asarray(point_ids)
+        if ids.shape != (n_pts,) or not np.issubdtype(ids.dtype, np.integer):
+            raise ValueError("point_ids must be (N,) integers")
+        n_rows = np.empty((3, n_pts))
+        shift, angle, cos_a, sin_a = (np.empty(n_pts, np.float32) for _ in range(4))
+        key = ray_pattern.seed_key(seed)
+        ids64 = ids.astype(np.int64, copy=False)
+        flags: list[int] = []
+
+        def work(s: int, e: int) -> None:
+            flags.append(ray_kernels.unit_rows(p, nrm, s, e, n_rows))  # checks both, in the chunks
+            ray_kernels.point_randoms(ids64, key, s, e, shift, angle)
+            # sin/cos by NumPy (vectorised float32), not in the kernel: libm's would differ in the last bit
+            np.cos(angle[s:e], out=cos_a[s:e])
+            np.sin(angle[s:e], out=sin_a[s:e])
+
+        _parallel_chunks(n_pts, CHUNK_RAYS, work)
+        if 1 in flags:
+            raise ValueError("points must be finite")
+        if 2 in flags:
+            raise ValueError("normals must be finite and non-zero")
+        return AOPoints(p, n_rows, shift, cos_a, sin_a)
+
+    def occlusion(
+        self,
+        prepared: AOPoints,
+        radius: float,
+        rays: int,
+        *,
+        part: tuple[int, int] | None = None,
+        index: np.ndarray | None = None,
+        bent: bool = False,
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """:meth:`ambient_occlusion` of prepared points, or of the points ``index`` (K,) picks of them (AO in the
+        index's order): the phased trace's second part traces the first part's arrays in place."""
         if not (math.isfinite(radius) and radius > 0):
             raise ValueError("radius must be finite and > 0")
         rays = int(rays)
         if rays < 1:
             raise ValueError("rays must be >= 1")
-        ids = np.arange(n_pts) if point_ids is None else np.asarray(point_ids)
-        if ids.shape != (n_pts,) or not np.issubdtype(ids.dtype, np.integer):
-            raise ValueError("point_ids must be (N,) integers")
+        pts = prepared
+        sel = np.zeros(0, np.int64) if index is None else np.ascontiguousarray(index, dtype=np.int64)
+        if len(sel) and (sel.min() < 0 or sel.max() >= len(pts.points)):
+            raise ValueError("index out of range")
+        n_pts = len(pts.points) if index is None else len(sel)
         ao = np.ones(n_pts, dtype=np.float32)
-        bent_out = (2.0 / 3.0 * n_rows.T).astype(np.float32) if bent else None
-        if self._scene is None:
+        if bent and (part is not None or index is not None):
+            raise ValueError("bent normals trace every point's whole pattern")
+        bent_out = (2.0 / 3.0 * pts.normal_rows.T).astype(np.float32) if bent else None
+        if self._scene is None or n_pts == 0:
             return (ao, bent_out) if bent_out is not None else ao  # nothing to hit
         scene = self._scene
         base_u, cos_phi, sin_phi = ray_pattern.hammersley_disk(rays)
         if part is not None:
             start, stop = part
-            if bent or not 0 <= start < stop <= rays:
-                raise ValueError(f"part must be 0 <= start < stop <= rays ({rays}), without bent; got {part}")
+            if not 0 <= start < stop <= rays:
+                raise ValueError(f"part must be 0 <= start < stop <= rays ({rays}); got {part}")
             take = ray_pattern.progressive_order(rays)[start:stop]
             base_u, cos_phi, sin_phi = (np.ascontiguousarray(a[take]) for a in (base_u, cos_phi, sin_phi))
             rays = stop - start
         chunk = max(1, min(CHUNK_RAYS // rays, n_pts))
         # tfar is only read by Embree: one array for every chunk and thread.
         tfar = np.full(chunk * rays, radius, dtype=np.float32)
-        shift, angle, cos_a, sin_a = (np.empty(n_pts, np.float32) for _ in range(4))
-        key = ray_pattern.seed_key(seed)
-        ids64 = ids.astype(np.int64, copy=False)
+        args = (pts.points, pts.normal_rows, self.epsilon, pts.shift, pts.cos_a, pts.sin_a, base_u, cos_phi, sin_phi)
 
         # The fused loop, unless bent normals need every ray's direction (or a caller swapped the scene).
         native = scene if isinstance(scene, embree_native.NativeScene) and bent_out is None else None
 
         def work(s: int, e: int) -> None:
-            ray_kernels.point_randoms(ids64, key, s, e, shift, angle)
-            # sin/cos by NumPy (vectorised float32), not in the kernel: libm's would differ in the last bit
-            np.cos(angle[s:e], out=cos_a[s:e])
-            np.sin(angle[s:e], out=sin_a[s:e])
             if native is not None:
                 # Made, traced and counted in one compiled loop, a few points at a time (embree_native).
-                native.occlusion_ao(
-                    p, n_rows, self.epsilon, shift, cos_a, sin_a, base_u, cos_phi, sin_phi, radius, s, e, ao
-                )
+                native.occlusion_ao(*args, radius, s, e, sel, ao)
                 return
             m = (e - s) * rays
             orig, dirs = _BUFFERS.get(m)
             # Origins off the surface along the normal (self-hit avoidance), in float64 before the float32 cast.
-            ray_kernels.occlusion_rays(
-                p, n_rows, self.epsilon, shift, cos_a, sin_a, base_u, cos_phi, sin_phi, s, e, orig, dirs
-            )
+            ray_kernels.occlusion_rays(*args, s, e, sel, orig, dirs)
             hits = scene.run(orig, dirs, query="OCCLUDED", dists=tfar[:m])
             ray_kernels.open_fraction(hits, rays, ao, s)
             if bent_out is not None:

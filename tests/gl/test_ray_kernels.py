@@ -33,8 +33,10 @@ def test_occlusion_rays_match_the_numpy_twin(rays: int) -> None:
     cos_a, sin_a = np.cos(angle), np.sin(angle)
     base_u, cos_phi, sin_phi = ray_pattern.hammersley_disk(rays)
     out = [np.full((n * rays, 3), np.nan, np.float32) for _ in range(4)]
-    for start, stop in ((0, n), (17, 230)):  # a chunk that does not start at 0 writes from row 0
-        args = (points, normals, 1e-4, shift, cos_a, sin_a, base_u, cos_phi, sin_phi, start, stop)
+    no_index, index = np.zeros(0, np.int64), rng.permutation(n)[:300].astype(np.int64)
+    # a chunk that does not start at 0 writes from row 0; an index picks points in its own order
+    for start, stop, sel in ((0, n, no_index), (17, 230, no_index), (0, 300, index), (40, 120, index)):
+        args = (points, normals, 1e-4, shift, cos_a, sin_a, base_u, cos_phi, sin_phi, start, stop, sel)
         ray_kernels.occlusion_rays(*args, out[0], out[1])
         ray_kernels.occlusion_rays_numpy(*args, out[2], out[3])
         m = (stop - start) * rays
@@ -43,8 +45,16 @@ def test_occlusion_rays_match_the_numpy_twin(rays: int) -> None:
         d = out[1][:m].astype(np.float64)
         assert np.allclose(np.linalg.norm(d, axis=1), 1, atol=1e-6)
         # every ray leaves into its point's hemisphere
-        nrm = np.repeat(normals[:, start:stop].T, rays, axis=0)
+        picked = sel[start:stop] if len(sel) else np.arange(start, stop)
+        nrm = np.repeat(normals[:, picked].T, rays, axis=0)
         assert np.all(np.einsum("ij,ij->i", d, nrm) > 0)
+        if len(sel):  # the same rays as the picked points' own, unindexed
+            alone = [np.empty((m, 3), np.float32) for _ in range(2)]
+            pick = (points[picked], np.ascontiguousarray(normals[:, picked]), 1e-4, shift[picked])
+            ray_kernels.occlusion_rays_numpy(
+                *pick, cos_a[picked], sin_a[picked], base_u, cos_phi, sin_phi, 0, stop - start, no_index, *alone
+            )
+            assert out[0][:m].tobytes() == alone[0].tobytes() and out[1][:m].tobytes() == alone[1].tobytes()
 
 
 def test_point_randoms_match_the_numpy_twin() -> None:
@@ -233,3 +243,35 @@ def test_rtao_traces_from_the_rasterised_surface(pipeline, monkeypatch, encoding
     facing = np.where((np.einsum("ij,ij->i", n, unit) > 0)[:, None], -n, n)
     cos = np.einsum("ij,ij->i", normals[hit], facing[hit])
     assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.05  # the face normal, 2 x 16 bits
+
+
+def test_unit_rows_match_the_numpy_twin() -> None:
+    """The tracer's checks and unit normals in its chunks: NumPy's values bit for bit, and which input is bad."""
+    rng = np.random.default_rng(11)
+    points, normals = rng.normal(size=(400, 3)), rng.normal(size=(400, 3)) * rng.uniform(1e-3, 1e3, (400, 1))
+    for bad_point, bad_normal, want in ((None, None, 0), (None, 7, 2), (9, None, 1), (9, 7, 1)):
+        p, n = points.copy(), normals.copy()
+        if bad_point is not None:
+            p[bad_point, 1] = np.inf
+        if bad_normal is not None:
+            n[bad_normal] = 0.0
+        got = [np.full((3, 400), np.nan) for _ in range(2)]
+        halves = [ray_kernels.unit_rows(p, n, s, s + 200, got[0]) for s in (0, 200)]
+        codes = [max(halves), ray_kernels.unit_rows_numpy(p, n, 0, 400, got[1])]
+        assert codes == [want, want] and got[0].tobytes() == got[1].tobytes()
+        assert np.allclose(np.linalg.norm(got[0][:, n.any(axis=1)], axis=0), 1)
+
+
+@pytest.mark.parametrize("side", [1, 3, 5, 11])
+def test_window_need_matches_the_numpy_twin(side: int) -> None:
+    """The phased trace's decision against scipy's maximum_filter: odd shapes, windows wider than the image's
+    edge, sparse and dense occluders."""
+    rng = np.random.default_rng(side)
+    for h, w, cover, occluded in ((37, 53, 0.7, 0.02), (8, 5, 1.0, 0.3), (64, 64, 0.5, 0.0), (3, 90, 0.9, 0.1)):
+        mask = rng.random((h, w)) < cover
+        first = np.where(rng.random(int(mask.sum())) < occluded, 0.5, 1.0).astype(np.float32)
+        a, b = (np.full(mask.size, -1, np.int64) for _ in range(2))
+        count = ray_kernels.window_need(mask, first, side, a)
+        assert count == ray_kernels.window_need_numpy(mask, first, side, b)
+        assert np.array_equal(a[:count], b[:count])
+        assert (count == 0) == (not (first < 1).any())

@@ -102,6 +102,14 @@ def test_ambient_occlusion_is_embreex_s_bit_for_bit(monkeypatch: pytest.MonkeyPa
     a2, bent_a = native.ambient_occlusion(p, n, 0.7, rays, seed=4, point_ids=ids, bent=True)
     b2, bent_b = plain.ambient_occlusion(p, n, 0.7, rays, seed=4, point_ids=ids, bent=True)
     assert a2.tobytes() == a.tobytes() == b2.tobytes() and bent_a.tobytes() == bent_b.tobytes()
+    # A part of the pattern for the points an index picks (the phased trace's second part), in place: what
+    # the picked points alone get, on either path.
+    pick = np.random.default_rng(rays + 1).permutation(2000)[:700]
+    part = (rays // 2, rays) if rays > 1 else (0, 1)
+    alone = native.ambient_occlusion(p[pick], n[pick], 0.7, rays, seed=4, point_ids=ids[pick], part=part)
+    for tracer in (native, plain):
+        prepared = tracer.prepare(p, n, 4, point_ids=ids)
+        assert tracer.occlusion(prepared, 0.7, rays, part=part, index=pick).tobytes() == alone.tobytes()
 
 
 @pytest.fixture
