@@ -26,6 +26,25 @@ DEFAULT_TARGET_PSNR = 24.0
 
 UNKNOWN = "unknown"
 
+# How much of the view the AO radius may span (service/scene/views.py: radius_reach, R over the view's height
+# at the mesh's depth) for the chart to speak for a screen-space method: the chart's 54 views span 0.04-0.52.
+# Past that the one-layer methods miss more of R's occluders the wider it gets (off the image, behind their
+# one depth layer) and their error grows fast, while the ray tracer's does not; the choice is then among the
+# ray-traced entries. Measured at 128² on 8 bench views with their radius scaled 1-10x, PSNR against a
+# 128-ray truth (hemisphere/high, gtao, ssrt at their defaults, rtao with 4 rays): at the views' own radii
+# (reach 0.09-0.30) hemisphere 18.4-31.0 dB, rtao 30.2-39.6; at reach 0.51-0.63 hemisphere 9.1-18.7, gtao
+# 12.4-26.0, ssrt 21.6-34.3, rtao 28.4-37.3; at 0.83-1.57 hemisphere 2.4-15.9, rtao 27.7-37.7.
+SCREEN_REACH = 0.55
+RAY_TRACED = ("rtao",)  # the methods whose error does not grow with the reach: they trace the mesh itself
+
+
+def reach_note(reach: float) -> str:
+    """What a request is told when its radius spans more of the view than the chart measured."""
+    return (
+        f"the radius spans {reach:.2f} of the view's height at the mesh, past the {SCREEN_REACH:g} the chart's "
+        "views reach: screen-space methods miss most of its occluders (AO too open), rtao traces them"
+    )
+
 
 def hardware_class(renderer: str | None) -> str:
     """'software' for a CPU rasteriser (llvmpipe, softpipe, ...), 'gpu' for anything else that names
@@ -94,10 +113,26 @@ def _frame(size: int) -> str:
     return f"{size}x{size} frame"
 
 
+def _ray_traced(entries: list[dict[str, Any]], reach: float) -> tuple[list[dict[str, Any]], str]:
+    """The entries to choose from at this reach (beyond SCREEN_REACH: the ray-traced ones) and what to add to
+    the note."""
+    traced = [e for e in entries if e["method"] in RAY_TRACED]
+    if reach <= SCREEN_REACH or not traced:
+        return entries, ""
+    return traced, f"; {reach_note(reach)}: chosen among the ray-traced entries"
+
+
 def choose(
-    target_psnr: float | None, renderer: str | None, blur: bool = True, resolutions: tuple[str, ...] = ("full",)
+    target_psnr: float | None,
+    renderer: str | None,
+    blur: bool = True,
+    resolutions: tuple[str, ...] = ("full",),
+    reach: float = 0.0,
 ) -> Choice:
+    """The cheapest entry meeting ``target_psnr``; ``reach``: the view's radius_reach (past SCREEN_REACH only
+    the ray-traced entries)."""
     used, fallback, cls, entries = _entries(renderer, blur, resolutions)
+    entries, why_traced = _ray_traced(entries, reach)
     size = chart_size()
     target = DEFAULT_TARGET_PSNR if target_psnr is None else float(target_psnr)
     meeting = [e for e in entries if e["psnr"] >= target]
@@ -110,7 +145,7 @@ def choose(
     note = (
         f"auto: {_label(e)}, blur {'on' if blur else 'off'}): {why}; "
         f"held-out PSNR {e['psnr']:.1f} dB, {e['ms']:.0f} ms per {_frame(size)} on {used} GL "
-        f"({cls['renderer']}){fallback}"
+        f"({cls['renderer']}){fallback}{why_traced}"
     )
     return Choice(e["method"], e["preset"], int(e["samples"]), float(e["psnr"]), float(e["ms"]), used, note, _scale(e))
 
@@ -132,19 +167,30 @@ def _within_budget(e: dict[str, Any], budget: float) -> bool:
     return e["ms"] <= budget * (1 + DEFAULT_COST_BAND if e.get("incumbent") else 1 - DEFAULT_COST_BAND)
 
 
-def default_choice(renderer: str | None, blur: bool = True, resolutions: tuple[str, ...] = ("full",)) -> Choice:
+def default_choice(
+    renderer: str | None, blur: bool = True, resolutions: tuple[str, ...] = ("full",), reach: float = 0.0
+) -> Choice:
+    """The most accurate entry within the budget; ``reach``: the view's radius_reach (past SCREEN_REACH the
+    most accurate ray-traced entry within the budget, else the cheapest: accuracy there is worth the time)."""
     used, fallback, cls, entries = _entries(renderer, blur, resolutions)
     _, _, _, full = _entries(renderer, blur)
     size = chart_size()
     base = next(e for e in full if (e["method"], e["preset"]) == DEFAULT_BASELINE)
     budget = DEFAULT_COST_FACTOR * base["ms"]
-    affordable = [e for e in entries if _within_budget(e, budget) and e["method"] not in ("reference",)]
-    e = max(affordable, key=lambda e: (e["psnr"], -e["ms"]))
+    entries = [e for e in entries if e["method"] not in ("reference",)]
+    entries, why_traced = _ray_traced(entries, reach)
+    affordable = [e for e in entries if _within_budget(e, budget)]
+    within = f"at about {DEFAULT_COST_FACTOR:g}x the time of {'/'.join(DEFAULT_BASELINE)}"
+    if affordable:
+        e = max(affordable, key=lambda e: (e["psnr"], -e["ms"]))
+        why = f"the most accurate the measured chart offers {within}"
+    else:  # only past the reach: no ray-traced entry within the budget at these resolutions
+        e = min(entries, key=lambda e: (e["ms"], -e["psnr"]))
+        why = f"the cheapest ray-traced entry of the measured chart (none comes {within})"
     note = (
-        f"default (no method given): {_label(e)}): the most accurate "
-        f"the measured chart offers at about {DEFAULT_COST_FACTOR:g}x the time of "
-        f"{'/'.join(DEFAULT_BASELINE)}; held-out PSNR {e['psnr']:.1f} dB (hemisphere {base['psnr']:.1f} dB), "
+        f"default (no method given): {_label(e)}): {why}; "
+        f"held-out PSNR {e['psnr']:.1f} dB (hemisphere {base['psnr']:.1f} dB), "
         f"{e['ms']:.0f} ms per {_frame(size)} (hemisphere {base['ms']:.0f} ms) on {used} GL "
-        f"({cls['renderer']}){fallback}"
+        f"({cls['renderer']}){fallback}{why_traced}"
     )
     return Choice(e["method"], e["preset"], int(e["samples"]), float(e["psnr"]), float(e["ms"]), used, note, _scale(e))

@@ -96,22 +96,27 @@ def add_ground(p: RenderParams, r: Resolved) -> Resolved:
 
 
 def choose_method(
-    p: RenderParams, renderer: str | None, width: int, height: int
+    p: RenderParams, renderer: str | None, width: int, height: int, reach: Callable[[], float] = lambda: 0.0
 ) -> tuple[Method, int, str | None, float]:
     """(method, samples, note, AO scale) for one view of ``width`` x ``height``: the named method, or the
-    chart's choice (method "auto", or none named), which may be at half resolution for a large enough view."""
+    chart's choice (method "auto", or none named), which may be at half resolution for a large enough view.
+    ``reach``: the view's views.radius_reach, asked for only where it matters (past auto.SCREEN_REACH the
+    chart chooses among the ray-traced methods, and a named screen-space method gets a note)."""
     ao_scale = 0.5 if p.ao_resolution == "half" else 1.0
     if p.method is not None and p.method != "auto":
         meth = METHODS[p.method]
-        return meth, p.samples or (meth.presets[p.quality] if p.quality else meth.default_samples), None, ao_scale
+        note = None
+        if meth.shader is not None and (r := reach()) > auto.SCREEN_REACH:
+            note = auto.reach_note(r)
+        return meth, p.samples or (meth.presets[p.quality] if p.quality else meth.default_samples), note, ao_scale
     resolutions = p.ao_resolutions(auto.chart_size(), width, height)
     if p.method == "auto":
-        choice = auto.choose(p.target_psnr, renderer, p.blur, resolutions)
+        choice = auto.choose(p.target_psnr, renderer, p.blur, resolutions, reach())
         samples = choice.samples
     else:
         # No method named: the chart's choice at about the old default's cost; a quality or a sample count
         # given with it applies to the chosen method.
-        choice = auto.default_choice(renderer, p.blur, resolutions)
+        choice = auto.default_choice(renderer, p.blur, resolutions, reach())
         meth = METHODS[choice.method]
         samples = p.samples or (meth.presets[p.quality] if p.quality else choice.samples)
     # an ao_resolution the request names is kept
@@ -125,7 +130,6 @@ def plan(p: RenderParams, r: Resolved, s: Settings, renderer: str | None = None)
     jobs = []
     for v in camera_views(p, r):
         width, height = v.size
-        meth, samples, note, ao_scale = choose_method(p, renderer, width, height)
         try:
             camera: Camera = views.build(v.spec, r.geometry, width, height, p.near, p.far, p.guard_band)
         except CameraError as exc:
@@ -135,6 +139,9 @@ def plan(p: RenderParams, r: Resolved, s: Settings, renderer: str | None = None)
                 field = "transform_matrix" if field == "camera_to_world" else "fl_x"
             loc = ["params", field] if field in ("near", "far") else ["params", *v.where, field]
             raise RequestError(422, loc, str(exc)) from None
+        meth, samples, note, ao_scale = choose_method(
+            p, renderer, width, height, lambda c=camera: views.radius_reach(c, r.geometry, radius)
+        )
         view_note = "; ".join(x for x in (note, *v.notes) if x) or None
         jobs.append(
             RenderJob(

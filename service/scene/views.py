@@ -25,6 +25,30 @@ def default_radius(geometry: Geometry) -> float:
     return max(float(geometry.diagonal) * DEFAULT_RADIUS_FRACTION, 1e-30)
 
 
+# A view's depth of the mesh is read from at most this many of its vertices (every k-th).
+REACH_SAMPLE = 4096
+
+
+def radius_reach(camera: cam.Camera, geometry: Geometry, radius: float) -> float:
+    """How much of the view the AO radius spans: R over the view's height at the median depth of the mesh's
+    vertices in the frustum (orthographic: over the view's height). Screen-space methods find occluders only
+    within the image and its one depth layer, so their error grows with it (service/render/auto.py:
+    SCREEN_REACH, with the measurements); 0 when no vertex lies in front of the camera."""
+    v = geometry.vertices[:: max(1, len(geometry.vertices) // REACH_SAMPLE)]
+    x, y, z = np.ascontiguousarray(camera.view[:3, :3]) @ v.astype(np.float64).T + camera.view[:3, 3:4]
+    d = -z
+    sy = camera.scale[1]
+    if camera.orthographic:
+        return float(radius * sy / 2)
+    w = np.maximum(d, 0.0)
+    sx, (ox, oy) = camera.scale[0], camera.offset
+    inside = (d > 0) & (np.abs(sx * x + ox * w) <= w) & (np.abs(sy * y + oy * w) <= w)
+    depths = d[inside] if inside.any() else d[d > 0]
+    if depths.size == 0:
+        return 0.0
+    return float(radius * sy / (2 * np.median(depths)))
+
+
 Vec3 = tuple[float, float, float]
 Intrinsics = tuple[float, float, float, float]  # fx, fy, cx, cy in pixels (service.scene.camera's convention)
 Convention = Literal["opengl", "opencv"]

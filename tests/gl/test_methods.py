@@ -405,3 +405,94 @@ def test_a_new_chart_marks_the_defaults_it_replaces(monkeypatch) -> None:
         e.pop("incumbent", None)
     mark_incumbents(gpu, "gpu", "NVIDIA H100")
     assert not any(e.get("incumbent") for e in gpu["classes"]["gpu"]["entries"])
+
+
+def test_past_the_screen_reach_the_chart_chooses_among_the_ray_traced_entries() -> None:
+    """A radius spanning more of the view than the chart's views (auto.SCREEN_REACH): the default and auto
+    choose rtao, at the cheapest where none is within the budget, and say why; within the reach nothing
+    changes."""
+    for res in (("full",), ("full", "half")):
+        inside = auto.default_choice("llvmpipe", True, res, reach=auto.SCREEN_REACH)
+        assert inside == auto.default_choice("llvmpipe", True, res)
+        past = auto.default_choice("llvmpipe", True, res, reach=auto.SCREEN_REACH + 0.01)
+        traced = [e for e in _entries(True, res) if e["method"] in auto.RAY_TRACED]
+        assert past.method in auto.RAY_TRACED and "chosen among the ray-traced entries" in past.note
+        base = next(e for e in _entries(True) if (e["method"], e["preset"]) == auto.DEFAULT_BASELINE)
+        affordable = [e for e in traced if e["ms"] <= _limit(e, auto.DEFAULT_COST_FACTOR * base["ms"])]
+        if affordable:
+            assert past.psnr == max(e["psnr"] for e in affordable)
+        else:
+            assert past.ms == min(e["ms"] for e in traced) and "the cheapest ray-traced entry" in past.note
+    for target in (20.0, 30.0):
+        c = auto.choose(target, "llvmpipe", reach=1.0)
+        assert c.method in auto.RAY_TRACED and "spans 1.00 of the view" in c.note
+        assert auto.choose(target, "llvmpipe", reach=0.5) == auto.choose(target, "llvmpipe")
+
+
+def test_a_wide_radius_in_planning() -> None:
+    """Planning measures each view's reach: the built-in cornell box with a radius of 3 (0.90 of the view)
+    gets rtao when no method is named, and a named screen-space method keeps its name with a note."""
+    from service.request.plan import plan
+    from service.request.resolve import Resolved
+    from service.scene.samples import get_sample
+    from service.scene.views import radius_reach
+    from service.settings import Settings
+
+    s = get_sample("cornell-box")
+
+    def job_for(**given):
+        p = RenderParams.model_validate({"sample": "cornell-box", "width": 64, "height": 64, **given})
+        (job,) = plan(p, Resolved(s.geometry, s, 0.0), Settings(_env_file=None), renderer="llvmpipe")
+        return job
+
+    assert radius_reach(job_for().camera, s.geometry, s.radius) < auto.SCREEN_REACH
+    assert job_for().method == auto.default_choice("llvmpipe").method != "rtao"
+    wide = job_for(radius=3.0)
+    assert radius_reach(wide.camera, s.geometry, 3.0) == pytest.approx(0.90, abs=0.01)
+    assert wide.method == "rtao" and "spans 0.90 of the view" in wide.note
+    named = job_for(radius=3.0, method="gtao")
+    assert named.method == "gtao" and named.note == auto.reach_note(radius_reach(named.camera, s.geometry, 3.0))
+    assert job_for(radius=3.0, method="rtao").note is None
+    assert job_for(method="gtao").note is None
+
+
+def test_the_chart_views_lie_within_the_screen_reach() -> None:
+    """SCREEN_REACH is where the chart stops measuring: every view of it (those here) spans less."""
+    from bench.harness import camera_for
+    from bench.scenes import bench_views
+    from service.scene.views import radius_reach
+
+    reaches = [
+        radius_reach(camera_for(bv, auto.chart_size()), bv.scene.geometry, bv.scene.radius) for bv in bench_views()
+    ]
+    assert len(reaches) >= 20 and max(reaches) <= auto.SCREEN_REACH
+    assert max(reaches) >= 0.8 * auto.SCREEN_REACH  # and the limit is not far past the widest
+
+
+@pytest.mark.parametrize(("view", "scale"), [("cornell/front", 4.0), ("sphere-floor/low", 2.0)])
+def test_past_the_screen_reach_rtao_keeps_its_accuracy_and_screen_space_does_not(
+    pipeline, view: str, scale: float
+) -> None:
+    """Why the chart turns to the ray tracer past SCREEN_REACH, at 128² with the view's radius scaled to reach
+    about 0.6 (measured: cornell 0.63, hemisphere/high 9.1 dB, rtao/low 32.2; sphere on a floor 0.60, 16.1
+    and 36.8 dB): rtao stays above 30 dB, the one-layer default for small images falls 10 dB or more below it."""
+    import dataclasses
+
+    from bench import reference_cache
+    from bench.harness import ao_of, eval_mask, job_for
+    from bench.harness import metrics as score
+    from bench.scenes import bench_views
+    from service.scene.views import radius_reach
+
+    (bv,) = [b for b in bench_views() if b.name == view]
+    radius = bv.scene.radius * scale
+    small = auto.default_choice(pipeline.renderer)
+    out = {}
+    for method, samples in ((small.method, small.samples), ("rtao", 4)):
+        job = dataclasses.replace(job_for(bv, 128, method, samples=samples), radius=radius)
+        ref = reference_cache.reference(bv.scene.geometry, job.camera, radius, 128)
+        res = pipeline.render(job)
+        out[method] = score(ao_of(res), ref["ao"], eval_mask(res.gbuffer, ref, job.camera))["psnr"]
+    assert radius_reach(job.camera, bv.scene.geometry, radius) > auto.SCREEN_REACH
+    assert small.method not in auto.RAY_TRACED
+    assert out["rtao"] >= 30.0 and out[small.method] <= out["rtao"] - 10.0, out

@@ -147,3 +147,25 @@ def test_every_vertex_used_is_what_the_faces_say() -> None:
     scale, offset = c.ndc_scale_offset(*c.intrinsics_from_fov(60, 64, 64), 64, 64)
     _, far, _ = c.fit_near_far(g.vertices, g.faces, np.eye(4), scale, offset, every_vertex_used=g.every_vertex_used)
     assert far == pytest.approx(2.0 * c.FAR_MARGIN)
+
+
+def test_radius_reach_is_the_radius_over_the_views_height_at_the_mesh() -> None:
+    """views.radius_reach: R over the view's height at the median depth of the mesh's vertices in the
+    frustum (a 90-degree view at distance d spans 2d), over the orthographic height, 0 behind the camera;
+    vertices outside the frustum do not count."""
+    from service.scene.mesh import geometry_from_arrays
+    from service.scene.views import CameraSpec, build, radius_reach
+
+    def plane(z: float, half: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+        v = np.array([[-half, -half, z], [half, -half, z], [half, half, z], [-half, half, z]], dtype=np.float32)
+        return v, np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)
+
+    near_v, near_f = plane(-2.0)
+    far_v, far_f = plane(-50.0, 500.0)  # in view but its corners are all outside the frustum
+    g = geometry_from_arrays(np.vstack([near_v, far_v]), np.vstack([near_f, far_f + 4]), mesh_id="reach")
+    persp = build(CameraSpec.look_at((0, 0, 0), (0, 0, -1), fov_y_deg=90.0), g, 64, 64)
+    assert radius_reach(persp, g, 0.4) == pytest.approx(0.4 / (2 * 2.0), rel=1e-6)
+    ortho = build(CameraSpec.look_at((0, 0, 0), (0, 0, -1), projection="orthographic", ortho_height=8.0), g, 64, 32)
+    assert radius_reach(ortho, g, 0.4) == pytest.approx(0.4 / 8.0, rel=1e-6)
+    behind = build(CameraSpec.look_at((0, 0, -60), (0, 0, -70), fov_y_deg=90.0), g, 64, 64)
+    assert radius_reach(behind, g, 0.4) == 0.0
