@@ -16,19 +16,21 @@ from service.request.resolve import Upload
 from service.settings import Settings
 
 
-def get_settings(request: Request) -> Settings:
+# The getters are coroutines: FastAPI runs a plain `def` dependency in its thread pool, a hop for every
+# one of them in every request; an attribute read needs no thread.
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_pool(request: Request) -> RenderPool:
+async def get_pool(request: Request) -> RenderPool:
     return request.app.state.pool
 
 
-def get_cache(request: Request) -> MeshCache:
+async def get_cache(request: Request) -> MeshCache:
     return request.app.state.mesh_cache
 
 
-def get_metrics(request: Request) -> Metrics:
+async def get_metrics(request: Request) -> Metrics:
     return request.app.state.metrics
 
 

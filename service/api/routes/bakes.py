@@ -78,7 +78,7 @@ class BakeStatus(BaseModel):
     expires_in_s: float | None = Field(description="when a finished bake and its files are forgotten")
 
 
-def get_store(request: Request) -> BakeStore:
+async def get_store(request: Request) -> BakeStore:  # a coroutine, as service.api.deps' getters
     return request.app.state.bakes
 
 
