@@ -25,8 +25,9 @@ def default_radius(geometry: Geometry) -> float:
     return max(float(geometry.diagonal) * DEFAULT_RADIUS_FRACTION, 1e-30)
 
 
-# A view's depth of the mesh is read from at most this many of its vertices (every k-th).
-REACH_SAMPLE = 4096
+# A view's depth of the mesh is read from about this many of its vertices (every k-th): 0.13 ms for the
+# bunny, 4096 took 0.22 (of a 1.6 ms plan).
+REACH_SAMPLE = 1024
 
 
 def radius_reach(camera: cam.Camera, geometry: Geometry, radius: float) -> float:
