@@ -17,7 +17,11 @@ class Meta(BaseModel):
     method: str
     samples: int
     blur: bool
-    note: str | None = Field(None, description='method "auto": what it chose and why')
+    note: str | None = Field(
+        None,
+        description='why the method is what it is (none named or "auto": the chart\'s choice and why; a radius '
+        "wider than the screen-space methods see) and what a camera form could not carry over",
+    )
     triangles: int
     mesh_id: str
     renderer: str

@@ -18,7 +18,7 @@ from pydantic import (
     model_validator,
 )
 
-from service.render.auto import DEFAULT_TARGET_PSNR
+from service.render.auto import DEFAULT_TARGET_PSNR, SCREEN_REACH
 from service.render.images import FORMATS
 from service.render.job import DEFAULT_OUTPUTS, OUTPUTS
 from service.render.methods import METHODS, QUALITIES
@@ -242,7 +242,13 @@ class RenderParams(BaseModel):
     )
     width: int = Field(512, ge=1, description="image width in pixels (at most SSAO_MAX_SIDE)")
     height: int = Field(512, ge=1, description="image height in pixels (at most SSAO_MAX_SIDE)")
-    radius: Finite | None = Field(None, gt=0, description="AO radius in world units; default 0.1 x bbox diagonal")
+    radius: Finite | None = Field(
+        None,
+        gt=0,
+        description=f"AO radius in world units; default 0.1 x bbox diagonal. Past {SCREEN_REACH:g} of the view's "
+        'height at the mesh the default and "auto" choose rtao (screen-space methods miss most of its occluders; '
+        "meta.note)",
+    )
     method: MethodName | None = Field(  # type: ignore[valid-type]
         None,
         description='AO method; "auto" picks the cheapest one meeting target_psnr; default: the most accurate '
