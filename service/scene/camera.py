@@ -175,6 +175,29 @@ NEAR_MARGIN = 0.98
 MIN_NEAR_RATIO = 1e-4
 
 
+def _outcodes(
+    x: np.ndarray, y: np.ndarray, d: np.ndarray, scale: tuple[float, float], offset: tuple[float, float], ortho: bool
+) -> np.ndarray:
+    """One bit per frustum plane a camera-space point lies beyond (0: inside), d = -z."""
+    # Side planes as linear tests in camera space: |scale*x + offset*w| <= w  <=>  inside in x, with
+    # w = d (perspective) or 1 (orthographic: the box's sides are parallel).
+    w = np.ones_like(d) if ortho else d
+    sx, sy = scale
+    ox, oy = offset
+    xs = sx * x + ox * w
+    ys = sy * y + oy * w
+    # Outcodes as one bit per plane (a (V,5) boolean array and all/any over it took 22 ms of the bunny's
+    # 69k faces, on the server's event loop for every view; bits: 4.5 ms, the same answers).
+    bit = np.uint8
+    return (
+        (xs > w).view(bit)
+        | ((xs < -w).view(bit) << 1)
+        | ((ys > w).view(bit) << 2)
+        | ((ys < -w).view(bit) << 3)
+        | ((d <= 0).view(bit) << 4)
+    )
+
+
 def fit_near_far(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -183,6 +206,7 @@ def fit_near_far(
     offset: tuple[float, float],
     orthographic: bool = False,
     every_vertex_used: bool = False,
+    bounds: np.ndarray | None = None,
 ) -> tuple[float, float, bool]:
     """Near/far bracketing every triangle not wholly outside one side of the view frustum.
 
@@ -191,39 +215,37 @@ def fit_near_far(
     An orthographic camera sees, like a perspective one, only what lies in front of its plane (d > 0).
     ``every_vertex_used``: every vertex is a corner of some face (Geometry.every_vertex_used), so when the
     whole mesh is inside the frustum the vertices' depths are the faces' (the same floats, without gathering
-    3 per face: 1.2 of the bunny's 3 ms a view on the server). Returns (near, far, visible).
+    3 per face: 1.2 of the bunny's 3 ms a view on the server). ``bounds``: the vertices' (2, 3) min and max;
+    when the box's 8 corners lie inside the frustum (it is convex), so does every vertex, and only their
+    depths are needed (the bunny framed whole: 0.43 -> 0.2 ms). Returns (near, far, visible).
     """
+    if bounds is not None:
+        corners = np.array([[bounds[i, 0], bounds[j, 1], bounds[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+        cx, cy, cz = view[:3, :3] @ corners.T + view[:3, 3:4]
+        if not _outcodes(cx, cy, -cz, scale, offset, orthographic).any():
+            # z from the same (3, 3) @ (3, V) product as below, for the same floats (z alone, as a (1, 3)
+            # product, is 0.1 ms cheaper but rounds differently in the last bit)
+            d = -(np.ascontiguousarray(view[:3, :3]) @ vertices.astype(np.float64).T + view[:3, 3:4])[2]
+            return _bracket(d if every_vertex_used else d[faces.ravel()])
     # Camera-space x, y, z as rows: (3, 3) @ (3, V) is one GEMM of long rows, 0.16-0.2 ms for the bunny's
     # 35k vertices against 0.6 for (V, 3) @ (3, 3), and the tests below then read contiguous rows. (A
     # strided rotation sent NumPy to OpenBLAS's threaded path: 30-50 ms for 65k points on busy cores.)
     x, y, z = np.ascontiguousarray(view[:3, :3]) @ vertices.astype(np.float64).T + view[:3, 3:4]
     d = -z
-    # Side planes as linear tests in camera space: |scale*x + offset*w| <= w  <=>  inside in x, with
-    # w = d (perspective) or 1 (orthographic: the box's sides are parallel).
-    w = np.ones_like(d) if orthographic else d
-    sx, sy = scale
-    ox, oy = offset
-    xs = sx * x + ox * w
-    ys = sy * y + oy * w
-    # Outcodes as one bit per plane (a (V,5) boolean array and all/any over it took 22 ms of the bunny's
-    # 69k faces, on the server's event loop for every view; bits: 4.5 ms, the same answers).
-    bit = np.uint8
-    code = (
-        (xs > w).view(bit)
-        | ((xs < -w).view(bit) << 1)
-        | ((ys > w).view(bit) << 2)
-        | ((ys < -w).view(bit) << 3)
-        | ((d <= 0).view(bit) << 4)
-    )
+    code = _outcodes(x, y, d, scale, offset, orthographic)
     if code.any():
         c = code[faces]
         tri_out = (c[:, 0] & c[:, 1] & c[:, 2]) != 0  # every corner beyond one common plane
         keep = faces[~tri_out]
         if keep.size == 0:
             return 0.1, 1.0, False
-        dk = d[keep.ravel()]
-    else:  # the whole mesh is inside the frustum
-        dk = d if every_vertex_used else d[faces.ravel()]
+        return _bracket(d[keep.ravel()])
+    # the whole mesh is inside the frustum
+    return _bracket(d if every_vertex_used else d[faces.ravel()])
+
+
+def _bracket(dk: np.ndarray) -> tuple[float, float, bool]:
+    """(near, far, visible) about the depths of the corners of the triangles in view."""
     far = float(dk.max()) * FAR_MARGIN
     if far <= 0:
         return 0.1, 1.0, False
@@ -247,6 +269,7 @@ def build_camera(
     orthographic: bool = False,
     view: np.ndarray | None = None,
     every_vertex_used: bool = False,
+    bounds: np.ndarray | None = None,
 ) -> Camera:
     """Assemble a Camera; near/far not given are fitted to the visible part of the mesh. ``view``
     (world -> camera, OpenGL axes) may be given instead of ``camera_to_world``; ``intrinsics`` of an
@@ -264,7 +287,9 @@ def build_camera(
     if fitted:
         if vertices is None or faces is None:
             raise CameraError("near", "near and far are required when there is no mesh to fit them to")
-        fit_n, fit_f, visible = fit_near_far(vertices, faces, view, scale, offset, orthographic, every_vertex_used)
+        fit_n, fit_f, visible = fit_near_far(
+            vertices, faces, view, scale, offset, orthographic, every_vertex_used, bounds
+        )
         if far is None:
             far = max(fit_f, near * 2) if near is not None else fit_f
         if near is None:

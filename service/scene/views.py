@@ -209,6 +209,7 @@ def build(
         orthographic=spec.orthographic,
         view=spec.view(),
         every_vertex_used=geometry.every_vertex_used,
+        bounds=geometry.bounds,
     )
 
 

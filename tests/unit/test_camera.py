@@ -115,11 +115,16 @@ def _fit_reference(vertices, faces, view, scale, offset, orthographic=False):
     return max(near, far * c.MIN_NEAR_RATIO), far, True
 
 
+def _corners(box: np.ndarray) -> np.ndarray:
+    return np.array([[x, y, z] for x in box[:, 0] for y in box[:, 1] for z in box[:, 2]])
+
+
 def test_near_far_fit_matches_its_plain_twin_from_any_camera() -> None:
     """The bit-packed outcodes give the plain version's near/far, inside, around and away from a mesh."""
     ring = trimesh.creation.torus(1.0, 0.3, major_sections=24, minor_sections=12)
     v, f = np.asarray(ring.vertices, np.float32), np.asarray(ring.faces, np.uint32)
     rng = np.random.default_rng(7)
+    inside = 0
     for i in range(200):
         eye = rng.normal(size=3) * rng.uniform(0.1, 4.0)
         view = np.linalg.inv(c.look_at(eye, rng.normal(size=3) * 0.3, np.array([0.0, 1.0, 0.0])))
@@ -128,6 +133,12 @@ def test_near_far_fit_matches_its_plain_twin_from_any_camera() -> None:
         want = _fit_reference(v, f, view, scale, offset, ortho)
         assert c.fit_near_far(v, f, view, scale, offset, ortho) == want
         assert c.fit_near_far(v, f, view, scale, offset, ortho, every_vertex_used=True) == want  # the torus's are
+        box = np.stack([v.min(0), v.max(0)]).astype(np.float64)
+        assert c.fit_near_far(v, f, view, scale, offset, ortho, True, box) == want  # inside its box's corners
+        inside += not c._outcodes(
+            *(view[:3, :3] @ _corners(box).T + view[:3, 3:4]) * [[1], [1], [-1]], scale, offset, ortho
+        ).any()
+    assert inside >= 10  # the box's fast path was taken
 
 
 def test_every_vertex_used_is_what_the_faces_say() -> None:
