@@ -35,12 +35,12 @@ def radius_reach(camera: cam.Camera, geometry: Geometry, radius: float) -> float
     vertices in the frustum (orthographic: over the view's height). Screen-space methods find occluders only
     within the image and its one depth layer, so their error grows with it (service/render/auto.py:
     SCREEN_REACH, with the measurements); 0 when no vertex lies in front of the camera."""
+    sy = camera.scale[1]
+    if camera.orthographic:  # the same height at every depth
+        return float(radius * sy / 2)
     v = geometry.vertices[:: max(1, len(geometry.vertices) // REACH_SAMPLE)]
     x, y, z = np.ascontiguousarray(camera.view[:3, :3]) @ v.astype(np.float64).T + camera.view[:3, 3:4]
     d = -z
-    sy = camera.scale[1]
-    if camera.orthographic:
-        return float(radius * sy / 2)
     w = np.maximum(d, 0.0)
     sx, (ox, oy) = camera.scale[0], camera.offset
     inside = (d > 0) & (np.abs(sx * x + ox * w) <= w) & (np.abs(sy * y + oy * w) <= w)
