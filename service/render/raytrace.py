@@ -289,8 +289,6 @@ class Tracer:
         ``bent``: also return (N, 3) float32 bent normals (world space, not normalised): the mean unoccluded
         direction E[w V] = E[w] - E[w (1 - V)], the first term exact (2/3 n) and the second the occluded
         rays' directions summed / rays, so an open point's bent normal is its normal exactly."""
-        if bent and part is not None:
-            raise ValueError("part is not for bent normals")
         prepared = self.prepare(points, normals, seed, point_ids=point_ids)
         return self.occlusion(prepared, radius, rays, part=part, bent=bent)
 
@@ -346,14 +344,14 @@ class Tracer:
         rays = int(rays)
         if rays < 1:
             raise ValueError("rays must be >= 1")
+        if bent and (part is not None or index is not None):
+            raise ValueError("part and index are not for bent normals: they trace every point's whole pattern")
         pts = prepared
         sel = np.zeros(0, np.int64) if index is None else np.ascontiguousarray(index, dtype=np.int64)
         if len(sel) and (sel.min() < 0 or sel.max() >= len(pts.points)):
             raise ValueError("index out of range")
         n_pts = len(pts.points) if index is None else len(sel)
         ao = np.ones(n_pts, dtype=np.float32)
-        if bent and (part is not None or index is not None):
-            raise ValueError("bent normals trace every point's whole pattern")
         bent_out = (2.0 / 3.0 * pts.normal_rows.T).astype(np.float32) if bent else None
         if self._scene is None or n_pts == 0:
             return (ao, bent_out) if bent_out is not None else ao  # nothing to hit

@@ -175,7 +175,7 @@ NEAR_MARGIN = 0.98
 MIN_NEAR_RATIO = 1e-4
 
 
-def _outcodes(
+def outcodes(
     x: np.ndarray, y: np.ndarray, d: np.ndarray, scale: tuple[float, float], offset: tuple[float, float], ortho: bool
 ) -> np.ndarray:
     """One bit per frustum plane a camera-space point lies beyond (0: inside), d = -z."""
@@ -222,7 +222,7 @@ def fit_near_far(
     if bounds is not None:
         corners = np.array([[bounds[i, 0], bounds[j, 1], bounds[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
         cx, cy, cz = view[:3, :3] @ corners.T + view[:3, 3:4]
-        if not _outcodes(cx, cy, -cz, scale, offset, orthographic).any():
+        if not outcodes(cx, cy, -cz, scale, offset, orthographic).any():
             # z from the same (3, 3) @ (3, V) product as below, for the same floats (z alone, as a (1, 3)
             # product, is 0.1 ms cheaper but rounds differently in the last bit)
             d = -(np.ascontiguousarray(view[:3, :3]) @ vertices.astype(np.float64).T + view[:3, 3:4])[2]
@@ -232,7 +232,7 @@ def fit_near_far(
     # strided rotation sent NumPy to OpenBLAS's threaded path: 30-50 ms for 65k points on busy cores.)
     x, y, z = np.ascontiguousarray(view[:3, :3]) @ vertices.astype(np.float64).T + view[:3, 3:4]
     d = -z
-    code = _outcodes(x, y, d, scale, offset, orthographic)
+    code = outcodes(x, y, d, scale, offset, orthographic)
     if code.any():
         c = code[faces]
         tri_out = (c[:, 0] & c[:, 1] & c[:, 2]) != 0  # every corner beyond one common plane

@@ -41,9 +41,7 @@ def radius_reach(camera: cam.Camera, geometry: Geometry, radius: float) -> float
     v = geometry.vertices[:: max(1, len(geometry.vertices) // REACH_SAMPLE)]
     x, y, z = np.ascontiguousarray(camera.view[:3, :3]) @ v.astype(np.float64).T + camera.view[:3, 3:4]
     d = -z
-    w = np.maximum(d, 0.0)
-    sx, (ox, oy) = camera.scale[0], camera.offset
-    inside = (d > 0) & (np.abs(sx * x + ox * w) <= w) & (np.abs(sy * y + oy * w) <= w)
+    inside = cam.outcodes(x, y, d, camera.scale, camera.offset, False) == 0
     depths = d[inside] if inside.any() else d[d > 0]
     if depths.size == 0:
         return 0.0

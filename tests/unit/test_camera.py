@@ -135,7 +135,7 @@ def test_near_far_fit_matches_its_plain_twin_from_any_camera() -> None:
         assert c.fit_near_far(v, f, view, scale, offset, ortho, every_vertex_used=True) == want  # the torus's are
         box = np.stack([v.min(0), v.max(0)]).astype(np.float64)
         assert c.fit_near_far(v, f, view, scale, offset, ortho, True, box) == want  # inside its box's corners
-        inside += not c._outcodes(
+        inside += not c.outcodes(
             *(view[:3, :3] @ _corners(box).T + view[:3, 3:4]) * [[1], [1], [-1]], scale, offset, ortho
         ).any()
     assert inside >= 10  # the box's fast path was taken
