@@ -166,7 +166,8 @@ def add_render_flags(parser: argparse.ArgumentParser) -> None:
     _scalar(scene, "crease_angle_deg")
 
     camera = parser.add_argument_group(
-        "camera (look-at: --eye and --target; or --camera-to-world; a sample brings its own)"
+        "camera (look-at: --eye and --target; or --camera-to-world; default: a sample's own, or the mesh framed from "
+        "the front, a little to the right and above)"
     )
     _add_vector(camera, "--eye", 3, "0.3,0.2,0.3", "camera position in world units")
     _add_vector(camera, "--target", 3, "0,0.1,0", "the point looked at (default: 0,0,0 with --eye)")

@@ -234,7 +234,11 @@ class Ground(BaseModel):
 class RenderParams(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    camera: CameraSpec | None = Field(None, description="required unless a sample scene supplies one")
+    camera: CameraSpec | None = Field(
+        None,
+        description="the view; default: the sample's own, or for a mesh a look-at framing its bounding sphere from "
+        "the front (+z), 30 degrees towards +x and 20 above, fov_y_deg 45 (meta.note gives the eye)",
+    )
     cameras: list[CameraSpec] | None = Field(None, min_length=1, description="a batch: one result per camera")
     orbit: Orbit | None = Field(None, description="n views around the mesh instead of camera or cameras")
     transforms: Transforms | None = Field(

@@ -67,7 +67,13 @@ def camera_views(p: RenderParams, r: Resolved) -> list[View]:
     if r.sample is not None:
         s = r.sample
         return [View(["camera"], views.CameraSpec.look_at(s.eye, s.target, fov_y_deg=s.fov_y_deg), size)]
-    raise RequestError(422, ["params", "camera"], "camera is required for an uploaded mesh (or give cameras/orbit)")
+    spec = views.framing(r.base_geometry, *size)
+    eye, target = (np.round(np.asarray(v), 4).tolist() for v in (spec.eye, spec.target))
+    note = (
+        f"no camera given: the mesh framed from eye {eye} towards its centre {target}, fov_y_deg "
+        f"{spec.fov_y_deg:g}; name a camera for another view"
+    )
+    return [View(["camera"], spec, size, (note,))]
 
 
 def radius_for(p: RenderParams, r: Resolved) -> float:

@@ -211,13 +211,40 @@ def build(
     )
 
 
+def _bounding_sphere(geometry: Geometry) -> tuple[np.ndarray, float]:
+    lo, hi = geometry.bounds
+    return (lo + hi) / 2, max(float(np.linalg.norm(hi - lo)) / 2, 1e-12)
+
+
+def _fit_distance(radius: float, fov_deg: float) -> float:
+    """From a sphere's centre: where a cone of ``fov_deg`` holds the sphere, with a 5% margin."""
+    return radius / np.sin(np.radians(fov_deg) / 2) * 1.05
+
+
 def orbit_poses(
     geometry: Geometry, n: int, elevation_deg: float, fov_y_deg: float, distance: float | None = None
 ) -> list[np.ndarray]:
     """Views around the bounding sphere; the default distance fits the sphere in the vertical fov."""
-    lo, hi = geometry.bounds
-    center = (lo + hi) / 2
-    radius = max(float(np.linalg.norm(hi - lo)) / 2, 1e-12)
+    center, radius = _bounding_sphere(geometry)
     if distance is None:
-        distance = radius / np.sin(np.radians(fov_y_deg) / 2) * 1.05
+        distance = _fit_distance(radius, fov_y_deg)
     return cam.orbit_cameras(center, distance, n, elevation_deg)
+
+
+# The view of a mesh whose request names no camera: from the front (+z, glTF's), turned towards +x and a
+# little above (y up), the whole bounding sphere in frame, so that a first request with a file needs no
+# camera and shows both the mesh's front and one side.
+FRAMING_AZIMUTH_DEG = 30.0
+FRAMING_ELEVATION_DEG = 20.0
+
+
+def framing(geometry: Geometry, width: int, height: int, fov_y_deg: float = DEFAULT_FOV_Y_DEG) -> CameraSpec:
+    """A look-at that frames the mesh's bounding sphere in a ``width`` x ``height`` image (in the narrower
+    of the two fields of view)."""
+    center, radius = _bounding_sphere(geometry)
+    half_y = np.radians(fov_y_deg) / 2
+    fov_x_deg = float(np.degrees(2 * np.arctan(np.tan(half_y) * width / max(height, 1))))
+    distance = _fit_distance(radius, min(fov_y_deg, fov_x_deg))
+    az, el = np.radians(FRAMING_AZIMUTH_DEG), np.radians(FRAMING_ELEVATION_DEG)
+    eye = center + distance * np.array([np.cos(el) * np.sin(az), np.sin(el), np.cos(el) * np.cos(az)])
+    return CameraSpec.look_at(eye, center, fov_y_deg=fov_y_deg)

@@ -215,10 +215,28 @@ def test_bad_params_name_the_field(client, params, status, loc, text) -> None:
     assert text in d["msg"].lower(), d
 
 
-def test_upload_needs_a_camera(client) -> None:
-    obj = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"
-    r = _post(client, {"width": 16, "height": 16}, ("tri.obj", obj))
-    assert r.status_code == 422 and _detail(r)["loc"] == ["params", "camera"]
+@pytest.mark.parametrize("size", [(128, 80), (80, 128)])
+def test_upload_without_a_camera_is_framed(client, size) -> None:
+    """A file and no camera: the mesh's bounding sphere framed in the narrower field of view, from the front
+    turned towards +x and above (views.framing); meta.note says so and gives the eye, meta.camera agrees."""
+    w, h = size
+    spot = ("spot.obj", project_mesh("spot.obj").read_bytes())
+    r = _post(client, {"width": w, "height": h, "outputs": ["normal"]}, spot)
+    assert r.status_code == 200, r.text
+    meta = r.json()["meta"]
+    assert "no camera given: the mesh framed from eye " in meta["note"], meta["note"]
+    eye = json.loads(meta["note"].split("framed from eye ")[1].split(" towards")[0])
+    c2w = np.asarray(meta["camera"]["camera_to_world"])
+    assert np.allclose(c2w[:3, 3], eye, atol=1e-3)
+    assert c2w[1, 3] > 0 and c2w[0, 3] > 0 and c2w[2, 3] > 0  # above, towards +x, in front (+z)
+    assert meta["camera"]["fov_y_deg"] == pytest.approx(45.0)
+    surface = decode_png(base64.b64decode(r.json()["images"]["normal"]))[..., 3] == 255
+    assert 0.1 < surface.mean() < 0.6, surface.mean()
+    # the whole mesh in frame, a margin to spare on every side
+    assert not (surface[:2].any() or surface[-2:].any() or surface[:, :2].any() or surface[:, -2:].any())
+    # the single-image routes take it too
+    png = _post(client, {"width": w, "height": h}, spot, "/v1/render/ao.png")
+    assert png.status_code == 200 and png.headers["content-type"] == "image/png"
 
 
 def test_bad_mesh_is_a_422_naming_the_problem(client) -> None:
