@@ -12,6 +12,7 @@ from fastapi_offline import FastAPIOffline
 
 from service import __version__
 from service.api import errors
+from service.api.forms import JSON_FIELD
 from service.api.headers import HtmlSecurityHeaders
 from service.api.metrics import Metrics
 from service.api.middleware import BodyLimit, RequestContext
@@ -96,7 +97,22 @@ def _publish_params_schema(app: FastAPI) -> None:
             for name, sub in params_schema.pop("$defs", {}).items():
                 schemas.setdefault(name, sub)
             schemas["RenderParams"] = params_schema
+            _json_bodies(spec)
             app.openapi_schema = spec
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]
+
+
+def _json_bodies(spec: dict[str, Any]) -> None:
+    """Every form route with a `params` field also takes that object as an application/json body
+    (service.api.forms: JSON_FIELD); the bakes route's is a BakeParams, the rest RenderParams."""
+    schemas = spec["components"]["schemas"]
+    for path, operations in spec["paths"].items():
+        for op in operations.values():
+            content = op.get("requestBody", {}).get("content", {})
+            form = content.get("multipart/form-data", {}).get("schema", {}).get("$ref", "")
+            fields = schemas.get(form.rsplit("/", 1)[-1], {}).get("properties", {})
+            if JSON_FIELD in fields:
+                model = "BakeParams" if path.startswith("/v1/bakes") else "RenderParams"
+                content["application/json"] = {"schema": {"$ref": f"#/components/schemas/{model}"}}

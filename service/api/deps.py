@@ -63,7 +63,7 @@ ERRORS: dict[int | str, dict[str, Any]] = {
         401: "SSAO_API_KEYS is set and X-API-Key is missing or wrong",
         404: "mesh_id unknown or evicted",
         413: "upload over SSAO_MAX_UPLOAD_BYTES",
-        415: "the body is not multipart/form-data",
+        415: "the body is neither multipart/form-data nor (where the route takes params) application/json",
         422: "a field or a limit is wrong, or a form field other than those named; loc names it",
         503: "every worker busy and the queue full (Retry-After), or a worker lost",
         504: "the render passed the request deadline",

@@ -40,6 +40,10 @@ class MalformedForm(HTTPException):
         super().__init__(status_code=400, detail=detail)
 
 
+class MalformedJson(MalformedForm):
+    type = "json_invalid"
+
+
 class CompleteMultiPartParser(MultiPartParser):
     """Starlette's parser, plus the check python-multipart leaves out: the closing boundary was reached."""
 
@@ -60,8 +64,20 @@ class CompleteMultiPartParser(MultiPartParser):
         return form
 
 
+# A JSON body stands for the form's `params` text field alone (what a script that names a sample or a
+# mesh_id sends: no file to carry, no form to build); routes without that field answer 415.
+JSON_FIELD = "params"
+
+
+def is_json(content_type: str | bytes | None) -> bool:
+    value = content_type.decode("latin-1") if isinstance(content_type, bytes) else (content_type or "")
+    media = value.split(";")[0].strip().lower()
+    return media == "application/json" or (media.startswith("application/") and media.endswith("+json"))
+
+
 class FormRequest(Request):
-    """A request whose multipart body is parsed by ``CompleteMultiPartParser`` (other bodies as Starlette does)."""
+    """A request whose multipart body is parsed by ``CompleteMultiPartParser``, and whose JSON body reads as a
+    form of one `params` text field (other bodies as Starlette does)."""
 
     async def _get_form(
         self,
@@ -72,7 +88,16 @@ class FormRequest(Request):
     ) -> FormData:
         if self._form is None:
             content_type, _ = parse_options_header(self.headers.get("Content-Type"))
-            if content_type == b"multipart/form-data":
+            if is_json(content_type):
+                raw = await self.body()
+                try:
+                    text = raw.decode("utf-8-sig")
+                except UnicodeDecodeError as exc:
+                    raise MalformedJson(
+                        f"the JSON body is not UTF-8: byte {exc.start} ({raw[exc.start]:#04x})"
+                    ) from None
+                self._form = FormData([(JSON_FIELD, text)] if text.strip() else [])
+            elif content_type == b"multipart/form-data":
                 try:
                     async with aclosing(self.stream()) as stream:
                         parser = CompleteMultiPartParser(
@@ -109,11 +134,15 @@ def form_fields(files: Sequence[str] = (), texts: Sequence[str] = ()) -> Callabl
     """A dependency: the request is a form (415 otherwise) that holds only the named file and text fields, each
     at most once and of its kind (422 naming the field received and the ones expected)."""
     allowed = (*files, *texts)
-    accepted = _accepted(files, texts)
+    takes_json = JSON_FIELD in texts
+    accepted = _accepted(files, texts) + (
+        f", or an application/json body: the `{JSON_FIELD}` object" if takes_json else ""
+    )
 
     async def check_form(request: Request) -> None:
         content_type = request.headers.get("content-type", "")
-        if content_type and not content_type.startswith(("multipart/form-data", "application/x-www-form-urlencoded")):
+        form_type = content_type.startswith(("multipart/form-data", "application/x-www-form-urlencoded"))
+        if content_type and not form_type and not (takes_json and is_json(content_type)):
             raise RequestError(
                 415,
                 ["header", "Content-Type"],

@@ -46,7 +46,10 @@ def camera_views(p: RenderParams, r: Resolved) -> list[View]:
         return [View(["cameras", i], _spec(["cameras", i], c.spec), size) for i, c in enumerate(p.cameras)]
     if p.orbit:
         o = p.orbit
-        poses = views.orbit_poses(r.base_geometry, o.n, o.elevation_deg, o.fov_y_deg, o.distance)
+        try:
+            poses = views.orbit_poses(r.base_geometry, o.n, o.elevation_deg, o.fov_y_deg, o.distance)
+        except CameraError as exc:
+            raise RequestError(422, ["params", "orbit", exc.field], str(exc)) from None
         return [View(["orbit"], views.CameraSpec.pose(poses[i], o.fov_y_deg), size) for i in o.views]
     if p.transforms is not None:
         t = p.transforms

@@ -224,10 +224,21 @@ def _fit_distance(radius: float, fov_deg: float) -> float:
 def orbit_poses(
     geometry: Geometry, n: int, elevation_deg: float, fov_y_deg: float, distance: float | None = None
 ) -> list[np.ndarray]:
-    """Views around the bounding sphere; the default distance fits the sphere in the vertical fov."""
+    """Views around the bounding sphere; the default distance fits the sphere in the vertical fov. A
+    CameraError names ``fov_y_deg`` or ``distance`` where the camera would stand out of reach of floats."""
     center, radius = _bounding_sphere(geometry)
+    field = "distance" if distance is not None else "fov_y_deg"
     if distance is None:
-        distance = _fit_distance(radius, fov_y_deg)
+        with np.errstate(divide="ignore", over="ignore"):
+            distance = _fit_distance(radius, fov_y_deg)
+    eye_far = float(np.abs(center).max()) + float(distance)
+    # float32 positions of the view's vertices must keep the mesh's detail: 1e30 is far past any use
+    if not np.isfinite(eye_far) or eye_far > 1e30:
+        if field == "fov_y_deg":
+            msg = f"a fov_y_deg of {fov_y_deg:g} frames the mesh from {distance:.3g} away: too far to render; widen it"
+        else:
+            msg = f"distance {distance:.3g} is too far to render (at most 1e30 from the origin); bring it closer"
+        raise cam.CameraError(field, msg)
     return cam.orbit_cameras(center, distance, n, elevation_deg)
 
 

@@ -205,6 +205,9 @@ def test_mesh_outside_the_view_gives_an_empty_image(client) -> None:
             "must be a 4x4 row-major matrix",
         ),
         ({"mesh_id": "0" * 64}, 404, ["params", "mesh_id"], "upload it again"),
+        # an orbit's camera out of reach of floats (found by the fuzzing of JSON bodies: a 500 before)
+        ({"orbit": {"n": 2, "fov_y_deg": 5e-324}}, 422, ["params", "orbit", "fov_y_deg"], "too far to render"),
+        ({"orbit": {"n": 2, "distance": 1e300}}, 422, ["params", "orbit", "distance"], "too far to render"),
     ],
 )
 def test_bad_params_name_the_field(client, params, status, loc, text) -> None:

@@ -224,8 +224,11 @@ def test_bad_input(client, case, params, mesh, code, loc, text):
 def test_bad_bodies(client):
     r = client.post("/v1/bakes", data={"params": "{not json"}, files={"mesh": ("m.obj", SMALL_OBJ)})
     assert r.status_code == 400 and r.json()["detail"][0]["loc"] == ["params"]
-    r = client.post("/v1/bakes", content=b"{}", headers={"content-type": "application/json"})
+    r = client.post("/v1/bakes", content=b"{}", headers={"content-type": "text/plain"})
     assert r.status_code == 415
+    # a JSON body is the params object: without a mesh_id there is nothing to bake
+    r = client.post("/v1/bakes", json={"samples": 8, "texture_size": 64})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "mesh"], r.text
     r = client.post("/v1/bakes", files={"file": ("m.obj", SMALL_OBJ)})  # the field is `mesh`
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "file"]
 

@@ -164,10 +164,36 @@ def test_the_mesh_upload_route_names_its_own_fields(client) -> None:
 
 def test_not_a_form_is_a_415_naming_what_to_send(mini, client) -> None:
     for c, route in ((mini, "/bake"), (client, "/v1/render")):
-        r = c.post(route, json={"width": 64})
+        r = c.post(route, content=b"width=64", headers={"content-type": "text/plain"})
         assert r.status_code == 415, r.text
         (d,) = r.json()["detail"]
         assert d["loc"] == ["header", "Content-Type"] and "multipart/form-data" in d["msg"]
+        assert "application/json body: the `params` object" in d["msg"], d
+    # a route without a `params` field takes no JSON body
+    r = client.post("/v1/meshes", json={"normals": "flat"})
+    assert r.status_code == 415 and "application/json" not in r.json()["detail"][0]["msg"].split("with")[1], r.text
+
+
+def test_a_json_body_is_the_params_field(mini, client) -> None:
+    """application/json (or a +json type): the body is the `params` object, as if sent as that form field."""
+    r = mini.post("/bake", json=PARAMS)
+    assert json.loads(r.json()["params"]) == PARAMS and r.json()["mesh"] is None
+    vendor = _raw(mini, "/bake", json.dumps(PARAMS).encode(), "application/vnd.example+json; charset=utf-8")
+    assert vendor.json() == {"params": json.dumps(PARAMS), "mesh": None}
+    assert _raw(mini, "/bake", b"  ", "application/json").json() == {"params": None, "mesh": None}
+    small = {"sample": "crease", "width": 32, "height": 24, "outputs": ["depth"]}
+    as_json = client.post("/v1/render/depth.png", json=small)
+    as_form = client.post("/v1/render/depth.png", data={"params": json.dumps(small)})
+    assert as_json.status_code == 200 and as_json.content == as_form.content
+    bad = _raw(client, "/v1/render", b"\xff{}", "application/json")
+    assert bad.status_code == 400 and bad.json()["detail"][0]["type"] == "json_invalid", bad.text
+    for body, status, loc in (
+        (b"[1]", 422, ["params"]),
+        (b"{bad", 400, ["params"]),
+        (b'{"width": 0}', 422, ["params", "width"]),
+    ):
+        r = _raw(client, "/v1/render", body, "application/json")
+        assert r.status_code == status and r.json()["detail"][0]["loc"] == loc, r.text
 
 
 def test_a_form_route_without_formroute_is_caught_by_its_first_test() -> None:

@@ -261,3 +261,11 @@ def test_half_resolution_ao_is_refused_where_its_upsample_cannot_serve(client) -
         assert r.status_code == 422, (extra, r.text)
         assert r.json()["detail"][0]["loc"] == ["params", "ao_resolution"], r.text
     assert client.post("/v1/render", data={"params": json.dumps(base)}).status_code == 200
+    # the single-image routes whose output is no 8-bit AO image (a float array; bent normals) say so too,
+    # not a 500 from a half-resolution float readback
+    for route in ("/v1/render/ao.npy", "/v1/render/ao.exr", "/v1/render/bent_normal.png"):
+        r = client.post(route, data={"params": json.dumps(base)})
+        assert r.status_code == 422, (route, r.text)
+        d = r.json()["detail"][0]
+        assert d["loc"] == ["params", "ao_resolution"] and route in d["msg"], r.text
+    assert client.post("/v1/render/ao.png", data={"params": json.dumps(base)}).status_code == 200

@@ -32,7 +32,10 @@ def app():
     # loop), so the pool really starts and renders really run; the module's teardown stops it.
     from schemathesis.python.asgi import shutdown_lifespans
 
-    app = create_app(Settings(_env_file=None, workers=1, queue_size=4))
+    # JSON bodies follow the RenderParams schema, so many generated requests are valid renders: the limits
+    # keep each one small (the default 512² sample still renders) and the run within a minute or two.
+    limits = {"max_cameras": 4, "max_samples": 32, "max_reference_rays": 64, "bake_max_samples": 16}
+    app = create_app(Settings(_env_file=None, workers=1, queue_size=4, **limits))
     yield app
     shutdown_lifespans()
 

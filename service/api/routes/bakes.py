@@ -44,7 +44,7 @@ ERRORS: dict[int | str, dict[str, Any]] = {
         404: "unknown bake id (never made here, expired or forgotten) or unknown mesh_id",
         409: "the bake has not finished (or did not succeed): its files do not exist yet",
         413: "upload over SSAO_MAX_UPLOAD_BYTES",
-        415: "the body is not multipart/form-data",
+        415: "the body is neither multipart/form-data nor (where the route takes params) application/json",
         422: "a field or a limit is wrong (loc names it): no UVs with uv 'file', texture_size over the limit, ...",
         429: "too many bakes queued: try again after Retry-After seconds",
         503: "the bake service is not running",

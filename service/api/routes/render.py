@@ -92,7 +92,16 @@ def single_output(p: RenderParams, output: str, suffix: str) -> RenderParams:
             f"{images.EXTENSIONS[fmt]}",
         )
     formats = {output: fmt or allowed[0]}
-    return p.model_copy(update={"outputs": [output], "formats": Formats(**formats)})
+    single = p.model_copy(update={"outputs": [output], "formats": Formats(**formats)})
+    # model_copy skips the validators: the one rule that reads outputs and formats is checked again here
+    if single.ao_resolution == "half" and not single.eight_bit_ao_only:
+        raise RequestError(
+            422,
+            ["params", "ao_resolution"],
+            f'ao_resolution "half" gives 8-bit AO only, and /v1/render/{output}.{suffix} answers {formats[output]}: '
+            f"drop ao_resolution, or use /v1/render/ao.png",
+        )
+    return single
 
 
 def to_json(result: dict[str, Any]) -> dict[str, Any]:
