@@ -232,7 +232,8 @@ def orbit_poses(
         with np.errstate(divide="ignore", over="ignore"):
             distance = _fit_distance(radius, fov_y_deg)
     eye_far = float(np.abs(center).max()) + float(distance)
-    # float32 positions of the view's vertices must keep the mesh's detail: 1e30 is far past any use
+    # An infinite or overflowing eye has no look-at (a fov of 5e-324 did: a 500 before); 1e30 keeps the
+    # camera's own float maths finite and is far past any real view (1e25 still renders, a dot).
     if not np.isfinite(eye_far) or eye_far > 1e30:
         if field == "fov_y_deg":
             msg = f"a fov_y_deg of {fov_y_deg:g} frames the mesh from {distance:.3g} away: too far to render; widen it"
