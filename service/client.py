@@ -126,6 +126,15 @@ class Client:
         self._check(self.http.delete(f"/v1/meshes/{mesh_id}", headers=self._key(mesh_id)))
 
     # -- renders --------------------------------------------------------------------------------------
+    def _post_params(
+        self, route: str, p: dict[str, Any], files: dict[str, Any] | None, headers: dict[str, str]
+    ) -> httpx.Response:
+        """params as a JSON body when there is no file to send (the server parses it without a form:
+        0.2-0.8 ms less of its CPU a cached 512² render, 4 rounds of 300), else as the form's text field."""
+        if files is None:
+            return self.http.post(route, content=json.dumps(p), headers={**headers, "Content-Type": "application/json"})
+        return self.http.post(route, data={"params": json.dumps(p)}, files=files, headers=headers)
+
     def _post_render(self, params: dict[str, Any], mesh: MeshSource, mesh_id: str | None) -> dict[str, Any]:
         p = dict(params)
         headers = {}
@@ -135,13 +144,11 @@ class Client:
             headers.update(self._key(mesh_id))  # lets a load balancer keep a mesh on one replica
         elif mesh is not None:
             files = {"mesh": _file(mesh)}
-        r = _once_more_if_cut(
-            lambda: self.http.post("/v1/render", data={"params": json.dumps(p)}, files=files, headers=headers)
-        )
+        r = _once_more_if_cut(lambda: self._post_params("/v1/render", p, files, headers))
         if r.status_code == 404 and mesh_id in self._sources:
             f, form = self._sources[mesh_id]
             self._check(self.http.post("/v1/meshes", files={"mesh": f}, data=form, headers=headers))
-            r = _once_more_if_cut(lambda: self.http.post("/v1/render", data={"params": json.dumps(p)}, headers=headers))
+            r = _once_more_if_cut(lambda: self._post_params("/v1/render", p, None, headers))
         body = self._check(r).json()
         return body
 
@@ -241,7 +248,7 @@ class Client:
             # The routing key the bake id will carry (a load balancer sends its status requests by it).
             headers["X-SSAO-Mesh-Id"] = hashlib.sha256(f[1]).hexdigest()
         for attempt in range(retries + 1):
-            r = self.http.post("/v1/bakes", data={"params": json.dumps(p)}, files=files, headers=headers)
+            r = self._post_params("/v1/bakes", p, files, headers)
             if r.status_code == 404 and mesh_id in self._sources and attempt == 0:
                 src, form = self._sources[mesh_id]
                 self._check(self.http.post("/v1/meshes", files={"mesh": src}, data=form, headers=headers))

@@ -3,6 +3,8 @@ once more (a replica killed after its answer had begun: tests/system/test_scaleo
 
 from __future__ import annotations
 
+import json
+
 import httpx
 import pytest
 
@@ -50,3 +52,24 @@ def test_a_refusal_is_not_sent_again() -> None:
     with pytest.raises(ServiceError) as err:
         Client(http=http).render({"sample": "crease", "width": 0})
     assert err.value.status == 422 and seen == ["/v1/render"]
+
+
+def test_params_go_as_a_json_body_unless_a_file_goes_too(tmp_path) -> None:
+    """No file to carry (a sample, a mesh_id): params are the JSON body; with a file, the multipart form."""
+    seen: list[httpx.Request] = []
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        seen.append(request)
+        return httpx.Response(200, json=BODY)
+
+    client = Client(http=httpx.Client(transport=httpx.MockTransport(handler), base_url="http://testserver"))
+    client.render({"sample": "crease", "width": 8, "height": 8})
+    client.render({"width": 8, "height": 8}, mesh_id="ab" * 32)
+    mesh = tmp_path / "tri.obj"
+    mesh.write_bytes(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    client.render({"width": 8, "height": 8}, mesh=mesh)
+    by_sample, by_id, with_file = seen
+    assert by_sample.headers["content-type"] == "application/json"
+    assert json.loads(by_sample.content) == {"sample": "crease", "width": 8, "height": 8}
+    assert by_id.headers["content-type"] == "application/json" and json.loads(by_id.content)["mesh_id"] == "ab" * 32
+    assert with_file.headers["content-type"].startswith("multipart/form-data")
