@@ -1,4 +1,5 @@
-"""A small Python client, so scripts need no hand-written multipart code.
+"""A small Python client, so scripts need no hand-written HTTP: params go as a JSON body, or as a multipart
+form when a mesh file goes with them.
 
     from service.client import Client
     with Client("http://127.0.0.1:8000") as c:
