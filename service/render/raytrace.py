@@ -83,11 +83,13 @@ def _unit(v: np.ndarray, name: str) -> np.ndarray:
     return v / length
 
 
-def _points(p: np.ndarray, name: str) -> np.ndarray:
+def _points(p: np.ndarray, name: str, finite: bool = True) -> np.ndarray:
+    """(N, 3) float64 ``p``, checked; ``finite=False`` leaves that check to the caller (Tracer.prepare makes
+    it in its chunks)."""
     p = np.asarray(p, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise ValueError(f"{name} must be (N, 3), got {p.shape}")
-    if not np.all(np.isfinite(p)):
+    if finite and not np.all(np.isfinite(p)):
         raise ValueError(f"{name} must be finite")
     return p
 
@@ -297,9 +299,7 @@ class Tracer:
     ) -> AOPoints:
         """Points checked, their normals as unit rows and each point's random shift and rotation made, once for
         every :meth:`occlusion` part that traces them (see :meth:`ambient_occlusion` for the arguments)."""
-        p = np.ascontiguousarray(points, dtype=np.float64)
-        if p.ndim != 2 or p.shape[1] != 3:
-            raise ValueError(f"points must be (N, 3), got {p.shape}")
+        p = np.ascontiguousarray(_points(points, "points", finite=False))
         n_pts = len(p)
         nrm = np.ascontiguousarray(normals, dtype=np.float64)
         if nrm.shape != p.shape:

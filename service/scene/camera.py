@@ -219,21 +219,20 @@ def fit_near_far(
     when the box's 8 corners lie inside the frustum (it is convex), so does every vertex, and only their
     depths are needed (the bunny framed whole: 0.43 -> 0.2 ms). Returns (near, far, visible).
     """
+    box_inside = False
     if bounds is not None:
         corners = np.array([[bounds[i, 0], bounds[j, 1], bounds[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
         cx, cy, cz = view[:3, :3] @ corners.T + view[:3, 3:4]
-        if not outcodes(cx, cy, -cz, scale, offset, orthographic).any():
-            # z from the same (3, 3) @ (3, V) product as below, for the same floats (z alone, as a (1, 3)
-            # product, is 0.1 ms cheaper but rounds differently in the last bit)
-            d = -(np.ascontiguousarray(view[:3, :3]) @ vertices.astype(np.float64).T + view[:3, 3:4])[2]
-            return _bracket(d if every_vertex_used else d[faces.ravel()])
+        box_inside = not outcodes(cx, cy, -cz, scale, offset, orthographic).any()
     # Camera-space x, y, z as rows: (3, 3) @ (3, V) is one GEMM of long rows, 0.16-0.2 ms for the bunny's
     # 35k vertices against 0.6 for (V, 3) @ (3, 3), and the tests below then read contiguous rows. (A
     # strided rotation sent NumPy to OpenBLAS's threaded path: 30-50 ms for 65k points on busy cores.)
+    # The box inside skips the vertices' outcodes alone: z is the same product's either way (z alone, as a
+    # (1, 3) product, is 0.1 ms cheaper but rounds differently in the last bit).
     x, y, z = np.ascontiguousarray(view[:3, :3]) @ vertices.astype(np.float64).T + view[:3, 3:4]
     d = -z
-    code = outcodes(x, y, d, scale, offset, orthographic)
-    if code.any():
+    code = None if box_inside else outcodes(x, y, d, scale, offset, orthographic)
+    if code is not None and code.any():
         c = code[faces]
         tri_out = (c[:, 0] & c[:, 1] & c[:, 2]) != 0  # every corner beyond one common plane
         keep = faces[~tri_out]
@@ -346,6 +345,14 @@ def pixel_rays_world(cam: Camera) -> tuple[np.ndarray, np.ndarray]:
     return origins, dirs
 
 
+def orbit_eye(center: np.ndarray, distance: float, azimuth: float, elevation: float) -> np.ndarray:
+    """Where a camera ``distance`` from ``center`` stands at an azimuth (radians, 0 on +z, towards +x) and an
+    elevation (radians above the horizon, y up)."""
+    ce = np.cos(elevation)
+    offset = np.array([ce * np.sin(azimuth), np.sin(elevation), ce * np.cos(azimuth)])
+    return np.asarray(center, dtype=np.float64) + distance * offset
+
+
 def orbit_cameras(
     center: np.ndarray, distance: float, n: int, elevation_deg: float, up: np.ndarray | None = None
 ) -> list[np.ndarray]:
@@ -353,9 +360,4 @@ def orbit_cameras(
     center = np.asarray(center, dtype=np.float64)
     up = np.array([0.0, 1.0, 0.0]) if up is None else np.asarray(up, dtype=np.float64)
     el = np.radians(elevation_deg)
-    poses = []
-    for i in range(n):
-        az = 2 * np.pi * i / n
-        offset = distance * np.array([np.cos(el) * np.sin(az), np.sin(el), np.cos(el) * np.cos(az)])
-        poses.append(look_at(center + offset, center, up))
-    return poses
+    return [look_at(orbit_eye(center, distance, 2 * np.pi * i / n, el), center, up) for i in range(n)]

@@ -257,6 +257,5 @@ def framing(geometry: Geometry, width: int, height: int, fov_y_deg: float = DEFA
     half_y = np.radians(fov_y_deg) / 2
     fov_x_deg = float(np.degrees(2 * np.arctan(np.tan(half_y) * width / max(height, 1))))
     distance = _fit_distance(radius, min(fov_y_deg, fov_x_deg))
-    az, el = np.radians(FRAMING_AZIMUTH_DEG), np.radians(FRAMING_ELEVATION_DEG)
-    eye = center + distance * np.array([np.cos(el) * np.sin(az), np.sin(el), np.cos(el) * np.cos(az)])
+    eye = cam.orbit_eye(center, distance, np.radians(FRAMING_AZIMUTH_DEG), np.radians(FRAMING_ELEVATION_DEG))
     return CameraSpec.look_at(eye, center, fov_y_deg=fov_y_deg)
