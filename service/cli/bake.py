@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from service.cli.flags import UsageError
+from service.cli.flags import UsageError, add_vector
 
 
 def add_parser(sub: Any) -> None:
@@ -28,6 +28,7 @@ def add_parser(sub: Any) -> None:
     b.add_argument("--uv", default="auto", choices=["auto", "file", "generate"], help="whose UVs (default auto)")
     b.add_argument("--margin", type=int, default=16, metavar="PX", help="texels of dilation around every chart")
     b.add_argument("--ground", action="store_true", help="an infinite floor under the mesh occludes too")
+    add_vector(b, "--up", 3, "0,0,1", "the world's up, the floor's normal (default 0,1,0; 0,0,1 for a Z-up file)")
     b.add_argument("--bits", type=int, default=8, choices=[8, 16], help="bits a texel of texture.png")
     b.add_argument("--normals", default="auto", choices=["auto", "smooth", "flat"])
     b.add_argument("--denoise", action="store_true", help="filter over surface neighbours after tracing")
@@ -50,6 +51,8 @@ def _params(args: argparse.Namespace) -> dict[str, Any]:
     }
     if args.radius is not None:
         params["radius"] = args.radius
+    if args.up is not None:
+        params["up"] = list(args.up)
     return params
 
 

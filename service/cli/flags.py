@@ -45,7 +45,7 @@ def vector(n: int, example: str) -> typing.Callable[[str], tuple[float, ...]]:
 VECTOR_FLAGS: set[str] = set()  # flags whose value may start with "-" (a negative coordinate)
 
 
-def _add_vector(group: Any, flag: str, n: int, example: str, help_: str, **kw: Any) -> None:
+def add_vector(group: Any, flag: str, n: int, example: str, help_: str, **kw: Any) -> None:
     VECTOR_FLAGS.add(flag)
     metavar = {3: "X,Y,Z", 4: "FX,FY,CX,CY", 9: "K00,K01,...,K22", 16: "M00,M01,...,M33"}.get(n, ",".join(["N"] * n))
     group.add_argument(flag, type=vector(n, example), metavar=metavar, help=help_, **kw)
@@ -135,8 +135,9 @@ SCALARS = (
 
 # Which flag sets each RenderParams field (a test checks that every field is here).
 FIELD_FLAGS: dict[str, str] = {name: "--" + name.replace("_", "-") for name in SCALARS} | {
-    "camera": "--eye/--target/--up/--fov/--intrinsics/--ortho-height, or --camera-to-world/--convention, "
+    "camera": "--eye/--target/--fov/--intrinsics/--ortho-height, or --camera-to-world/--convention, "
     "or --opencv-K/--world-to-camera",
+    "up": "--up",
     "cameras": "--cameras",
     "transforms": "--transforms",
     "formats": "--format",
@@ -169,10 +170,17 @@ def add_render_flags(parser: argparse.ArgumentParser) -> None:
         "camera (look-at: --eye and --target; or --camera-to-world; default: a sample's own, or the mesh framed from "
         "the front, a little to the right and above)"
     )
-    _add_vector(camera, "--eye", 3, "0.3,0.2,0.3", "camera position in world units")
-    _add_vector(camera, "--target", 3, "0,0.1,0", "the point looked at (default: 0,0,0 with --eye)")
-    _add_vector(camera, "--up", 3, "0,1,0", "world direction that is up in the image (default: 0,1,0)")
-    _add_vector(
+    add_vector(camera, "--eye", 3, "0.3,0.2,0.3", "camera position in world units")
+    add_vector(camera, "--target", 3, "0,0.1,0", "the point looked at (default: 0,0,0 with --eye)")
+    add_vector(
+        camera,
+        "--up",
+        3,
+        "0,0,1",
+        "the world's up (default: 0,1,0; 0,0,1 for a Z-up file): up in the image of --eye's look-at, the "
+        "default framing's and --orbit's axis, the --ground's normal",
+    )
+    add_vector(
         camera,
         "--camera-to-world",
         16,
@@ -185,7 +193,7 @@ def add_render_flags(parser: argparse.ArgumentParser) -> None:
         metavar="DEG",
         help="vertical field of view in degrees, > 0 and < 180 (default: 45; with --orbit too)",
     )
-    _add_vector(
+    add_vector(
         camera,
         "--intrinsics",
         4,
@@ -204,7 +212,7 @@ def add_render_flags(parser: argparse.ArgumentParser) -> None:
         metavar="FLOAT",
         help="an orthographic camera (with --eye or --camera-to-world): the world height the image spans, > 0",
     )
-    _add_vector(
+    add_vector(
         camera,
         "--opencv-K",
         9,
@@ -212,7 +220,7 @@ def add_render_flags(parser: argparse.ArgumentParser) -> None:
         "OpenCV / COLMAP camera matrix K, row-major (pixel centres at integer coordinates), with "
         "--world-to-camera instead of a look-at",
     )
-    _add_vector(
+    add_vector(
         camera,
         "--world-to-camera",
         16,
@@ -315,11 +323,11 @@ def params_from_args(args: argparse.Namespace) -> dict[str, Any]:
             p["camera"]["convention"] = args.convention
     elif args.eye is not None:
         camera: dict[str, Any] = {"eye": list(args.eye), "target": list(args.target or (0.0, 0.0, 0.0))}
-        if args.up is not None:
-            camera["up"] = list(args.up)
         p["camera"] = {**camera, **lens}
-    elif args.target is not None or args.up is not None:
-        raise UsageError("--target and --up need --eye (where the camera is)")
+    elif args.target is not None:
+        raise UsageError("--target needs --eye (where the camera is)")
+    if args.up is not None:
+        p["up"] = list(args.up)
     if args.convention is not None and args.camera_to_world is None:
         raise UsageError("--convention gives the axes of --camera-to-world")
     if args.cameras is not None:

@@ -34,6 +34,8 @@ from service.render.bake_texture import denoise_texels, dilate, texel_points
 from service.render.raytrace import BACKSTEP, EPS_REL, Tracer
 from service.scene import normals as normals_module
 from service.scene.bake_source import BakeSource
+from service.scene.camera import Y_UP, up_frame
+from service.scene.views import Vec3
 
 # Points per Tracer call: ~2 M rays at 64 a point, a few tenths of a second, so progress moves and a
 # cancellation is seen within that.
@@ -58,6 +60,7 @@ class BakeOptions:
     radius: float = 0.1
     margin_px: int = 16
     ground: bool = False
+    up: Vec3 = Y_UP  # the ground's normal
     denoise: bool = False
     seed: int = 0
 
@@ -77,31 +80,39 @@ class BakeArrays:
 # --------------------------------------------------------------------------------------------------
 
 
-def ground_quad(source: BakeSource, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """Two triangles standing in for an infinite floor (+Y up) under the mesh's lowest point. No AO ray
-    (length R) from the mesh reaches past the bounding box grown by R, so that square is infinite enough.
-    It sits FLOOR_GAP self-hit offsets below the lowest vertex: a point resting on it, its normal down, still
-    starts its rays above the floor (moved BACKSTEP offsets along its free-space direction, then one along its
-    normal: 5 in all) and is closed, as a contact is.
+def ground_quad(source: BakeSource, radius: float, up: Vec3 = Y_UP) -> tuple[np.ndarray, np.ndarray]:
+    """Two triangles standing in for an infinite floor facing ``up`` under the mesh's lowest point. No AO ray
+    (length R) from the mesh reaches past the mesh's extent along the floor grown by R, so that square is
+    infinite enough. It sits FLOOR_GAP self-hit offsets below the lowest vertex: a point resting on it, its
+    normal down, still starts its rays above the floor (moved BACKSTEP offsets along its free-space direction,
+    then one along its normal: 5 in all) and is closed, as a contact is.
     """
-    lo, hi = source.bounds
+    # The floor's axes (camera.up_frame: Y up gives x, y, z exactly, so those corners are the world's own).
+    right, u, front = up_frame(up)
+    v = source.vertices.astype(np.float64)
+    a, h, b = v @ right, v @ u, v @ front
     grow = 2.0 * radius + 1e-3 * source.diagonal
-    x0, x1, z0, z1 = lo[0] - grow, hi[0] + grow, lo[2] - grow, hi[2] + grow
-    corners = np.array([[x0, 0, z0], [x1, 0, z0], [x1, 0, z1], [x0, 0, z1]], dtype=np.float64)
+    a0, a1, b0, b1 = a.min() - grow, a.max() + grow, b.min() - grow, b.max() + grow
+    lowest = float(h.min())
+
+    def at(height: float) -> np.ndarray:
+        ab = np.array([[a0, b0], [a1, b0], [a1, b1], [a0, b1]])
+        return ab[:, :1] * right + height * u + ab[:, 1:] * front
+
     # The offset Tracer will use for the mesh and floor together (the same formula as Tracer's scale).
-    allv = np.concatenate([source.vertices, corners + np.array([0.0, lo[1], 0.0])])
+    allv = np.concatenate([source.vertices, at(lowest)])
     diag = float(np.linalg.norm(allv.max(axis=0) - allv.min(axis=0)))
     eps = EPS_REL * max(diag, float(np.abs(allv).max()))
-    corners[:, 1] = lo[1] - FLOOR_GAP * eps
+    corners = at(lowest - FLOOR_GAP * eps)
     base = len(source.vertices)
-    faces = np.array([[0, 2, 1], [0, 3, 2]], dtype=np.int64) + base  # wound to face +Y
+    faces = np.array([[0, 2, 1], [0, 3, 2]], dtype=np.int64) + base  # wound to face up
     return corners, faces
 
 
-def build_tracer(source: BakeSource, radius: float, ground: bool) -> Tracer:
+def build_tracer(source: BakeSource, radius: float, ground: bool, up: Vec3 = Y_UP) -> Tracer:
     v, f = source.vertices, source.faces
     if ground:
-        gv, gf = ground_quad(source, radius)
+        gv, gf = ground_quad(source, radius, up)
         v, f = np.concatenate([v, gv]), np.concatenate([f, gf])
     return Tracer(v, f)
 
@@ -136,16 +147,16 @@ class PreparedScenes:
 
     def __init__(self, size: int = 4, max_triangles: int = 4_000_000) -> None:
         self.size, self.max_triangles = max(int(size), 1), int(max_triangles)
-        self._tracers: OrderedDict[tuple[str, bool, float | None], Tracer] = OrderedDict()
+        self._tracers: OrderedDict[tuple[str, bool, float | None, Vec3 | None], Tracer] = OrderedDict()
         self._points: OrderedDict[str, VertexPoints] = OrderedDict()
 
-    def tracer(self, source: BakeSource, radius: float, ground: bool) -> tuple[Tracer, bool]:
-        k = (source.key, bool(ground), float(radius) if ground else None)
+    def tracer(self, source: BakeSource, radius: float, ground: bool, up: Vec3 = Y_UP) -> tuple[Tracer, bool]:
+        k = (source.key, bool(ground), float(radius) if ground else None, tuple(up) if ground else None)
         hit = self._tracers.get(k)
         if hit is not None:
             self._tracers.move_to_end(k)
             return hit, True
-        tracer = self._tracers[k] = build_tracer(source, radius, ground)
+        tracer = self._tracers[k] = build_tracer(source, radius, ground, up)
         while len(self._tracers) > 1 and (
             len(self._tracers) > self.size or sum(len(t.faces) for t in self._tracers.values()) > self.max_triangles
         ):
@@ -296,8 +307,8 @@ def _prepare(
 
     def scene() -> tuple[Tracer, bool]:
         if prepared is None:
-            return build_tracer(source, opts.radius, opts.ground), False
-        return prepared.tracer(source, opts.radius, opts.ground)
+            return build_tracer(source, opts.radius, opts.ground, opts.up), False
+        return prepared.tracer(source, opts.radius, opts.ground, opts.up)
 
     if not want_vertex:
         tracer, hit = scene()

@@ -39,6 +39,7 @@ def bake_local(
         radius=float(radius),
         margin_px=p.margin_px,
         ground=p.ground,
+        up=tuple(p.up),
         denoise=p.denoise,
         seed=p.seed,
     )

@@ -32,6 +32,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 from service.render.bake import BakeCancelled
 from service.render.bake_worker import BakeFailed, BakeJob, BakeTimedOut, BakeWorker, BakeWorkerDied
 from service.request.errors import RequestError
+from service.request.fields import Direction
 from service.scene.bake_source import BakeSource
 
 log = logging.getLogger("service.bakes")
@@ -72,7 +73,10 @@ class BakeParams(BaseModel):
         "auto", description="file: the mesh's own UVs (422 without); generate: a new atlas; auto: file, else generate"
     )
     margin_px: int = Field(16, ge=0, le=1024, description="texels each chart is dilated by")
-    ground: bool = Field(False, description="an infinite floor (+Y up) under the lowest point occludes too")
+    ground: bool = Field(False, description="an infinite floor facing up under the lowest point occludes too")
+    up: Direction = Field(
+        (0.0, 1.0, 0.0), description="the world's up, the floor's normal: [0, 0, 1] for a Z-up file (many STL files)"
+    )
     bits: Literal[8, 16] = Field(8, description="bits per texel of texture.png")
     mesh_id: str | None = Field(None, max_length=128, description="a mesh uploaded before to /v1/meshes")
     normals: Literal["auto", "smooth", "flat"] = Field("auto", description="as for renders")

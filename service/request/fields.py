@@ -21,7 +21,18 @@ def _three(v: Any) -> Any:
     return v
 
 
+def _direction(v: tuple[float, float, float]) -> tuple[float, float, float]:
+    """The unit vector along ``v``, scaled by its largest part first, so that [1e308, 1e308, 0] is one too."""
+    big = max(abs(c) for c in v)
+    if big == 0:
+        raise ValueError(f"must be a non-zero direction [x, y, z], got {list(v)}")
+    x, y, z = (c / big for c in v)
+    length = math.hypot(x, y, z)
+    return (x / length, y / length, z / length)
+
+
 Finite = Annotated[float, AfterValidator(_finite)]
 Vec3 = Annotated[tuple[Finite, Finite, Finite], BeforeValidator(_three)]
+Direction = Annotated[Vec3, AfterValidator(_direction)]  # a non-zero Vec3, made unit
 Matrix4 = Annotated[list[Annotated[list[Finite], Field(min_length=4, max_length=4)]], Field(min_length=4, max_length=4)]
 Matrix3 = Annotated[list[Annotated[list[Finite], Field(min_length=3, max_length=3)]], Field(min_length=3, max_length=3)]

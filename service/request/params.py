@@ -24,7 +24,7 @@ from service.render.job import DEFAULT_OUTPUTS, OUTPUTS
 from service.render.methods import METHODS, QUALITIES
 from service.render.packing import NORMAL_ENCODINGS
 from service.request.errors import FieldError, RequestError, params_validation_error
-from service.request.fields import Finite, Matrix3, Matrix4, Vec3
+from service.request.fields import Direction, Finite, Matrix3, Matrix4, Vec3
 from service.request.transforms import Transforms
 from service.scene import views
 from service.scene.geometry import NORMAL_MODES
@@ -224,11 +224,12 @@ class Ground(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     point: Vec3 | None = Field(None, description="a point of the plane; default: under the mesh's lowest point")
-    normal: Vec3 = Field((0.0, 1.0, 0.0), description="the plane's up side")
+    normal: Vec3 = Field((0.0, 1.0, 0.0), description="the plane's up side; default: params.up")
     visible: bool = Field(True, description="false: it shades the mesh but no output shows it")
 
-    def spec(self) -> GroundSpec:
-        return GroundSpec(self.point, self.normal, self.visible)
+    def spec(self, up: tuple[float, float, float] = (0.0, 1.0, 0.0)) -> GroundSpec:
+        """The plane, facing ``up`` (the request's) unless it names its own normal."""
+        return GroundSpec(self.point, self.normal if "normal" in self.model_fields_set else up, self.visible)
 
 
 class RenderParams(BaseModel):
@@ -237,7 +238,14 @@ class RenderParams(BaseModel):
     camera: CameraSpec | None = Field(
         None,
         description="the view; default: the sample's own, or for a mesh a look-at framing its bounding sphere from "
-        "the front (+z), 30 degrees towards +x and 20 above, fov_y_deg 45 (meta.note gives the eye)",
+        "the front (+z for Y up, -y for Z up), 30 degrees towards +x and 20 above, fov_y_deg 45 (meta.note gives "
+        "the eye)",
+    )
+    up: Direction = Field(
+        (0.0, 1.0, 0.0),
+        description="the world's up direction, for files that are not Y up (glTF's): [0, 0, 1] for Z up (many "
+        "STL and Blender exports). The default framing and orbit turn about it, a look-at camera without its "
+        "own up and the ground without its own normal take it; a sample's own camera keeps its view",
     )
     cameras: list[CameraSpec] | None = Field(None, min_length=1, description="a batch: one result per camera")
     orbit: Orbit | None = Field(None, description="n views around the mesh instead of camera or cameras")
@@ -327,7 +335,9 @@ class RenderParams(BaseModel):
     ground: Annotated[
         Annotated[bool, Tag("bool")] | Annotated[Ground, Tag("plane")],
         Discriminator(lambda v: "bool" if isinstance(v, bool) else "plane"),
-    ] = Field(False, description="true: a floor under the mesh's lowest point (+Y up), drawn and occluding; or a plane")
+    ] = Field(
+        False, description="true: a floor under the mesh's lowest point (facing up), drawn and occluding; or a plane"
+    )
     sample: SampleName | None = Field(
         None,
         description=f"a built-in scene instead of an uploaded mesh; default: {DEFAULT_SAMPLE.value} when no "

@@ -12,7 +12,8 @@ from service.render import auto, images
 from service.render.job import RenderJob
 from service.render.methods import METHODS, Method
 from service.request.errors import RequestError
-from service.request.params import RenderParams
+from service.request.params import CameraSpec as CameraParams
+from service.request.params import LookAtCamera, RenderParams
 from service.request.resolve import Resolved
 from service.scene import views
 from service.scene.camera import Camera, CameraError
@@ -30,6 +31,7 @@ class View:
     size: tuple[int, int]
     notes: tuple[str, ...] = ()
     frame: dict[str, Any] | None = None
+    up_from_params: bool = False  # its look-at took params.up (so a bad up is that field's)
 
 
 def _spec(where: list[str | int], make: Callable[[], views.CameraSpec]) -> views.CameraSpec:
@@ -39,15 +41,23 @@ def _spec(where: list[str | int], make: Callable[[], views.CameraSpec]) -> views
         raise RequestError(422, ["params", *where, exc.field], str(exc)) from None
 
 
+def _camera_view(where: list[str | int], c: CameraParams, p: RenderParams) -> View:
+    """The view of a camera of the request: a look-at that names no up takes the request's."""
+    inherit = isinstance(c, LookAtCamera) and "up" not in c.model_fields_set
+    if inherit:
+        c = c.model_copy(update={"up": p.up})
+    return View(where, _spec(where, c.spec), (p.width, p.height), up_from_params=inherit)
+
+
 def camera_views(p: RenderParams, r: Resolved) -> list[View]:
     """Every view of the request, in order."""
     size = (p.width, p.height)
     if p.cameras:
-        return [View(["cameras", i], _spec(["cameras", i], c.spec), size) for i, c in enumerate(p.cameras)]
+        return [_camera_view(["cameras", i], c, p) for i, c in enumerate(p.cameras)]
     if p.orbit:
         o = p.orbit
         try:
-            poses = views.orbit_poses(r.base_geometry, o.n, o.elevation_deg, o.fov_y_deg, o.distance)
+            poses = views.orbit_poses(r.base_geometry, o.n, o.elevation_deg, o.fov_y_deg, o.distance, p.up)
         except CameraError as exc:
             raise RequestError(422, ["params", "orbit", exc.field], str(exc)) from None
         return [View(["orbit"], views.CameraSpec.pose(poses[i], o.fov_y_deg), size) for i in o.views]
@@ -66,15 +76,16 @@ def camera_views(p: RenderParams, r: Resolved) -> list[View]:
             out.append(View(["transforms", "frames", i], spec, frame_size, tuple(notes), info))
         return out
     if p.camera is not None:
-        return [View(["camera"], _spec(["camera"], p.camera.spec), size)]
+        return [_camera_view(["camera"], p.camera, p)]
     if r.sample is not None:
         s = r.sample
         return [View(["camera"], views.CameraSpec.look_at(s.eye, s.target, fov_y_deg=s.fov_y_deg), size)]
-    spec = views.framing(r.base_geometry, *size)
+    spec = views.framing(r.base_geometry, *size, up=p.up)
     eye, target = (np.round(np.asarray(v), 4).tolist() for v in (spec.eye, spec.target))
+    up = "" if "up" in p.model_fields_set else " (Y up; give up, e.g. [0, 0, 1], for a file that is not)"
     note = (
         f"no camera given: the mesh framed from eye {eye} towards its centre {target}, fov_y_deg "
-        f"{spec.fov_y_deg:g}; name a camera for another view"
+        f"{spec.fov_y_deg:g}{up}; name a camera for another view"
     )
     return [View(["camera"], spec, size, (note,))]
 
@@ -87,7 +98,7 @@ def radius_for(p: RenderParams, r: Resolved) -> float:
 def ground_spec(p: RenderParams) -> GroundSpec | None:
     if p.ground is False:
         return None
-    return GroundSpec() if p.ground is True else p.ground.spec()
+    return GroundSpec(normal=p.up) if p.ground is True else p.ground.spec(p.up)
 
 
 def add_ground(p: RenderParams, r: Resolved) -> Resolved:
@@ -146,7 +157,12 @@ def plan(p: RenderParams, r: Resolved, s: Settings, renderer: str | None = None)
             field = exc.field
             if v.frame is not None and field in ("camera_to_world", "intrinsics"):
                 field = "transform_matrix" if field == "camera_to_world" else "fl_x"
-            loc = ["params", field] if field in ("near", "far") else ["params", *v.where, field]
+            if field == "up" and v.up_from_params:
+                loc: list[str | int] = ["params", "up"]
+            elif field in ("near", "far"):
+                loc = ["params", field]
+            else:
+                loc = ["params", *v.where, field]
             raise RequestError(422, loc, str(exc)) from None
         meth, samples, note, ao_scale = choose_method(
             p, renderer, width, height, lambda c=camera: views.radius_reach(c, r.geometry, radius)

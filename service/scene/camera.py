@@ -16,6 +16,7 @@ Conventions (also in the README):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -345,19 +346,41 @@ def pixel_rays_world(cam: Camera) -> tuple[np.ndarray, np.ndarray]:
     return origins, dirs
 
 
-def orbit_eye(center: np.ndarray, distance: float, azimuth: float, elevation: float) -> np.ndarray:
-    """Where a camera ``distance`` from ``center`` stands at an azimuth (radians, 0 on +z, towards +x) and an
-    elevation (radians above the horizon, y up)."""
+Y_UP = (0.0, 1.0, 0.0)
+
+
+def up_frame(up: Sequence[float] = Y_UP) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(right, up, front) unit axes of a world whose up is ``up``: front is +z made square to up (glTF's front
+    for Y up), or, where up is within 26 degrees of +-z (Z-up files: STL, Blender), -y (+y for -z): Blender's
+    front view. right = up x front, so Y up gives exactly x, y, z. A CameraError names ``up`` for a zero or
+    non-finite vector."""
+    u = np.asarray(up, dtype=np.float64)
+    length = float(np.linalg.norm(u))
+    if u.shape != (3,) or not np.isfinite(length) or length == 0:
+        raise CameraError("up", "up must be a non-zero, finite vector [x, y, z]")
+    u = u / length
+    f0 = np.array([0.0, 0.0, 1.0]) if abs(u[2]) < 0.9 else np.array([0.0, -np.sign(u[2]), 0.0])
+    front = f0 - (f0 @ u) * u
+    front /= np.linalg.norm(front)
+    return np.cross(u, front), u, front
+
+
+def orbit_eye(
+    center: np.ndarray, distance: float, azimuth: float, elevation: float, up: Sequence[float] = Y_UP
+) -> np.ndarray:
+    """Where a camera ``distance`` from ``center`` stands at an azimuth (radians, 0 at the front, towards the
+    right) and an elevation (radians above the horizon) of the world whose up is ``up`` (:func:`up_frame`;
+    Y up: 0 on +z, towards +x)."""
+    right, u, front = up_frame(up)
     ce = np.cos(elevation)
-    offset = np.array([ce * np.sin(azimuth), np.sin(elevation), ce * np.cos(azimuth)])
+    offset = ce * np.sin(azimuth) * right + np.sin(elevation) * u + ce * np.cos(azimuth) * front
     return np.asarray(center, dtype=np.float64) + distance * offset
 
 
 def orbit_cameras(
-    center: np.ndarray, distance: float, n: int, elevation_deg: float, up: np.ndarray | None = None
+    center: np.ndarray, distance: float, n: int, elevation_deg: float, up: Sequence[float] = Y_UP
 ) -> list[np.ndarray]:
-    """``n`` camera-to-world matrices evenly spaced around ``center`` at an elevation (y up)."""
+    """``n`` camera-to-world matrices evenly spaced around ``center`` at an elevation, turning about ``up``."""
     center = np.asarray(center, dtype=np.float64)
-    up = np.array([0.0, 1.0, 0.0]) if up is None else np.asarray(up, dtype=np.float64)
     el = np.radians(elevation_deg)
-    return [look_at(orbit_eye(center, distance, 2 * np.pi * i / n, el), center, up) for i in range(n)]
+    return [look_at(orbit_eye(center, distance, 2 * np.pi * i / n, el, up), center, up) for i in range(n)]

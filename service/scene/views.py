@@ -222,10 +222,16 @@ def _fit_distance(radius: float, fov_deg: float) -> float:
 
 
 def orbit_poses(
-    geometry: Geometry, n: int, elevation_deg: float, fov_y_deg: float, distance: float | None = None
+    geometry: Geometry,
+    n: int,
+    elevation_deg: float,
+    fov_y_deg: float,
+    distance: float | None = None,
+    up: Vec3 = cam.Y_UP,
 ) -> list[np.ndarray]:
-    """Views around the bounding sphere; the default distance fits the sphere in the vertical fov. A
-    CameraError names ``fov_y_deg`` or ``distance`` where the camera would stand out of reach of floats."""
+    """Views around the bounding sphere, turning about ``up``; the default distance fits the sphere in the
+    vertical fov. A CameraError names ``fov_y_deg`` or ``distance`` where the camera would stand out of reach
+    of floats, ``up`` for a zero vector."""
     center, radius = _bounding_sphere(geometry)
     field = "distance" if distance is not None else "fov_y_deg"
     if distance is None:
@@ -240,22 +246,24 @@ def orbit_poses(
         else:
             msg = f"distance {distance:.3g} is too far to render (at most 1e30 from the origin); bring it closer"
         raise cam.CameraError(field, msg)
-    return cam.orbit_cameras(center, distance, n, elevation_deg)
+    return cam.orbit_cameras(center, distance, n, elevation_deg, up)
 
 
-# The view of a mesh whose request names no camera: from the front (+z, glTF's), turned towards +x and a
-# little above (y up), the whole bounding sphere in frame, so that a first request with a file needs no
-# camera and shows both the mesh's front and one side.
+# The view of a mesh whose request names no camera: from the front (+z, glTF's, for Y up; -y for Z up:
+# camera.up_frame), turned towards the right (+x) and a little above, the whole bounding sphere in frame, so
+# that a first request with a file needs no camera and shows both the mesh's front and one side.
 FRAMING_AZIMUTH_DEG = 30.0
 FRAMING_ELEVATION_DEG = 20.0
 
 
-def framing(geometry: Geometry, width: int, height: int, fov_y_deg: float = DEFAULT_FOV_Y_DEG) -> CameraSpec:
+def framing(
+    geometry: Geometry, width: int, height: int, fov_y_deg: float = DEFAULT_FOV_Y_DEG, up: Vec3 = cam.Y_UP
+) -> CameraSpec:
     """A look-at that frames the mesh's bounding sphere in a ``width`` x ``height`` image (in the narrower
-    of the two fields of view)."""
+    of the two fields of view), ``up`` up in the image."""
     center, radius = _bounding_sphere(geometry)
     half_y = np.radians(fov_y_deg) / 2
     fov_x_deg = float(np.degrees(2 * np.arctan(np.tan(half_y) * width / max(height, 1))))
     distance = _fit_distance(radius, min(fov_y_deg, fov_x_deg))
-    eye = cam.orbit_eye(center, distance, np.radians(FRAMING_AZIMUTH_DEG), np.radians(FRAMING_ELEVATION_DEG))
-    return CameraSpec.look_at(eye, center, fov_y_deg=fov_y_deg)
+    eye = cam.orbit_eye(center, distance, np.radians(FRAMING_AZIMUTH_DEG), np.radians(FRAMING_ELEVATION_DEG), up)
+    return CameraSpec.look_at(eye, center, up, fov_y_deg=fov_y_deg)

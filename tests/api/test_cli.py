@@ -100,9 +100,9 @@ def test_the_flags_make_the_params_the_service_takes() -> None:
     assert p["camera"] == {
         "eye": [-1.0, 2.0, 3.0],
         "target": [0.0, 0.5, 0.0],
-        "up": [0.0, 0.0, 1.0],
         "intrinsics": {"fx": 400.0, "fy": 400.0, "cx": 128.0, "cy": 96.0},
     }
+    assert p["up"] == [0.0, 0.0, 1.0]  # the world's: the look-at takes it (service/request/plan.py)
     model = RenderParams.model_validate(p)  # what the flags make, the service takes
     assert (model.method, model.quality, model.thickness, model.guard_band) == ("gtao", "high", 0.7, 0.1)
     assert model.outputs == ["ao", "depth"] and model.blur is False and model.normal_encoding == "view"
@@ -131,7 +131,7 @@ def _run(argv: list[str], capsys) -> tuple[int, str]:
             'params.thickness: thickness applies to method "gtao"',
         ),
         (["render", "/no/such/mesh.obj", "--eye", "1,1,1"], "mesh file /no/such/mesh.obj does not exist"),
-        (["render", "--target", "1,2,3"], "--target and --up need --eye"),
+        (["render", "--target", "1,2,3"], "--target needs --eye"),
         (["render", "--first", "2"], "need --orbit N"),
         (["render", "--mesh-id", "abc"], "--mesh-id names a mesh cached on a server: give --url too"),
         (["render", "--cameras", "/no/such.json"], "--cameras: cannot read /no/such.json"),

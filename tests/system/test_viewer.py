@@ -170,6 +170,55 @@ def test_the_viewer_renders_a_sample_and_an_uploaded_mesh_and_orbits(server, bro
     page.close()
 
 
+def test_a_z_up_file_is_framed_and_orbited_about_z(server, browser, tmp_path) -> None:
+    """The Up choice: a Z-up STL (Spot turned, as tests/api/test_up.py does) framed again about +z and sent
+    with params.up, so that its look-at stands above the mesh along z, in front of it (-y), and a drag keeps
+    that height."""
+    import trimesh
+
+    spot = trimesh.load(project_mesh("spot.obj"), force="mesh")
+    spot.apply_transform([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])  # +y -> +z, +z -> -y
+    path = tmp_path / "spot_z_up.stl"
+    spot.export(path)
+    page = browser.new_page(viewport={"width": 1500, "height": 950})
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(server.url + "/")
+    _wait_renders(page, 1)
+    page.set_input_files("[data-testid=mesh-input]", str(path))
+    _wait_renders(page, 2)
+    assert "up" not in _params_sent(page)  # Y up until asked
+    page.select_option("[data-testid=up-select]", "z")
+    _wait_renders(page, 3)
+    sent = _params_sent(page)
+    eye, target = sent["camera"]["eye"], sent["camera"]["target"]
+    assert sent["up"] == [0, 0, 1], sent
+    assert eye[2] > target[2] and eye[1] < target[1], sent  # above along z, on the front's side (-y)
+    height = (eye[2] - target[2]) / sum((a - b) ** 2 for a, b in zip(eye, target, strict=True)) ** 0.5
+    assert abs(height - 0.342) < 0.01, height  # the page's framing: 20 degrees above the horizon (sin 20°)
+    meta = json.loads(page.inner_text("[data-testid=meta]"))
+    assert meta["coverage"] > 0.1, meta  # the mesh fills a good part of the view
+    # a horizontal drag turns the eye about z: its height over the target stays
+    box = page.locator("[data-testid=ao-image]").bounding_box()
+    x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(x, y)
+    page.mouse.down()
+    page.mouse.move(x + 100, y, steps=5)
+    page.mouse.up()
+    page.wait_for_function(
+        "n => Number(document.querySelector('[data-testid=status]').dataset.renders) > n "
+        "&& document.querySelector('[data-testid=status]').dataset.state === 'done'",
+        arg=3,
+        timeout=120_000,
+    )
+    page.wait_for_timeout(500)
+    page.wait_for_function("document.querySelector('[data-testid=status]').dataset.state === 'done'")
+    moved = _params_sent(page)["camera"]
+    assert moved["eye"] != eye and abs(moved["eye"][2] - eye[2]) < 1e-3, (moved, eye)
+    assert not errors, errors
+    page.close()
+
+
 def test_a_refused_request_shows_the_services_words(server, browser) -> None:
     page = browser.new_page()
     page.goto(server.url + "/")

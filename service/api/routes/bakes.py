@@ -216,6 +216,7 @@ async def create_bake(
         radius=float(radius),
         margin_px=p.margin_px,
         ground=p.ground,
+        up=tuple(p.up),
         denoise=p.denoise,
         seed=p.seed,
     )

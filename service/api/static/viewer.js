@@ -9,6 +9,8 @@ const DEBOUNCE_MS = 120; // re-render this long after the last drag step (a rend
 const state = {
   source: null, // {sample: name} or {mesh_id: id}
   orbit: null, // {target: [x,y,z], distance, azimuth, elevation} in radians, around target
+  up: "y", // the world's up (UP_FRAMES): "z" for a Z-up file, sent as params.up
+  bounds: null, // an uploaded mesh's, for framing it again when up changes
   fov: 45,
   inFlight: false,
   again: false, // a render was asked for while one was in flight: send one more with the latest camera
@@ -42,14 +44,23 @@ function errorText(status, body) {
 }
 
 // -- camera ------------------------------------------------------------------------------------------------
+// The orbit's axes for each up the page offers: the service's own (service/scene/camera.py: up_frame), so
+// azimuth 0 is the mesh's front, +z for Y up and -y for Z up.
+const UP_FRAMES = {
+  y: { right: [1, 0, 0], up: [0, 1, 0], front: [0, 0, 1] },
+  z: { right: [1, 0, 0], up: [0, 0, 1], front: [0, -1, 0] },
+};
+const dot = (a, b) => a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+
 function orbitFromLookAt(eye, target) {
+  const f = UP_FRAMES[state.up];
   const d = [eye[0] - target[0], eye[1] - target[1], eye[2] - target[2]];
   const distance = Math.hypot(d[0], d[1], d[2]) || 1;
   return {
     target: target.slice(),
     distance,
-    azimuth: Math.atan2(d[0], d[2]),
-    elevation: Math.asin(Math.max(-1, Math.min(1, d[1] / distance))),
+    azimuth: Math.atan2(dot(d, f.right), dot(d, f.front)),
+    elevation: Math.asin(Math.max(-1, Math.min(1, dot(d, f.up) / distance))),
   };
 }
 
@@ -62,12 +73,10 @@ function orbitFromBounds(bounds, fov) {
 }
 
 function eyeOf(o) {
+  const f = UP_FRAMES[state.up];
   const c = Math.cos(o.elevation);
-  return [
-    o.target[0] + o.distance * c * Math.sin(o.azimuth),
-    o.target[1] + o.distance * Math.sin(o.elevation),
-    o.target[2] + o.distance * c * Math.cos(o.azimuth),
-  ];
+  const [a, b, e] = [c * Math.sin(o.azimuth), c * Math.cos(o.azimuth), Math.sin(o.elevation)];
+  return [0, 1, 2].map((i) => o.target[i] + o.distance * (a * f.right[i] + b * f.front[i] + e * f.up[i]));
 }
 
 const round = (v) => Math.round(v * 1e5) / 1e5;
@@ -84,6 +93,7 @@ function params() {
   if ($("quality").value) p.quality = $("quality").value;
   if ($("radius").value !== "") p.radius = Number($("radius").value);
   Object.assign(p, state.source);
+  if (state.up !== "y") p.up = UP_FRAMES[state.up].up; // the look-at's up, and the ground's if one is asked
   if (state.orbit) {
     p.camera = { eye: eyeOf(state.orbit).map(round), target: state.orbit.target.map(round), fov_y_deg: state.fov };
   }
@@ -167,6 +177,7 @@ function chooseSample(name) {
   const s = state.samples[name];
   if (!s) return;
   state.source = { sample: name };
+  state.bounds = null;
   state.fov = s.camera.fov_y_deg;
   state.orbit = orbitFromLookAt(s.camera.eye, s.camera.target);
   $("radius").placeholder = `default (${s.radius})`;
@@ -183,6 +194,7 @@ async function uploadMesh(file) {
     return false;
   }
   state.source = { mesh_id: body.mesh_id };
+  state.bounds = body.bounds;
   state.fov = 45;
   state.orbit = orbitFromBounds(body.bounds, state.fov);
   const [lo, hi] = body.bounds;
@@ -261,6 +273,15 @@ async function start() {
   $("mesh").addEventListener("change", async () => {
     const file = $("mesh").files[0];
     if (file && (await uploadMesh(file))) render();
+  });
+  $("up").addEventListener("change", () => {
+    // An uploaded mesh is framed again about the new axis; a sample's view stays where it is, its orbit
+    // re-read about the new axis.
+    const eye = state.orbit && eyeOf(state.orbit);
+    state.up = $("up").value;
+    if (state.bounds) state.orbit = orbitFromBounds(state.bounds, state.fov);
+    else if (eye) state.orbit = orbitFromLookAt(eye, state.orbit.target);
+    render();
   });
   for (const id of ["method", "quality", "size", "blur"]) $(id).addEventListener("change", render);
   $("outputs").addEventListener("change", render);
