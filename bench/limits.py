@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import statistics
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -27,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from bench import scenes
-from bench.harness import Bench, ao_of, eval_mask, job_for, metrics, reference_for
+from bench import reference_cache, scenes
+from bench.harness import REFERENCE_RAYS, Bench, ao_of, eval_mask, job_for, metrics, reference_for
 from service.render.job import MeshData, RenderJob
 from service.scene import solid
 
@@ -206,6 +207,87 @@ def triangles(bench: Bench, repeats: int) -> list[dict[str, Any]]:
     return rows
 
 
+# The default method (rtao at half resolution) over a level of detail: the LOD views above, and the bunny
+# scene subdivided twice (1.1M triangles, a dense scan's count), which the default otherwise rasterises whole.
+DEFAULT_LOD_CASES = [
+    ("stanford-bunny/front", 256, 0),
+    ("stanford-bunny/back", 256, 0),
+    ("rocker-arm/above", 256, 0),
+    ("stanford-bunny/front", 256, 2),
+    ("stanford-bunny/front", 512, 2),
+]
+
+
+def _subdivided(g: Any, times: int) -> Any:
+    import trimesh
+
+    from service.scene.mesh import geometry_from_arrays
+
+    v, f = g.vertices, g.faces
+    for _ in range(times):
+        v, f = trimesh.remesh.subdivide(v, f)
+    return geometry_from_arrays(v, f, normals="smooth", mesh_id=f"{g.mesh_id}:subdivided{times}")
+
+
+def default_lod(bench: Bench, repeats: int) -> list[dict[str, Any]]:
+    """The default (no method named) with ``lod`` auto against off: its frame (sum of the passes; medians of
+    N, interleaved), the level drawn, and the AO against the reference on the full mesh's evaluation mask."""
+    from service.render import auto
+
+    choice = auto.default_choice(bench.renderer, True, ("full", "half"))
+    rows = []
+    for name, size, subdivisions in DEFAULT_LOD_CASES:
+        bv = _view(name)
+        g = bv.scene.geometry if not subdivisions else _subdivided(bv.scene.geometry, subdivisions)
+        base = job_for(bv, size, choice.method)
+        base = dataclasses.replace(
+            base, samples=choice.samples, ao_scale=choice.ao_scale, mesh=MeshData.of(g), mesh_id=g.mesh_id
+        )
+        jobs = {k: dataclasses.replace(base, lod=k) for k in (False, True)}
+        ms: dict[bool, list[float]] = {k: [] for k in jobs}
+        results = {k: bench.render(j) for k, j in jobs.items()}  # warm: the level built, the scene traced once
+        for _ in range(repeats):
+            for k, j in jobs.items():
+                ms[k].append(sum(bench.render(j).timings_ms.values()))
+        ref = reference_cache.reference(g, base.camera, bv.scene.radius, REFERENCE_RAYS)
+        mask = eval_mask(results[False].gbuffer, ref, base.camera)
+        psnr = {k: metrics(ao_of(r), ref["ao"], mask)["psnr"] for k, r in results.items()}
+        row = {
+            "view": name,
+            "size": size,
+            "triangles": len(g.faces),
+            "method": f"{choice.method}/{choice.preset}" + (" at half resolution" if choice.ao_scale < 1 else ""),
+            "level": results[True].lod_level,
+            "level_triangles": results[True].lod_triangles,
+            "ms_full": statistics.median(ms[False]),
+            "ms_lod": statistics.median(ms[True]),
+            "psnr_full": psnr[False],
+            "psnr_lod": psnr[True],
+        }
+        rows.append(row)
+        print(
+            f"default lod {name} {size}² ({len(g.faces)} triangles): level {row['level']}, "
+            f"{row['ms_full']:.1f} -> {row['ms_lod']:.1f} ms, {psnr[False]:.2f} -> {psnr[True]:.2f} dB",
+            flush=True,
+        )
+    return rows
+
+
+def default_lod_table(rows: list[dict[str, Any]]) -> str:
+    out = [
+        "| view | size | triangles | level drawn (triangles) | frame ms: full mesh | with lod | ratio | "
+        "PSNR full | with lod | dPSNR |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        out.append(
+            f"| {r['view']} | {r['size']}² | {r['triangles']:,} | {r['level']} ({r['level_triangles']:,}) | "
+            f"{r['ms_full']:.1f} | {r['ms_lod']:.1f} | {r['ms_lod'] / r['ms_full']:.2f} | {r['psnr_full']:.2f} | "
+            f"{r['psnr_lod']:.2f} | {r['psnr_lod'] - r['psnr_full']:+.2f} |"
+        )
+    return "\n".join(out)
+
+
 def triangles_table(rows: list[dict[str, Any]]) -> str:
     out = [
         "| view | size | triangles | px per triangle | level (triangles) | G-buffer ms: full | at the level | "
@@ -236,6 +318,12 @@ def rays_table(rows: list[dict[str, Any]]) -> str:
             f"{r['tracer_mrays_s']:.1f} | {r['rtao_mrays_s']:.1f} | {r['tracer_ratio']:.2f} | {r['rtao_ratio']:.2f} |"
         )
     return "\n".join(out)
+
+
+def _traced_min_level() -> int:
+    from service.render import lod
+
+    return lod.TRACED_MIN_LEVEL
 
 
 def _target() -> str:
@@ -346,6 +434,7 @@ def measure(quick: bool = False) -> dict[str, Any]:
         return {
             "rays": rays(bench, 5 if quick else 15),
             "triangles": triangles(bench, 3 if quick else 9),
+            "default_lod": default_lod(bench, 3 if quick else 9),
             "passes": passes(bench, 3 if quick else 9),
             "half": half_resolution(bench, 2 if quick else 5, HALF_VIEWS[:2] if quick else HALF_VIEWS),
         }
@@ -368,6 +457,12 @@ def tables(r: dict[str, Any]) -> str:
             "coarsest level (~2k triangles: a light mesh covering the same pixels); the AO error the level "
             "adds against the ray-traced reference, on the full mesh's evaluation mask (negative: worse).\n",
             triangles_table(r["triangles"]),
+            "\nThe default (no method named: rtao, traced on the CPU) over a level of detail: it draws the level "
+            f"only from level {_traced_min_level()} on, finds its points by primary rays against the full mesh and "
+            "guides its denoiser by that surface (service/render/cpu_methods.py: traced_points, traced_guide); "
+            "the frame (sum of the passes, medians of N, interleaved) and the AO against the reference on the "
+            "full mesh's evaluation mask. The last rows are the bunny scene subdivided twice, as a dense scan.\n",
+            default_lod_table(r["default_lod"]) if "default_lod" in r else "(not measured in this run)",
             f"\n## The passes of a 512² frame ({PASS_VIEW}, all three outputs, best of N each, ms)\n",
             passes_table(r["passes"]),
             '\n## Half-resolution AO (ao_resolution "half") at 512²\n',

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from service.render import embree_native, packing, ray_kernels
+from service.render import embree_hits, embree_native, packing, ray_kernels, raytrace
 from service.render.job import CpuAO, MeshData, RasterSurface, RenderJob
 from service.render.methods import METHODS
 from service.render.raytrace import BACKSTEP, Tracer, reference_ao
@@ -123,16 +123,23 @@ def gbuffer_surface(
     return mask, points, normals
 
 
-def _with_bent(job: RenderJob, ao: np.ndarray, bent_world: np.ndarray | None, mask: np.ndarray, rays: int) -> CpuAO:
+def _with_bent(
+    job: RenderJob,
+    ao: np.ndarray,
+    bent_world: np.ndarray | None,
+    mask: np.ndarray,
+    rays: int,
+    guide: np.ndarray | None = None,
+) -> CpuAO:
     """AO, with (H,W,3) camera-space bent normals when the job asks for them."""
     if not job.bent_normal:
-        return CpuAO(ao, None, rays)
+        return CpuAO(ao, None, rays, guide)
     out = np.zeros((*ao.shape, 3), dtype=np.float32)
     if bent_world is not None:
         # float32 on both sides: a float32 @ float64 product takes numpy's slow mixed path (41 ms at 512²).
         rot = np.ascontiguousarray(job.camera.view[:3, :3].T, dtype=np.float32)
         out[mask] = np.asarray(bent_world, dtype=np.float32) @ rot
-    return CpuAO(ao, out, rays)
+    return CpuAO(ao, out, rays, guide)
 
 
 # rtao's phased trace: a first part of each pixel's rays everywhere, the rest only where some pixel of a window
@@ -220,20 +227,163 @@ def raster_points(
     return mask, points, normals
 
 
+def camera_points(
+    tracer: Tracer,
+    pixels: np.ndarray,
+    width: int,
+    col_ray: np.ndarray,
+    row_ray: np.ndarray,
+    orthographic: bool,
+    rot: np.ndarray,
+    t: np.ndarray,
+    backstep: float,
+    lift: float,
+    vertex_normals: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """The surface each pixel's primary ray meets, as an AO origin: for pixel indices ``pixels`` (row-major,
+    ``width`` wide), the ray through the pixel centre (col_ray, row_ray: the camera-space ray's x per column
+    and y per row at z = -1; rot, t: camera-to-world; orthographic rays leave the camera plane along -z), its
+    hit stepped back ``backstep`` along the ray and lifted ``lift`` along the triangle's normal turned
+    towards the camera. Returns points (N,3), those normals (N,3), both float64, hit (N,) bool (where False
+    the row is undefined) and, given the mesh's per-vertex normals, those interpolated at the hit, unit and
+    facing the camera as the G-buffer's are (else None). One compiled loop a chunk where Embree is called
+    directly (embree_hits.camera_surface_points); else :func:`camera_points_numpy`, its twin."""
+    scene = tracer._scene
+    n = len(pixels)
+    if not isinstance(scene, embree_native.NativeScene):
+        return camera_points_numpy(
+            tracer, pixels, width, col_ray, row_ray, orthographic, rot, t, backstep, lift, vertex_normals
+        )
+    points, normals, hit = np.empty((n, 3)), np.empty((n, 3)), np.zeros(n, dtype=bool)
+    vn = np.zeros((0, 3), np.float32) if vertex_normals is None else vertex_normals
+    vn = np.ascontiguousarray(vn, dtype=np.float32)
+    smooth = np.empty((n if len(vn) else 0, 3))
+    px = np.ascontiguousarray(pixels, dtype=np.int64)
+    rot, t = np.ascontiguousarray(rot, dtype=np.float64), np.ascontiguousarray(t, dtype=np.float64)
+    col_ray, row_ray = (np.ascontiguousarray(r, dtype=np.float64) for r in (col_ray, row_ray))
+
+    def work(s: int, e: int) -> None:
+        out = points[s:e], normals[s:e], hit[s:e], vn, smooth[s:e] if len(vn) else smooth
+        embree_hits.surface_points(scene, px[s:e], width, col_ray, row_ray, orthographic, rot, t, backstep, lift, *out)
+
+    raytrace.parallel_chunks(n, raytrace.CHUNK_RAYS, work)
+    return points, normals, hit, smooth if len(vn) else None
+
+
+def camera_points_numpy(
+    tracer: Tracer,
+    pixels: np.ndarray,
+    width: int,
+    col_ray: np.ndarray,
+    row_ray: np.ndarray,
+    orthographic: bool,
+    rot: np.ndarray,
+    t: np.ndarray,
+    backstep: float,
+    lift: float,
+    vertex_normals: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """:func:`camera_points` in NumPy (its twin, and the path without native Embree): the pixels' rays,
+    raytrace.primary_hits, then the step back and the lift."""
+    rows, cols = np.divmod(np.asarray(pixels, dtype=np.int64), width)
+    x, y = np.asarray(col_ray, dtype=np.float64)[cols], np.asarray(row_ray, dtype=np.float64)[rows]
+    rot = np.asarray(rot, dtype=np.float64)
+    if orthographic:
+        origins = np.stack([x, y, np.zeros_like(x)], axis=1) @ rot.T + t
+        dirs = np.broadcast_to(-rot[:, 2], origins.shape)
+    else:
+        dirs = np.stack([x, y, -np.ones_like(x)], axis=1) @ rot.T
+        origins = np.broadcast_to(np.asarray(t, dtype=np.float64), dirs.shape)
+    dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    _, tri, normal, position = raytrace.primary_hits(tracer, origins, dirs)
+    hit = tri >= 0
+    smooth = None
+    if vertex_normals is not None:
+        smooth = normal.copy()
+        if hit.any():
+            s = tracer.interpolate(np.asarray(vertex_normals, dtype=np.float32), position[hit], tri[hit])
+            length = np.linalg.norm(s, axis=1, keepdims=True)
+            s = np.where(length > 1e-6, s / np.maximum(length, 1e-300), normal[hit])
+            smooth[hit] = raytrace.camera_facing(s, dirs[hit])
+    return position - backstep * dirs + lift * normal, normal, hit, smooth
+
+
+def traced_points(
+    job: RenderJob,
+    gbuffer: np.ndarray,
+    tracer: Tracer,
+    backstep: float,
+    lift: float,
+    vertex_normals: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """Mask (H,W), world points and unit normals (M,3) of the G-buffer's surface pixels, found by the pixel
+    centre's primary ray against the traced (full) mesh, as the reference finds its own
+    (:func:`camera_points`): the hit stepped back ``backstep`` along the ray, then ``lift`` along the hit
+    triangle's normal turned towards the camera. For a G-buffer drawn from a level of detail, whose surface
+    is not the traced mesh's (a point rebuilt on it may lie inside the true one and read as occluded). A
+    pixel whose ray misses the mesh (a level's silhouette a little wider than the mesh's) leaves the mask: it
+    stays open, as the reference's misses do. Also the mesh's ``vertex_normals`` interpolated at the hits
+    (what its G-buffer would hold), when given."""
+    cam = job.camera
+    h, w = gbuffer.shape[:2]
+    word = np.ascontiguousarray(gbuffer).view("<u4").reshape(h, w)
+    mask = ((word >> 8) & 0xFF00 | (word >> 24)) != packing.BACKGROUND_CODE
+    pixels = np.flatnonzero(mask)
+    col_ray, row_ray = _ray_tables(cam)
+    rot, t = cam.camera_to_world[:3, :3], cam.camera_to_world[:3, 3]
+    ortho = bool(cam.orthographic)
+    points, normals, hit, smooth = camera_points(
+        tracer, pixels, w, col_ray, row_ray, ortho, rot, t, backstep, lift, vertex_normals
+    )
+    mask.flat[pixels[~hit]] = False
+    return mask, points[hit], normals[hit], None if smooth is None else smooth[hit]
+
+
+def traced_guide(
+    job: RenderJob, gbuffer: np.ndarray, mask: np.ndarray, points: np.ndarray, normals: np.ndarray
+) -> np.ndarray:
+    """The packed G-buffer with the traced surface in place of the drawn level's where a ray hit: the depth
+    of the points and the mesh's normals there, as its own G-buffer would hold them, which the denoiser's
+    weights then read (the level's own, faceted at lod.LEVEL_CREASE_DEG, kept its a-trous from averaging
+    across their edges)."""
+    cam = job.camera
+    c2w = cam.camera_to_world
+    rot, t = c2w[:3, :3], c2w[:3, 3]
+    local = (points - t) @ rot  # camera space
+    n_cam = normals @ rot
+    guide = gbuffer.copy()
+    if job.normal_encoding == "view":
+        rows, cols = np.nonzero(mask)
+        to_eye = packing.pixel_to_eye(cam.width, cam.height, cam.scale, cam.offset, cam.orthographic)[rows, cols]
+        guide[mask] = packing.pack_view(n_cam, -local[:, 2], cam.far, to_eye)
+    else:
+        guide[mask] = packing.pack(n_cam, -local[:, 2], cam.far)
+    return guide
+
+
 def rtao(
     tracers: TracerCache,
     job: RenderJob,
     gbuffer: np.ndarray,
     mesh: MeshData | None,
     surface: RasterSurface | None = None,
+    level: int = 0,
 ) -> CpuAO:
+    """``level``: the level of detail the G-buffer was drawn from (render/lod.py); above 0 the points come
+    from primary rays against the full mesh (:func:`traced_points`), else from ``surface`` when given."""
     if mesh is None:
         raise RuntimeError("rtao needs the mesh arrays")
     h, w = gbuffer.shape[:2]
     ao = np.ones((h, w), dtype=np.float32)
     tracer = tracers.get(mesh)
     offset = float(_params(job)["offset"]) * job.radius
-    if surface is None:
+    guide = None
+    if level > 0:
+        mask, points, normals, smooth = traced_points(
+            job, gbuffer, tracer, BACKSTEP * tracer.epsilon, offset, mesh.normals
+        )
+        guide = traced_guide(job, gbuffer, mask, points, normals if smooth is None else smooth)
+    elif surface is None:
         # Rebuilt from the G-buffer, a point is lifted off the surface along the normal by the tuned offset
         # plus one depth quantum, the most the 16-bit depth leaves a rebuilt point behind the surface (a
         # point below it sees its own surface from behind and reads as occluded).
@@ -241,15 +391,15 @@ def rtao(
     else:
         mask, points, normals = raster_points(job, gbuffer, surface, BACKSTEP * tracer.epsilon, offset)
     if not mask.any():
-        return _with_bent(job, ao, None, mask, 0)
+        return _with_bent(job, ao, None, mask, 0, guide)
     if job.bent_normal:  # every direction's answer sums into the bent normal: one trace
         ids = np.flatnonzero(mask)
         ao[mask], bent = tracer.ambient_occlusion(
             points, normals, job.radius, job.samples, seed=job.seed, point_ids=ids, bent=True
         )
-        return _with_bent(job, ao, bent, mask, len(ids) * job.samples)
+        return _with_bent(job, ao, bent, mask, len(ids) * job.samples, guide)
     ao[mask], traced = phased_ao(tracer, mask, points, normals, job.radius, job.samples, job.seed)
-    return CpuAO(ao, None, traced)
+    return CpuAO(ao, None, traced, guide)
 
 
 def reference(
@@ -284,8 +434,12 @@ def reference(
 def register_cpu_methods(pipeline: Any) -> None:
     ray_kernels.warm_up()  # compile or load the kernels now, not in the first rtao request
     embree_native.warm_up()
+    embree_hits.warm_up()
     tracers = TracerCache(getattr(pipeline, "mesh_cache_size", 8))
-    pipeline.cpu_methods["rtao"] = lambda job, gbuf, mesh, surface=None: rtao(tracers, job, gbuf, mesh, surface)
-    pipeline.cpu_methods["reference"] = lambda job, gbuf, mesh, surface=None: reference(
+    pipeline.cpu_methods["rtao"] = lambda job, gbuf, mesh, surface=None, level=0: rtao(
+        tracers, job, gbuf, mesh, surface, level
+    )
+    # (the reference always rasterises the full mesh: plan.py draws it no level)
+    pipeline.cpu_methods["reference"] = lambda job, gbuf, mesh, surface=None, level=0: reference(
         tracers, job, gbuf, mesh, surface
     )

@@ -11,8 +11,8 @@ on the bunny's 2.3 M rays) and keeps only the open fraction.
 
 Same flags as embreex (``RTC_SCENE_FLAG_ROBUST``, the default build quality), the same vertex layout (16-byte
 stride), ``tnear`` 0, so an occlusion query answers what embreex's does; the tests hold the two equal ray for
-ray. Closest-hit queries (``query='INTERSECT'``) still go to an embreex scene, built on first use: primary
-rays are few and their hit record's layout varies with Embree's build options.
+ray. Closest hits (the tracer's primary rays) are service/render/embree_hits.py's, on the same scene; ``run``
+with ``query='INTERSECT'`` or ``output`` still goes to an embreex scene, built on first use.
 
 :func:`available` is false (and the tracer keeps to embreex) where the library cannot be found or is not
 Embree 4; ``SSAO_EMBREE_NATIVE=false`` (service.settings) turns this module off.
@@ -81,6 +81,7 @@ class _Library:
         self.commit_scene = fn("rtcCommitScene", None, _P)
         self.release_scene = fn("rtcReleaseScene", None, _P)
         self.occluded1 = int(ctypes.cast(lib.rtcOccluded1, _P).value or 0)
+        self.intersect1 = int(ctypes.cast(lib.rtcIntersect1, _P).value or 0)  # embree_hits' loops
         self.occluded8 = int(ctypes.cast(lib.rtcOccluded8, _P).value or 0)
         self.device = self.new_device(None)
         if not self.device:
@@ -152,8 +153,8 @@ class NativeScene:
         lib = _library()
         if lib is None:
             raise RuntimeError(f"native Embree unavailable: {_WHY}")
-        self._lib = lib
-        self._mesh = (vertices, faces)
+        self.lib = lib
+        self.mesh = (vertices, faces)  # as Embree was given them (float32, int32)
         self._embreex: Any = None
         self._embreex_lock = threading.Lock()
         self.handle = 0
@@ -182,7 +183,7 @@ class NativeScene:
 
     def __del__(self) -> None:
         if getattr(self, "handle", 0):
-            self._lib.release_scene(self.handle)
+            self.lib.release_scene(self.handle)
             self.handle = 0
 
     def run(
@@ -197,7 +198,7 @@ class NativeScene:
             n = len(origins)
             tfar = np.broadcast_to(np.asarray(1e37 if dists is None else dists, dtype=np.float32), (n,))
             hits = np.empty(n, dtype=np.int32)
-            occluded_rays(self._lib.occluded1, self.handle, origins, directions, tfar, hits)
+            occluded_rays(self.lib.occluded1, self.handle, origins, directions, tfar, hits)
             return hits
         return self._closest().run(origins, directions, dists=dists, query=query, output=output)
 
@@ -207,7 +208,7 @@ class NativeScene:
                 from embreex import mesh_construction, rtcore_scene
 
                 scene = rtcore_scene.EmbreeScene()
-                mesh_construction.TriangleMesh(scene, *self._mesh)
+                mesh_construction.TriangleMesh(scene, *self.mesh)
                 one = np.zeros((1, 3), dtype=np.float32)
                 scene.run(one, one + np.float32([0, 0, 1]), query="OCCLUDED")  # commit here, not in a race
                 self._embreex = scene
@@ -215,7 +216,7 @@ class NativeScene:
 
     def occlusion_ao(self, *args: Any) -> None:
         """:func:`occlusion_ao` on this scene (the arguments after ``scene``)."""
-        occlusion_ao(self._lib.occluded8, self.handle, *args)
+        occlusion_ao(self.lib.occluded8, self.handle, *args)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -242,8 +243,9 @@ def _call_occluded8(typingctx, fn, valid, scene, ray):  # type: ignore[no-untype
 
 
 @intrinsic
-def _call_occluded1(typingctx, fn, scene, ray):  # type: ignore[no-untyped-def]  # pragma: no cover
-    """rtcOccluded1(scene, ray, NULL) through the function's address."""
+def call_ray1(typingctx, fn, scene, ray):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """rtcOccluded1(scene, ray, NULL) (or rtcIntersect1(scene, rayhit, NULL), of the same signature) through
+    the function's address."""
     sig = types.void(types.uint64, types.uint64, types.uint64)
 
     def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
@@ -320,7 +322,7 @@ def occluded_rays(
         lanes[4], lanes[5], lanes[6], lanes[7] = dirs[i, 0], dirs[i, 1], dirs[i, 2], 0.0
         lanes[8] = tfar[i]
         words[9], words[10], words[11] = 0xFFFFFFFF, 0, 0  # mask, id, flags
-        _call_occluded1(_U64(fn), _U64(scene), ptr)
+        call_ray1(_U64(fn), _U64(scene), ptr)
         hits[i] = 0 if lanes[8] < _F32(0.0) else -1
 
 

@@ -12,6 +12,7 @@ import numpy as np
 
 from service.render import draw_order, lod
 from service.render.job import MeshData, RenderJob
+from service.render.methods import METHODS
 from service.scene import solid
 from service.scene.camera import Camera
 
@@ -305,7 +306,7 @@ class GpuMeshes:
             data = self._data[job.mesh_id]
             gm.lods = lod.MeshLods(data.vertices, data.faces)
         level, density = lod.choose_level(gm.lods, job.camera)
-        if level == 0:
+        if level < (lod.TRACED_MIN_LEVEL if METHODS[job.method].raster_surface else 1):
             return gm, 0, density
         if level not in gm.levels:
             lv = gm.lods.level(level)

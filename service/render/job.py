@@ -140,8 +140,10 @@ class RasterSurface:
 class CpuAO:
     """What a CPU method (service/render/cpu_methods.py) gives the pipeline: AO (H,W) float32 in [0, 1], row
     0 at the top; bent normals (H,W,3) float32 in camera space when the job asked for them; the AO rays it
-    traced (RenderResult.rays_traced)."""
+    traced (RenderResult.rays_traced); and the packed G-buffer its denoiser should be guided by, where it is
+    not the drawn one (rtao over a level of detail: the surface it traced)."""
 
     ao: np.ndarray
     bent: np.ndarray | None = None
     rays: int = 0
+    guide: np.ndarray | None = None

@@ -15,8 +15,10 @@ projected area of the faces in the view (:func:`pixels_per_triangle`).
 Where it must not be used (request ``"lod": "off"``): thin features one or two triangles wide (a wire, a
 blade, the slats of a fence) collapse or thicken; silhouettes move by up to the decimation error, so
 anything that compares edges pixel for pixel against the full mesh (masks, a reference image) should
-rasterise the full mesh. The CPU methods (rtao, reference) always use it: they trace the full mesh, and a
-rebuilt point on a decimated surface may lie inside the true one and read as occluded.
+rasterise the full mesh. The reference always does. rtao traces the full mesh, where a point rebuilt on a
+decimated surface may lie inside the true one and read as occluded: over a level (from TRACED_MIN_LEVEL on)
+it finds its points by primary rays against the full mesh, and the level gives its outputs and the guide
+of its denoiser and upsample.
 """
 
 from __future__ import annotations
@@ -32,6 +34,12 @@ from service.scene.camera import Camera
 # arm, tight framings included): at 4 the worst level costs -0.20 dB (bunny side, gtao), at 5 -0.33 (coarser
 # levels on the side and tight views), so 4.
 TARGET_PIXELS = 4.0
+# rtao (Method.raster_surface) draws a level only from this one on: over a level it finds its points by primary
+# rays against the full mesh (cpu_methods.traced_points), which a level of half the triangles does not repay
+# (the default, rtao high at half resolution, interleaved, level against full mesh: stanford-bunny/back 512²,
+# level 1, 1.05x; at level 2 the bunny at 256² 0.94x, the rocker arm 1.00x; a 1.1M-triangle bunny at
+# levels 4 and 6: 0.51x at 512², 0.24x at 256²).
+TRACED_MIN_LEVEL = 2
 # Levels stop halving here: below a few thousand triangles a G-buffer's cost is its pixels.
 MIN_TRIANGLES = 2000
 # Meshes below this are never decimated (nothing to win).

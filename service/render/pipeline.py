@@ -74,6 +74,7 @@ class _Frame:
     t0: float = field(default_factory=time.perf_counter)
     gbuffer: np.ndarray | None = None  # the G-buffer once read back (a CPU method's pass reads it first)
     rays: int = 0  # AO rays a CPU method traced
+    level: int = 0  # the level of detail the G-buffer was drawn from (lod.py; 0 the mesh itself)
 
     def own(self, obj: Any) -> Any:
         self.owned.append(obj)
@@ -223,6 +224,7 @@ class Pipeline:
         frame.lap("upload")
         built = len(gm.levels)
         draw, level, density = self.meshes.level(job, gm)
+        frame.level = level
         if len(gm.levels) != built:
             frame.lap("lod")  # a level built for this view: decimation and upload, once per mesh and level
         gtex, extra = self._gbuffer_pass(job, draw, frame, level)
@@ -399,10 +401,11 @@ class Pipeline:
                 texels = np.frombuffer(extra["raster"].read(alignment=1), dtype=np.uint32).reshape(h, w, 2)
                 raster = RasterSurface(np.ascontiguousarray(texels[::-1]))
             frame.lap("gbuffer_readback")
-            got = fn(job, gbuf, self.mesh_data(job.mesh_id), raster)
+            got = fn(job, gbuf, self.mesh_data(job.mesh_id), raster, frame.level)
             ao, bent_cpu, frame.rays = got.ao, got.bent, got.rays
             if job.blur:
-                out.write(packing.guided(ao[::-1], gbuf[::-1], out.dtype).tobytes(), alignment=1)
+                guide = gbuf if got.guide is None else got.guide
+                out.write(packing.guided(ao[::-1], guide[::-1], out.dtype).tobytes(), alignment=1)
             elif job.ao_float:
                 out.write(np.ascontiguousarray(ao[::-1], dtype=np.float32).tobytes(), alignment=1)
             else:

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 from embreex import mesh_construction, rtcore_scene
 
-from service.render import embree_native, ray_kernels, ray_pattern
+from service.render import embree_hits, embree_native, ray_kernels, ray_pattern
 from service.settings import available_cpus
 
 # Rays per traced batch: bounds memory (about 100 bytes a ray of temporaries) while keeping embreex's
@@ -108,7 +108,7 @@ def _pool(workers: int) -> ThreadPoolExecutor:
         return pool
 
 
-def _parallel_chunks(n: int, chunk: int, work: Callable[[int, int], None]) -> None:
+def parallel_chunks(n: int, chunk: int, work: Callable[[int, int], None]) -> None:
     """Call work(start, stop) over [0, n) in chunks, on a thread pool when there is more than one chunk
     (embreex and the big NumPy ops release the GIL). Each chunk writes its own slice of the outputs."""
     if n == 0:
@@ -171,7 +171,6 @@ class Tracer:
             raise ValueError("face index out of range")
         self.vertices = np.ascontiguousarray(v, dtype=np.float32)
         self.faces = np.ascontiguousarray(f, dtype=np.int32)
-        self._face_normals: np.ndarray | None = None
         if len(v):
             diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
             self.scale = max(diag, float(np.abs(v).max()), np.finfo(np.float32).tiny)
@@ -190,18 +189,6 @@ class Tracer:
                 # concurrent first queries from the pool cannot race on the commit.
                 one = np.zeros((1, 3), dtype=np.float32)
                 self._scene.run(one, one + np.float32([0, 0, 1]), query="OCCLUDED")
-
-    @property
-    def face_normals(self) -> np.ndarray:
-        """(F, 3) unit normals in float64 from the float32 vertices Embree sees: same winding convention as
-        Embree's Ng and trimesh's face_normals ((v1-v0) x (v2-v0)); zero for degenerate faces (never hit).
-        Made on first use: AO queries (bakes) never need them."""
-        if self._face_normals is None:
-            tri = self.vertices.astype(np.float64)[self.faces]
-            cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-            length = np.linalg.norm(cross, axis=1, keepdims=True)
-            self._face_normals = np.divide(cross, length, out=np.zeros_like(cross), where=length > 0)
-        return self._face_normals
 
     # -- primary rays ---------------------------------------------------------------------------------
 
@@ -224,21 +211,29 @@ class Tracer:
             scene = self._scene
 
             def work(s: int, e: int) -> None:
-                out = scene.run(o32[s:e], d32[s:e], output=True)
-                prim = out["primID"]
+                if isinstance(scene, embree_native.NativeScene):
+                    # rtcIntersect1 on the scene the AO rays use: no second BVH (embreex's, ~100 bytes a
+                    # triangle) for the primary rays
+                    tfar, prim, u, v = embree_hits.closest(scene, o32[s:e], d32[s:e])
+                else:
+                    out = scene.run(o32[s:e], d32[s:e], output=True)
+                    tfar, prim, u, v = out["tfar"], out["primID"], out["u"], out["v"]
                 hit = prim >= 0
                 tri[s:e] = np.where(hit, prim, -1)
-                t[s:e] = np.where(hit, out["tfar"], np.inf)
-                bary[s:e, 0] = np.where(hit, out["u"], 0.0)
-                bary[s:e, 1] = np.where(hit, out["v"], 0.0)
+                t[s:e] = np.where(hit, tfar, np.inf)
+                bary[s:e, 0] = np.where(hit, u, 0.0)
+                bary[s:e, 1] = np.where(hit, v, 0.0)
 
-            _parallel_chunks(n, CHUNK_RAYS, work)
+            parallel_chunks(n, CHUNK_RAYS, work)
         hit = tri >= 0
         normal = np.zeros((n, 3), dtype=np.float64)
-        normal[hit] = self.face_normals[tri[hit]]
         position = np.zeros((n, 3), dtype=np.float64)
         if hit.any():
-            corners = self.vertices.astype(np.float64)[self.faces[tri[hit]]]  # (H, 3, 3)
+            # The hit triangles' corners alone, in float64 (Embree's Ng, by the winding): converting
+            # or reading every vertex and face normal of a dense mesh for a few thousand rays cost more than
+            # tracing them, and left the caches cold for the AO rays that follow.
+            corners = self.vertices[self.faces[tri[hit]]].astype(np.float64)  # (H, 3, 3)
+            normal[hit] = _corner_normals(corners)
             u, v = bary[hit, 0:1], bary[hit, 1:2]
             position[hit] = (1.0 - u - v) * corners[:, 0] + u * corners[:, 1] + v * corners[:, 2]
         return t, tri, normal, position
@@ -320,7 +315,7 @@ class Tracer:
             np.cos(angle[s:e], out=cos_a[s:e])
             np.sin(angle[s:e], out=sin_a[s:e])
 
-        _parallel_chunks(n_pts, CHUNK_RAYS, work)
+        parallel_chunks(n_pts, CHUNK_RAYS, work)
         if 1 in flags:
             raise ValueError("points must be finite")
         if 2 in flags:
@@ -389,8 +384,15 @@ class Tracer:
                 occluded = (hits >= 0).astype(np.float32).reshape(e - s, 1, rays)
                 bent_out[s:e] -= np.matmul(occluded, dirs.reshape(e - s, rays, 3))[:, 0] / np.float32(rays)
 
-        _parallel_chunks(n_pts, chunk, work)
+        parallel_chunks(n_pts, chunk, work)
         return (ao, bent_out) if bent_out is not None else ao
+
+
+def _corner_normals(tri: np.ndarray) -> np.ndarray:
+    """(F, 3) unit normals (v1-v0) x (v2-v0) of triangles' float64 corners (F, 3, 3); zero where degenerate."""
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(cross, axis=1, keepdims=True)
+    return np.divide(cross, length, out=np.zeros_like(cross), where=length > 0)
 
 
 def camera_facing(normals: np.ndarray, view_dirs: np.ndarray) -> np.ndarray:
@@ -399,6 +401,27 @@ def camera_facing(normals: np.ndarray, view_dirs: np.ndarray) -> np.ndarray:
     d = np.asarray(view_dirs)
     flip = np.einsum("ij,ij->i", n.astype(np.float64), d.astype(np.float64)) > 0.0
     return np.where(flip[:, None], -n, n)
+
+
+def primary_hits(
+    tracer: Tracer, origins: np.ndarray, directions: np.ndarray, hidden_from: int | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The surface each primary ray sees: t (N,) float32 (inf on a miss), tri (N,) int64 (-1 on a miss),
+    the geometric unit normal turned towards the camera (N,3) float64 (zeros on a miss) and the hit position
+    (N,3) float64, rebuilt from barycentrics. ``hidden_from``: triangles from this index on are not seen (an
+    occluder-only plane: a ray that meets it goes on through it, once)."""
+    t, tri, normal, position = tracer._first_hit_full(origins, directions)
+    if hidden_from is not None and np.any(tri >= hidden_from):
+        through = np.flatnonzero(tri >= hidden_from)
+        unit = _unit(np.asarray(directions, dtype=np.float64)[through], "directions")
+        # Restart just past the hidden surface; t stays the distance from the original origin.
+        start = position[through] + (BACKSTEP * tracer.epsilon) * unit
+        t2, tri2, normal2, position2 = tracer._first_hit_full(start, unit)
+        travelled = np.linalg.norm(start - np.asarray(origins, dtype=np.float64)[through], axis=1)
+        t[through] = np.where(tri2 >= 0, t2 + travelled, np.inf).astype(np.float32)
+        tri[through], normal[through], position[through] = tri2, normal2, position2
+    normal = camera_facing(normal, np.asarray(directions, dtype=np.float64))
+    return t, tri, normal, position
 
 
 def reference_ao(
@@ -419,18 +442,8 @@ def reference_ao(
     'bent' (N,3) float32 world-space bent normals (ambient_occlusion's, not normalised; zeros on a miss).
     ``hidden_from``: triangles from this index on occlude AO rays but are not seen by primary rays (an
     occluder-only plane: a ray that meets it goes on through it, once)."""
-    t, tri, normal, position = tracer._first_hit_full(origins, directions)
-    if hidden_from is not None and np.any(tri >= hidden_from):
-        through = np.flatnonzero(tri >= hidden_from)
-        unit = _unit(np.asarray(directions, dtype=np.float64)[through], "directions")
-        # Restart just past the hidden surface; t stays the distance from the original origin.
-        start = position[through] + (BACKSTEP * tracer.epsilon) * unit
-        t2, tri2, normal2, position2 = tracer._first_hit_full(start, unit)
-        travelled = np.linalg.norm(start - np.asarray(origins, dtype=np.float64)[through], axis=1)
-        t[through] = np.where(tri2 >= 0, t2 + travelled, np.inf).astype(np.float32)
-        tri[through], normal[through], position[through] = tri2, normal2, position2
+    t, tri, normal, position = primary_hits(tracer, origins, directions, hidden_from)
     hit = tri >= 0
-    normal = camera_facing(normal, np.asarray(directions, dtype=np.float64))
     ao = np.ones(len(t), dtype=np.float32)
     bent_out = np.zeros((len(t), 3), dtype=np.float32) if bent else None
     if hit.any():

@@ -310,9 +310,10 @@ class RenderParams(BaseModel):
     )
     lod: Literal["auto", "off"] = Field(
         "auto",
-        description="auto: screen-space methods rasterise a decimated copy of a mesh whose triangles in view "
-        "are smaller than a few pixels (meta.lod says which); off: always the full mesh (thin features one or "
-        "two triangles wide, pixel-exact silhouettes)",
+        description="auto: screen-space methods (and rtao, from a quarter of the triangles on, its points still "
+        "traced on the full mesh) rasterise a decimated copy of a mesh whose triangles in view are smaller than "
+        "a few pixels (meta.lod says which); off: always the full mesh (thin features one or two triangles "
+        "wide, pixel-exact silhouettes)",
     )
     near: Finite | None = Field(None, gt=0, description="near clip distance; default fitted to the mesh")
     far: Finite | None = Field(None, gt=0, description="far clip distance (depth.png's scale); default fitted")

@@ -184,8 +184,9 @@ def plan(p: RenderParams, r: Resolved, s: Settings, renderer: str | None = None)
                 normal_encoding=p.normal_encoding,
                 formats=formats,
                 frame=v.frame,
-                # CPU methods trace the full mesh: a point rebuilt on a decimated surface may lie inside it
-                lod=p.lod == "auto" and meth.shader is not None,
+                # rtao draws a level for its outputs and guide and finds its points by primary rays against
+                # the full mesh (cpu_methods.traced_points); the reference rasterises the full mesh
+                lod=p.lod == "auto" and (meth.shader is not None or meth.raster_surface),
                 ao_scale=ao_scale if meth.blurred else 1.0,  # the reference traces every pixel
             )
         )

@@ -113,13 +113,15 @@ def test_levels_halve_and_keep_the_surface() -> None:
         assert lods.level(k) is lv  # built once
 
 
-def test_lod_costs_little_accuracy_against_the_truth(pipeline) -> None:
+@pytest.mark.parametrize("method", ["hemisphere", "rtao"])
+def test_lod_costs_little_accuracy_against_the_truth(pipeline, method: str) -> None:
     """A far view of an 82k-triangle sphere on a floor: the decimated level's AO is within 0.2 dB of the full
-    mesh's against the ray-traced truth, and meta-level fields say what was drawn."""
+    mesh's against the ray-traced truth, and meta-level fields say what was drawn. rtao over a level traces
+    its points by primary rays against the full mesh (cpu_methods.traced_points)."""
     g = _dense_sphere_on_floor()
     camera = make_camera(g, eye=(0.2, 1.6, 3.2), target=(0, 0.4, 0), width=128, height=128)
-    full = pipeline.render(_job(g, camera, use_lod=False))
-    low = pipeline.render(_job(g, camera))
+    full = pipeline.render(_job(g, camera, method, use_lod=False))
+    low = pipeline.render(_job(g, camera, method))
     assert full.lod_level == 0 and full.lod_triangles == len(g.faces)
     assert low.lod_level >= 2 and low.lod_triangles < len(g.faces) / 3
     origins, dirs = pixel_rays_world(camera)
@@ -160,21 +162,35 @@ def test_meta_says_which_level_and_off_turns_it_off(client) -> None:
     assert metas["auto"]["level"] >= 1 and metas["auto"]["triangles"] < len(g.faces) / 2
     assert metas["auto"]["pixels_per_triangle"] < lod.TARGET_PIXELS
     assert metas["off"] == {"level": 0, "triangles": len(g.faces), "pixels_per_triangle": None}
-    # the CPU methods never rasterise a level: they trace the full mesh from its G-buffer
-    r = client.post(
-        "/v1/render/ao.png",
-        files={"mesh": ("ball.obj", obj)},
-        data={"params": json.dumps({**params, "method": "rtao"})},
-    )
-    assert r.status_code == 200, r.text
-    assert json.loads(r.headers["x-ssao-meta"])["lod"]["level"] == 0
+    # rtao draws a level from TRACED_MIN_LEVEL on (its points then come from primary rays against the full
+    # mesh), the reference never: a far view (level >= 2) and one the density puts at level 1
+    lods = lod.MeshLods(g.vertices, g.faces)
+    eyes = {}
+    for d in np.geomspace(0.7, 8.0, 40):
+        eye = (0.0, 0.4 + 0.5 * d, 0.9 * d)
+        eyes.setdefault(
+            lod.choose_level(lods, make_camera(g, eye=eye, target=(0, 0.4, 0), width=96, height=96))[0], eye
+        )
+    assert 1 in eyes and max(eyes) >= lod.TRACED_MIN_LEVEL, eyes
+    for method, level in (("rtao", 1), ("rtao", max(eyes)), ("reference", max(eyes)), ("hemisphere", 1)):
+        camera = {"eye": list(eyes[level]), "target": [0, 0.4, 0]}
+        r = client.post(
+            "/v1/render/ao.png",
+            files={"mesh": ("ball.obj", obj)},
+            data={"params": json.dumps({**params, "camera": camera, "method": method, "samples": 4})},
+        )
+        assert r.status_code == 200, r.text
+        got = json.loads(r.headers["x-ssao-meta"])["lod"]["level"]
+        drawn = level if method == "hemisphere" or (method == "rtao" and level >= lod.TRACED_MIN_LEVEL) else 0
+        assert got == drawn, (method, level, got)
 
 
-@pytest.mark.parametrize("method", ["hemisphere", "gtao"])
+@pytest.mark.parametrize("method", ["hemisphere", "gtao", "rtao"])
 def test_lod_on_the_scanned_bunny_costs_at_most_0_2_db(pipeline, method: str) -> None:
     """The bunny on its floor from the front at 256² (bench/limits.py's case; extra coverage): the view draws
     level 2 (17k of 69k triangles), whose AO is within 0.2 dB of the full mesh's against the truth (measured
-    +0.04 hemisphere, -0.05 gtao with the level's normals split at 10 degrees; -0.23 at the upload's 30)."""
+    +0.04 hemisphere, -0.05 gtao with the level's normals split at 10 degrees; -0.23 at the upload's 30;
+    rtao, its points traced and its denoiser guided by the full mesh's surface, -0.05 at half resolution)."""
     from bench.harness import camera_for
     from bench.limits import _view
 

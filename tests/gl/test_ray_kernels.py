@@ -221,9 +221,9 @@ def test_rtao_traces_from_the_rasterised_surface(pipeline, monkeypatch, encoding
     got: dict = {}
     real = pipeline.cpu_methods["rtao"]
 
-    def spy(job, gbuf, mesh, raster=None):
+    def spy(job, gbuf, mesh, raster=None, level=0):
         got.update(job=job, gbuf=gbuf.copy(), raster=raster)
-        return real(job, gbuf, mesh, raster)
+        return real(job, gbuf, mesh, raster, level)
 
     monkeypatch.setitem(pipeline.cpu_methods, "rtao", spy)
     render(pipeline, g, camera, method="rtao", outputs=("ao",), normal_encoding=encoding)

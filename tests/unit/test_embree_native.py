@@ -11,7 +11,7 @@ import trimesh
 from embreex import mesh_construction, rtcore_scene
 
 import service.render.raytrace as rt
-from service.render import embree_native
+from service.render import cpu_methods, embree_hits, embree_native
 from service.settings import get_settings
 
 
@@ -75,6 +75,55 @@ def test_closest_hits_go_to_embreex() -> None:
     want = _embreex(v, f).run(o, d, output=True)
     for k in ("primID", "geomID", "tfar", "u", "v", "Ng"):
         assert np.array_equal(got[k], want[k]), k
+
+
+@pytest.mark.parametrize("n", [1, 9, 3000])
+def test_native_closest_hits_are_embreex_s(n: int) -> None:
+    """rtcIntersect1 from the compiled loop (embree_hits.closest): the primID, tfar and barycentrics embreex
+    gives, bit for bit, and misses as -1 and inf (what the tracer's primary rays read)."""
+    v, f = _scene()
+    o, d, _ = _rays(np.random.default_rng(n), max(n, 80))
+    o, d = o[-n:], d[-n:]
+    tfar, prim, u, w = embree_hits.closest(embree_native.NativeScene(v.astype(np.float32), f.astype(np.int32)), o, d)
+    want = _embreex(v, f).run(o, d, output=True)
+    hit = want["primID"] >= 0
+    assert np.array_equal(prim, np.where(hit, want["primID"], -1))
+    assert np.array_equal(tfar[hit], want["tfar"][hit]) and np.isinf(tfar[~hit]).all()
+    assert np.array_equal(u[hit], want["u"][hit]) and np.array_equal(w[hit], want["v"][hit])
+    if n > 1000:
+        assert 0.2 < hit.mean() < 0.9
+
+
+@pytest.mark.parametrize("orthographic", [False, True])
+def test_camera_points_are_their_numpy_twin(monkeypatch: pytest.MonkeyPatch, orthographic: bool) -> None:
+    """cpu_methods.camera_points (one compiled loop: the pixel's ray, rtcIntersect1, the hit rebuilt, stepped
+    back and lifted, the vertex normals interpolated) against camera_points_numpy on embreex: the same
+    hits, points, normals and smooth normals, misses included."""
+    from service.scene.camera import look_at
+
+    v, f = _scene()
+    mesh = trimesh.Trimesh(v, f, process=False)
+    vn = mesh.vertex_normals.astype(np.float32)
+    w, h = 48, 40
+    c2w = look_at(np.array([2.5, 1.5, 3.0]), np.array([0.0, -0.3, 0.0]), np.array([0.0, 1.0, 0.0]))
+    rng = np.random.default_rng(3)
+    col_ray = np.linspace(-1.6, 1.6, w) if orthographic else np.linspace(-0.5, 0.5, w)
+    row_ray = np.linspace(1.3, -1.3, h) if orthographic else np.linspace(0.4, -0.4, h)
+    pixels = np.sort(rng.choice(w * h, 1200, replace=False))
+    args = (pixels, w, col_ray, row_ray, orthographic, c2w[:3, :3], c2w[:3, 3], 1e-5, 2e-3, vn)
+    native = rt.Tracer(v, f)
+    p, n, hit, smooth = cpu_methods.camera_points(native, *args)
+    p2, n2, hit2, smooth2 = cpu_methods.camera_points_numpy(_tracer_without_native(monkeypatch, v, f), *args)
+    assert np.array_equal(hit, hit2) and 0.3 < hit.mean() < 0.95, hit.mean()
+    assert np.allclose(p[hit], p2[hit], rtol=0, atol=1e-9)
+    assert np.allclose(n[hit], n2[hit], rtol=0, atol=1e-9) and np.allclose(smooth[hit], smooth2[hit], atol=1e-6)
+    assert np.allclose(np.linalg.norm(smooth[hit], axis=1), 1.0, atol=1e-6)
+    # both normals face the camera (the ray runs against them)
+    ray = -c2w[:3, 2] if orthographic else p[hit] - c2w[:3, 3]
+    assert (np.einsum("ij,ij->i", np.broadcast_to(ray, n[hit].shape), n[hit]) < 0).all()
+    assert (np.einsum("ij,ij->i", np.broadcast_to(ray, n[hit].shape), smooth[hit]) <= 0).all()
+    without = cpu_methods.camera_points(native, *args[:-1])
+    assert without[3] is None and np.array_equal(without[0][hit], p[hit])
 
 
 def _tracer_without_native(monkeypatch: pytest.MonkeyPatch, v: np.ndarray, f: np.ndarray) -> rt.Tracer:

@@ -1,0 +1,212 @@
+"""Closest hits on the scene the AO rays use (embree_native.NativeScene): ``rtcIntersect1`` a ray from compiled
+(Numba) loops, for the tracer's primary rays (raytrace.Tracer's first hits: the reference's; rtao's points over a
+level of detail, cpu_methods.traced_points). Through embreex they needed a second BVH of the mesh (~100 bytes a
+triangle) and its ``run``'s buffers; the hit record's fields read here (Ng, u, v, primID, geomID) lead the
+struct whatever Embree's build options, which change only its instance fields after them. The tests hold the
+answers to embreex's, bit for bit (tests/unit/test_embree_native.py).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from service.render.embree_native import NativeScene, call_ray1
+
+_F32 = np.float32
+_U64 = np.uint64
+
+
+def closest(scene: NativeScene, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The closest hit of each ray (origins, directions (N, 3) float32, unbounded): tfar (N,) float32 (inf on
+    a miss), primID (N,) int64 (-1 on a miss) and the hit's barycentric u, v (N,) float32, as embreex's
+    ``run(..., output=True)`` gives them."""
+    n = len(origins)
+    tfar, u, v = np.full(n, np.inf, _F32), np.zeros(n, _F32), np.zeros(n, _F32)
+    prim = np.full(n, -1, np.int64)
+    closest_hits(scene.lib.intersect1, scene.handle, origins, directions, tfar, prim, u, v)
+    return tfar, prim, u, v
+
+
+def surface_points(
+    scene: NativeScene,
+    pixels: np.ndarray,
+    width: int,
+    col_ray: np.ndarray,
+    row_ray: np.ndarray,
+    orthographic: bool,
+    rot: np.ndarray,
+    t: np.ndarray,
+    backstep: float,
+    lift: float,
+    points: np.ndarray,
+    normals: np.ndarray,
+    hit: np.ndarray,
+    vertex_normals: np.ndarray,
+    smooth: np.ndarray,
+) -> None:
+    """:func:`camera_surface_points` on this scene and its mesh (the arguments after the mesh)."""
+    vertices, faces = scene.mesh
+    camera_surface_points(
+        scene.lib.intersect1,
+        scene.handle,
+        vertices,
+        faces,
+        pixels,
+        width,
+        col_ray,
+        row_ray,
+        orthographic,
+        rot,
+        t,
+        backstep,
+        lift,
+        points,
+        normals,
+        hit,
+        vertex_normals,
+        smooth,
+    )
+
+
+_INVALID = 0xFFFFFFFF  # RTC_INVALID_GEOMETRY_ID
+
+
+@numba.njit(nogil=True, cache=True)
+def closest_hits(
+    fn: int,
+    scene: int,
+    orig: np.ndarray,
+    dirs: np.ndarray,
+    tfar: np.ndarray,
+    prim: np.ndarray,
+    u: np.ndarray,
+    v: np.ndarray,
+) -> None:  # pragma: no cover - compiled; embreex's run(output=True) is its twin
+    """rtcIntersect1 for each ray: an RTCRayHit, the RTCRay's 12 words then the RTCHit's (Ng 12-14, u 15,
+    v 16, primID 17, geomID 18, instID from 19 on: room for any build's instance fields). Hits write tfar,
+    prim, u, v; misses leave them."""
+    buf = np.zeros(48, np.uint32)
+    addr = buf.ctypes.data
+    off = ((16 - addr % 16) % 16) // 4
+    words = buf[off : off + 44]
+    lanes = words.view(np.float32)
+    ptr = _U64(addr + off * 4)
+    for i in range(orig.shape[0]):
+        lanes[0], lanes[1], lanes[2], lanes[3] = orig[i, 0], orig[i, 1], orig[i, 2], 0.0
+        lanes[4], lanes[5], lanes[6], lanes[7] = dirs[i, 0], dirs[i, 1], dirs[i, 2], 0.0
+        lanes[8] = _F32(1e37)  # embreex's unbounded ray
+        words[9], words[10], words[11] = 0xFFFFFFFF, 0, 0  # mask, id, flags
+        words[18], words[19] = _INVALID, _INVALID  # geomID, instID[0]
+        call_ray1(_U64(fn), _U64(scene), ptr)
+        if words[18] != _INVALID:
+            tfar[i], prim[i], u[i], v[i] = lanes[8], words[17], lanes[15], lanes[16]
+
+
+@numba.njit(nogil=True, cache=True)
+def camera_surface_points(
+    fn: int,
+    scene: int,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    pixels: np.ndarray,
+    width: int,
+    col_ray: np.ndarray,
+    row_ray: np.ndarray,
+    orthographic: bool,
+    rot: np.ndarray,
+    t: np.ndarray,
+    backstep: float,
+    lift: float,
+    points: np.ndarray,
+    normals: np.ndarray,
+    hit: np.ndarray,
+    vertex_normals: np.ndarray,
+    smooth: np.ndarray,
+) -> None:  # pragma: no cover - compiled; raytrace.camera_points_numpy is its twin
+    """For each pixel index k of ``pixels`` (row-major in an image ``width`` wide): the primary ray through
+    its centre (col_ray, row_ray: the camera-space ray's x per column and y per row at z = -1; rot, t:
+    camera-to-world) against the scene by rtcIntersect1, and where it hits (hit[k]), the surface point the
+    AO rays leave: the hit rebuilt from its barycentrics on the triangle's float64 corners, stepped back
+    ``backstep`` along the ray, then ``lift`` along the triangle's unit normal turned towards the camera
+    (normals[k]). Orthographic rays leave the pixel's point on the camera plane along -z. With per-vertex
+    ``vertex_normals`` (V,3) (else a (0,3) array), smooth[k] is their interpolation at the hit, unit, facing
+    the camera as the G-buffer's do (shaders/gbuffer.frag; the face's normal where they cancel)."""
+    buf = np.zeros(48, np.uint32)
+    addr = buf.ctypes.data
+    off = ((16 - addr % 16) % 16) // 4
+    words = buf[off : off + 44]
+    lanes = words.view(np.float32)
+    ptr = _U64(addr + off * 4)
+    for k in range(pixels.shape[0]):
+        r, c = pixels[k] // width, pixels[k] % width
+        if orthographic:
+            x, y = col_ray[c], row_ray[r]
+            ox = rot[0, 0] * x + rot[0, 1] * y + t[0]
+            oy = rot[1, 0] * x + rot[1, 1] * y + t[1]
+            oz = rot[2, 0] * x + rot[2, 1] * y + t[2]
+            dx, dy, dz = -rot[0, 2], -rot[1, 2], -rot[2, 2]
+        else:
+            x, y = col_ray[c], row_ray[r]
+            ox, oy, oz = t[0], t[1], t[2]
+            dx = rot[0, 0] * x + rot[0, 1] * y - rot[0, 2]
+            dy = rot[1, 0] * x + rot[1, 1] * y - rot[1, 2]
+            dz = rot[2, 0] * x + rot[2, 1] * y - rot[2, 2]
+        length = np.sqrt(dx * dx + dy * dy + dz * dz)
+        dx, dy, dz = dx / length, dy / length, dz / length
+        lanes[0], lanes[1], lanes[2], lanes[3] = ox, oy, oz, 0.0
+        lanes[4], lanes[5], lanes[6], lanes[7] = dx, dy, dz, 0.0
+        lanes[8] = _F32(1e37)
+        words[9], words[10], words[11] = 0xFFFFFFFF, 0, 0
+        words[18], words[19] = _INVALID, _INVALID
+        call_ray1(_U64(fn), _U64(scene), ptr)
+        if words[18] == _INVALID:
+            hit[k] = False
+            continue
+        hit[k] = True
+        f = words[17]
+        u, v = np.float64(lanes[15]), np.float64(lanes[16])
+        a, b, e = faces[f, 0], faces[f, 1], faces[f, 2]
+        ax, ay, az = np.float64(vertices[a, 0]), np.float64(vertices[a, 1]), np.float64(vertices[a, 2])
+        e1x, e1y, e1z = vertices[b, 0] - ax, vertices[b, 1] - ay, vertices[b, 2] - az
+        e2x, e2y, e2z = vertices[e, 0] - ax, vertices[e, 1] - ay, vertices[e, 2] - az
+        e1x, e1y, e1z = np.float64(e1x), np.float64(e1y), np.float64(e1z)
+        e2x, e2y, e2z = np.float64(e2x), np.float64(e2y), np.float64(e2z)
+        nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+        nl = np.sqrt(nx * nx + ny * ny + nz * nz)
+        if nl > 0.0:
+            nx, ny, nz = nx / nl, ny / nl, nz / nl
+        if nx * dx + ny * dy + nz * dz > 0.0:
+            nx, ny, nz = -nx, -ny, -nz
+        normals[k, 0], normals[k, 1], normals[k, 2] = nx, ny, nz
+        if vertex_normals.shape[0]:
+            w0 = 1.0 - u - v
+            sx = w0 * vertex_normals[a, 0] + u * vertex_normals[b, 0] + v * vertex_normals[e, 0]
+            sy = w0 * vertex_normals[a, 1] + u * vertex_normals[b, 1] + v * vertex_normals[e, 1]
+            sz = w0 * vertex_normals[a, 2] + u * vertex_normals[b, 2] + v * vertex_normals[e, 2]
+            sl = np.sqrt(sx * sx + sy * sy + sz * sz)
+            if sl > 1e-6:
+                sx, sy, sz = sx / sl, sy / sl, sz / sl
+            else:
+                sx, sy, sz = nx, ny, nz
+            if sx * dx + sy * dy + sz * dz > 0.0:
+                sx, sy, sz = -sx, -sy, -sz
+            smooth[k, 0], smooth[k, 1], smooth[k, 2] = sx, sy, sz
+        points[k, 0] = ax + u * e1x + v * e2x - backstep * dx + lift * nx
+        points[k, 1] = ay + u * e1y + v * e2y - backstep * dy + lift * ny
+        points[k, 2] = az + u * e1z + v * e2z - backstep * dz + lift * nz
+
+
+def warm_up() -> None:
+    """Compile (or load from Numba's cache) the loops, with a one-triangle scene."""
+    from service.render import embree_native
+
+    if not embree_native.available():
+        return
+    scene = NativeScene(np.float32([[0, 0, 0], [1, 0, 0], [0, 1, 0]]), np.int32([[0, 1, 2]]))
+    o = np.float32([[0.2, 0.2, 1.0]])
+    closest(scene, o, np.float32([[0, 0, -1]]))
+    f64, one = np.zeros((1, 3)), np.zeros(1)
+    pixel, hit = np.zeros(1, np.int64), np.zeros(1, bool)
+    vn = np.zeros((1, 3), _F32)  # as cpu_methods.camera_points passes them: float32, a mesh's own
+    surface_points(scene, pixel, 1, one, one, False, np.eye(3), f64[0], 0.0, 0.0, f64, f64.copy(), hit, vn, f64.copy())
