@@ -321,6 +321,14 @@ def targets(r: dict[str, Any], lim: dict[str, Any] | None) -> str:
             )
             worst = min(min(x["dpsnr"].values()) for x in lim["triangles"])
             out.append(f"| AO accuracy the level of detail costs | worst {worst:+.2f} dB | >= -0.2 dB |")
+        drawn = [x for x in lim.get("default_lod", []) if x["level"] > 0]
+        if drawn:
+            ratios = ", ".join(f"{x['ms_lod'] / x['ms_full']:.2f}" for x in drawn)
+            worst = min(x["psnr_lod"] - x["psnr_full"] for x in drawn)
+            out.append(
+                "| the default (rtao) over a level of detail: its frame against the full mesh's, and the AO it "
+                f"costs | {ratios}; worst {worst:+.2f} dB | >= -0.2 dB |"
+            )
     if "request_split" in r:
         q = r["request_split"]
         out.append(

@@ -288,11 +288,12 @@ def camera_points_numpy(
     rows, cols = np.divmod(np.asarray(pixels, dtype=np.int64), width)
     x, y = np.asarray(col_ray, dtype=np.float64)[cols], np.asarray(row_ray, dtype=np.float64)[rows]
     rot = np.asarray(rot, dtype=np.float64)
+    rot_t = np.ascontiguousarray(rot.T)  # (see traced_guide)
     if orthographic:
-        origins = np.stack([x, y, np.zeros_like(x)], axis=1) @ rot.T + t
+        origins = np.stack([x, y, np.zeros_like(x)], axis=1) @ rot_t + t
         dirs = np.broadcast_to(-rot[:, 2], origins.shape)
     else:
-        dirs = np.stack([x, y, -np.ones_like(x)], axis=1) @ rot.T
+        dirs = np.stack([x, y, -np.ones_like(x)], axis=1) @ rot_t
         origins = np.broadcast_to(np.asarray(t, dtype=np.float64), dirs.shape)
     dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
     _, tri, normal, position = raytrace.primary_hits(tracer, origins, dirs)
@@ -348,7 +349,8 @@ def traced_guide(
     across their edges)."""
     cam = job.camera
     c2w = cam.camera_to_world
-    rot, t = c2w[:3, :3], c2w[:3, 3]
+    # contiguous: a strided right-hand side sends the product to OpenBLAS's threaded path (camera.fit_near_far)
+    rot, t = np.ascontiguousarray(c2w[:3, :3]), c2w[:3, 3]
     local = (points - t) @ rot  # camera space
     n_cam = normals @ rot
     guide = gbuffer.copy()

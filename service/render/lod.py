@@ -35,11 +35,12 @@ from service.scene.camera import Camera
 # levels on the side and tight views), so 4.
 TARGET_PIXELS = 4.0
 # rtao (Method.raster_surface) draws a level only from this one on: over a level it finds its points by primary
-# rays against the full mesh (cpu_methods.traced_points), which a level of half the triangles does not repay
-# (the default, rtao high at half resolution, interleaved, level against full mesh: stanford-bunny/back 512²,
-# level 1, 1.05x; at level 2 the bunny at 256² 0.94x, the rocker arm 1.00x; a 1.1M-triangle bunny at
-# levels 4 and 6: 0.51x at 512², 0.24x at 256²).
-TRACED_MIN_LEVEL = 2
+# rays against the full mesh (cpu_methods.traced_points), which the raster a level saves must repay. The
+# default (rtao high at half resolution), its frame with the level against the full mesh, interleaved
+# (bench/limits.py, docs/performance.md): level 1, stanford-bunny/back 512², 1.05x; level 2, the rocker arm
+# (20k triangles) at 256² 1.13x, the bunny front 0.97x; level 3, the bunny back 0.92x; a 1.1M-triangle bunny
+# at levels 4 and 6: 0.57x at 512², 0.27x at 256². So 3: an eighth of the triangles or fewer.
+TRACED_MIN_LEVEL = 3
 # Levels stop halving here: below a few thousand triangles a G-buffer's cost is its pixels.
 MIN_TRIANGLES = 2000
 # Meshes below this are never decimated (nothing to win).

@@ -310,7 +310,7 @@ class RenderParams(BaseModel):
     )
     lod: Literal["auto", "off"] = Field(
         "auto",
-        description="auto: screen-space methods (and rtao, from a quarter of the triangles on, its points still "
+        description="auto: screen-space methods (and rtao, from an eighth of the triangles on, its points still "
         "traced on the full mesh) rasterise a decimated copy of a mesh whose triangles in view are smaller than "
         "a few pixels (meta.lod says which); off: always the full mesh (thin features one or two triangles "
         "wide, pixel-exact silhouettes)",

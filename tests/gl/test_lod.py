@@ -185,17 +185,20 @@ def test_meta_says_which_level_and_off_turns_it_off(client) -> None:
         assert got == drawn, (method, level, got)
 
 
-@pytest.mark.parametrize("method", ["hemisphere", "gtao", "rtao"])
-def test_lod_on_the_scanned_bunny_costs_at_most_0_2_db(pipeline, method: str) -> None:
-    """The bunny on its floor from the front at 256² (bench/limits.py's case; extra coverage): the view draws
-    level 2 (17k of 69k triangles), whose AO is within 0.2 dB of the full mesh's against the truth (measured
-    +0.04 hemisphere, -0.05 gtao with the level's normals split at 10 degrees; -0.23 at the upload's 30;
-    rtao, its points traced and its denoiser guided by the full mesh's surface, -0.05 at half resolution)."""
+@pytest.mark.parametrize(
+    ("method", "view", "level"), [("hemisphere", "front", 2), ("gtao", "front", 2), ("rtao", "back", 3)]
+)
+def test_lod_on_the_scanned_bunny_costs_at_most_0_2_db(pipeline, method: str, view: str, level: int) -> None:
+    """The bunny on its floor at 256² (bench/limits.py's cases; extra coverage): the front view draws level 2
+    (17k of 69k triangles), the back view level 3 (rtao draws one from lod.TRACED_MIN_LEVEL on), whose AO is
+    within 0.2 dB of the full mesh's against the truth (measured +0.04 hemisphere, -0.05 gtao with the
+    level's normals split at 10 degrees, -0.23 at the upload's 30; rtao, its points traced and its denoiser
+    guided by the full mesh's surface, -0.03 at half resolution)."""
     from bench.harness import camera_for
     from bench.limits import _view
 
     shared_mesh("stanford-bunny.obj")
-    bv = _view("stanford-bunny/front")
+    bv = _view(f"stanford-bunny/{view}")
     g = bv.scene.geometry
     camera = camera_for(bv, 256)
 
@@ -203,7 +206,7 @@ def test_lod_on_the_scanned_bunny_costs_at_most_0_2_db(pipeline, method: str) ->
         return dataclasses.replace(_job(g, camera, method, use_lod), radius=bv.scene.radius, mesh=MeshData.of(g))
 
     full, low = pipeline.render(job(False)), pipeline.render(job(True))
-    assert low.lod_level == 2
+    assert low.lod_level == level
     origins, dirs = pixel_rays_world(camera)
     truth = reference_ao(Tracer(g.vertices, g.faces), origins, dirs, bv.scene.radius, 128)["ao"].reshape(256, 256)
     mask = packing.unpack_mask(full.gbuffer) & packing.unpack_mask(low.gbuffer)
