@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from service.render import embree_hits, embree_native, packing, ray_kernels, raytrace
+from service.render.embree_hits import PixelRays
 from service.render.job import CpuAO, MeshData, RasterSurface, RenderJob
 from service.render.methods import METHODS
 from service.render.raytrace import BACKSTEP, Tracer, reference_ao
@@ -228,73 +229,49 @@ def raster_points(
 
 
 def camera_points(
-    tracer: Tracer,
-    pixels: np.ndarray,
-    width: int,
-    col_ray: np.ndarray,
-    row_ray: np.ndarray,
-    orthographic: bool,
-    rot: np.ndarray,
-    t: np.ndarray,
-    backstep: float,
-    lift: float,
-    vertex_normals: np.ndarray | None = None,
+    tracer: Tracer, pixels: np.ndarray, rays: PixelRays, backstep: float, lift: float, vertex_normals: Any = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """The surface each pixel's primary ray meets, as an AO origin: for pixel indices ``pixels`` (row-major,
-    ``width`` wide), the ray through the pixel centre (col_ray, row_ray: the camera-space ray's x per column
-    and y per row at z = -1; rot, t: camera-to-world; orthographic rays leave the camera plane along -z), its
-    hit stepped back ``backstep`` along the ray and lifted ``lift`` along the triangle's normal turned
-    towards the camera. Returns points (N,3), those normals (N,3), both float64, hit (N,) bool (where False
-    the row is undefined) and, given the mesh's per-vertex normals, those interpolated at the hit, unit and
-    facing the camera as the G-buffer's are (else None). One compiled loop a chunk where Embree is called
-    directly (embree_hits.camera_surface_points); else :func:`camera_points_numpy`, its twin."""
+    ``rays.width`` wide), the ray through the pixel centre, its hit stepped back ``backstep`` along the ray
+    and lifted ``lift`` along the triangle's normal turned towards the camera. Returns points (N,3), those
+    normals (N,3), both float64, hit (N,) bool (where False the row is undefined) and, given the mesh's
+    per-vertex normals, those interpolated at the hit, unit and facing the camera as the G-buffer's are
+    (else None). One compiled loop a chunk where Embree is called directly
+    (embree_hits.camera_surface_points); else :func:`camera_points_numpy`, its twin."""
     scene = tracer._scene
-    n = len(pixels)
     if not isinstance(scene, embree_native.NativeScene):
-        return camera_points_numpy(
-            tracer, pixels, width, col_ray, row_ray, orthographic, rot, t, backstep, lift, vertex_normals
-        )
+        return camera_points_numpy(tracer, pixels, rays, backstep, lift, vertex_normals)
+    n = len(pixels)
     points, normals, hit = np.empty((n, 3)), np.empty((n, 3)), np.zeros(n, dtype=bool)
-    vn = np.zeros((0, 3), np.float32) if vertex_normals is None else vertex_normals
-    vn = np.ascontiguousarray(vn, dtype=np.float32)
+    vn = np.ascontiguousarray(np.zeros((0, 3)) if vertex_normals is None else vertex_normals, dtype=np.float32)
     smooth = np.empty((n if len(vn) else 0, 3))
     px = np.ascontiguousarray(pixels, dtype=np.int64)
-    rot, t = np.ascontiguousarray(rot, dtype=np.float64), np.ascontiguousarray(t, dtype=np.float64)
-    col_ray, row_ray = (np.ascontiguousarray(r, dtype=np.float64) for r in (col_ray, row_ray))
+    f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (rays.col, rays.row, rays.rot, rays.t)]
+    rays = PixelRays(rays.width, f64[0], f64[1], bool(rays.orthographic), f64[2], f64[3])
 
     def work(s: int, e: int) -> None:
-        out = points[s:e], normals[s:e], hit[s:e], vn, smooth[s:e] if len(vn) else smooth
-        embree_hits.surface_points(scene, px[s:e], width, col_ray, row_ray, orthographic, rot, t, backstep, lift, *out)
+        out = points[s:e], normals[s:e], hit[s:e], smooth[s:e] if len(vn) else smooth
+        embree_hits.surface_points(scene, px[s:e], rays, backstep, lift, vn, out)
 
     raytrace.parallel_chunks(n, raytrace.CHUNK_RAYS, work)
     return points, normals, hit, smooth if len(vn) else None
 
 
 def camera_points_numpy(
-    tracer: Tracer,
-    pixels: np.ndarray,
-    width: int,
-    col_ray: np.ndarray,
-    row_ray: np.ndarray,
-    orthographic: bool,
-    rot: np.ndarray,
-    t: np.ndarray,
-    backstep: float,
-    lift: float,
-    vertex_normals: np.ndarray | None = None,
+    tracer: Tracer, pixels: np.ndarray, rays: PixelRays, backstep: float, lift: float, vertex_normals: Any = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """:func:`camera_points` in NumPy (its twin, and the path without native Embree): the pixels' rays,
     raytrace.primary_hits, then the step back and the lift."""
-    rows, cols = np.divmod(np.asarray(pixels, dtype=np.int64), width)
-    x, y = np.asarray(col_ray, dtype=np.float64)[cols], np.asarray(row_ray, dtype=np.float64)[rows]
-    rot = np.asarray(rot, dtype=np.float64)
+    rows, cols = np.divmod(np.asarray(pixels, dtype=np.int64), rays.width)
+    x, y = np.asarray(rays.col, dtype=np.float64)[cols], np.asarray(rays.row, dtype=np.float64)[rows]
+    rot = np.asarray(rays.rot, dtype=np.float64)
     rot_t = np.ascontiguousarray(rot.T)  # (see traced_guide)
-    if orthographic:
-        origins = np.stack([x, y, np.zeros_like(x)], axis=1) @ rot_t + t
+    if rays.orthographic:
+        origins = np.stack([x, y, np.zeros_like(x)], axis=1) @ rot_t + rays.t
         dirs = np.broadcast_to(-rot[:, 2], origins.shape)
     else:
         dirs = np.stack([x, y, -np.ones_like(x)], axis=1) @ rot_t
-        origins = np.broadcast_to(np.asarray(t, dtype=np.float64), dirs.shape)
+        origins = np.broadcast_to(np.asarray(rays.t, dtype=np.float64), dirs.shape)
     dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
     _, tri, normal, position = raytrace.primary_hits(tracer, origins, dirs)
     hit = tri >= 0
@@ -331,11 +308,9 @@ def traced_points(
     mask = ((word >> 8) & 0xFF00 | (word >> 24)) != packing.BACKGROUND_CODE
     pixels = np.flatnonzero(mask)
     col_ray, row_ray = _ray_tables(cam)
-    rot, t = cam.camera_to_world[:3, :3], cam.camera_to_world[:3, 3]
-    ortho = bool(cam.orthographic)
-    points, normals, hit, smooth = camera_points(
-        tracer, pixels, w, col_ray, row_ray, ortho, rot, t, backstep, lift, vertex_normals
-    )
+    c2w = cam.camera_to_world
+    rays = PixelRays(w, col_ray, row_ray, bool(cam.orthographic), c2w[:3, :3], c2w[:3, 3])
+    points, normals, hit, smooth = camera_points(tracer, pixels, rays, backstep, lift, vertex_normals)
     mask.flat[pixels[~hit]] = False
     return mask, points[hit], normals[hit], None if smooth is None else smooth[hit]
 

@@ -8,10 +8,12 @@ answers to embreex's, bit for bit (tests/unit/test_embree_native.py).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba
 import numpy as np
 
-from service.render.embree_native import NativeScene, call_ray1
+from service.render.embree_native import NativeScene, call_ray1, ray1_buffer
 
 _F32 = np.float32
 _U64 = np.uint64
@@ -28,45 +30,34 @@ def closest(scene: NativeScene, origins: np.ndarray, directions: np.ndarray) -> 
     return tfar, prim, u, v
 
 
+class PixelRays(NamedTuple):
+    """The primary rays of an image's pixels: pixel (r, c)'s camera-space ray is (col[c], row[r], -1) (the
+    camera plane's point (col[c], row[r], 0), along -z, when orthographic); rot, t: camera-to-world."""
+
+    width: int
+    col: np.ndarray
+    row: np.ndarray
+    orthographic: bool
+    rot: np.ndarray
+    t: np.ndarray
+
+
 def surface_points(
     scene: NativeScene,
     pixels: np.ndarray,
-    width: int,
-    col_ray: np.ndarray,
-    row_ray: np.ndarray,
-    orthographic: bool,
-    rot: np.ndarray,
-    t: np.ndarray,
+    rays: PixelRays,
     backstep: float,
     lift: float,
-    points: np.ndarray,
-    normals: np.ndarray,
-    hit: np.ndarray,
     vertex_normals: np.ndarray,
-    smooth: np.ndarray,
+    out: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
 ) -> None:
-    """:func:`camera_surface_points` on this scene and its mesh (the arguments after the mesh)."""
+    """:func:`camera_surface_points` on this scene and its mesh, into ``out`` (points, normals, hit, smooth)."""
     vertices, faces = scene.mesh
-    camera_surface_points(
-        scene.lib.intersect1,
-        scene.handle,
-        vertices,
-        faces,
-        pixels,
-        width,
-        col_ray,
-        row_ray,
-        orthographic,
-        rot,
-        t,
-        backstep,
-        lift,
-        points,
-        normals,
-        hit,
-        vertex_normals,
-        smooth,
-    )
+    points, normals, hit, smooth = out
+    w, col, row, ortho, rot, t = rays
+    fn = scene.lib.intersect1
+    camera_surface_points(fn, scene.handle, vertices, faces, pixels, w, col, row, ortho, rot, t, backstep, lift,
+                          points, normals, hit, vertex_normals, smooth)  # fmt: skip
 
 
 _INVALID = 0xFFFFFFFF  # RTC_INVALID_GEOMETRY_ID
@@ -86,12 +77,7 @@ def closest_hits(
     """rtcIntersect1 for each ray: an RTCRayHit, the RTCRay's 12 words then the RTCHit's (Ng 12-14, u 15,
     v 16, primID 17, geomID 18, instID from 19 on: room for any build's instance fields). Hits write tfar,
     prim, u, v; misses leave them."""
-    buf = np.zeros(48, np.uint32)
-    addr = buf.ctypes.data
-    off = ((16 - addr % 16) % 16) // 4
-    words = buf[off : off + 44]
-    lanes = words.view(np.float32)
-    ptr = _U64(addr + off * 4)
+    words, lanes, ptr = ray1_buffer(44)
     for i in range(orig.shape[0]):
         lanes[0], lanes[1], lanes[2], lanes[3] = orig[i, 0], orig[i, 1], orig[i, 2], 0.0
         lanes[4], lanes[5], lanes[6], lanes[7] = dirs[i, 0], dirs[i, 1], dirs[i, 2], 0.0
@@ -132,12 +118,7 @@ def camera_surface_points(
     (normals[k]). Orthographic rays leave the pixel's point on the camera plane along -z. With per-vertex
     ``vertex_normals`` (V,3) (else a (0,3) array), smooth[k] is their interpolation at the hit, unit, facing
     the camera as the G-buffer's do (shaders/gbuffer.frag; the face's normal where they cancel)."""
-    buf = np.zeros(48, np.uint32)
-    addr = buf.ctypes.data
-    off = ((16 - addr % 16) % 16) // 4
-    words = buf[off : off + 44]
-    lanes = words.view(np.float32)
-    ptr = _U64(addr + off * 4)
+    words, lanes, ptr = ray1_buffer(44)
     for k in range(pixels.shape[0]):
         r, c = pixels[k] // width, pixels[k] % width
         if orthographic:
@@ -209,4 +190,5 @@ def warm_up() -> None:
     f64, one = np.zeros((1, 3)), np.zeros(1)
     pixel, hit = np.zeros(1, np.int64), np.zeros(1, bool)
     vn = np.zeros((1, 3), _F32)  # as cpu_methods.camera_points passes them: float32, a mesh's own
-    surface_points(scene, pixel, 1, one, one, False, np.eye(3), f64[0], 0.0, 0.0, f64, f64.copy(), hit, vn, f64.copy())
+    rays = PixelRays(1, one, one, False, np.eye(3), f64[0])
+    surface_points(scene, pixel, rays, 0.0, 0.0, vn, (f64, f64.copy(), hit, f64.copy()))

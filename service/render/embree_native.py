@@ -305,18 +305,24 @@ def _trace8(
 
 
 @numba.njit(nogil=True, cache=True)
+def ray1_buffer(words: int) -> tuple[np.ndarray, np.ndarray, np.uint64]:  # pragma: no cover - compiled
+    """``words`` uint32 words, 16-byte aligned as Embree requires of an RTCRay or RTCRayHit, for one ray a
+    call: the words, the same as float32 lanes, and their address."""
+    buf = np.zeros(words + 4, np.uint32)
+    addr = buf.ctypes.data
+    off = ((16 - addr % 16) % 16) // 4
+    out = buf[off : off + words]
+    return out, out.view(np.float32), _U64(addr + off * 4)
+
+
+@numba.njit(nogil=True, cache=True)
 def occluded_rays(
     fn: int, scene: int, orig: np.ndarray, dirs: np.ndarray, tfar: np.ndarray, hits: np.ndarray
 ) -> None:  # pragma: no cover - compiled; embreex's run(query='OCCLUDED') is its twin
     """hits[i] = 0 where ray i (orig, dirs (N, 3) float32, length tfar[i]) is occluded, else -1; one ray a
     call (rtcOccluded1), as embreex: Embree's packets answer a ray of length 0 from a surface differently
     (open, where one ray at a time reports it occluded), and callers of ``run`` may pass any length."""
-    buf = np.zeros(16, np.uint32)
-    addr = buf.ctypes.data
-    off = ((16 - addr % 16) % 16) // 4
-    words = buf[off : off + 12]
-    lanes = words.view(np.float32)
-    ptr = _U64(addr + off * 4)
+    words, lanes, ptr = ray1_buffer(12)
     for i in range(orig.shape[0]):
         lanes[0], lanes[1], lanes[2], lanes[3] = orig[i, 0], orig[i, 1], orig[i, 2], 0.0
         lanes[4], lanes[5], lanes[6], lanes[7] = dirs[i, 0], dirs[i, 1], dirs[i, 2], 0.0

@@ -12,6 +12,7 @@ from embreex import mesh_construction, rtcore_scene
 
 import service.render.raytrace as rt
 from service.render import cpu_methods, embree_hits, embree_native
+from service.render.embree_hits import PixelRays
 from service.settings import get_settings
 
 
@@ -110,7 +111,8 @@ def test_camera_points_are_their_numpy_twin(monkeypatch: pytest.MonkeyPatch, ort
     col_ray = np.linspace(-1.6, 1.6, w) if orthographic else np.linspace(-0.5, 0.5, w)
     row_ray = np.linspace(1.3, -1.3, h) if orthographic else np.linspace(0.4, -0.4, h)
     pixels = np.sort(rng.choice(w * h, 1200, replace=False))
-    args = (pixels, w, col_ray, row_ray, orthographic, c2w[:3, :3], c2w[:3, 3], 1e-5, 2e-3, vn)
+    rays = PixelRays(w, col_ray, row_ray, orthographic, c2w[:3, :3], c2w[:3, 3])
+    args = (pixels, rays, 1e-5, 2e-3, vn)
     native = rt.Tracer(v, f)
     p, n, hit, smooth = cpu_methods.camera_points(native, *args)
     p2, n2, hit2, smooth2 = cpu_methods.camera_points_numpy(_tracer_without_native(monkeypatch, v, f), *args)
