@@ -263,7 +263,7 @@ def add_render_flags(parser: argparse.ArgumentParser) -> None:
         "depth=png16|npy|exr, bent_normal=png8|npy|exr, position=npy|exr (default: the first of each)",
     )
     image.add_argument(
-        "--ground", action="store_true", help="a floor under the mesh's lowest point (+Y up), drawn and occluding"
+        "--ground", action="store_true", help="a floor under the mesh's lowest point (facing --up), drawn and occluding"
     )
     image.add_argument(
         "--ground-invisible", action="store_true", help="the floor shades the mesh but no output shows it"

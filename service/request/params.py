@@ -179,7 +179,7 @@ CameraSpec = Annotated[
 
 
 class Orbit(BaseModel):
-    """n views evenly around the mesh's bounding sphere at an elevation."""
+    """n views evenly around the mesh's bounding sphere at an elevation, turning about the request's up."""
 
     model_config = ConfigDict(extra="forbid")
     n: int = Field(24, ge=1, description="number of views, evenly spaced in azimuth")
@@ -248,7 +248,9 @@ class RenderParams(BaseModel):
         "own up and the ground without its own normal take it; a sample's own camera keeps its view",
     )
     cameras: list[CameraSpec] | None = Field(None, min_length=1, description="a batch: one result per camera")
-    orbit: Orbit | None = Field(None, description="n views around the mesh instead of camera or cameras")
+    orbit: Orbit | None = Field(
+        None, description="n views around the mesh, turning about up, instead of camera or cameras"
+    )
     transforms: Transforms | None = Field(
         None, description="a nerfstudio / instant-ngp transforms.json as it is: one view per frame (a batch)"
     )
