@@ -41,6 +41,14 @@ TARGET_PIXELS = 4.0
 # (20k triangles) at 256² 1.13x, the bunny front 0.97x; level 3, the bunny back 0.92x; a 1.1M-triangle bunny
 # at levels 4 and 6: 0.57x at 512², 0.27x at 256². So 3: an eighth of the triangles or fewer.
 TRACED_MIN_LEVEL = 3
+# A mesh this large is clustered on a grid (cluster_vertices) to PRECLUSTER_RATIO x a level's triangles before
+# the quadric decimation: fast-simplification's cost is its input's, 3.3 s for the bunny subdivided twice
+# (1.1M triangles) to any level, paid by the first view that needs one; clustered first, about 0.9 s. The AO
+# the level costs against the full mesh (bunny front, levels 6 and 4 at 256² and 512², hemisphere / gtao):
+# direct -0.05 / -0.13 and -0.04 / -0.05 dB; clustered to 8x -0.11 / -0.17 and -0.06 / -0.06; to 4x -0.09 /
+# -0.21 and -0.08 / -0.08 (rtao -0.02 / -0.01). Lighter meshes (the 69k bunny) decimate directly, as before.
+PRECLUSTER_FROM = 250_000
+PRECLUSTER_RATIO = 8
 # Levels stop halving here: below a few thousand triangles a G-buffer's cost is its pixels.
 MIN_TRIANGLES = 2000
 # Meshes below this are never decimated (nothing to win).
@@ -132,11 +140,31 @@ class MeshLods:
             # connected surface instead of patches whose borders it would pull apart.
             self._welded = weld(self.vertices.astype(np.float64), self.faces.astype(np.int64))
         v, f = self._welded
+        if len(f) > PRECLUSTER_FROM and len(f) > PRECLUSTER_RATIO * target:
+            v, f = cluster_vertices(v, f, PRECLUSTER_RATIO * target / len(f))
         # Each level from the full mesh, not from the level before: chained, the errors add up (bunny,
         # 1/8 of the triangles at 256²: -0.27 dB against the full mesh, -0.23 direct).
         v, f = fast_simplification.simplify(v, f.astype(np.int32), target_count=max(target, 1))
         g = geometry_from_arrays(v, f, normals="smooth", crease_angle_deg=self.crease_angle_deg, mesh_id="lod")
         return Level(g.vertices, g.normals, g.faces)
+
+
+def cluster_vertices(v: np.ndarray, f: np.ndarray, keep: float) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex clustering (Rossignac & Borrel): vertices merged to their mean on a grid whose cell keeps about
+    ``keep`` of the faces (the mean edge over sqrt(keep)); faces that collapse or repeat are dropped."""
+    edge = float(np.linalg.norm(v[f[:, 1]] - v[f[:, 0]], axis=1).mean())
+    cell = max(edge / np.sqrt(max(keep, 1e-6)), 1e-30)
+    q = np.floor((v - v.min(axis=0)) / cell).astype(np.int64)
+    span = q.max(axis=0) + 1
+    key = (q[:, 0] * span[1] + q[:, 1]) * span[2] + q[:, 2]
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    pos = np.stack([np.bincount(inverse, weights=v[:, k], minlength=len(counts)) for k in range(3)], 1)
+    pos /= counts[:, None]
+    g = inverse[f]
+    g = g[(g[:, 0] != g[:, 1]) & (g[:, 1] != g[:, 2]) & (g[:, 0] != g[:, 2])]
+    _, first = np.unique(np.sort(g, axis=1), axis=0, return_index=True)
+    return pos, g[np.sort(first)]
 
 
 def pixels_per_triangle(lods: MeshLods, camera: Camera) -> tuple[float, int]:

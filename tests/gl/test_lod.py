@@ -113,6 +113,36 @@ def test_levels_halve_and_keep_the_surface() -> None:
         assert lods.level(k) is lv  # built once
 
 
+def test_a_huge_mesh_is_clustered_before_its_decimation(monkeypatch) -> None:
+    """Past PRECLUSTER_FROM triangles a level's quadric decimation starts from a vertex clustering to about
+    PRECLUSTER_RATIO x its triangles (its cost is its input's): the level has its triangles and stays on the
+    surface as a direct one does (the threshold lowered so that the 82k-triangle sphere takes that path)."""
+    g = _dense_sphere_on_floor()
+    kept = []
+    real = lod.cluster_vertices
+
+    def spy(v, f, keep):
+        out = real(v, f, keep)
+        kept.append((len(f), len(out[1]), keep))
+        return out
+
+    monkeypatch.setattr(lod, "PRECLUSTER_FROM", 10_000)
+    monkeypatch.setattr(lod, "cluster_vertices", spy)
+    lv = lod.MeshLods(g.vertices, g.faces).level(4)
+    ((before, after, keep),) = kept
+    target = len(g.faces) >> 4
+    assert keep == pytest.approx(lod.PRECLUSTER_RATIO * target / before)
+    assert 0.6 * keep * before < after < 1.6 * keep * before  # the grid kept about what it was asked
+    assert abs(lv.triangles - target) <= 0.02 * target
+    on_ball = lv.vertices[:, 1] > 0.01
+    r = np.linalg.norm(lv.vertices[on_ball] - [0, 0.5, 0], axis=1)
+    assert np.abs(r - 0.5).max() < 0.01
+    # no face repeats or collapses
+    _, f = real(g.vertices.astype(np.float64), g.faces.astype(np.int64), 0.25)
+    assert (f[:, 0] != f[:, 1]).all() and (f[:, 1] != f[:, 2]).all() and (f[:, 0] != f[:, 2]).all()
+    assert len(np.unique(np.sort(f, axis=1), axis=0)) == len(f)
+
+
 @pytest.mark.parametrize("method", ["hemisphere", "rtao"])
 def test_lod_costs_little_accuracy_against_the_truth(pipeline, method: str) -> None:
     """A far view of an 82k-triangle sphere on a floor: the decimated level's AO is within 0.2 dB of the full
