@@ -238,8 +238,8 @@ def camera_points(
     per-vertex normals, those interpolated at the hit, unit and facing the camera as the G-buffer's are
     (else None). One compiled loop a chunk where Embree is called directly
     (embree_hits.camera_surface_points); else :func:`camera_points_numpy`, its twin."""
-    scene = tracer._scene
-    if not isinstance(scene, embree_native.NativeScene):
+    scene = tracer.native
+    if scene is None:
         return camera_points_numpy(tracer, pixels, rays, backstep, lift, vertex_normals)
     n = len(pixels)
     points, normals, hit = np.empty((n, 3)), np.empty((n, 3)), np.zeros(n, dtype=bool)
@@ -326,15 +326,15 @@ def traced_guide(
     c2w = cam.camera_to_world
     # contiguous: a strided right-hand side sends the product to OpenBLAS's threaded path (camera.fit_near_far)
     rot, t = np.ascontiguousarray(c2w[:3, :3]), c2w[:3, 3]
-    local = (points - t) @ rot  # camera space
+    depth = (t - points) @ rot[:, 2]  # view depth, along -z
     n_cam = normals @ rot
     guide = gbuffer.copy()
     if job.normal_encoding == "view":
         rows, cols = np.nonzero(mask)
         to_eye = packing.pixel_to_eye(cam.width, cam.height, cam.scale, cam.offset, cam.orthographic)[rows, cols]
-        guide[mask] = packing.pack_view(n_cam, -local[:, 2], cam.far, to_eye)
+        guide[mask] = packing.pack_view(n_cam, depth, cam.far, to_eye)
     else:
-        guide[mask] = packing.pack(n_cam, -local[:, 2], cam.far)
+        guide[mask] = packing.pack(n_cam, depth, cam.far)
     return guide
 
 

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from service.render.embree_native import NativeScene, call_ray1, ray1_buffer
+from service.render.embree_native import NativeScene, available, call_ray1, ray1_buffer
 
 _F32 = np.float32
 _U64 = np.uint64
@@ -63,6 +63,23 @@ def surface_points(
 _INVALID = 0xFFFFFFFF  # RTC_INVALID_GEOMETRY_ID
 
 
+@numba.njit(nogil=True, cache=True, inline="always")
+def _intersect1(
+    fn: int, scene: int, words: np.ndarray, lanes: np.ndarray, ptr: np.uint64, ox, oy, oz, dx, dy, dz
+) -> bool:  # pragma: no cover - compiled
+    """One unbounded ray (embreex's tfar 1e37) through rtcIntersect1 in the RTCRayHit ``words``: the RTCRay's
+    12 words then the RTCHit's (Ng 12-14, u 15, v 16, primID 17, geomID 18, instID from 19 on: room for any
+    build's instance fields). Whether it hit; the hit's tfar, u, v, primID are then in lanes 8, 15, 16 and
+    word 17."""
+    lanes[0], lanes[1], lanes[2], lanes[3] = ox, oy, oz, 0.0
+    lanes[4], lanes[5], lanes[6], lanes[7] = dx, dy, dz, 0.0
+    lanes[8] = _F32(1e37)
+    words[9], words[10], words[11] = 0xFFFFFFFF, 0, 0  # mask, id, flags
+    words[18], words[19] = _INVALID, _INVALID  # geomID, instID[0]
+    call_ray1(_U64(fn), _U64(scene), ptr)
+    return words[18] != _INVALID
+
+
 @numba.njit(nogil=True, cache=True)
 def closest_hits(
     fn: int,
@@ -74,18 +91,11 @@ def closest_hits(
     u: np.ndarray,
     v: np.ndarray,
 ) -> None:  # pragma: no cover - compiled; embreex's run(output=True) is its twin
-    """rtcIntersect1 for each ray: an RTCRayHit, the RTCRay's 12 words then the RTCHit's (Ng 12-14, u 15,
-    v 16, primID 17, geomID 18, instID from 19 on: room for any build's instance fields). Hits write tfar,
-    prim, u, v; misses leave them."""
+    """rtcIntersect1 for each ray (:func:`_intersect1`). Hits write tfar, prim, u, v; misses leave them."""
     words, lanes, ptr = ray1_buffer(44)
     for i in range(orig.shape[0]):
-        lanes[0], lanes[1], lanes[2], lanes[3] = orig[i, 0], orig[i, 1], orig[i, 2], 0.0
-        lanes[4], lanes[5], lanes[6], lanes[7] = dirs[i, 0], dirs[i, 1], dirs[i, 2], 0.0
-        lanes[8] = _F32(1e37)  # embreex's unbounded ray
-        words[9], words[10], words[11] = 0xFFFFFFFF, 0, 0  # mask, id, flags
-        words[18], words[19] = _INVALID, _INVALID  # geomID, instID[0]
-        call_ray1(_U64(fn), _U64(scene), ptr)
-        if words[18] != _INVALID:
+        o, d = orig[i], dirs[i]
+        if _intersect1(fn, scene, words, lanes, ptr, o[0], o[1], o[2], d[0], d[1], d[2]):
             tfar[i], prim[i], u[i], v[i] = lanes[8], words[17], lanes[15], lanes[16]
 
 
@@ -109,50 +119,42 @@ def camera_surface_points(
     hit: np.ndarray,
     vertex_normals: np.ndarray,
     smooth: np.ndarray,
-) -> None:  # pragma: no cover - compiled; raytrace.camera_points_numpy is its twin
+) -> None:  # pragma: no cover - compiled; cpu_methods.camera_points_numpy is its twin
     """For each pixel index k of ``pixels`` (row-major in an image ``width`` wide): the primary ray through
     its centre (col_ray, row_ray: the camera-space ray's x per column and y per row at z = -1; rot, t:
-    camera-to-world) against the scene by rtcIntersect1, and where it hits (hit[k]), the surface point the
-    AO rays leave: the hit rebuilt from its barycentrics on the triangle's float64 corners, stepped back
-    ``backstep`` along the ray, then ``lift`` along the triangle's unit normal turned towards the camera
-    (normals[k]). Orthographic rays leave the pixel's point on the camera plane along -z. With per-vertex
-    ``vertex_normals`` (V,3) (else a (0,3) array), smooth[k] is their interpolation at the hit, unit, facing
-    the camera as the G-buffer's do (shaders/gbuffer.frag; the face's normal where they cancel)."""
+    camera-to-world) against the scene by rtcIntersect1 (:func:`_intersect1`), and where it hits (hit[k]),
+    the surface point the AO rays leave: the hit rebuilt from its barycentrics on the triangle's float64
+    corners, stepped back ``backstep`` along the ray, then ``lift`` along the triangle's unit normal turned
+    towards the camera (normals[k]). Orthographic rays leave the pixel's point on the camera plane along -z.
+    With per-vertex ``vertex_normals`` (V,3) (else a (0,3) array), smooth[k] is their interpolation at the
+    hit, unit, facing the camera as the G-buffer's do (shaders/gbuffer.frag; the face's normal where they
+    cancel)."""
     words, lanes, ptr = ray1_buffer(44)
     for k in range(pixels.shape[0]):
         r, c = pixels[k] // width, pixels[k] % width
+        x, y = col_ray[c], row_ray[r]
         if orthographic:
-            x, y = col_ray[c], row_ray[r]
             ox = rot[0, 0] * x + rot[0, 1] * y + t[0]
             oy = rot[1, 0] * x + rot[1, 1] * y + t[1]
             oz = rot[2, 0] * x + rot[2, 1] * y + t[2]
             dx, dy, dz = -rot[0, 2], -rot[1, 2], -rot[2, 2]
         else:
-            x, y = col_ray[c], row_ray[r]
             ox, oy, oz = t[0], t[1], t[2]
             dx = rot[0, 0] * x + rot[0, 1] * y - rot[0, 2]
             dy = rot[1, 0] * x + rot[1, 1] * y - rot[1, 2]
             dz = rot[2, 0] * x + rot[2, 1] * y - rot[2, 2]
         length = np.sqrt(dx * dx + dy * dy + dz * dz)
         dx, dy, dz = dx / length, dy / length, dz / length
-        lanes[0], lanes[1], lanes[2], lanes[3] = ox, oy, oz, 0.0
-        lanes[4], lanes[5], lanes[6], lanes[7] = dx, dy, dz, 0.0
-        lanes[8] = _F32(1e37)
-        words[9], words[10], words[11] = 0xFFFFFFFF, 0, 0
-        words[18], words[19] = _INVALID, _INVALID
-        call_ray1(_U64(fn), _U64(scene), ptr)
-        if words[18] == _INVALID:
-            hit[k] = False
+        hit[k] = _intersect1(fn, scene, words, lanes, ptr, ox, oy, oz, dx, dy, dz)
+        if not hit[k]:
             continue
-        hit[k] = True
         f = words[17]
         u, v = np.float64(lanes[15]), np.float64(lanes[16])
         a, b, e = faces[f, 0], faces[f, 1], faces[f, 2]
+        # float64 corners (a float32 vertex less a float64 is float64)
         ax, ay, az = np.float64(vertices[a, 0]), np.float64(vertices[a, 1]), np.float64(vertices[a, 2])
         e1x, e1y, e1z = vertices[b, 0] - ax, vertices[b, 1] - ay, vertices[b, 2] - az
         e2x, e2y, e2z = vertices[e, 0] - ax, vertices[e, 1] - ay, vertices[e, 2] - az
-        e1x, e1y, e1z = np.float64(e1x), np.float64(e1y), np.float64(e1z)
-        e2x, e2y, e2z = np.float64(e2x), np.float64(e2y), np.float64(e2z)
         nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
         nl = np.sqrt(nx * nx + ny * ny + nz * nz)
         if nl > 0.0:
@@ -180,9 +182,7 @@ def camera_surface_points(
 
 def warm_up() -> None:
     """Compile (or load from Numba's cache) the loops, with a one-triangle scene."""
-    from service.render import embree_native
-
-    if not embree_native.available():
+    if not available():
         return
     scene = NativeScene(np.float32([[0, 0, 0], [1, 0, 0], [0, 1, 0]]), np.int32([[0, 1, 2]]))
     o = np.float32([[0.2, 0.2, 1.0]])

@@ -190,6 +190,11 @@ class Tracer:
                 one = np.zeros((1, 3), dtype=np.float32)
                 self._scene.run(one, one + np.float32([0, 0, 1]), query="OCCLUDED")
 
+    @property
+    def native(self) -> embree_native.NativeScene | None:
+        """The scene when Embree is called directly (its compiled loops take it), else None."""
+        return self._scene if isinstance(self._scene, embree_native.NativeScene) else None
+
     # -- primary rays ---------------------------------------------------------------------------------
 
     def _first_hit_full(
