@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
@@ -18,6 +19,7 @@ from service.api.metrics import Metrics
 from service.api.middleware import BodyLimit, RequestContext
 from service.api.routes import bakes, meshes, ops, render, viewer
 from service.render.pool import RenderPool
+from service.request import resolve
 from service.request.mesh_cache import MeshCache
 from service.request.params import RenderParams
 from service.settings import Settings, get_settings
@@ -41,7 +43,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
         app.state.pool = pool
         metrics.bind(pool, app.state.mesh_cache)
-        await pool.start()
+        # the workers start (EGL, their kernels) while this process compiles its own upload kernel
+        await asyncio.gather(pool.start(), asyncio.to_thread(resolve.warm_up))
         try:
             yield
         finally:

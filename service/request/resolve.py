@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from service.request.errors import RequestError
 from service.request.mesh_cache import MeshCache
 from service.request.params import RenderParams
+from service.scene import normals
 from service.scene.mesh import Geometry, MeshError, content_id, load_mesh
 from service.scene.samples import DEFAULT_SAMPLE, SampleScene, get_sample
 from service.settings import Settings
@@ -44,6 +45,12 @@ def unknown_mesh(mesh_id: str, loc: list[str | int]) -> RequestError:
         f"mesh {mesh_id} is not cached here (never uploaded, evicted or deleted): upload it again",
         "unknown_mesh",
     )
+
+
+def warm_up() -> None:
+    """Compile what parsing an upload runs compiled (the crease normals' corner grouping), at the server's
+    start rather than in its first upload."""
+    normals.warm_up()
 
 
 async def resolve_geometry(p: RenderParams, upload: Upload | None, cache: MeshCache, s: Settings) -> Resolved:

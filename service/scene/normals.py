@@ -3,6 +3,7 @@ normals (weld by position, split at edges sharper than the crease angle, angle-w
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
@@ -76,7 +77,148 @@ def weld(v: np.ndarray, f: np.ndarray):
 
 def crease_normals(v: np.ndarray, f: np.ndarray, crease_deg: float):
     """Crease-angle vertex normals: corners around a welded vertex share a normal when they are
-    connected through edges whose dihedral angle is at most the crease angle."""
+    connected through edges whose dihedral angle is at most the crease angle.
+
+    The corner grouping is compiled (_crease_groups; crease_normals_numpy is its twin, the tests hold it
+    to it): on a 1.1M-triangle scan the twin spent most of its time in an argsort of 3.3M edge keys, a
+    sparse graph and scipy's connected components."""
+    pos, f = weld(v, f)
+    f, fn, area2 = _face_normals(pos, f)
+    m = len(f)
+    if m == 0:
+        return pos[:0], pos[:0], f
+    cos_limit = float(np.cos(np.radians(crease_deg)) - 1e-12)
+    # One signature only (float64, int64, C order), the one warm_up compiles: another would compile at
+    # request time, ~7 s on this machine.
+    f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (pos, fn, area2)]
+    labels, sums, first = _crease_groups(f64[0], np.ascontiguousarray(f, dtype=np.int64), f64[1], f64[2], cos_limit)
+    return _group_normals(pos, f, fn, labels, sums, first)
+
+
+def warm_up() -> None:
+    """Compile (or load from Numba's on-disk cache: ~0.2 s) the corner grouping, so that the process that
+    parses uploads pays it at start, not in its first upload (a cold compile takes ~7 s)."""
+    crease_normals(np.eye(3), np.array([[0, 1, 2]]), 60.0)
+
+
+def _group_normals(pos: np.ndarray, f: np.ndarray, fn: np.ndarray, labels, sums, first):
+    """Each group's unit normal (its first face's where the weighted sum cancels) and vertex."""
+    normals = _unit_or(sums, 0.0)
+    zero = ~np.isfinite(normals).all(axis=1) | ((normals * normals).sum(axis=1) < 0.5)
+    if zero.any():
+        normals[zero] = fn[first[zero] // 3]
+    return pos[f.ravel()[first]], normals, labels.astype(np.int64).reshape(len(f), 3)
+
+
+@numba.njit(nogil=True, cache=True)
+def _find(parent: np.ndarray, x: int) -> int:  # pragma: no cover - compiled
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]  # path halving
+        x = parent[x]
+    return x
+
+
+@numba.njit(nogil=True, cache=True)
+def _crease_groups(
+    pos: np.ndarray, f: np.ndarray, fn: np.ndarray, area2: np.ndarray, cos_limit: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled; crease_normals_numpy is its twin
+    """Corner groups of crease_normals: (labels (3m,) numbered by each group's first corner, as scipy's
+    connected components number them; the groups' angle-weighted face-normal sums, added in corner order
+    as bincount adds; each group's last corner).
+
+    Vertex by vertex: a vertex's corners meet across an edge to another vertex w when both their faces hold
+    w, and the number of its faces that hold w is the edge's face count. So the whole join is local to the
+    vertex's fan (valence ~6), with no global edge sort (the twin's argsort of 3m keys) nor a union-find
+    over all corners."""
+    m = f.shape[0]
+    nc = 3 * m
+    nv = pos.shape[0]
+    start = np.zeros(nv + 1, np.int64)  # the corners of each vertex, by a counting sort
+    for c in range(nc):
+        start[f[c // 3, c % 3] + 1] += 1
+    for k in range(nv):
+        start[k + 1] += start[k]
+    fill = start[:-1].copy()
+    fan = np.empty(nc, np.int64)
+    ends = np.empty((nc, 2), np.int64)  # the other two vertices of the entry's face
+    for c in range(nc):
+        t, j = c // 3, c % 3
+        v = f[t, j]
+        x = fill[v]
+        fill[v] += 1
+        fan[x] = c
+        ends[x, 0], ends[x, 1] = f[t, (j + 1) % 3], f[t, (j + 2) % 3]
+    local = np.empty(nc, np.int64)  # a corner's group, first numbered by vertex and fan root
+    parent = np.empty(0, np.int64)
+    other = np.empty(0, np.int64)
+    slot = np.empty(0, np.int64)
+    groups = 0
+    for v in range(nv):
+        s, k = start[v], start[v + 1] - start[v]
+        if parent.shape[0] < k:
+            parent, other, slot = np.empty(2 * k, np.int64), np.empty(4 * k, np.int64), np.empty(4 * k, np.int64)
+        for i in range(k):
+            parent[i] = i
+            other[2 * i], other[2 * i + 1] = ends[s + i, 0], ends[s + i, 1]
+            slot[2 * i], slot[2 * i + 1] = i, i
+        n = 2 * k  # the fan's (other vertex, corner) pairs, sorted by the other vertex
+        if n <= 64:
+            for x in range(1, n):
+                w, i, y = other[x], slot[x], x - 1
+                while y >= 0 and other[y] > w:
+                    other[y + 1], slot[y + 1] = other[y], slot[y]
+                    y -= 1
+                other[y + 1], slot[y + 1] = w, i
+        else:
+            by = np.argsort(other[:n], kind="mergesort")
+            other[:n], slot[:n] = other[:n][by], slot[:n][by]
+        x = 0
+        while x < n:
+            y = x + 1
+            while y < n and other[y] == other[x]:
+                y += 1
+            if y - x == 2:  # a manifold edge; boundary and non-manifold edges stay creases
+                i1, i2 = slot[x], slot[x + 1]
+                t1, t2 = fan[s + i1] // 3, fan[s + i2] // 3
+                if fn[t1, 0] * fn[t2, 0] + fn[t1, 1] * fn[t2, 1] + fn[t1, 2] * fn[t2, 2] >= cos_limit:
+                    r1, r2 = _find(parent, i1), _find(parent, i2)
+                    parent[max(r1, r2)] = min(r1, r2)
+            x = y
+        for i in range(k):
+            if _find(parent, i) == i:
+                slot[i] = groups
+                groups += 1
+        for i in range(k):
+            local[fan[s + i]] = slot[_find(parent, i)]
+    labels = np.empty(nc, np.int64)  # numbered again by each group's first corner
+    number = np.full(groups, -1, np.int64)
+    groups = 0
+    for c in range(nc):
+        g = local[c]
+        if number[g] < 0:
+            number[g] = groups
+            groups += 1
+        labels[c] = number[g]
+    sums = np.zeros((groups, 3))
+    first = np.empty(groups, np.int64)
+    for t in range(m):
+        a, b, c = f[t, 0], f[t, 1], f[t, 2]
+        # the edges out of corner 0 (d01), 1 (d12) and 2 (d20), as scalars: slicing rows allocates
+        ux, uy, uz = pos[b, 0] - pos[a, 0], pos[b, 1] - pos[a, 1], pos[b, 2] - pos[a, 2]
+        vx, vy, vz = pos[c, 0] - pos[b, 0], pos[c, 1] - pos[b, 1], pos[c, 2] - pos[b, 2]
+        wx, wy, wz = pos[a, 0] - pos[c, 0], pos[a, 1] - pos[c, 1], pos[a, 2] - pos[c, 2]
+        dots = (-(ux * wx + uy * wy + uz * wz), -(vx * ux + vy * uy + vz * uz), -(wx * vx + wy * vy + wz * vz))
+        for k in range(3):
+            w = np.arctan2(area2[t], dots[k])  # the corner's angle: |cross| is the doubled area at every corner
+            g = labels[3 * t + k]
+            for d in range(3):
+                sums[g, d] += fn[t, d] * w
+            first[g] = 3 * t + k
+    return labels, sums, first
+
+
+def crease_normals_numpy(v: np.ndarray, f: np.ndarray, crease_deg: float):
+    """crease_normals in whole-array NumPy: its twin, which the tests hold it to."""
     pos, f = weld(v, f)
     f, fn, area2 = _face_normals(pos, f)
     m = len(f)

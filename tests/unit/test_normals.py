@@ -1,0 +1,83 @@
+"""Crease-angle normals: the compiled corner grouping against its NumPy twin, case by case."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from service.scene.normals import crease_normals, crease_normals_numpy
+
+MESHES = Path(__file__).resolve().parents[2] / "meshes"
+
+
+def _cone(segments: int) -> tuple[np.ndarray, np.ndarray]:
+    """An open cone: its apex has `segments` corners (the compiled loop sorts fans past 32 corners another
+    way), its rim is a boundary."""
+    angle = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    v = np.c_[np.cos(angle), np.sin(angle), np.zeros(segments)]
+    v = np.r_[v, [[0.0, 0.0, 0.3]]]
+    i = np.arange(segments)
+    return v, np.c_[i, (i + 1) % segments, np.full(segments, segments)]
+
+
+def _fin() -> tuple[np.ndarray, np.ndarray]:
+    """Three faces on one edge (non-manifold: a crease whatever the angle) and one face wound backwards."""
+    v = np.array([[0, 0, 0], [0, 0, 1], [1, 0, 0.5], [-1, 0.1, 0.5], [0, 1, 0.5], [0.5, -1, 0.6]], float)
+    f = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4], [2, 1, 5]])
+    return v, f
+
+
+def _soup(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
+    """Every face with its own three vertices (an STL's layout): the weld must find the sharing again."""
+    v = mesh.vertices[mesh.faces].reshape(-1, 3)
+    return v, np.arange(len(v)).reshape(-1, 3)
+
+
+def _cases() -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    rng = np.random.default_rng(7)
+    box = trimesh.creation.box()
+    flipped = box.faces.copy()
+    flipped[::3] = flipped[::3, ::-1]  # inconsistent winding: the normals still join across smooth edges
+    sphere = trimesh.creation.icosphere(3)
+    noisy = sphere.vertices + rng.normal(0, 0.02, sphere.vertices.shape)
+    spot = trimesh.load(MESHES / "spot.obj", force="mesh", process=False)
+    return {
+        "box": (box.vertices, box.faces),
+        "box-flipped": (box.vertices, flipped),
+        "sphere-noisy": (noisy, sphere.faces),
+        "sphere-soup": _soup(sphere),
+        "cone-40": _cone(40),
+        "cone-300": _cone(300),
+        "fin": _fin(),
+        "spot": (np.asarray(spot.vertices), np.asarray(spot.faces)),
+        "random-soup": (rng.normal(size=(60, 3)).round(1), rng.integers(0, 60, (400, 3))),
+    }
+
+
+@pytest.mark.parametrize("name", list(_cases()))
+@pytest.mark.parametrize("crease", [0.0, 30.0, 60.0, 180.0])
+def test_compiled_crease_normals_are_the_twins(name: str, crease: float) -> None:
+    v, f = _cases()[name]
+    pos, normals, labels = crease_normals(v, f, crease)
+    pos_ref, normals_ref, labels_ref = crease_normals_numpy(v, f, crease)
+    assert np.array_equal(labels, labels_ref)  # the same groups, numbered the same
+    assert np.array_equal(pos, pos_ref)
+    # the corner angles' dot products are summed in another order than einsum's: last-bit differences
+    np.testing.assert_allclose(normals, normals_ref, rtol=0, atol=1e-12)
+
+
+def test_crease_angle_splits_where_it_should() -> None:
+    """The grouping itself, by counts: a box keeps 3 normals a corner below 90 degrees and 1 above; the cone's
+    apex is one smooth vertex at 60 degrees (neighbouring faces meet at ~9 degrees) and 40 at 1 degree."""
+    box = trimesh.creation.box()
+    assert len(crease_normals(box.vertices, box.faces, 60.0)[0]) == 24
+    assert len(crease_normals(box.vertices, box.faces, 91.0)[0]) == 8
+    v, f = _cone(40)
+    apex = len(v) - 1
+    for crease, groups in ((60.0, 1), (1.0, 40)):
+        pos, _, labels = crease_normals(v, f, crease)
+        assert len(np.unique(labels[:, 2])) == groups
+        assert np.array_equal(pos[labels[:, 2]], np.broadcast_to(v[apex], (40, 3)))
