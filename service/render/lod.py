@@ -50,6 +50,7 @@ TRACED_MIN_LEVEL = 3
 # decimate directly, as before.
 PRECLUSTER_FROM = 250_000
 PRECLUSTER_RATIO = 8
+PACKED_TRIPLES_BELOW = 2**21  # clusters whose index triples pack into an int64 key (n^3 < 2^63)
 # Levels stop halving here: below a few thousand triangles a G-buffer's cost is its pixels.
 MIN_TRIANGLES = 2000
 # Meshes below this are never decimated (nothing to win).
@@ -93,21 +94,24 @@ class MeshLods:
     crease_angle_deg: float = LEVEL_CREASE_DEG
     levels: dict[int, Level] = field(default_factory=dict)
     _welded: tuple[np.ndarray, np.ndarray] | None = None
-    _centroids: np.ndarray | None = None
-    _areas: np.ndarray | None = None
+    _stats: tuple[np.ndarray, np.ndarray] | None = None
+    _sample_stats: tuple[np.ndarray, np.ndarray] | None = None
     _sample: np.ndarray | None = None
 
     @property
     def triangles(self) -> int:
         return len(self.faces)
 
-    def face_stats(self) -> tuple[np.ndarray, np.ndarray]:
-        if self._centroids is None or self._areas is None:
-            tri = self.vertices.astype(np.float64)[self.faces]
-            self._centroids = tri.mean(axis=1)
-            cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-            self._areas = 0.5 * np.sqrt((cross * cross).sum(axis=1))
-        return self._centroids, self._areas
+    def face_stats(self, sampled: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Centroids and areas of every face, or (``sampled``) of face_sample()'s: a view's estimate needs
+        only the sample's, and every face's took 0.3 s of a 1.1M-triangle scan's first view."""
+        if sampled:
+            if self._sample_stats is None:
+                self._sample_stats = _face_stats(self.vertices, self.faces[self.face_sample()])
+            return self._sample_stats
+        if self._stats is None:
+            self._stats = _face_stats(self.vertices, self.faces)
+        return self._stats
 
     def face_sample(self) -> np.ndarray:
         """Indices of ESTIMATE_FACES faces drawn at random (the same for every view of the mesh), or of all
@@ -153,7 +157,9 @@ class MeshLods:
 def cluster_vertices(v: np.ndarray, f: np.ndarray, keep: float) -> tuple[np.ndarray, np.ndarray]:
     """Vertex clustering (Rossignac & Borrel): vertices merged to their mean on a grid whose cell keeps about
     ``keep`` of the faces (the mean edge over sqrt(keep)); faces that collapse or repeat are dropped."""
-    edge = float(np.linalg.norm(v[f[:, 1]] - v[f[:, 0]], axis=1).mean())
+    vt, a, b = np.ascontiguousarray(v.T), f[:, 0], f[:, 1]  # by axis: 1-D gathers, ~2x faster than by rows
+    d = [vt[k][b] - vt[k][a] for k in range(3)]
+    edge = float(np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).mean())
     cell = max(edge / np.sqrt(max(keep, 1e-6)), 1e-30)
     q = np.floor((v - v.min(axis=0)) / cell).astype(np.int64)
     span = q.max(axis=0) + 1
@@ -164,8 +170,20 @@ def cluster_vertices(v: np.ndarray, f: np.ndarray, keep: float) -> tuple[np.ndar
     pos /= counts[:, None]
     g = inverse[f]
     g = g[(g[:, 0] != g[:, 1]) & (g[:, 1] != g[:, 2]) & (g[:, 0] != g[:, 2])]
-    _, first = np.unique(np.sort(g, axis=1), axis=0, return_index=True)
+    rows = np.sort(g, axis=1)
+    n = len(counts)
+    if n < PACKED_TRIPLES_BELOW:  # a sorted triple as one int64: unique on it 0.05 s, on the rows 0.5-0.9
+        rows = (rows[:, 0] * n + rows[:, 1]) * n + rows[:, 2]
+        _, first = np.unique(rows, return_index=True)
+    else:
+        _, first = np.unique(rows, axis=0, return_index=True)
     return pos, g[np.sort(first)]
+
+
+def _face_stats(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    tri = vertices[faces].astype(np.float64)  # (the same floats as converting first: float32 -> 64 is exact)
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return tri.mean(axis=1), 0.5 * np.sqrt((cross * cross).sum(axis=1))
 
 
 def pixels_per_triangle(lods: MeshLods, camera: Camera) -> tuple[float, int]:
@@ -174,13 +192,12 @@ def pixels_per_triangle(lods: MeshLods, camera: Camera) -> tuple[float, int]:
     or outside the frustum (with a margin of half the image) are not in view. The median, not the mean: a
     scan on a two-triangle floor has a mean set by the floor. Estimated from lods.face_sample() (the count
     scaled up) unless the view frames too few of those faces."""
-    centroids, areas = lods.face_stats()
     sample = lods.face_sample()
-    px, n = _projected_pixels(centroids[sample], areas[sample], camera)
+    px, n = _projected_pixels(*lods.face_stats(sampled=True), camera)
     if len(sample) < lods.triangles:
         if n >= MIN_SAMPLED_IN_VIEW:
             return float(np.median(px)), round(n * lods.triangles / len(sample))
-        px, n = _projected_pixels(centroids, areas, camera)
+        px, n = _projected_pixels(*lods.face_stats(), camera)
     return (float(np.median(px)), n) if n else (float("inf"), 0)
 
 

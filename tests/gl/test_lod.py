@@ -143,6 +143,37 @@ def test_a_huge_mesh_is_clustered_before_its_decimation(monkeypatch) -> None:
     assert len(np.unique(np.sort(f, axis=1), axis=0)) == len(f)
 
 
+def test_clustering_keeps_each_faces_first_copy_in_order(monkeypatch) -> None:
+    """The clustered faces are the input's, in its order, less the collapsed ones and every repeat of a
+    vertex triple after its first (in any winding): with the triples packed in one int64 key, and with the
+    row-wise unique kept for grids too large to pack, the same faces."""
+    g = _dense_sphere_on_floor()
+    v, f = g.vertices.astype(np.float64), g.faces.astype(np.int64)
+    packed = lod.cluster_vertices(v, f, 0.1)
+    monkeypatch.setattr(lod, "PACKED_TRIPLES_BELOW", 0)
+    rows = lod.cluster_vertices(v, f, 0.1)
+    assert np.array_equal(packed[0], rows[0]) and np.array_equal(packed[1], rows[1])
+    # what the grid made of each input face, in order: the first of each triple kept, nothing else
+    pos, faces = packed
+    seen, expected = set(), []
+    for tri in _grid_faces(v, f, 0.1, pos):
+        key = tuple(sorted(tri))
+        if len(set(tri)) == 3 and key not in seen:
+            seen.add(key)
+            expected.append(tri)
+    assert np.array_equal(faces, np.array(expected))
+
+
+def _grid_faces(v: np.ndarray, f: np.ndarray, keep: float, pos: np.ndarray) -> list[tuple[int, int, int]]:
+    """Each input face's cluster triple, from the vertices' cells on cluster_vertices' grid, written out."""
+    edge = np.linalg.norm(v[f[:, 1]] - v[f[:, 0]], axis=1).mean()
+    q = np.floor((v - v.min(axis=0)) / (edge / np.sqrt(keep))).astype(np.int64)
+    cells = {c: i for i, c in enumerate(sorted({tuple(r) for r in q}))}  # clusters in sorted cell order
+    assert len(cells) == len(pos)
+    vertex_cluster = np.array([cells[tuple(r)] for r in q])
+    return [tuple(int(x) for x in vertex_cluster[t]) for t in f]
+
+
 @pytest.mark.parametrize("method", ["hemisphere", "rtao"])
 def test_lod_costs_little_accuracy_against_the_truth(pipeline, method: str) -> None:
     """A far view of an 82k-triangle sphere on a floor: the decimated level's AO is within 0.2 dB of the full
