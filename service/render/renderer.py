@@ -3,8 +3,10 @@ registered. Used by the worker processes, the in-process CLI path, tests and ben
 
 from __future__ import annotations
 
+from service.render import draw_order
 from service.render.cpu_methods import register_cpu_methods
 from service.render.pipeline import PACKED, GBufferFormat, Pipeline, create_context
+from service.scene import normals
 
 
 def open_renderer(mesh_cache_size: int = 8, gbuffer_format: GBufferFormat = PACKED) -> Pipeline:
@@ -17,4 +19,7 @@ def open_renderer(mesh_cache_size: int = 8, gbuffer_format: GBufferFormat = PACK
         raise
     pipeline.owns_context = True
     register_cpu_methods(pipeline)
+    # what a mesh's upload and its levels of detail run compiled, compiled now rather than in a request
+    draw_order.warm_up()
+    normals.warm_up()
     return pipeline

@@ -53,3 +53,25 @@ def test_vertex_order_is_first_use_with_unused_vertices_last() -> None:
     renumber = np.empty(9, dtype=np.int64)
     renumber[order] = np.arange(9)
     assert renumber[faces].tolist() == [[0, 1, 2], [1, 3, 0], [2, 4, 3]]  # each new vertex the next number
+
+
+def _meshes() -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    rng = np.random.default_rng(3)
+    v, f = _grid_sphere()
+    flat = np.c_[rng.random((50, 2)), np.zeros(50)]  # a zero extent on one axis: the 1e-30 floor
+    return {
+        "sphere": (v, f),
+        "sphere-shuffled": (v, f[rng.permutation(len(f))]),
+        "far-offset": (v * 1e-3 + 1e4, f),  # float32 rounding of a box far from the origin
+        "flat": (flat, rng.integers(0, 50, (300, 3))),
+        "unused-vertices": (rng.normal(size=(400, 3)), rng.integers(100, 300, (500, 3))),
+    }
+
+
+def test_compiled_kernels_are_their_twins() -> None:
+    for name, (v, f) in _meshes().items():
+        assert np.array_equal(draw_order._morton_codes(np.float32(v), f), draw_order.morton_codes_numpy(v, f)), name
+        for seg in (3, 9, draw_order.SEGMENT):
+            assert draw_order.vertices_per_triangle(f, seg) == draw_order.vertices_per_triangle_numpy(f, seg), name
+        n = len(v) + 5  # and vertices no face uses past the last index
+        assert np.array_equal(draw_order.vertex_order(f, n), draw_order.vertex_order_numpy(f, n)), name
