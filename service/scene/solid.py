@@ -90,12 +90,19 @@ def find(vertices: np.ndarray, faces: np.ndarray) -> Solid:
     forward, backward = np.sort(a * n + b), np.sort(b * n + a)
     if np.any(forward[1:] == forward[:-1]):
         return NOT_SOLID  # a directed edge twice: non-manifold, or two faces wound against each other
+    loops = None
+    if not np.array_equal(forward, backward):
+        rim = np.setdiff1d(backward, forward, assume_unique=True)  # b -> a whose a -> b no face runs
+        loops = _loops(rim % n, rim // n)
+        if loops is None or max(len(loop) for loop in loops) > MAX_CAP_LOOP:
+            # no cap for this hole (_cap), known before the pieces: a 1.1M-triangle scan whose rims are
+            # too long to cap took 1.3 s to say so, 0.25 of it in the connected components below
+            return NOT_SOLID
     # Connected pieces (a cap joins only vertices of its own rim: the same pieces with caps).
     graph = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(n, n))
     count, labels = connected_components(graph, directed=False)
-    if not np.array_equal(forward, backward):
-        rim = np.setdiff1d(backward, forward, assume_unique=True)  # b -> a whose a -> b no face runs
-        capped = _caps(pos, f, labels, rim % n, rim // n)
+    if loops is not None:
+        capped = _caps(pos, f, labels, loops)
         if capped is None:
             return NOT_SOLID  # a hole that cannot be capped
         f = capped
@@ -192,13 +199,10 @@ def _loops(a: np.ndarray, b: np.ndarray) -> list[np.ndarray] | None:
     return loops
 
 
-def _caps(pos: np.ndarray, f: np.ndarray, labels: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
-    """The welded mesh's faces with each hole's cap appended, wound against the rim so every edge pairs;
-    None when a rim is not a simple loop or a cap is not embedded (module docstring). ``labels``: each
-    vertex's connected piece."""
-    loops = _loops(a, b)
-    if loops is None:
-        return None
+def _caps(pos: np.ndarray, f: np.ndarray, labels: np.ndarray, loops: list[np.ndarray]) -> np.ndarray | None:
+    """The welded mesh's faces with a cap appended for each rim loop (_loops), wound against the rim so
+    every edge pairs; None when a cap is not embedded (module docstring). ``labels``: each vertex's
+    connected piece."""
     caps = []
     for loop in loops:
         cap = _cap(pos, loop[::-1])  # the cap runs the rim backwards, as the face across it would

@@ -5,6 +5,7 @@ closed by caps (ear-clipped rims, embedded, wound against the rim), and the hole
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import trimesh
 
 from service.render.job import MeshData
@@ -135,6 +136,20 @@ def test_holes_that_cannot_be_capped_leave_the_mesh_open(monkeypatch) -> None:
     # open tube, the tube capped.
     s = solid.find(joined.vertices, joined.faces)
     assert s.winding == 1 and len(s.bounds) == 2 and len(s.caps) == 28
+
+
+def test_a_rim_longer_than_a_cap_may_be_leaves_the_mesh_open(monkeypatch) -> None:
+    """A tube whose open ends have MAX_CAP_LOOP edges is capped; one more edge and it stays open, answered
+    before the connected pieces are looked for (they were a quarter of a 1.1M-triangle scan's 1.3 s)."""
+    sections = solid.MAX_CAP_LOOP
+    for n, capped in ((sections, True), (sections + 1, False)):
+        tube = trimesh.creation.cylinder(radius=1.0, height=2.0, sections=n)
+        side = tube.faces[np.abs(tube.face_normals[:, 2]) < 0.5]
+        s = solid.find(tube.vertices, side)
+        assert s.capped is capped and (s.winding == 1) is capped
+        if not capped:
+            monkeypatch.setattr(solid, "connected_components", lambda *a, **k: pytest.fail("pieces sought"))
+            assert solid.find(tube.vertices, side) is solid.NOT_SOLID
 
 
 def _pierced_tube() -> tuple[np.ndarray, np.ndarray]:
