@@ -164,6 +164,37 @@ def request_split(url: str, mesh: bytes, requests: int = 20) -> dict[str, Any]:
     }
 
 
+def dense_scan(rounds: int = 3) -> dict[str, Any]:
+    """A dense scan's first requests, each round on a fresh one-worker server: its upload (a binary PLY
+    without normals: the server parses it, makes crease normals, looks for solids), its first 512² view by
+    id (the worker takes the mesh, uploads it to GL, builds the level the view draws and Embree's BVH) and
+    that view again, then a first 256² view (another level) and again. The mesh: the shared bunny
+    subdivided twice (1.1M triangles). Medians over the rounds, seconds."""
+    import trimesh
+
+    g = trimesh.load(BUNNY, process=False)
+    v, f = g.vertices, g.faces
+    for _ in range(2):
+        v, f = trimesh.remesh.subdivide(v, f)
+    data = trimesh.Trimesh(v, f, process=False).export(file_type="ply")
+    times: dict[str, list[float]] = {}
+    for _ in range(rounds):
+        with ServerProcess(workers=1) as srv, httpx.Client(base_url=srv.url, timeout=300) as http:
+            t0 = time.perf_counter()
+            r = http.post("/v1/meshes", files={"mesh": ("scan.ply", data)})
+            r.raise_for_status()
+            times.setdefault("upload", []).append(time.perf_counter() - t0)
+            for size in (512, 256):
+                for when in ("first", "again"):
+                    view = {"mesh_id": r.json()["mesh_id"], "width": size, "height": size, "camera": CAMERA}
+                    t0 = time.perf_counter()
+                    http.post("/v1/render/ao.png", json=view).raise_for_status()
+                    times.setdefault(f"{when}_{size}", []).append(time.perf_counter() - t0)
+    return {"triangles": len(f), "ply_bytes": len(data), "rounds": rounds} | {
+        k: statistics.median(x) for k, x in times.items()
+    }
+
+
 def saturation(url: str, mesh: bytes) -> dict[str, float]:
     """/healthz latency while the pool is saturated, and how fast excess requests get 503."""
     heavy = {"width": 1024, "height": 1024, "samples": 64}
@@ -271,6 +302,8 @@ def main() -> None:
     with ServerProcess(workers=default_workers, queue_size=2) as s:
         results["saturation"] = saturation(s.url, mesh)
         print("saturation:", results["saturation"], flush=True)
+    results["dense_scan"] = dense_scan(2 if args.quick else 3)
+    print("dense scan:", results["dense_scan"], flush=True)
 
     results["png"] = png_levels.measure()
     out = ROOT / "bench" / "load_results.json"
@@ -410,6 +443,17 @@ def tables(r: dict[str, Any], lim: dict[str, Any] | None = None) -> str:
             f"End to end p50 {q['p50_ms']:.0f} ms; the worker's stages: "
             + ", ".join(f"{k} {v:.1f}" for k, v in q["stages_ms"].items())
             + " ms.",
+        ]
+    if "dense_scan" in r:
+        d = r["dense_scan"]
+        out += [
+            f"\n## A dense scan's first requests (1 worker, medians of {d['rounds']} fresh servers, seconds)\n",
+            f"The shared bunny subdivided twice ({d['triangles']:,} triangles), a {d['ply_bytes'] / 1e6:.0f} MB "
+            "binary PLY without normals, the default method (bench/load.py: dense_scan).\n",
+            "| upload | first 512² view | again | first 256² view (another level) | again |",
+            "|---|---|---|---|---|",
+            f"| {d['upload']:.2f} | {d['first_512']:.2f} | {d['again_512']:.2f} | {d['first_256']:.2f} | "
+            f"{d['again_256']:.2f} |",
         ]
     if "png" in r:
         out += ["\n## PNG encoding by level (the service's writer and Pillow's)\n", png_levels.table(r["png"])]
