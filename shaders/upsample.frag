@@ -10,14 +10,18 @@
 // texel holds its AO and depth together: one fetch a sample instead of the AO and the full G-buffer at 2q,
 // and the AO reaches the upsample in 16 bits, not 8.
 // With STORED_QUADS 1 (GL 4.2: compiled with #version 420) a fragment per half texel q writes the four full
-// pixels 2q + (0|1, 0|1) with image stores: they read the same 2x2 half texels, so a fragment fetches 4
-// of them instead of 16, and weighs them as the one-pixel pass does, bit for bit.
+// pixels 2q + (0|1, 0|1) with image stores (OUT_FORMAT: r8, or r32f for float AO): they read the same 2x2
+// half texels, so a fragment fetches 4 of them instead of 16, and weighs them as the one-pixel pass does,
+// bit for bit.
 #include "packing.glsl"
 #ifndef GUIDED_AO
 #define GUIDED_AO 0
 #endif
 #ifndef STORED_QUADS
 #define STORED_QUADS 0
+#endif
+#ifndef OUT_FORMAT
+#define OUT_FORMAT r8
 #endif
 uniform sampler2D u_ao;             // half resolution, NEAREST: R8, or (GUIDED_AO) the guided texel
 uniform sampler2D u_gbuffer;        // the full-resolution G-buffer (NEAREST, texelFetch)
@@ -26,7 +30,7 @@ uniform vec2 u_ndc_offset;
 uniform float u_far;
 uniform float u_plane_sigma;
 #if STORED_QUADS
-layout(r8) uniform writeonly image2D u_out;  // the full-resolution AO, stored at its pixels
+layout(OUT_FORMAT) uniform writeonly image2D u_out;  // the full-resolution AO (r8, or r32f for float AO)
 #else
 out float f_ao;
 #endif

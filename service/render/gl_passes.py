@@ -271,11 +271,14 @@ def blur_defines(f: filters.Filter, orthographic: bool, encoding: str) -> str:
 HALF_TARGETS = ("face", "back", "back2", "raster")
 
 
-def upsample_program(pl: Any, orthographic: bool, encoding: str, guided: bool, quads: bool) -> moderngl.Program:
-    """The upsample (shaders/upsample.frag); with ``quads``, its stored quads (GL 4.2 image stores)."""
+def upsample_program(
+    pl: Any, orthographic: bool, encoding: str, guided: bool, quads: bool, ao_float: bool = False
+) -> moderngl.Program:
+    """The upsample (shaders/upsample.frag); with ``quads``, its stored quads (GL 4.2 image stores) into
+    8-bit or (``ao_float``) float AO."""
     defines = variant_defines(orthographic, encoding) + f"#define GUIDED_AO {int(guided)}\n"
     if quads:
-        defines += "#define STORED_QUADS 1\n"
+        defines += f"#define STORED_QUADS 1\n#define OUT_FORMAT {IMAGE_FORMATS[('f4' if ao_float else 'f1', 1)]}\n"
         return pl._cached("fullscreen.vert", "upsample.frag", defines=defines, version="#version 420 core")
     return pl._cached("fullscreen.vert", "upsample.frag", defines=defines)
 
@@ -320,7 +323,7 @@ def half_resolution_ao(
         # The last pass keeps the guided texel: the upsample then reads AO and depth in one fetch a sample.
         ao_half, _ = pl._blur_pass(half, ao_half, None, frame, guided=True)
         frame.lap("blur")
-    out = frame.texture((cam.width, cam.height), 1)
+    out = frame.texture((cam.width, cam.height), 1, "f4" if job.ao_float else "f1")
     # Stored quads where image stores are (GL 4.2): a fragment per half texel writes its four full pixels
     # (shaders/upsample.frag); else a pixel a fragment. The pass at 512² on llvmpipe (medians of 5 rounds in
     # turn): bunny 11.1 -> 10.0 ms, Cornell box 8.9 -> 7.3; at 256² 2.63 -> 2.47.
@@ -332,7 +335,7 @@ def half_resolution_ao(
         frame.own(pl.ctx.framebuffer([out])).use()
     ao_half.use(0)
     gtex.use(1)
-    prog = upsample_program(pl, cam.orthographic, job.normal_encoding, job.blur, quads)
+    prog = upsample_program(pl, cam.orthographic, job.normal_encoding, job.blur, quads, job.ao_float)
     uniforms = {
         "u_ao": 0,
         "u_gbuffer": 1,

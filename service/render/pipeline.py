@@ -131,7 +131,8 @@ class Pipeline:
         }
         check_method_uniforms(self._ao_progs)
         for guided in (False, True):
-            gl_passes.upsample_program(self, False, "camera", guided, self.image_stores)
+            for ao_float in (False, True):
+                gl_passes.upsample_program(self, False, "camera", guided, self.image_stores, ao_float)
         noise = m.noise_tile()
         self._noise = ctx.texture((noise.shape[1], noise.shape[0]), 4, noise.tobytes(), dtype="f1")
         self._noise.filter = (moderngl.NEAREST, moderngl.NEAREST)
@@ -231,7 +232,7 @@ class Pipeline:
         surf = extra.get("surface")
         frame.lap("gbuffer")
         ao_tex = bent_tex = None
-        if job.needs_ao and job.ao_scale < 1:  # 8-bit AO only (the request layer checks it)
+        if job.needs_ao and job.ao_scale < 1:  # no bent normals (the request layer checks it)
             ao_tex = self._half_resolution_ao(job, draw, gtex, extra, frame)
         elif job.needs_ao:
             if m.METHODS[job.method].back_layer:

@@ -252,20 +252,26 @@ def test_cli_takes_each_form(tmp_path) -> None:
 
 
 def test_half_resolution_ao_is_refused_where_its_upsample_cannot_serve(client) -> None:
-    """The upsample rebuilds perspective positions and carries one 8-bit channel: bent normals, a float AO
-    or an orthographic camera with ao_resolution "half" are a 422 at that field, not a wrong image."""
+    """The upsample rebuilds perspective positions and carries one AO channel, 8-bit or float: bent normals
+    or an orthographic camera with ao_resolution "half" are a 422 at that field, not a wrong image; float AO
+    (16-bit PNG, .npy, .exr) is served at half resolution."""
     base = {"sample": "crease", "width": 32, "height": 32, "ao_resolution": "half"}
     ortho = {"eye": [2, 2, 2], "target": [0, 0, 0], "projection": "orthographic", "ortho_height": 2.0}
-    for extra in ({"outputs": ["ao", "bent_normal"]}, {"formats": {"ao": "png16"}}, {"camera": ortho}):
+    for extra in ({"outputs": ["ao", "bent_normal"]}, {"camera": ortho}):
         r = client.post("/v1/render", data={"params": json.dumps({**base, **extra})})
         assert r.status_code == 422, (extra, r.text)
         assert r.json()["detail"][0]["loc"] == ["params", "ao_resolution"], r.text
-    assert client.post("/v1/render", data={"params": json.dumps(base)}).status_code == 200
-    # the single-image routes whose output is no 8-bit AO image (a float array; bent normals) say so too,
-    # not a 500 from a half-resolution float readback
-    for route in ("/v1/render/ao.npy", "/v1/render/ao.exr", "/v1/render/bent_normal.png"):
+    for extra in ({}, {"formats": {"ao": "png16"}}):
+        r = client.post("/v1/render", data={"params": json.dumps({**base, **extra})})
+        assert r.status_code == 200, (extra, r.text)
+        assert r.json()["meta"]["ao_resolution"] == "half"
+    # the single-image route whose output the upsample does not carry (bent normals) says so too
+    r = client.post("/v1/render/bent_normal.png", data={"params": json.dumps(base)})
+    assert r.status_code == 422, r.text
+    d = r.json()["detail"][0]
+    assert d["loc"] == ["params", "ao_resolution"] and "bent_normal" in d["msg"], r.text
+    for route in ("/v1/render/ao.npy", "/v1/render/ao.exr"):
         r = client.post(route, data={"params": json.dumps(base)})
-        assert r.status_code == 422, (route, r.text)
-        d = r.json()["detail"][0]
-        assert d["loc"] == ["params", "ao_resolution"] and route in d["msg"], r.text
+        assert r.status_code == 200, (route, r.text)
+        assert json.loads(r.headers["x-ssao-meta"])["ao_resolution"] == "half"
     assert client.post("/v1/render/ao.png", data={"params": json.dumps(base)}).status_code == 200

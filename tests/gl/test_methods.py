@@ -368,12 +368,14 @@ def test_default_may_take_a_half_resolution_entry_where_the_request_allows_it() 
     full = auto.default_choice("llvmpipe", True)
     for given in (
         {"width": size // 2},  # smaller than the chart's size: half resolution loses more
-        {"outputs": ["ao", "bent_normal"]},  # the upsample carries 8-bit AO only
-        {"formats": {"ao": "png16"}},
+        {"outputs": ["ao", "bent_normal"]},  # the upsample carries AO, not bent normals
         {"ao_resolution": "full"},
     ):
         job = job_for(**given)
         assert (job.method, job.samples, job.ao_scale) == (full.method, full.samples, 1.0), given
+    for fmt in ("png16", "npy", "exr"):  # float AO: upsampled as 8-bit AO is
+        job = job_for(formats={"ao": fmt})
+        assert (job.method, job.samples, job.ao_scale) == (c.method, c.samples, c.ao_scale), fmt
     assert job_for(ao_resolution="half").ao_scale == 0.5
     assert job_for(method="gtao").ao_scale == 1.0  # a named method: full unless half is asked for
 

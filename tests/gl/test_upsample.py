@@ -121,6 +121,26 @@ def test_rtao_at_half_resolution_runs_the_half_schedule_of_its_twin(pipeline) ->
     assert np.abs(twin(denoise.ATROUS) - twin(f))[mask].mean() > 0.002
 
 
+@pytest.mark.parametrize(("method", "blur"), [("hemisphere", True), ("rtao", True), ("hemisphere", False)])
+def test_float_ao_at_half_resolution_is_the_8bit_image_unrounded(pipeline, method: str, blur: bool) -> None:
+    """Half-resolution AO into a float output (ao.npy, ao.exr, a 16-bit PNG): the same passes on float
+    targets and the upsample storing R32F. Its AO is what the 8-bit image rounds (within 0.55 of a code, the
+    8-bit path holding its guided texel in 16 bits; measured 0.50; unblurred 0.96), in finer steps than 8 bits, open
+    where nothing was drawn."""
+    g = _scene()
+    camera = make_camera(g, eye=(1.2, 1.4, 2.6), target=(0, 0.4, -0.6), width=96, height=64)
+    eight = pipeline.render(_job(g, camera, method, ao_scale=0.5, blur=blur))
+    fine = pipeline.render(_job(g, camera, method, ao_scale=0.5, blur=blur, formats={"ao": "npy"}))
+    assert fine.ao.dtype == np.float32 and eight.ao.dtype == np.uint8 and "upsample" in fine.timings_ms
+    mask = packing.unpack_mask(fine.gbuffer)
+    codes = fine.ao[mask] * 255
+    # unblurred, the 8-bit AO is rounded before the upsample too: within a code
+    assert np.abs(codes - eight.ao[mask]).max() <= (0.55 if blur else 1.0)
+    shaded = codes[codes < 254]
+    assert len(shaded) > 1000 and np.mean(np.abs(shaded - np.round(shaded)) > 0.01) > 0.5  # finer than codes
+    assert np.all(fine.ao[~mask] == 1.0)
+
+
 def test_half_camera_puts_half_texels_on_full_texel_rays() -> None:
     """Texel q of the half camera looks along the ray of the full camera's texel 2q, odd sizes included."""
     from service.scene.camera import pixel_rays_camera

@@ -93,13 +93,13 @@ def single_output(p: RenderParams, output: str, suffix: str) -> RenderParams:
         )
     formats = {output: fmt or allowed[0]}
     single = p.model_copy(update={"outputs": [output], "formats": Formats(**formats)})
-    # model_copy skips the validators: the one rule that reads outputs and formats is checked again here
-    if single.ao_resolution == "half" and not single.eight_bit_ao_only:
+    # model_copy skips the validators: the one rule that reads outputs is checked again here
+    if single.ao_resolution == "half" and not single.half_resolution_serves:
         raise RequestError(
             422,
             ["params", "ao_resolution"],
-            f'ao_resolution "half" gives 8-bit AO only, and /v1/render/{output}.{suffix} answers {formats[output]}: '
-            f"drop ao_resolution, or use /v1/render/ao.png",
+            f'ao_resolution "half" brings AO up to full resolution, not {output}: drop ao_resolution for '
+            f"/v1/render/{output}.{suffix}",
         )
     return single
 
