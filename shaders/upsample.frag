@@ -23,6 +23,7 @@
 #ifndef OUT_FORMAT
 #define OUT_FORMAT r8
 #endif
+const float ORTHO_DEPTH = 2.7474774;  // 1 / tan(20 degrees): upsample.py's ORTHO_DEPTH
 uniform sampler2D u_ao;             // half resolution, NEAREST: R8, or (GUIDED_AO) the guided texel
 uniform sampler2D u_gbuffer;        // the full-resolution G-buffer (NEAREST, texelFetch)
 uniform vec2 u_ndc_scale;
@@ -67,7 +68,10 @@ Taps fetch_taps(ivec2 q0, vec2 size) {
 float upsampled(ivec2 px, vec4 t, vec2 size, ivec2 q0, Taps taps) {
     vec3 p = texel_position(px, t, size, u_ndc_scale, u_ndc_offset, u_far);
     vec3 n = gbuffer_normal(t, px, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
-    float depth = max(-p.z, 1e-6);
+    // Perspective: the plane distance over the pixel's depth. Orthographic: over the depth at which a 40
+    // degree perspective frame is as tall as this one (ORTHO_DEPTH / ndc_scale.y), not the eye's distance,
+    // which an orthographic view leaves free.
+    float depth = ORTHOGRAPHIC == 1 ? ORTHO_DEPTH / u_ndc_scale.y : max(-p.z, 1e-6);
     // this pixel's centre in half-resolution texel coordinates (texel centres at integers: q at full 2q)
     vec2 uv = vec2(px) * 0.5;
     vec2 f = clamp(uv - vec2(q0), 0.0, 1.0);

@@ -19,6 +19,11 @@ from service.scene.camera import Camera
 # (bench/limits.py, half resolution): 0.01-0.05 within 0.02 dB of each other; wider lets AO leak across
 # creases, narrower falls back to the nearest sample too often.
 PLANE_SIGMA = 0.02
+# An orthographic view's plane distances are over ORTHO_DEPTH / its NDC y scale: the depth at which a 40 degree
+# perspective frame is as tall as its own, where PLANE_SIGMA was measured, whatever the eye's distance (which
+# an orthographic view leaves free). Over -z, half-resolution rtao on the built-in samples' orthographic views
+# at 512² lost up to 8.5 dB with the eye 100x as far (cornell box; 0-3.8 the others); so, within 0.8 dB.
+ORTHO_DEPTH = 1.0 / np.tan(np.radians(20.0))
 
 
 def half_size(width: int, height: int) -> tuple[int, int]:
@@ -65,12 +70,15 @@ def upsample(
     # GL's texel rows run bottom-up: work in that frame, as the shader does, and flip back at the end
     g = gbuffer[::-1]
     aoh = ao_half[::-1]
-    p = packing.reconstruct_positions(gbuffer, cam.far, cam.scale, cam.offset)[::-1]
-    to_eye = packing.pixel_to_eye(w_full, h_full, cam.scale, cam.offset) if normal_encoding == "view" else None
+    p = packing.reconstruct_positions(gbuffer, cam.far, cam.scale, cam.offset, cam.orthographic)[::-1]
+    to_eye = None
+    if normal_encoding == "view":
+        to_eye = packing.pixel_to_eye(w_full, h_full, cam.scale, cam.offset, cam.orthographic)
     n = packing.unpack_normal_encoded(gbuffer, normal_encoding, to_eye)[::-1]
     ph = downsampled(p[::-1])[::-1]  # half texel q's point: the full texel 2q's
     bg_half = ~packing.unpack_mask(downsampled(gbuffer))[::-1]
-    depth = np.maximum(-p[..., 2], 1e-6)
+    # orthographic: the depth at which a 40 degree perspective frame is as tall (the eye's distance is free)
+    depth = ORTHO_DEPTH / cam.scale[1] if cam.orthographic else np.maximum(-p[..., 2], 1e-6)
     ys, xs = np.mgrid[0:h_full, 0:w_full]
     uv_x, uv_y = xs * 0.5, ys * 0.5
     x0 = np.clip(np.floor(uv_x).astype(int), 0, w - 2)

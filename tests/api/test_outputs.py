@@ -252,16 +252,15 @@ def test_cli_takes_each_form(tmp_path) -> None:
 
 
 def test_half_resolution_ao_is_refused_where_its_upsample_cannot_serve(client) -> None:
-    """The upsample rebuilds perspective positions and carries one AO channel, 8-bit or float: bent normals
-    or an orthographic camera with ao_resolution "half" are a 422 at that field, not a wrong image; float AO
-    (16-bit PNG, .npy, .exr) is served at half resolution."""
+    """The upsample carries one AO channel, 8-bit or float, not bent normals: bent normals with
+    ao_resolution "half" are a 422 at that field, not a wrong image; float AO (16-bit PNG, .npy, .exr) and
+    orthographic views are served at half resolution."""
     base = {"sample": "crease", "width": 32, "height": 32, "ao_resolution": "half"}
     ortho = {"eye": [2, 2, 2], "target": [0, 0, 0], "projection": "orthographic", "ortho_height": 2.0}
-    for extra in ({"outputs": ["ao", "bent_normal"]}, {"camera": ortho}):
-        r = client.post("/v1/render", data={"params": json.dumps({**base, **extra})})
-        assert r.status_code == 422, (extra, r.text)
-        assert r.json()["detail"][0]["loc"] == ["params", "ao_resolution"], r.text
-    for extra in ({}, {"formats": {"ao": "png16"}}):
+    r = client.post("/v1/render", data={"params": json.dumps({**base, "outputs": ["ao", "bent_normal"]})})
+    assert r.status_code == 422, r.text
+    assert r.json()["detail"][0]["loc"] == ["params", "ao_resolution"], r.text
+    for extra in ({}, {"formats": {"ao": "png16"}}, {"camera": ortho}):
         r = client.post("/v1/render", data={"params": json.dumps({**base, **extra})})
         assert r.status_code == 200, (extra, r.text)
         assert r.json()["meta"]["ao_resolution"] == "half"

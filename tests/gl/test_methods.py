@@ -373,9 +373,10 @@ def test_default_may_take_a_half_resolution_entry_where_the_request_allows_it() 
     ):
         job = job_for(**given)
         assert (job.method, job.samples, job.ao_scale) == (full.method, full.samples, 1.0), given
-    for fmt in ("png16", "npy", "exr"):  # float AO: upsampled as 8-bit AO is
-        job = job_for(formats={"ao": fmt})
-        assert (job.method, job.samples, job.ao_scale) == (c.method, c.samples, c.ao_scale), fmt
+    ortho = {"eye": [2, 2, 2], "target": [0, 0, 0], "projection": "orthographic", "ortho_height": 2.0}
+    for given in ({"formats": {"ao": "png16"}}, {"formats": {"ao": "exr"}}, {"camera": ortho}):
+        job = job_for(**given)  # float AO and orthographic views: upsampled as 8-bit perspective AO is
+        assert (job.method, job.samples, job.ao_scale) == (c.method, c.samples, c.ao_scale), given
     assert job_for(ao_resolution="half").ao_scale == 0.5
     assert job_for(method="gtao").ao_scale == 1.0  # a named method: full unless half is asked for
 

@@ -24,6 +24,14 @@ def _scene():
     )
 
 
+def _ortho_camera(g, eye, target, width: int, height: int, ortho_height: float = 3.0):
+    from service.scene import camera as cam
+
+    pose = cam.look_at(eye, target, (0.0, 1.0, 0.0))
+    intr = cam.ortho_intrinsics(ortho_height, width, height)
+    return cam.build_camera(pose, width, height, intr, g.vertices, g.faces, orthographic=True)
+
+
 def _job(g, camera, method: str = "hemisphere", **changes) -> RenderJob:
     job = RenderJob(
         mesh_id=g.mesh_id,
@@ -78,10 +86,16 @@ def _capture_half(
     return res, got["gbuffer"], got["ao"]
 
 
-@pytest.mark.parametrize(("width", "height", "encoding"), [(96, 64, "camera"), (45, 31, "camera"), (64, 48, "view")])
-def test_shader_matches_the_numpy_twin(pipeline, width: int, height: int, encoding: str) -> None:
+@pytest.mark.parametrize(
+    ("width", "height", "encoding", "ortho"),
+    [(96, 64, "camera", False), (45, 31, "camera", False), (64, 48, "view", False), (64, 48, "camera", True)],
+)
+def test_shader_matches_the_numpy_twin(pipeline, width: int, height: int, encoding: str, ortho: bool) -> None:
     g = _scene()
-    camera = make_camera(g, eye=(1.2, 1.4, 2.6), target=(0, 0.4, -0.6), width=width, height=height)
+    if ortho:
+        camera = _ortho_camera(g, (1.2, 1.4, 2.6), (0, 0.4, -0.6), width, height)
+    else:
+        camera = make_camera(g, eye=(1.2, 1.4, 2.6), target=(0, 0.4, -0.6), width=width, height=height)
     full, gbuffer_half, ao_half = _capture_half(pipeline, _job(g, camera, normal_encoding=encoding, ao_scale=0.5))
     assert "upsample" in full.timings_ms and "downsample" in full.timings_ms and "gbuffer_half" not in full.timings_ms
     assert full.ao is not None
@@ -172,6 +186,33 @@ def test_half_resolution_costs_little_accuracy(pipeline) -> None:
         assert psnr(ao_float(half)) > psnr(ao_float(full)) - 0.5, method
         assert np.abs(ao_float(half) - ao_float(full))[mask].mean() < 0.02
 
+
+
+def test_orthographic_half_resolution_does_not_depend_on_the_eyes_distance(pipeline) -> None:
+    """An orthographic view at half resolution: rtao within 3 dB of its full-resolution frame against the truth
+    (measured 1.7; perspective views lose 1-3 dB at 512²), and the same with the eye 100x as far along its
+    ray (measured 0.01 dB apart): the upsample weighs plane distances over a depth set by the frame's height
+    (upsample.ORTHO_DEPTH), not by the eye's distance, which an orthographic view leaves free (over -z: 1.1
+    dB apart here, 3.8-8.5 dB lost on two of the built-in samples' views at 512²)."""
+    g = _scene()
+    target = np.array([0.0, 0.4, -0.6])
+    scores = []
+    for far in (3.0, 300.0):  # (nearer, the camera's plane cuts the floor)
+        eye = target + far * (np.array([1.2, 1.4, 2.6]) - target)
+        camera = _ortho_camera(g, eye, target, 192, 144)
+        origins, dirs = pixel_rays_world(camera)
+        truth = reference_ao(Tracer(g.vertices, g.faces), origins, dirs, 0.5, 128)["ao"].reshape(144, 192)
+        full = pipeline.render(_job(g, camera, "rtao"))
+        half = pipeline.render(_job(g, camera, "rtao", ao_scale=0.5))
+        mask = packing.unpack_mask(full.gbuffer)
+
+        def psnr(ao: np.ndarray, mask: np.ndarray = mask, truth: np.ndarray = truth) -> float:
+            return float(-10 * np.log10(np.mean((ao[mask] - truth[mask]) ** 2)))
+
+        scores.append((psnr(ao_float(full)), psnr(ao_float(half))))
+    (full_near, half_near), (full_far, half_far) = scores
+    assert half_near > full_near - 3.0 and half_far > full_far - 3.0, scores
+    assert abs(half_far - half_near) < 0.5, scores
 
 def test_request_option_and_meta(client) -> None:
     base = {"sample": "cornell-box", "width": 64, "height": 48}
