@@ -6,6 +6,8 @@
 // depth, against u_plane_sigma), so that samples across a depth edge or on another surface drop out and a
 // wall seen at a grazing angle still interpolates along itself. When every sample drops out, the one nearest
 // the plane is taken. NumPy twin: service/render/upsample.py.
+// With BENT 1 the half-resolution bent normals (u_bent) come up with the same weights (u_bent_out, or the
+// second colour target).
 // With GUIDED_AO 1 (the denoiser ran: its last pass kept the guided texel, packing.glsl's guided_ao) a half
 // texel holds its AO and depth together: one fetch a sample instead of the AO and the full G-buffer at 2q,
 // and the AO reaches the upsample in 16 bits, not 8.
@@ -23,6 +25,9 @@
 #ifndef OUT_FORMAT
 #define OUT_FORMAT r8
 #endif
+#ifndef BENT
+#define BENT 0
+#endif
 const float ORTHO_DEPTH = 2.7474774;  // 1 / tan(20 degrees): upsample.py's ORTHO_DEPTH
 uniform sampler2D u_ao;             // half resolution, NEAREST: R8, or (GUIDED_AO) the guided texel
 uniform sampler2D u_gbuffer;        // the full-resolution G-buffer (NEAREST, texelFetch)
@@ -30,18 +35,24 @@ uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
 uniform float u_plane_sigma;
+uniform sampler2D u_bent;           // BENT: the half-resolution bent normals (RGBA16F xyz, not normalised)
 #if STORED_QUADS
 layout(OUT_FORMAT) uniform writeonly image2D u_out;  // the full-resolution AO (r8, or r32f for float AO)
+layout(rgba16f) uniform writeonly image2D u_bent_out;  // BENT: and its bent normals
 #else
-out float f_ao;
+layout(location = 0) out float f_ao;
+#if BENT
+layout(location = 1) out vec4 f_bent;
+#endif
 #endif
 
 // The 2x2 half texels from q0: whether each holds a surface, its point (at the full texel it was computed
-// at) and its AO.
+// at), its AO and (BENT) bent normal.
 struct Taps {
     bool ok[4];
     vec3 p[4];
     float ao[4];
+    vec3 bent[4];
 };
 
 Taps fetch_taps(ivec2 q0, vec2 size) {
@@ -60,12 +71,14 @@ Taps fetch_taps(ivec2 q0, vec2 size) {
         taps.p[k] = texel_position(fq, tq, size, u_ndc_scale, u_ndc_offset, u_far);
         taps.ao[k] = texelFetch(u_ao, q, 0).r;
 #endif
+        taps.bent[k] = BENT == 1 ? texelFetch(u_bent, q, 0).xyz : vec3(0.0);
     }
     return taps;
 }
 
-// Full pixel px's AO (its G-buffer texel t, a surface) from the taps around it (q0: the first of them).
-float upsampled(ivec2 px, vec4 t, vec2 size, ivec2 q0, Taps taps) {
+// Full pixel px's AO (its G-buffer texel t, a surface) from the taps around it (q0: the first of them), and
+// (BENT) its bent normal, weighed alike: (AO, bent xyz).
+vec4 upsampled(ivec2 px, vec4 t, vec2 size, ivec2 q0, Taps taps) {
     vec3 p = texel_position(px, t, size, u_ndc_scale, u_ndc_offset, u_far);
     vec3 n = gbuffer_normal(t, px, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
     // Perspective: the plane distance over the pixel's depth. Orthographic: over the depth at which a 40
@@ -79,6 +92,8 @@ float upsampled(ivec2 px, vec4 t, vec2 size, ivec2 q0, Taps taps) {
     float wsum = 0.0;
     float best = 1e30;
     float best_ao = 1.0;
+    vec3 bent = vec3(0.0);
+    vec3 best_bent = vec3(0.0);
     for (int k = 0; k < 4; ++k) {
         if (!taps.ok[k]) continue;
         ivec2 d = ivec2(k & 1, k >> 1);
@@ -87,9 +102,10 @@ float upsampled(ivec2 px, vec4 t, vec2 size, ivec2 q0, Taps taps) {
         float w = wb * exp(-dist / u_plane_sigma);
         sum += taps.ao[k] * w;
         wsum += w;
-        if (dist < best) { best = dist; best_ao = taps.ao[k]; }
+        if (BENT == 1) bent += taps.bent[k] * w;
+        if (dist < best) { best = dist; best_ao = taps.ao[k]; best_bent = taps.bent[k]; }
     }
-    return wsum > 1e-4 ? sum / wsum : best_ao;
+    return wsum > 1e-4 ? vec4(sum / wsum, bent / wsum) : vec4(best_ao, best_bent);
 }
 
 void main() {
@@ -103,13 +119,23 @@ void main() {
         ivec2 px = 2 * q + ivec2(k & 1, k >> 1);
         if (px.x >= int(size.x) || px.y >= int(size.y)) continue;
         vec4 t = texelFetch(u_gbuffer, px, 0);
-        imageStore(u_out, px, vec4(is_background(t) ? 1.0 : upsampled(px, t, size, q0, taps)));
+        vec4 up = is_background(t) ? vec4(1.0, 0.0, 0.0, 0.0) : upsampled(px, t, size, q0, taps);
+        imageStore(u_out, px, vec4(up.x));
+#if BENT
+        imageStore(u_bent_out, px, vec4(up.yzw, 0.0));
+#endif
     }
 #else
     ivec2 px = ivec2(gl_FragCoord.xy);
     vec4 t = texelFetch(u_gbuffer, px, 0);
-    if (is_background(t)) { f_ao = 1.0; return; }
-    ivec2 q0 = clamp(ivec2(floor(vec2(px) * 0.5)), ivec2(0), hsize - 2);
-    f_ao = upsampled(px, t, size, q0, fetch_taps(q0, size));
+    vec4 up = vec4(1.0, 0.0, 0.0, 0.0);
+    if (!is_background(t)) {
+        ivec2 q0 = clamp(ivec2(floor(vec2(px) * 0.5)), ivec2(0), hsize - 2);
+        up = upsampled(px, t, size, q0, fetch_taps(q0, size));
+    }
+    f_ao = up.x;
+#if BENT
+    f_bent = vec4(up.yzw, 0.0);
+#endif
 #endif
 }

@@ -6,6 +6,7 @@ service/render/upsample.py). Kept apart from pipeline.py for its size; GL only."
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from typing import Any
 
 import moderngl
@@ -272,15 +273,22 @@ HALF_TARGETS = ("face", "back", "back2", "raster")
 
 
 def upsample_program(
-    pl: Any, orthographic: bool, encoding: str, guided: bool, quads: bool, ao_float: bool = False
+    pl: Any, orthographic: bool, encoding: str, guided: bool, quads: bool, ao_float: bool = False, bent: bool = False
 ) -> moderngl.Program:
     """The upsample (shaders/upsample.frag); with ``quads``, its stored quads (GL 4.2 image stores) into
-    8-bit or (``ao_float``) float AO."""
-    defines = variant_defines(orthographic, encoding) + f"#define GUIDED_AO {int(guided)}\n"
+    8-bit or (``ao_float``) float AO; with ``bent``, the bent normals too."""
+    defines = variant_defines(orthographic, encoding) + f"#define GUIDED_AO {int(guided)}\n#define BENT {int(bent)}\n"
     if quads:
         defines += f"#define STORED_QUADS 1\n#define OUT_FORMAT {IMAGE_FORMATS[('f4' if ao_float else 'f1', 1)]}\n"
         return pl._cached("fullscreen.vert", "upsample.frag", defines=defines, version="#version 420 core")
     return pl._cached("fullscreen.vert", "upsample.frag", defines=defines)
+
+
+def upsample_programs(pl: Any) -> None:
+    """Compile the common case's upsamples (perspective, camera-space normals; guided or not, 8-bit or float
+    AO, with or without bent normals) at start-up: one that fails to compile fails there."""
+    for guided, ao_float, bent in itertools.product((False, True), repeat=3):
+        upsample_program(pl, False, "camera", guided, pl.image_stores, ao_float, bent)
 
 
 def downsample(pl: Any, src: moderngl.Texture, size: tuple[int, int], frame: Any) -> moderngl.Texture:
@@ -302,10 +310,10 @@ def half_resolution_ao(
     gtex: moderngl.Texture,
     extra: dict[str, moderngl.Texture],
     frame: Any,
-) -> moderngl.Texture:
-    """AO and its denoiser at half resolution, on every other texel of the full-resolution G-buffer (and
-    back layer, face normals, the traced surface), then up to full resolution guided by the G-buffer
-    (shaders/upsample.frag). The mesh is rasterised once, at full resolution."""
+) -> tuple[moderngl.Texture, moderngl.Texture | None]:
+    """AO (and bent normals when asked for) and its denoiser at half resolution, on every other texel of the
+    full-resolution G-buffer (and back layer, face normals, the traced surface), then up to full resolution
+    guided by the G-buffer (shaders/upsample.frag). The mesh is rasterised once, at full resolution."""
     cam = job.camera
     half = dataclasses.replace(job, camera=upsample.half_camera(cam))
     if m.METHODS[job.method].back_layer:
@@ -316,14 +324,15 @@ def half_resolution_ao(
     extra_half = {k: downsample(pl, t, size, frame) for k, t in extra.items() if k in HALF_TARGETS}
     frame.lap("downsample")
     keep = frame.gbuffer
-    ao_half, _ = pl._ao_pass(half, gtex_half, frame, extra_half)
+    ao_half, bent_half = pl._ao_pass(half, gtex_half, frame, extra_half)
     frame.gbuffer = keep  # a CPU method read the half G-buffer back: the outputs need the full one
     frame.lap("ao")
     if job.blur:
         # The last pass keeps the guided texel: the upsample then reads AO and depth in one fetch a sample.
-        ao_half, _ = pl._blur_pass(half, ao_half, None, frame, guided=True)
+        ao_half, bent_half = pl._blur_pass(half, ao_half, bent_half, frame, guided=True)
         frame.lap("blur")
     out = frame.texture((cam.width, cam.height), 1, "f4" if job.ao_float else "f1")
+    bent = None if bent_half is None else frame.texture((cam.width, cam.height), 4, "f2")
     # Stored quads where image stores are (GL 4.2): a fragment per half texel writes its four full pixels
     # (shaders/upsample.frag); else a pixel a fragment. The pass at 512² on llvmpipe (medians of 5 rounds in
     # turn): bunny 11.1 -> 10.0 ms, Cornell box 8.9 -> 7.3; at 256² 2.63 -> 2.47.
@@ -331,22 +340,27 @@ def half_resolution_ao(
     if quads:
         frame.own(pl.ctx.framebuffer([frame.texture(size, 1, "f1")])).use()  # the grid: only sized, never written
         out.bind_to_image(2, read=False, write=True)
+        if bent is not None:
+            bent.bind_to_image(3, read=False, write=True)
     else:
-        frame.own(pl.ctx.framebuffer([out])).use()
+        frame.own(pl.ctx.framebuffer([out] if bent is None else [out, bent])).use()
     ao_half.use(0)
     gtex.use(1)
-    prog = upsample_program(pl, cam.orthographic, job.normal_encoding, job.blur, quads, job.ao_float)
+    if bent_half is not None:
+        bent_half.use(4)
+    prog = upsample_program(pl, cam.orthographic, job.normal_encoding, job.blur, quads, job.ao_float, bent is not None)
     uniforms = {
         "u_ao": 0,
         "u_gbuffer": 1,
+        "u_bent": 4,
         "u_ndc_scale": cam.scale,
         "u_ndc_offset": cam.offset,
         "u_far": cam.far,
         "u_plane_sigma": upsample.PLANE_SIGMA,
     }
-    set_uniforms(prog, {**uniforms, "u_out": 2} if quads else uniforms)
+    set_uniforms(prog, {**uniforms, "u_out": 2, "u_bent_out": 3} if quads else uniforms)
     pl._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
     if quads:
         pl.ctx.memory_barrier()  # the stores reach the readback
     frame.lap("upsample")
-    return out
+    return out, bent

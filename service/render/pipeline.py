@@ -130,9 +130,7 @@ class Pipeline:
             name: self._ao_program(name, False, False, "camera") for name, meth in m.METHODS.items() if meth.shader
         }
         check_method_uniforms(self._ao_progs)
-        for guided in (False, True):
-            for ao_float in (False, True):
-                gl_passes.upsample_program(self, False, "camera", guided, self.image_stores, ao_float)
+        gl_passes.upsample_programs(self)
         noise = m.noise_tile()
         self._noise = ctx.texture((noise.shape[1], noise.shape[0]), 4, noise.tobytes(), dtype="f1")
         self._noise.filter = (moderngl.NEAREST, moderngl.NEAREST)
@@ -232,8 +230,8 @@ class Pipeline:
         surf = extra.get("surface")
         frame.lap("gbuffer")
         ao_tex = bent_tex = None
-        if job.needs_ao and job.ao_scale < 1:  # no bent normals (the request layer checks it)
-            ao_tex = self._half_resolution_ao(job, draw, gtex, extra, frame)
+        if job.needs_ao and job.ao_scale < 1:
+            ao_tex, bent_tex = self._half_resolution_ao(job, draw, gtex, extra, frame)
         elif job.needs_ao:
             if m.METHODS[job.method].back_layer:
                 extra.update(self._back_pass(job, draw, gtex, frame))
@@ -461,7 +459,7 @@ class Pipeline:
         gtex: moderngl.Texture,
         extra: dict[str, moderngl.Texture],
         frame: _Frame,
-    ) -> moderngl.Texture:
+    ) -> tuple[moderngl.Texture, moderngl.Texture | None]:
         return gl_passes.half_resolution_ao(self, job, draw, gtex, extra, frame)
 
     def release(self) -> None:

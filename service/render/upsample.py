@@ -65,11 +65,29 @@ def upsample(
 ) -> np.ndarray:
     """(H,W) float AO from (h,w) ``ao_half`` in [0,1] (half texel q computed at full texel 2q); the full
     G-buffer (row 0 at the top) packed as the shaders pack it; ``cam`` the full-resolution camera."""
+    return _upsampled(ao_half[..., None], gbuffer, cam, normal_encoding, plane_sigma, 1.0)[..., 0]
+
+
+def upsample_bent(
+    bent_half: np.ndarray,
+    gbuffer: np.ndarray,
+    cam: Camera,
+    normal_encoding: str = "camera",
+    plane_sigma: float = PLANE_SIGMA,
+) -> np.ndarray:
+    """(H,W,3) bent normals (not normalised, as the denoiser leaves them) from (h,w,3) ``bent_half``, with
+    upsample's weights; 0 where nothing was drawn."""
+    return _upsampled(bent_half, gbuffer, cam, normal_encoding, plane_sigma, 0.0)
+
+
+def _upsampled(
+    half: np.ndarray, gbuffer: np.ndarray, cam: Camera, normal_encoding: str, plane_sigma: float, background: float
+) -> np.ndarray:
     h_full, w_full = gbuffer.shape[:2]
-    h, w = ao_half.shape[:2]
+    h, w = half.shape[:2]
     # GL's texel rows run bottom-up: work in that frame, as the shader does, and flip back at the end
     g = gbuffer[::-1]
-    aoh = ao_half[::-1]
+    vh = half[::-1]
     p = packing.reconstruct_positions(gbuffer, cam.far, cam.scale, cam.offset, cam.orthographic)[::-1]
     to_eye = None
     if normal_encoding == "view":
@@ -84,23 +102,24 @@ def upsample(
     x0 = np.clip(np.floor(uv_x).astype(int), 0, w - 2)
     y0 = np.clip(np.floor(uv_y).astype(int), 0, h - 2)
     fx, fy = np.clip(uv_x - x0, 0, 1), np.clip(uv_y - y0, 0, 1)
-    total = np.zeros((h_full, w_full))
+    c = half.shape[2]
+    total = np.zeros((h_full, w_full, c))
     wsum = np.zeros((h_full, w_full))
     best = np.full((h_full, w_full), 1e30)
-    best_ao = np.ones((h_full, w_full))
+    best_v = np.full((h_full, w_full, c), 1.0 if background else 0.0)
     for k in range(4):
         dx, dy = k & 1, k >> 1
         qx, qy = x0 + dx, y0 + dy
         valid = ~bg_half[qy, qx]
         dist = np.abs(np.einsum("...k,...k->...", n, ph[qy, qx] - p)) / depth
-        ao = aoh[qy, qx]
+        v = vh[qy, qx]
         wb = (fx if dx else 1 - fx) * (fy if dy else 1 - fy)
         wt = np.where(valid, wb * np.exp(-dist / plane_sigma), 0.0)
-        total += ao * wt
+        total += v * wt[..., None]
         wsum += wt
         better = valid & (dist < best)
         best = np.where(better, dist, best)
-        best_ao = np.where(better, ao, best_ao)
-    out = np.where(wsum > 1e-4, total / np.maximum(wsum, 1e-30), best_ao)
-    out = np.where(packing.unpack_mask(g), out, 1.0)
+        best_v = np.where(better[..., None], v, best_v)
+    out = np.where((wsum > 1e-4)[..., None], total / np.maximum(wsum, 1e-30)[..., None], best_v)
+    out = np.where(packing.unpack_mask(g)[..., None], out, background)
     return out[::-1]

@@ -307,8 +307,8 @@ class RenderParams(BaseModel):
         "G-buffer, brought up by an edge-aware upsample guided by it: about a quarter of their cost, for large "
         "images (screen-space methods within a few tenths of a dB at 384-512 pixels a side, 1-1.6 dB worse at "
         '128); full: every pixel; default: full for a named method, and for no method or "auto" whichever '
-        "the measured chart chooses (half only where the upsample serves: no bent normals, views of at least "
-        "the chart's size a side); the reference always traces every pixel",
+        "the measured chart chooses (half only for views of at least the chart's size a side); the reference "
+        "always traces every pixel",
     )
     lod: Literal["auto", "off"] = Field(
         "auto",
@@ -369,27 +369,15 @@ class RenderParams(BaseModel):
             raise FieldError("near", f"near ({self.near:g}) must be less than far ({self.far:g})")
         if self.sample is not None and self.mesh_id is not None:
             raise FieldError("mesh_id", "give either sample or mesh_id, not both")
-        if self.ao_resolution == "half" and not self.half_resolution_serves:
-            raise FieldError(
-                "ao_resolution",
-                'ao_resolution "half" brings AO up to full resolution, not bent normals: '
-                "drop bent_normal from outputs, or ao_resolution",
-            )
         return self
-
-    # The upsample shader and its twin carry one AO channel (8-bit or float), not bent normals: what half
-    # resolution needs of a request, asked for (a 422 otherwise) or chosen by the chart.
-    @property
-    def half_resolution_serves(self) -> bool:
-        return "bent_normal" not in self.outputs
 
     def ao_resolutions(self, chart_size: int, width: int, height: int) -> tuple[str, ...]:
         """The AO resolutions a chart choice (no method, or "auto") may take for a view of this request: the
-        one asked for, else half too where the upsample serves (no bent normals) and the view is at least
-        the chart's size a side (half resolution loses more on smaller images)."""
+        one asked for, else half too where the view is at least the chart's size a side (half resolution
+        loses more on smaller images)."""
         if self.ao_resolution is not None:
             return (self.ao_resolution,)
-        if self.half_resolution_serves and min(width, height) >= chart_size:
+        if min(width, height) >= chart_size:
             return ("full", "half")
         return ("full",)
 

@@ -251,25 +251,17 @@ def test_cli_takes_each_form(tmp_path) -> None:
         assert main(["render", "--sample", "still-life", *flags, "--out-dir", str(tmp_path / "bad")]) == 2
 
 
-def test_half_resolution_ao_is_refused_where_its_upsample_cannot_serve(client) -> None:
-    """The upsample carries one AO channel, 8-bit or float, not bent normals: bent normals with
-    ao_resolution "half" are a 422 at that field, not a wrong image; float AO (16-bit PNG, .npy, .exr) and
-    orthographic views are served at half resolution."""
+def test_half_resolution_serves_every_output_format_and_projection(client) -> None:
+    """ao_resolution "half" with float AO (16-bit PNG, .npy, .exr), bent normals and an orthographic camera:
+    each served at half resolution (the upsample carries AO in either precision and bent normals), by
+    /v1/render and by the single-image routes alike."""
     base = {"sample": "crease", "width": 32, "height": 32, "ao_resolution": "half"}
     ortho = {"eye": [2, 2, 2], "target": [0, 0, 0], "projection": "orthographic", "ortho_height": 2.0}
-    r = client.post("/v1/render", data={"params": json.dumps({**base, "outputs": ["ao", "bent_normal"]})})
-    assert r.status_code == 422, r.text
-    assert r.json()["detail"][0]["loc"] == ["params", "ao_resolution"], r.text
-    for extra in ({}, {"formats": {"ao": "png16"}}, {"camera": ortho}):
+    for extra in ({}, {"formats": {"ao": "png16"}}, {"camera": ortho}, {"outputs": ["ao", "bent_normal"]}):
         r = client.post("/v1/render", data={"params": json.dumps({**base, **extra})})
         assert r.status_code == 200, (extra, r.text)
         assert r.json()["meta"]["ao_resolution"] == "half"
-    # the single-image route whose output the upsample does not carry (bent normals) says so too
-    r = client.post("/v1/render/bent_normal.png", data={"params": json.dumps(base)})
-    assert r.status_code == 422, r.text
-    d = r.json()["detail"][0]
-    assert d["loc"] == ["params", "ao_resolution"] and "bent_normal" in d["msg"], r.text
-    for route in ("/v1/render/ao.npy", "/v1/render/ao.exr"):
+    for route in ("/v1/render/ao.npy", "/v1/render/ao.exr", "/v1/render/bent_normal.png"):
         r = client.post(route, data={"params": json.dumps(base)})
         assert r.status_code == 200, (route, r.text)
         assert json.loads(r.headers["x-ssao-meta"])["ao_resolution"] == "half"

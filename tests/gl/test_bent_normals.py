@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from service.render import images, packing
+from service.render.job import MeshData, RenderJob
 from service.render.methods import METHODS
 from service.scene import views
 from service.scene.mesh import geometry_from_arrays
@@ -89,3 +90,37 @@ def test_bent_normals_against_the_ray_traced_mean_unoccluded_direction(pipeline)
         err = np.degrees(np.arccos(np.clip((images.bent_normals(res) * tb).sum(-1), -1, 1)))[occluded].mean()
         assert err < bound, (method, err)
         assert err < 0.6 * n_err, (method, err, n_err)
+
+
+def test_bent_normals_at_half_resolution_against_the_ray_traced_ones(pipeline) -> None:
+    """Bent normals at half resolution (the default's, now that ao_resolution "half" serves them), against the
+    same 1024-ray truth: rtao within a degree of its full-resolution error (measured on the crease sample at
+    128²: 1.66° full, 2.29° half; on the built-in samples at 512², 1.34-1.60° half against 7.3-11.6° for
+    hemisphere/high at full resolution, the default for bent normals before)."""
+    s = get_sample("crease")
+    camera = views.build(views.CameraSpec.look_at(s.eye, s.target, fov_y_deg=s.fov_y_deg), s.geometry, 128, 128)
+    truth = render(
+        pipeline, s.geometry, camera, "reference", 1024, s.radius, False, ("ao", "bent_normal"), formats={"ao": "npy"}
+    )
+    tb = images.bent_normals(truth)
+    occluded = packing.unpack_mask(truth.gbuffer) & (truth.ao < 0.9)
+    errors = []
+    for scale in (1.0, 0.5):
+        job = RenderJob(
+            mesh_id=s.geometry.mesh_id,
+            camera=camera,
+            method="rtao",
+            samples=16,
+            radius=s.radius,
+            blur=True,
+            outputs=("ao", "normal", "bent_normal"),
+            mesh=MeshData.of(s.geometry),
+            formats={"ao": "npy"},
+            ao_scale=scale,
+        )
+        res = pipeline.render(job)
+        assert ("upsample" in res.timings_ms) == (scale < 1)
+        b = images.bent_normals(res)
+        assert np.allclose(np.linalg.norm(b[packing.unpack_mask(res.gbuffer)], axis=-1), 1, atol=1e-3)
+        errors.append(float(np.degrees(np.arccos(np.clip((b * tb).sum(-1), -1, 1)))[occluded].mean()))
+    assert errors[1] < errors[0] + 1.0 and errors[1] < 3.0, errors

@@ -368,14 +368,18 @@ def test_default_may_take_a_half_resolution_entry_where_the_request_allows_it() 
     full = auto.default_choice("llvmpipe", True)
     for given in (
         {"width": size // 2},  # smaller than the chart's size: half resolution loses more
-        {"outputs": ["ao", "bent_normal"]},  # the upsample carries AO, not bent normals
         {"ao_resolution": "full"},
     ):
         job = job_for(**given)
         assert (job.method, job.samples, job.ao_scale) == (full.method, full.samples, 1.0), given
     ortho = {"eye": [2, 2, 2], "target": [0, 0, 0], "projection": "orthographic", "ortho_height": 2.0}
-    for given in ({"formats": {"ao": "png16"}}, {"formats": {"ao": "exr"}}, {"camera": ortho}):
-        job = job_for(**given)  # float AO and orthographic views: upsampled as 8-bit perspective AO is
+    for given in (
+        {"formats": {"ao": "png16"}},
+        {"formats": {"ao": "exr"}},
+        {"camera": ortho},
+        {"outputs": ["ao", "bent_normal"]},
+    ):
+        job = job_for(**given)  # float AO, orthographic views, bent normals: upsampled as 8-bit AO is
         assert (job.method, job.samples, job.ao_scale) == (c.method, c.samples, c.ao_scale), given
     assert job_for(ao_resolution="half").ao_scale == 0.5
     assert job_for(method="gtao").ao_scale == 1.0  # a named method: full unless half is asked for

@@ -155,6 +155,38 @@ def test_float_ao_at_half_resolution_is_the_8bit_image_unrounded(pipeline, metho
     assert np.all(fine.ao[~mask] == 1.0)
 
 
+@pytest.mark.parametrize("method", ["hemisphere", "rtao"])
+def test_bent_normals_at_half_resolution_come_up_as_the_twin_brings_them(pipeline, method: str) -> None:
+    """With bent normals asked for, the upsample brings the half-resolution bent normals (as the denoiser left
+    them, RGBA16F) up with the AO's weights: upsample.upsample_bent's, to fp16 rounding; unit once
+    normalised, 0 where nothing was drawn."""
+    g = _scene()
+    camera = make_camera(g, eye=(1.2, 1.4, 2.6), target=(0, 0.4, -0.6), width=96, height=64)
+    job = _job(g, camera, method, ao_scale=0.5, outputs=("ao", "normal", "bent_normal"))
+    got: dict[str, np.ndarray] = {}
+    blur_pass = pipeline._blur_pass
+
+    def capture(job_, ao_tex, bent_tex, frame, **kw):
+        out = blur_pass(job_, ao_tex, bent_tex, frame, **kw)
+        w, h = job_.camera.width, job_.camera.height
+        got["bent"] = np.frombuffer(out[1].read(alignment=1), dtype=np.float16).reshape(h, w, 4)[::-1, :, :3]
+        return out
+
+    pipeline._blur_pass = capture
+    try:
+        res = pipeline.render(job)
+    finally:
+        pipeline._blur_pass = blur_pass
+    assert got["bent"].shape[:2] == upsample.half_size(96, 64)[::-1] and "upsample" in res.timings_ms
+    twin = upsample.upsample_bent(got["bent"].astype(np.float64), res.gbuffer, camera)
+    mask = packing.unpack_mask(res.gbuffer)
+    scale = np.abs(twin[mask]).max()
+    assert scale > 0.1 and np.abs(res.bent[mask] - twin[mask]).max() < 2e-3 * scale
+    assert np.all(res.bent[~mask] == 0)
+    unit = res.bent[mask] / np.linalg.norm(res.bent[mask], axis=-1, keepdims=True)
+    assert np.isfinite(unit).all()
+
+
 def test_half_camera_puts_half_texels_on_full_texel_rays() -> None:
     """Texel q of the half camera looks along the ray of the full camera's texel 2q, odd sizes included."""
     from service.scene.camera import pixel_rays_camera
@@ -187,7 +219,6 @@ def test_half_resolution_costs_little_accuracy(pipeline) -> None:
         assert np.abs(ao_float(half) - ao_float(full))[mask].mean() < 0.02
 
 
-
 def test_orthographic_half_resolution_does_not_depend_on_the_eyes_distance(pipeline) -> None:
     """An orthographic view at half resolution: rtao within 3 dB of its full-resolution frame against the truth
     (measured 1.7; perspective views lose 1-3 dB at 512²), and the same with the eye 100x as far along its
@@ -213,6 +244,7 @@ def test_orthographic_half_resolution_does_not_depend_on_the_eyes_distance(pipel
     (full_near, half_near), (full_far, half_far) = scores
     assert half_near > full_near - 3.0 and half_far > full_far - 3.0, scores
     assert abs(half_far - half_near) < 0.5, scores
+
 
 def test_request_option_and_meta(client) -> None:
     base = {"sample": "cornell-box", "width": 64, "height": 48}

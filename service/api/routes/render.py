@@ -92,16 +92,7 @@ def single_output(p: RenderParams, output: str, suffix: str) -> RenderParams:
             f"{images.EXTENSIONS[fmt]}",
         )
     formats = {output: fmt or allowed[0]}
-    single = p.model_copy(update={"outputs": [output], "formats": Formats(**formats)})
-    # model_copy skips the validators: the one rule that reads outputs is checked again here
-    if single.ao_resolution == "half" and not single.half_resolution_serves:
-        raise RequestError(
-            422,
-            ["params", "ao_resolution"],
-            f'ao_resolution "half" brings AO up to full resolution, not {output}: drop ao_resolution for '
-            f"/v1/render/{output}.{suffix}",
-        )
-    return single
+    return p.model_copy(update={"outputs": [output], "formats": Formats(**formats)})
 
 
 def to_json(result: dict[str, Any]) -> dict[str, Any]:
