@@ -334,8 +334,7 @@ def main(argv: list[str] | None = None) -> None:
     mark_incumbents(method_table, hw, renderer)
     table_path.write_text(json.dumps(method_table, indent=2) + "\n")
     auto.load_table.cache_clear()
-    # What a request naming no method gets: at the chart's size (half resolution allowed), and where half
-    # resolution does not serve (smaller images).
+    # What a request naming no method gets (half resolution allowed), and with ao_resolution "full".
     saved = auto.load_table
     auto.load_table = lambda: method_table  # type: ignore[assignment]  # the table just measured
     try:
@@ -423,15 +422,16 @@ def report(args, table, rows, floats, t, ref_ms, front, defaults, renderer, hw, 
         f"{default.psnr:.2f} dB pooled held-out at {default.ms:.1f} ms, {default.ms / base['ms']:.2f}x the old "
         f"default {'/'.join(auto.DEFAULT_BASELINE)} ({base['psnr']:.2f} dB, {base['ms']:.1f} ms). `meta.note` "
         "says this. Chosen by `service/render/auto.py::default_choice`: the most accurate entry of the table "
-        f"at about {auto.DEFAULT_COST_FACTOR:g}x the old default's time (half-resolution entries where "
-        f"the request allows them: at least {SIZE} pixels a side; AO in any format, bent normals, either "
-        "projection). "
+        f"at about {auto.DEFAULT_COST_FACTOR:g}x the old default's time (half-resolution entries unless the "
+        'request asks for ao_resolution "full"; for every output and either projection, and at any size: '
+        "below the chart's they lose more, still far less than the full-resolution choice, service/request/"
+        "plan.py). "
         f"About: the last chart's choice keeps its place up to {1 + auto.DEFAULT_COST_BAND:.2f}x the bound, "
         f"another entry must come in under {1 - auto.DEFAULT_COST_BAND:.2f}x (auto.DEFAULT_COST_BAND), so "
         "that the default does not flip with the machine's noise between runs."
     )
     add(
-        f"- Where half resolution does not serve (smaller images): "
+        '- With ao_resolution "full": '
         f"**{default_full.method}/{default_full.preset}**, {default_full.psnr:.2f} dB at "
         f"{default_full.ms / base['ms']:.2f}x."
     )

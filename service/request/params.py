@@ -307,8 +307,8 @@ class RenderParams(BaseModel):
         "G-buffer, brought up by an edge-aware upsample guided by it: about a quarter of their cost, for large "
         "images (screen-space methods within a few tenths of a dB at 384-512 pixels a side, 1-1.6 dB worse at "
         '128); full: every pixel; default: full for a named method, and for no method or "auto" whichever '
-        "the measured chart chooses (half only for views of at least the chart's size a side); the reference "
-        "always traces every pixel",
+        "the measured chart chooses (with auto, half only for views of at least the chart's size a side); the "
+        "reference always traces every pixel",
     )
     lod: Literal["auto", "off"] = Field(
         "auto",

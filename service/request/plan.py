@@ -129,14 +129,17 @@ def choose_method(
         if meth.shader is not None and (r := reach()) > auto.SCREEN_REACH:
             note = auto.reach_note(r)
         return meth, p.samples or (meth.presets[p.quality] if p.quality else meth.default_samples), note, ao_scale
-    resolutions = p.ao_resolutions(auto.chart_size(), width, height)
-    if p.method == "auto":
+    if p.method == "auto":  # a target PSNR as the chart measured it: half resolution from the chart's size on
+        resolutions = p.ao_resolutions(auto.chart_size(), width, height)
         choice = auto.choose(p.target_psnr, renderer, p.blur, resolutions, reach())
         samples = choice.samples
     else:
         # No method named: the chart's choice at about the old default's cost; a quality or a sample count
-        # given with it applies to the chosen method.
-        choice = auto.default_choice(renderer, p.blur, resolutions, reach())
+        # given with it applies to the chosen method. Half resolution at any size: below the chart's 256²
+        # it loses more against the truth, but still far less than the full-resolution choice (54 bench
+        # views, held-out: rtao high@half 34.5 / 31.2 dB at 128² / 64² against hemisphere/high's 24.3 /
+        # 24.3, at 0.92x / 1.29x its frame).
+        choice = auto.default_choice(renderer, p.blur, p.ao_resolutions(0, width, height), reach())
         meth = METHODS[choice.method]
         samples = p.samples or (meth.presets[p.quality] if p.quality else choice.samples)
     # an ao_resolution the request names is kept

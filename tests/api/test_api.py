@@ -270,7 +270,9 @@ def test_guard_band_sees_occluders_just_off_screen(client) -> None:
     # The crease sample's wall stands at z = -2; looking down at the floor before it, only the wall's foot is
     # in the frame's top rows and most of it is just above: without a guard band those rows look too open.
     cam = {"eye": [0, 1.0, -0.6], "target": [0, 0, -1.2], "fov_y_deg": 50}
+    # (a screen-space method: the default traces rays, which see the wall whatever the frame)
     base = {"sample": "crease", "camera": cam, "width": 64, "height": 64, "radius": 0.5, "blur": False}
+    base["method"] = "hemisphere"
     plain = _post(client, base).json()
     guarded = _post(client, {**base, "guard_band": 0.25}).json()
     assert guarded["meta"]["width"] == 64 and guarded["meta"]["guard_band_px"] == [16, 16]

@@ -271,7 +271,7 @@ def test_default_in_planning_and_through_the_api(client) -> None:
     from service.settings import Settings
 
     s = get_sample("crease")
-    c = auto.default_choice("llvmpipe")
+    c = auto.default_choice("llvmpipe", True, ("full", "half"))  # half resolution at any size
     for given, samples in (
         ({}, c.samples),
         ({"quality": "high"}, METHODS[c.method].presets["high"]),
@@ -283,8 +283,9 @@ def test_default_in_planning_and_through_the_api(client) -> None:
     r = client.post("/v1/render", data={"params": json.dumps({"sample": "crease", "width": 48, "height": 48})})
     assert r.status_code == 200, r.text
     meta = r.json()["meta"]
-    d = auto.default_choice(meta["renderer"])
+    d = auto.default_choice(meta["renderer"], True, ("full", "half"))
     assert (meta["method"], meta["samples"]) == (d.method, d.samples) and meta["note"] == d.note
+    assert meta["ao_resolution"] == ("half" if d.ao_scale < 1 else "full")
     # every method stays available by name
     for name in METHODS:
         params = {"sample": "crease", "width": 24, "height": 24, "method": name}
@@ -339,8 +340,8 @@ def test_every_tuned_parameter_reaches_a_uniform(pipeline) -> None:
 
 def test_default_may_take_a_half_resolution_entry_where_the_request_allows_it() -> None:
     """With half-resolution entries allowed, the default is the best of both within the same budget (the
-    old default at full resolution); planning applies it only where the upsample serves and the image is at
-    least the chart's size a side; an ao_resolution the request names is kept."""
+    old default at full resolution); planning applies it to every output, projection and size (method
+    "auto" from the chart's size on); an ao_resolution the request names is kept."""
     from service.request.plan import plan
     from service.request.resolve import Resolved
     from service.scene.samples import get_sample
@@ -366,23 +367,22 @@ def test_default_may_take_a_half_resolution_entry_where_the_request_allows_it() 
 
     assert (job_for().method, job_for().ao_scale) == (c.method, c.ao_scale)
     full = auto.default_choice("llvmpipe", True)
-    for given in (
-        {"width": size // 2},  # smaller than the chart's size: half resolution loses more
-        {"ao_resolution": "full"},
-    ):
-        job = job_for(**given)
-        assert (job.method, job.samples, job.ao_scale) == (full.method, full.samples, 1.0), given
+    job = job_for(ao_resolution="full")
+    assert (job.method, job.samples, job.ao_scale) == (full.method, full.samples, 1.0)
     ortho = {"eye": [2, 2, 2], "target": [0, 0, 0], "projection": "orthographic", "ortho_height": 2.0}
     for given in (
         {"formats": {"ao": "png16"}},
         {"formats": {"ao": "exr"}},
         {"camera": ortho},
         {"outputs": ["ao", "bent_normal"]},
+        {"width": size // 4, "height": size // 4},  # below the chart's size half still beats full's choice
     ):
-        job = job_for(**given)  # float AO, orthographic views, bent normals: upsampled as 8-bit AO is
+        job = job_for(**given)  # float AO, orthographic views, bent normals, small images: as 8-bit AO is
         assert (job.method, job.samples, job.ao_scale) == (c.method, c.samples, c.ao_scale), given
     assert job_for(ao_resolution="half").ao_scale == 0.5
     assert job_for(method="gtao").ao_scale == 1.0  # a named method: full unless half is asked for
+    # "auto" meets a target PSNR as the chart measured it: half resolution only from the chart's size on
+    assert job_for(method="auto", width=size // 2, height=size // 2).ao_scale == 1.0
 
 
 def test_a_new_chart_marks_the_defaults_it_replaces(monkeypatch) -> None:
@@ -438,7 +438,8 @@ def test_past_the_screen_reach_the_chart_chooses_among_the_ray_traced_entries() 
 
 def test_a_wide_radius_in_planning() -> None:
     """Planning measures each view's reach: the built-in cornell box with a radius of 3 (0.90 of the view)
-    gets rtao when no method is named, and a named screen-space method keeps its name with a note."""
+    gets rtao when no method is named (at full resolution, where the default is a screen-space method), and
+    a named screen-space method keeps its name with a note."""
     from service.request.plan import plan
     from service.request.resolve import Resolved
     from service.scene.samples import get_sample
@@ -448,7 +449,8 @@ def test_a_wide_radius_in_planning() -> None:
     s = get_sample("cornell-box")
 
     def job_for(**given):
-        p = RenderParams.model_validate({"sample": "cornell-box", "width": 64, "height": 64, **given})
+        full = {"sample": "cornell-box", "width": 64, "height": 64, "ao_resolution": "full"}
+        p = RenderParams.model_validate({**full, **given})
         (job,) = plan(p, Resolved(s.geometry, s, 0.0), Settings(_env_file=None), renderer="llvmpipe")
         return job
 
