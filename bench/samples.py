@@ -32,13 +32,13 @@ from service.scene.samples import SampleName, get_sample
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZE = 512
-# "default": what a request for the sample that names no method gets (service/render/auto.py's choice for
-# an 8-bit AO image of this size on this renderer, half resolution included where it may take it).
+# "default": what a request for the sample that names no method gets (service/render/auto.py's choice on
+# this renderer, half resolution included: service/request/plan.py allows it at any size).
 METHOD_ORDER = ("default", "hemisphere", "hbao", "gtao", "ssrt", "rtao")
 
 
 def default_job(name: str, size: int, renderer: str) -> tuple[RenderJob, str]:
-    c = auto.default_choice(renderer, True, ("full", "half") if size >= auto.chart_size() else ("full",))
+    c = auto.default_choice(renderer, True, ("full", "half"))
     job = dataclasses.replace(sample_job(name, size, c.method), samples=c.samples, ao_scale=c.ao_scale)
     return job, f"{c.method}/{c.preset}{' at half resolution' if c.ao_scale < 1 else ''}"
 
