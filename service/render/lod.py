@@ -44,10 +44,10 @@ TRACED_MIN_LEVEL = 3
 # A mesh this large is clustered on a grid (cluster_vertices) to PRECLUSTER_RATIO x a level's triangles before
 # the quadric decimation: fast-simplification's cost is its input's, 2.6-3.0 s for the bunny subdivided
 # twice (1.1M triangles, the weld included) to any level, paid by the first view that needs one; clustered
-# first, 1.2-1.3 s (0.9-1.2 s since the clustering's dedup packs its triples in one key). The AO the level costs against the full mesh (bunny front, levels 6 and 4 at 256² and
-# 512², hemisphere / gtao): direct -0.05 / -0.13 and -0.04 / -0.05 dB; clustered to 8x -0.11 / -0.17 and
-# -0.06 / -0.06; to 4x -0.09 / -0.21 and -0.08 / -0.08 (rtao -0.02 / -0.01). Lighter meshes (the 69k bunny)
-# decimate directly, as before.
+# first, 1.2-1.3 s (0.9-1.2 s since the clustering's dedup packs its triples in one key). The AO the level
+# costs against the full mesh (bunny front, levels 6 and 4 at 256² and 512², hemisphere / gtao): direct
+# -0.05 / -0.13 and -0.04 / -0.05 dB; clustered to 8x -0.11 / -0.17 and -0.06 / -0.06; to 4x -0.09 / -0.21
+# and -0.08 / -0.08 (rtao -0.02 / -0.01). Lighter meshes (the 69k bunny) decimate directly, as before.
 PRECLUSTER_FROM = 250_000
 PRECLUSTER_RATIO = 8
 PACKED_TRIPLES_BELOW = 2**21  # clusters whose index triples pack into an int64 key (n^3 < 2^63)
