@@ -81,7 +81,7 @@ def crease_normals(v: np.ndarray, f: np.ndarray, crease_deg: float):
 
     The corner grouping is compiled (_crease_groups; crease_normals_numpy is its twin, the tests hold it
     to it): on a 1.1M-triangle scan the twin spent most of its time in an argsort of 3.3M edge keys, a
-    sparse graph and scipy's connected components."""
+    sparse graph and scipy's connected components (load_mesh of its PLY 3.80 -> 2.33 s)."""
     pos, f = weld(v, f)
     f, fn, area2 = _face_normals(pos, f)
     m = len(f)
@@ -91,8 +91,8 @@ def crease_normals(v: np.ndarray, f: np.ndarray, crease_deg: float):
     # One signature only (float64, int64, C order), the one warm_up compiles: another would compile at
     # request time, ~7 s on this machine.
     f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (pos, fn, area2)]
-    labels, sums, first = _crease_groups(f64[0], np.ascontiguousarray(f, dtype=np.int64), f64[1], f64[2], cos_limit)
-    return _group_normals(pos, f, fn, labels, sums, first)
+    labels, sums, last = _crease_groups(f64[0], np.ascontiguousarray(f, dtype=np.int64), f64[1], f64[2], cos_limit)
+    return _group_normals(pos, f, fn, labels, sums, last)
 
 
 def warm_up() -> None:
@@ -101,13 +101,14 @@ def warm_up() -> None:
     crease_normals(np.eye(3), np.array([[0, 1, 2]]), 60.0)
 
 
-def _group_normals(pos: np.ndarray, f: np.ndarray, fn: np.ndarray, labels, sums, first):
-    """Each group's unit normal (its first face's where the weighted sum cancels) and vertex."""
+def _group_normals(pos: np.ndarray, f: np.ndarray, fn: np.ndarray, labels, sums, last):
+    """Each group's unit normal (where its weighted sum cancels, the face normal of its last corner, as the
+    twin takes) and vertex."""
     normals = _unit_or(sums, 0.0)
     zero = ~np.isfinite(normals).all(axis=1) | ((normals * normals).sum(axis=1) < 0.5)
     if zero.any():
-        normals[zero] = fn[first[zero] // 3]
-    return pos[f.ravel()[first]], normals, labels.astype(np.int64).reshape(len(f), 3)
+        normals[zero] = fn[last[zero] // 3]
+    return pos[f.ravel()[last]], normals, labels.astype(np.int64).reshape(len(f), 3)
 
 
 @numba.njit(nogil=True, cache=True)
@@ -200,7 +201,7 @@ def _crease_groups(
             groups += 1
         labels[c] = number[g]
     sums = np.zeros((groups, 3))
-    first = np.empty(groups, np.int64)
+    last = np.empty(groups, np.int64)
     for t in range(m):
         a, b, c = f[t, 0], f[t, 1], f[t, 2]
         # the edges out of corner 0 (d01), 1 (d12) and 2 (d20), as scalars: slicing rows allocates
@@ -213,8 +214,8 @@ def _crease_groups(
             g = labels[3 * t + k]
             for d in range(3):
                 sums[g, d] += fn[t, d] * w
-            first[g] = 3 * t + k
-    return labels, sums, first
+            last[g] = 3 * t + k
+    return labels, sums, last
 
 
 def crease_normals_numpy(v: np.ndarray, f: np.ndarray, crease_deg: float):

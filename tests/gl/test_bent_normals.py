@@ -70,17 +70,23 @@ def test_bent_normal_bends_away_from_the_wall_in_a_crease(pipeline, method: str)
     assert np.abs(world[open_floor][:, 2]).mean() < 0.05
 
 
+def _crease_truth(pipeline, size: int):
+    """The crease sample at size², its reference at 1024 rays, the reference's bent normals and its occluded
+    pixels (AO < 0.9)."""
+    s = get_sample("crease")
+    camera = views.build(views.CameraSpec.look_at(s.eye, s.target, fov_y_deg=s.fov_y_deg), s.geometry, size, size)
+    truth = render(
+        pipeline, s.geometry, camera, "reference", 1024, s.radius, False, ("ao", "bent_normal"), formats={"ao": "npy"}
+    )
+    occluded = packing.unpack_mask(truth.gbuffer) & (truth.ao < 0.9)
+    return s, camera, truth, images.bent_normals(truth), occluded
+
+
 def test_bent_normals_against_the_ray_traced_mean_unoccluded_direction(pipeline) -> None:
     """The accuracy suite's check, small: crease sample, 96², against the reference's bent normals at 1024
     rays. Measured mean angle error over the occluded pixels (AO < 0.9): rtao 1.7°, gtao 5.5°, hbao
     6.0°, hemisphere 7.2°; the surface normal taken as the bent normal: 19.7° (bench/bent_normals.py)."""
-    s = get_sample("crease")
-    camera = views.build(views.CameraSpec.look_at(s.eye, s.target, fov_y_deg=s.fov_y_deg), s.geometry, 96, 96)
-    truth = render(
-        pipeline, s.geometry, camera, "reference", 1024, s.radius, False, ("ao", "bent_normal"), formats={"ao": "npy"}
-    )
-    tb = images.bent_normals(truth)
-    occluded = packing.unpack_mask(truth.gbuffer) & (truth.ao < 0.9)
+    s, camera, truth, tb, occluded = _crease_truth(pipeline, 96)
     assert occluded.sum() > 300
     n_err = np.degrees(np.arccos(np.clip((packing.unpack_normal(truth.gbuffer) * tb).sum(-1), -1, 1)))[occluded].mean()
     assert n_err > 12
@@ -97,13 +103,7 @@ def test_bent_normals_at_half_resolution_against_the_ray_traced_ones(pipeline) -
     same 1024-ray truth: rtao within a degree of its full-resolution error (measured on the crease sample at
     128²: 1.66° full, 2.29° half; on the built-in samples at 512², 1.34-1.60° half against 7.3-11.6° for
     hemisphere/high at full resolution, the default for bent normals before)."""
-    s = get_sample("crease")
-    camera = views.build(views.CameraSpec.look_at(s.eye, s.target, fov_y_deg=s.fov_y_deg), s.geometry, 128, 128)
-    truth = render(
-        pipeline, s.geometry, camera, "reference", 1024, s.radius, False, ("ao", "bent_normal"), formats={"ao": "npy"}
-    )
-    tb = images.bent_normals(truth)
-    occluded = packing.unpack_mask(truth.gbuffer) & (truth.ao < 0.9)
+    s, camera, _, tb, occluded = _crease_truth(pipeline, 128)
     errors = []
     for scale in (1.0, 0.5):
         job = RenderJob(
