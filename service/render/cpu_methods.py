@@ -18,6 +18,7 @@ pipeline's own mesh cache. Kept apart from the pipeline so that it stays GL only
 from __future__ import annotations
 
 from collections import OrderedDict
+from concurrent.futures import Future, ThreadPoolExecutor
 from functools import cache
 from typing import Any
 
@@ -37,13 +38,31 @@ class TracerCache:
     def __init__(self, size: int) -> None:
         self.size = max(int(size), 1)
         self._tracers: OrderedDict[str, Tracer] = OrderedDict()
+        self._pending: OrderedDict[str, Future[Tracer]] = OrderedDict()
+        self._builder: ThreadPoolExecutor | None = None
+
+    def prefetch(self, job: RenderJob, mesh: MeshData | None) -> None:
+        """For a job a CPU method traces: start building its mesh's scene in a thread of its own, so that a
+        frame's first trace of a new mesh finds Embree's BVH built beside the upload, the level of detail
+        and the G-buffer rather than after them (a 1.1M-triangle scan's BVH: 0.3 s). get() takes it, or
+        builds it when none is pending."""
+        if mesh is None or METHODS[job.method].shader is not None:
+            return
+        if mesh.mesh_id in self._tracers or mesh.mesh_id in self._pending:
+            return
+        if self._builder is None:
+            self._builder = ThreadPoolExecutor(1, thread_name_prefix="bvh")
+        self._pending[mesh.mesh_id] = self._builder.submit(Tracer, mesh.vertices, mesh.faces)
+        while len(self._pending) > self.size:  # a frame that failed before its trace left one behind
+            self._pending.popitem(last=False)
 
     def get(self, mesh: MeshData) -> Tracer:
         tracer = self._tracers.get(mesh.mesh_id)
         if tracer is not None:
             self._tracers.move_to_end(mesh.mesh_id)
             return tracer
-        tracer = Tracer(mesh.vertices, mesh.faces)
+        pending = self._pending.pop(mesh.mesh_id, None)
+        tracer = pending.result() if pending is not None else Tracer(mesh.vertices, mesh.faces)
         self._tracers[mesh.mesh_id] = tracer
         while len(self._tracers) > self.size:
             self._tracers.popitem(last=False)
@@ -413,6 +432,7 @@ def register_cpu_methods(pipeline: Any) -> None:
     embree_native.warm_up()
     embree_hits.warm_up()
     tracers = TracerCache(getattr(pipeline, "mesh_cache_size", 8))
+    pipeline.prefetch_tracer = tracers.prefetch
     pipeline.cpu_methods["rtao"] = lambda job, gbuf, mesh, surface=None, level=0: rtao(
         tracers, job, gbuf, mesh, surface, level
     )

@@ -38,8 +38,7 @@ GBUFFER_TARGETS = (("face", 2, "f1"), ("surface", 2, "f4"), ("raster", 2, "u4"))
 
 def create_context() -> moderngl.Context:
     """Headless EGL context: llvmpipe here, the vendor's driver on a GPU host, same code."""
-    ctx = moderngl.create_context(standalone=True, backend="egl", require=330)
-    return ctx
+    return moderngl.create_context(standalone=True, backend="egl", require=330)
 
 
 @dataclass(frozen=True)
@@ -142,6 +141,7 @@ class Pipeline:
         # AO (or AO and bent normals); raster is the rasterised surface (job.RasterSurface) for a
         # method that asks for it (Method.raster_surface), None when it did not or a level of detail was drawn.
         self.cpu_methods: dict[str, Callable[..., Any]] = {}
+        self.prefetch_tracer: Callable[[RenderJob, MeshData | None], None] = lambda job, mesh: None  # cpu_methods'
 
     # -- set-up ---------------------------------------------------------------------------------------
     def _program(
@@ -220,6 +220,7 @@ class Pipeline:
     def _render(self, job: RenderJob, frame: _Frame) -> RenderResult:
         uploaded = job.mesh_id not in self.meshes
         gm = self.meshes.get(job)
+        self.prefetch_tracer(job, self.meshes.data(job.mesh_id))  # Embree's BVH beside the raster passes
         frame.lap("upload")
         built = len(gm.levels)
         draw, level, density = self.meshes.level(job, gm)

@@ -134,6 +134,39 @@ def test_tracer_cache_is_bounded_and_reused() -> None:
     assert len(cache) == 2 and meshes[0].mesh_id in cache and meshes[1].mesh_id not in cache
 
 
+def test_a_traced_frame_builds_its_scene_beside_the_raster_passes(pipeline, monkeypatch) -> None:
+    """The first frame a CPU method traces for a mesh starts Embree's scene in a thread when the mesh
+    reaches the worker (TracerCache.prefetch), and its trace takes that scene; a screen-space frame starts
+    none. (A 1.1M-triangle scan's first 512² view: 1.74 -> 1.39 s, its BVH built beside the level.)"""
+    import threading
+
+    from service.render import cpu_methods
+
+    built: list[str] = []
+    real = cpu_methods.Tracer
+
+    def tracer(vertices, faces):
+        built.append(threading.current_thread().name)
+        return real(vertices, faces)
+
+    monkeypatch.setattr(cpu_methods, "Tracer", tracer)
+    for name, method in (("prefetch-screen", "hemisphere"), ("prefetch-traced", "rtao")):
+        g = combine([box((1, 1, 1), (0, 0, 0)), box((4, 0.1, 4), (0, -0.55, 0))], name)
+        camera = make_camera(g, eye=(1.5, 1.2, 2.0), target=(0, 0, 0), width=48, height=32)
+        before = len(built)
+        render(pipeline, g, camera, method=method, radius=0.5)
+        render(pipeline, g, camera, method=method, radius=0.5)  # the cached scene: no second build
+        assert len(built) - before == (1 if method == "rtao" else 0), (method, built)
+    assert built[-1].startswith("bvh")  # built by the prefetch's thread, not by the trace
+    # a job whose worker holds no mesh data (it resends it) starts nothing
+    g = combine([box((1, 1, 1), (0, 0, 0))], "prefetch-job")
+    camera = make_camera(g, (1.5, 1.2, 2.0), (0, 0, 0))
+    job = RenderJob(g.mesh_id, camera, "rtao", samples=4, radius=0.5, blur=True, outputs=("ao",))
+    cache = cpu_methods.TracerCache(1)
+    cache.prefetch(job, None)
+    assert len(cache) == 0 and not cache._pending
+
+
 def test_rtao_lifts_origins_off_a_quantised_surface(pipeline) -> None:
     """A far plane quantises depth coarsely; without the lift rebuilt points fall behind the surface and
     read as occluded."""
