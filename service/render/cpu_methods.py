@@ -98,6 +98,14 @@ def _ray_tables(cam: Camera) -> tuple[np.ndarray, np.ndarray]:
     return col, row
 
 
+def _surface_words(gbuffer: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The packed G-buffer as one little-endian word a texel (R | G << 8 | B << 16 | A << 24; the depth code
+    is B << 8 | A), which the compiled loops read, and its surface mask, from those words."""
+    h, w = gbuffer.shape[:2]
+    word = np.ascontiguousarray(gbuffer).view("<u4").reshape(h, w)
+    return word, ((word >> 8) & 0xFF00 | (word >> 24)) != packing.BACKGROUND_CODE
+
+
 def gbuffer_surface(
     job: RenderJob, gbuffer: np.ndarray, lift: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -121,9 +129,7 @@ def gbuffer_surface(
         world_n = nrm @ rot_t
         return mask, pos @ rot_t + c2w[:3, 3] + lift * world_n, world_n
     h, w = gbuffer.shape[:2]
-    # One little-endian word a texel: R | G << 8 | B << 16 | A << 24; the depth code is B << 8 | A.
-    word = np.ascontiguousarray(gbuffer).view("<u4").reshape(h, w)
-    mask = ((word >> 8) & 0xFF00 | (word >> 24)) != packing.BACKGROUND_CODE
+    word, mask = _surface_words(gbuffer)
     # packing.view_rays * far, term for term, as column and row tables
     col_ray, row_ray = (r * cam.far for r in _ray_tables(cam))
     c2w = cam.camera_to_world
@@ -232,9 +238,7 @@ def raster_points(
     from its hit, so that a point on a concave edge leaves the other face's plane), then ``lift`` along the
     triangle's own normal. One compiled loop (ray_kernels.depth_points)."""
     cam = job.camera
-    h, w = gbuffer.shape[:2]
-    word = np.ascontiguousarray(gbuffer).view("<u4").reshape(h, w)
-    mask = ((word >> 8) & 0xFF00 | (word >> 24)) != packing.BACKGROUND_CODE
+    word, mask = _surface_words(gbuffer)
     col_ray, row_ray = _ray_tables(cam)
     c2w = cam.camera_to_world
     rot, t = np.ascontiguousarray(c2w[:3, :3]), np.ascontiguousarray(c2w[:3, 3])
@@ -322,13 +326,11 @@ def traced_points(
     stays open, as the reference's misses do. Also the mesh's ``vertex_normals`` interpolated at the hits
     (what its G-buffer would hold), when given."""
     cam = job.camera
-    h, w = gbuffer.shape[:2]
-    word = np.ascontiguousarray(gbuffer).view("<u4").reshape(h, w)
-    mask = ((word >> 8) & 0xFF00 | (word >> 24)) != packing.BACKGROUND_CODE
+    _, mask = _surface_words(gbuffer)
     pixels = np.flatnonzero(mask)
     col_ray, row_ray = _ray_tables(cam)
     c2w = cam.camera_to_world
-    rays = PixelRays(w, col_ray, row_ray, bool(cam.orthographic), c2w[:3, :3], c2w[:3, 3])
+    rays = PixelRays(gbuffer.shape[1], col_ray, row_ray, bool(cam.orthographic), c2w[:3, :3], c2w[:3, 3])
     points, normals, hit, smooth = camera_points(tracer, pixels, rays, backstep, lift, vertex_normals)
     mask.flat[pixels[~hit]] = False
     return mask, points[hit], normals[hit], None if smooth is None else smooth[hit]

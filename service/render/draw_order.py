@@ -22,7 +22,8 @@ before and each triangle keeps its corners' order.
 
 Only the draw order changes: the GPU copy's index buffer and the order of its vertex buffers; the ranges
 the G-buffer draws apart (a solid part culled, the rest, occluder-only faces) keep their places. Chosen once, when a
-worker uploads the mesh: 35 ms for the bunny (and 5 ms for its vertex order)."""
+worker uploads the mesh: 13 ms for the bunny (and 3 ms for its vertex order; 35 and 5 in whole-array NumPy,
+the kernels' twins)."""
 
 from __future__ import annotations
 

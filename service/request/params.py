@@ -371,13 +371,13 @@ class RenderParams(BaseModel):
             raise FieldError("mesh_id", "give either sample or mesh_id, not both")
         return self
 
-    def ao_resolutions(self, chart_size: int, width: int, height: int) -> tuple[str, ...]:
+    def ao_resolutions(self, min_side: int, width: int, height: int) -> tuple[str, ...]:
         """The AO resolutions a chart choice (no method, or "auto") may take for a view of this request: the
-        one asked for, else half too where the view is at least the chart's size a side (half resolution
-        loses more on smaller images)."""
+        one asked for, else half too where the view is at least ``min_side`` pixels a side ("auto" asks for
+        the chart's size, where half resolution was measured; the default for none, service/request/plan.py)."""
         if self.ao_resolution is not None:
             return (self.ao_resolution,)
-        if min(width, height) >= chart_size:
+        if min(width, height) >= min_side:
             return ("full", "half")
         return ("full",)
 
