@@ -3,10 +3,13 @@
 Why processes: moderngl holds the GIL inside GL calls, so a render in a thread of the server would
 freeze its event loop for the whole frame. Workers are started with ``spawn`` (EGL and fork do not mix).
 
-The pool lives in the server's event loop. Each worker has a slot task that takes jobs from the shared
+The pool lives in the server's event loop. Each worker has a slot task that is handed jobs from the shared
 queue and talks to its process through a blocking Connection in a helper thread (the thread waits in
-``poll``, which releases the GIL). Deadlines count from submission: a job still queued at its deadline is
-dropped, a job still rendering is abandoned and its worker replaced, since GL work cannot be interrupted.
+``poll``, which releases the GIL). A job goes to an idle worker that already holds its mesh where one does
+(`_dispatch`): handed to whichever slot had waited longest, one client's views of a mesh went to the
+workers in turn, and each built the mesh's GPU copy, level of detail and BVH again. Deadlines count from
+submission: a job still queued at its deadline is dropped, a job still rendering is abandoned and its
+worker replaced, since GL work cannot be interrupted.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import dataclasses
 import logging
 import multiprocessing as mp
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -174,7 +177,8 @@ class RenderPool:
         self.start_timeout_s = start_timeout_s
         config = {"mesh_cache": mesh_cache, "lp_num_threads": lp_num_threads, "nice": nice}
         self.workers = [Worker(i, config, mesh_cache) for i in range(size)]
-        self._queue: asyncio.Queue[_Item] | None = None
+        self._queue: deque[_Item] | None = None  # jobs no worker has taken yet, in order
+        self._idle: dict[int, asyncio.Future[_Item]] = {}  # idle slots by worker, longest idle first
         self._slots: list[asyncio.Task[None]] = []
         self._executor = ThreadPoolExecutor(max_workers=size + 1, thread_name_prefix="ssao-pool")
         self._busy = 0
@@ -185,7 +189,7 @@ class RenderPool:
     # -- life -----------------------------------------------------------------------------------------
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
-        self._queue = asyncio.Queue()
+        self._queue = deque()
         await asyncio.gather(
             *(loop.run_in_executor(self._executor, w.start, self.start_timeout_s) for w in self.workers)
         )
@@ -199,7 +203,7 @@ class RenderPool:
         """Stop taking jobs, let queued and running ones finish (up to a limit), stop the workers."""
         self._closing = True
         end = time.monotonic() + drain_timeout_s
-        while (self._busy or (self._queue and not self._queue.empty())) and time.monotonic() < end:
+        while (self._busy or self.queued) and time.monotonic() < end:
             await asyncio.sleep(0.05)
         for t in self._slots:
             t.cancel()
@@ -209,8 +213,8 @@ class RenderPool:
         loop = asyncio.get_running_loop()
         await asyncio.gather(*(loop.run_in_executor(self._executor, w.stop) for w in self.workers))
         if self._queue is not None:
-            while not self._queue.empty():
-                item = self._queue.get_nowait()
+            while self._queue:
+                item = self._queue.popleft()
                 if not item.future.done():
                     item.future.set_exception(PoolClosed("the service is shutting down"))
         self._executor.shutdown(wait=False)
@@ -226,7 +230,7 @@ class RenderPool:
         # Items whose future is done (client gone, deadline passed) wait to be skipped: they hold no place.
         if self._queue is None:
             return 0
-        return sum(not item.future.done() for item in self._queue._queue)  # type: ignore[attr-defined]
+        return sum(not item.future.done() for item in self._queue)
 
     @property
     def busy(self) -> int:
@@ -249,8 +253,27 @@ class RenderPool:
         waiting = self.queued + self._busy - self.size
         if not admitted and waiting >= self.queue_size:
             raise PoolFull(f"all {self.size} render workers are busy and {self.queue_size} jobs are queued")
-        self._queue.put_nowait(item)
+        self._queue.append(item)
+        self._dispatch()
         return item.future
+
+    def _dispatch(self) -> None:
+        """Hand queued jobs to idle slots, in order: each to an idle worker that holds its mesh if one does
+        (its GPU copy, level of detail and BVH are built; a dense scan's second view on the other worker
+        cost 2.05 s against 0.11-0.17 s cached), else to the worker idle longest. A busy worker that holds
+        the mesh is not waited for: a free worker now beats a warm one later."""
+        assert self._queue is not None
+        while self._queue and self._idle:
+            item = self._queue.popleft()
+            if item.future.done():  # cancelled while queued: the client is gone or its deadline passed
+                continue
+            for i in [i for i, slot in self._idle.items() if slot.done()]:  # a slot being cancelled
+                del self._idle[i]
+            if not self._idle:
+                self._queue.appendleft(item)
+                return
+            index = next((i for i in self._idle if item.job.mesh_id in self.workers[i].meshes), None)
+            self._idle.pop(next(iter(self._idle)) if index is None else index).set_result(item)
 
     def submit(
         self,
@@ -299,11 +322,21 @@ class RenderPool:
         return out
 
     async def _slot(self, worker: Worker) -> None:
-        assert self._queue is not None
         loop = asyncio.get_running_loop()
         while True:
-            item = await self._queue.get()
-            if item.future.done():  # cancelled while queued: the client is gone or its deadline passed
+            handed: asyncio.Future[_Item] = loop.create_future()
+            self._idle[worker.index] = handed
+            self._dispatch()
+            try:
+                item = await handed
+            except asyncio.CancelledError:  # closing; a job handed over in the meantime goes back, not lost
+                if self._queue is not None and handed.done() and not handed.cancelled():
+                    self._queue.appendleft(handed.result())
+                raise
+            finally:
+                if self._idle.get(worker.index) is handed:
+                    del self._idle[worker.index]
+            if item.future.done():
                 continue
             if time.monotonic() >= item.deadline:
                 item.future.set_exception(JobTimeout("the request's deadline passed while it was queued"))

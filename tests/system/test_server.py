@@ -123,3 +123,34 @@ def test_cpu_seconds_counts_the_workers_renders(server) -> None:
     workers = after[1] - before[1]
     assert workers > 0.05  # four 512² renders cost the workers well over 50 ms of CPU
     assert after[0] >= before[0]
+
+
+def _torus_ply() -> bytes:
+    import trimesh
+
+    return trimesh.creation.torus(1.0, 0.35, major_sections=48, minor_sections=24).export(file_type="ply")
+
+
+def _view(url: str, mesh_id: str, i: int, **extra) -> int:
+    eye = [3.0 * float(np.cos(0.7 * i)), 1.5, 3.0 * float(np.sin(0.7 * i))]
+    camera = {"eye": eye, "target": [0, 0, 0]}
+    body = {"mesh_id": mesh_id, "width": 64, "height": 64, "outputs": ["ao"], "camera": camera, **extra}
+    r = httpx.post(url + "/v1/render", json=body, timeout=120)
+    r.raise_for_status()
+    return r.json()["meta"]["worker"]
+
+
+def test_one_clients_views_of_a_mesh_stay_on_the_worker_that_holds_it(server) -> None:
+    """Sequential views of a mesh go to the idle worker that already holds it (its GPU copy, level of
+    detail and BVH), not to whichever worker waited longest: they alternated between the two before, and a
+    dense scan's second view cost 2.05 s where a cached one costs 0.11-0.17. Views sent at once still go
+    to both workers: a free worker is not left idle for a warm one."""
+    r = httpx.post(server.url + "/v1/meshes", files={"mesh": ("torus.ply", _torus_ply())}, timeout=60)
+    r.raise_for_status()
+    mesh_id = r.json()["mesh_id"]
+    workers = [_view(server.url, mesh_id, i) for i in range(6)]
+    assert len(set(workers)) == 1, workers
+    heavy = {"width": 384, "height": 384, "method": "hemisphere", "samples": 64}
+    with ThreadPoolExecutor(4) as ex:
+        concurrent = list(ex.map(lambda i: _view(server.url, mesh_id, i, **heavy), range(4)))
+    assert set(concurrent) == {0, 1}, concurrent
