@@ -14,10 +14,11 @@ import numpy as np
 
 from service.render import denoise as filters
 from service.render import methods as m
-from service.render import upsample
+from service.render import screen_box, upsample
 from service.render.gpu_mesh import GpuMesh
 from service.render.job import RenderJob
 from service.render.packing import DEPTH_LEVELS
+from service.render.screen_box import AO_BACKGROUND, BENT_BACKGROUND, GUIDED_BACKGROUND
 
 # VIEW_ENCODING of every program (shaders/packing.glsl: gbuffer_normal).
 NORMAL_ENCODING_CODES = {"camera": 0, "view": 1}
@@ -164,12 +165,13 @@ def denoise(
         "u_ndc_scale": cam.scale,
         "u_ndc_offset": cam.offset,
     }
+    spans = screen_box.on_grid(frame.spans, (w, h))
     if f.super_tile:
-        ao_tex = _super_tile(pl, job, f, ao_tex, uniforms, frame)
+        ao_tex = _super_tile(pl, job, f, ao_tex, uniforms, frame, spans)
     if blocks and not guided and blocked(f, bent_tex is not None):
-        return _denoise_blocked(pl, job, f, ao_tex, uniforms, frame), None
+        return _denoise_blocked(pl, job, f, ao_tex, uniforms, frame, spans), None
     if bent_tex is None and pl.image_stores:
-        return _denoise_stored_pairs(pl, job, f, ao_tex, uniforms, frame, guided), None
+        return _denoise_stored_pairs(pl, job, f, ao_tex, uniforms, frame, guided, spans), None
     src, bsrc = ao_tex, bent_tex
     passes = f.passes()
     for k, (direction, step) in enumerate(passes):
@@ -179,12 +181,13 @@ def denoise(
         set_uniforms(prog, {**uniforms, "u_direction": direction, "u_step": step})
         dst = frame.texture((w, h), *_pass_format(job, ao_tex, last))
         bdst = None if bsrc is None else frame.texture((w, h), 4, "f2")
+        screen_box.fill(frame, spans, (dst, AO_BACKGROUND if last else GUIDED_BACKGROUND), (bdst, BENT_BACKGROUND))
         fbo = frame.own(pl.ctx.framebuffer([dst] if bdst is None else [dst, bdst]))
         fbo.use()
         src.use(0)
         if bsrc is not None:
             bsrc.use(2)
-        pl._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
+        screen_box.draw(pl.ctx, pl._quad_vaos[id(prog)], spans)
         src, bsrc = dst, bdst
     return src, bsrc
 
@@ -195,7 +198,14 @@ def _pass_format(job: RenderJob, ao_tex: moderngl.Texture, last: bool) -> tuple[
 
 
 def _denoise_stored_pairs(
-    pl: Any, job: RenderJob, f: filters.Filter, ao_tex: moderngl.Texture, uniforms: dict, frame: Any, guided: bool
+    pl: Any,
+    job: RenderJob,
+    f: filters.Filter,
+    ao_tex: moderngl.Texture,
+    uniforms: dict,
+    frame: Any,
+    guided: bool,
+    spans: screen_box.Spans | None,
 ) -> moderngl.Texture:
     """blur.frag's stored pairs (BLOCKS 3): every pass two pixels a fragment, written with image stores into a
     texture of the usual layout; the same weights and sums as a pixel a fragment, bit for bit."""
@@ -211,6 +221,7 @@ def _denoise_stored_pairs(
         prog["u_kernel"].write(np.asarray(f.kernel, dtype="f4").tobytes())
         set_uniforms(prog, {**uniforms, "u_direction": direction, "u_step": step, "u_out": 1})
         dst = frame.texture((w, h), comps, dtype)
+        screen_box.fill(frame, spans, (dst, GUIDED_BACKGROUND if not last else AO_BACKGROUND))
         # The fragments: runs of `step` pairs, 2 x step pixels each, along the pass's axis.
         along = w if direction == (1, 0) else h
         runs = -(-along // (2 * step)) * step
@@ -218,27 +229,41 @@ def _denoise_stored_pairs(
         frame.own(pl.ctx.framebuffer([grid])).use()
         src.use(0)
         dst.bind_to_image(1, read=False, write=True)
-        pl._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
+        on_grid = None if spans is None else spans.pairs(step, direction == (1, 0), grid.size)
+        screen_box.draw(pl.ctx, pl._quad_vaos[id(prog)], on_grid)
         pl.ctx.memory_barrier()  # the stores reach what the next pass, the upsample or the readback reads
         src = dst
     return src
 
 
 def _super_tile(
-    pl: Any, job: RenderJob, f: filters.Filter, ao_tex: moderngl.Texture, uniforms: dict, frame: Any
+    pl: Any,
+    job: RenderJob,
+    f: filters.Filter,
+    ao_tex: moderngl.Texture,
+    uniforms: dict,
+    frame: Any,
+    spans: screen_box.Spans | None,
 ) -> moderngl.Texture:
     """blur.frag's DIAGONAL pass: the super-tile's four phases averaged, into guided texels for the blur."""
     prog = blur_program(pl, f, job.camera.orthographic, job.normal_encoding, False, True, diagonal=True)
     set_uniforms(prog, uniforms)
     dst = frame.texture(ao_tex.size, 4, ao_tex.dtype)
+    screen_box.fill(frame, spans, (dst, GUIDED_BACKGROUND))
     frame.own(pl.ctx.framebuffer([dst])).use()
     ao_tex.use(0)
-    pl._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
+    screen_box.draw(pl.ctx, pl._quad_vaos[id(prog)], spans)
     return dst
 
 
 def _denoise_blocked(
-    pl: Any, job: RenderJob, f: filters.Filter, ao_tex: moderngl.Texture, uniforms: dict, frame: Any
+    pl: Any,
+    job: RenderJob,
+    f: filters.Filter,
+    ao_tex: moderngl.Texture,
+    uniforms: dict,
+    frame: Any,
+    spans: screen_box.Spans | None,
 ) -> moderngl.Texture:
     """blur.frag's blocked passes: the horizontal one two pixels a fragment into half-width targets of the
     even and odd columns, the vertical one a 2x2 block a fragment (3 texels a pixel each, not 5)."""
@@ -248,6 +273,7 @@ def _denoise_blocked(
     even = frame.texture((half_w, h), 4, ao_tex.dtype)
     odd = frame.texture((half_w, h), 4, ao_tex.dtype)
     out = frame.texture((half_w, half_h), 4, "f4" if job.ao_float else "f1")
+    screen_box.fill(frame, spans, (even, GUIDED_BACKGROUND), (odd, GUIDED_BACKGROUND), (out, AO_BACKGROUND))
     for blocks, fbo, inputs in ((1, [even, odd], [ao_tex]), (2, [out], [even, odd])):
         prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, False, False, blocks)
         prog["u_kernel"].write(np.asarray(f.kernel, dtype="f4").tobytes())
@@ -255,7 +281,8 @@ def _denoise_blocked(
         frame.own(pl.ctx.framebuffer(fbo)).use()
         for unit, tex in enumerate(inputs):
             tex.use(unit)
-        pl._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
+        on_grid = None if spans is None else spans.blocks(2, blocks, fbo[0].size)  # 2x1 texels, then 2x2
+        screen_box.draw(pl.ctx, pl._quad_vaos[id(prog)], on_grid)
     return out
 
 
@@ -333,6 +360,8 @@ def half_resolution_ao(
         frame.lap("blur")
     out = frame.texture((cam.width, cam.height), 1, "f4" if job.ao_float else "f1")
     bent = None if bent_half is None else frame.texture((cam.width, cam.height), 4, "f2")
+    spans = screen_box.on_grid(frame.spans, (cam.width, cam.height))
+    screen_box.fill(frame, spans, (out, AO_BACKGROUND), (bent, BENT_BACKGROUND))
     # Stored quads where image stores are (GL 4.2): a fragment per half texel writes its four full pixels
     # (shaders/upsample.frag); else a pixel a fragment. The pass at 512² on llvmpipe (medians of 5 rounds in
     # turn): bunny 11.1 -> 10.0 ms, Cornell box 8.9 -> 7.3; at 256² 2.63 -> 2.47.
@@ -359,7 +388,9 @@ def half_resolution_ao(
         "u_plane_sigma": upsample.PLANE_SIGMA,
     }
     set_uniforms(prog, {**uniforms, "u_out": 2, "u_bent_out": 3} if quads else uniforms)
-    pl._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
+    # (stored quads: a fragment a half texel, its 2x2 pixels)
+    on_grid = spans.blocks(2, 2, size) if quads and spans is not None else spans
+    screen_box.draw(pl.ctx, pl._quad_vaos[id(prog)], on_grid)
     if quads:
         pl.ctx.memory_barrier()  # the stores reach the readback
     frame.lap("upsample")

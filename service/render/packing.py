@@ -13,7 +13,12 @@ image edges, survive; the decoded normal is rotated back to camera space (normal
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from service.scene.camera import Camera
 
 DEPTH_LEVELS = 65535
 NORMAL_ENCODINGS = ("camera", "view")
@@ -248,3 +253,12 @@ def oct_decode16(code: np.ndarray) -> np.ndarray:
     y = y + np.where(y >= 0.0, -fold, fold)
     length = np.sqrt(x * x + y * y + z * z)
     return np.stack([x / length, y / length, z / length], axis=-1)
+
+
+def world_positions(depth: np.ndarray, cam: Camera) -> np.ndarray:
+    """(H, W, 3) float32 world-space positions of float view depths (0 = no surface: NaN there)."""
+    p = positions_from_depth01(depth.astype(np.float64) / cam.far, cam.far, cam.scale, cam.offset, cam.orthographic)
+    c2w = cam.camera_to_world
+    world = p @ c2w[:3, :3].T + c2w[:3, 3]
+    world[depth <= 0] = np.nan
+    return world.astype(np.float32)

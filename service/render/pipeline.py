@@ -19,14 +19,13 @@ from typing import Any
 import moderngl
 import numpy as np
 
-from service.render import gl_passes, packing
+from service.render import gl_passes, packing, screen_box
 from service.render import methods as m
 from service.render.gl_passes import set_uniforms as _set_uniforms
 from service.render.gl_passes import variant_defines
 from service.render.gpu_mesh import GpuMesh, GpuMeshes, RenderError
 from service.render.job import MeshData, RasterSurface, RenderJob, RenderResult
 from service.render.shaders import INCLUDES, read_shader
-from service.scene.camera import Camera
 
 # Clear value of the G-buffer: normal (0,0) and depth code 65535, i.e. texel (128,128,255,255).
 _CLEAR = (128 / 255, 128 / 255, 1.0, 1.0)
@@ -74,6 +73,8 @@ class _Frame:
     gbuffer: np.ndarray | None = None  # the G-buffer once read back (a CPU method's pass reads it first)
     rays: int = 0  # AO rays a CPU method traced
     level: int = 0  # the level of detail the G-buffer was drawn from (lod.py; 0 the mesh itself)
+    gtex: Any = None  # the G-buffer's texture, read back into ``gbuffer`` once drawn
+    spans: screen_box.Spans | None = None  # where its surface lies: what the passes after it shade
 
     def own(self, obj: Any) -> Any:
         self.owned.append(obj)
@@ -97,6 +98,8 @@ class _Frame:
 
 
 class Pipeline:
+    screen_boxes = True  # the passes after the G-buffer shade its surface's spans only (render/screen_box.py)
+
     def __init__(self, ctx: moderngl.Context, mesh_cache_size: int = 8, gbuffer_format: GBufferFormat = PACKED) -> None:
         self.ctx = ctx
         self.gbuffer_format = gbuffer_format
@@ -230,6 +233,10 @@ class Pipeline:
         gtex, extra = self._gbuffer_pass(job, draw, frame, level)
         surf = extra.get("surface")
         frame.lap("gbuffer")
+        frame.gtex, frame.gbuffer = gtex, self.gbuffer_format.decode(gtex.read(alignment=1), job)
+        if self.screen_boxes and self.gbuffer_format is PACKED:
+            frame.spans = screen_box.of_gbuffer(frame.gbuffer)
+        frame.lap("gbuffer_readback")
         ao_tex = bent_tex = None
         if job.needs_ao and job.ao_scale < 1:
             ao_tex, bent_tex = self._half_resolution_ao(job, draw, gtex, extra, frame)
@@ -242,7 +249,7 @@ class Pipeline:
             if job.blur:
                 ao_tex, bent_tex = self._blur_pass(job, ao_tex, bent_tex, frame, blocks=True)
                 frame.lap("blur")
-        gbuf = frame.gbuffer if frame.gbuffer is not None else self.gbuffer_format.decode(gtex.read(alignment=1), job)
+        gbuf = frame.gbuffer
         h, w = gbuf.shape[:2]
         ao = bent = surface = None
         if ao_tex is not None and "ao" in job.outputs:
@@ -270,7 +277,7 @@ class Pipeline:
             if job.float_depth:
                 depth = np.ascontiguousarray(surface[..., 0])
                 if "position" in job.outputs:
-                    position = world_positions(depth, cam)
+                    position = packing.world_positions(depth, cam)
         return RenderResult(
             gbuffer=gbuf,
             ao=ao,
@@ -392,7 +399,8 @@ class Pipeline:
         if meth.shader is None:
             # CPU method: reads the G-buffer back (once: the outputs reuse it), computes AO, uploads it for
             # the shared blur.
-            gbuf = frame.gbuffer = self.gbuffer_format.decode(gtex.read(alignment=1), job)
+            same = gtex is frame.gtex  # the frame's own G-buffer, read back already (else a half one)
+            gbuf = frame.gbuffer = frame.gbuffer if same else self.gbuffer_format.decode(gtex.read(alignment=1), job)
             fn = self.cpu_methods.get(job.method)
             if fn is None:
                 raise RenderError(f"method {job.method!r} is not available in this worker")
@@ -418,6 +426,9 @@ class Pipeline:
                 texels[..., :3] = bent_cpu[::-1]
                 bent.write(texels.tobytes(), alignment=1)
             return out, bent
+        spans = screen_box.on_grid(frame.spans, (w, h))
+        background = screen_box.GUIDED_BACKGROUND if job.blur else screen_box.AO_BACKGROUND
+        screen_box.fill(frame, spans, (out, background), (bent, screen_box.BENT_BACKGROUND))
         fbo = frame.own(self.ctx.framebuffer([out] if bent is None else [out, bent]))
         fbo.use()
         prog = self._ao_program(job.method, bent is not None, cam.orthographic, job.normal_encoding)
@@ -450,7 +461,7 @@ class Pipeline:
         if "u_kernel" in prog:
             kernel = self._kernel(job.method, meth.rays(job.samples))  # one direction a ray
             prog["u_kernel"].write(kernel + bytes(prog["u_kernel"].array_length * 12 - len(kernel)))
-        self._quad_vaos[id(prog)].render(moderngl.TRIANGLE_STRIP)
+        screen_box.draw(self.ctx, self._quad_vaos[id(prog)], spans)
         return out, bent
 
     def _half_resolution_ao(
@@ -487,14 +498,3 @@ def check_method_uniforms(programs: dict[str, moderngl.Program]) -> None:
 
 def _method_defines(meth: m.Method) -> str:
     return "".join(f"#define {k} {v}\n" for k, v in meth.defines)
-
-
-def world_positions(depth: np.ndarray, cam: Camera) -> np.ndarray:
-    """(H, W, 3) float32 world-space positions of float view depths (0 = no surface: NaN there)."""
-    p = packing.positions_from_depth01(
-        depth.astype(np.float64) / cam.far, cam.far, cam.scale, cam.offset, cam.orthographic
-    )
-    c2w = cam.camera_to_world
-    world = p @ c2w[:3, :3].T + c2w[:3, 3]
-    world[depth <= 0] = np.nan
-    return world.astype(np.float32)
