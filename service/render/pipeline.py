@@ -88,7 +88,7 @@ class _Frame:
     def lap(self, name: str) -> None:
         self.ctx.finish()  # GL is asynchronous: time a pass only once it has really run
         t1 = time.perf_counter()
-        self.timings[name] = round((t1 - self.t0) * 1000, 3)
+        self.timings[name] = round(self.timings.get(name, 0.0) + (t1 - self.t0) * 1000, 3)  # a stage may recur
         self.t0 = t1
 
     def release(self) -> None:
