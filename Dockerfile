@@ -38,6 +38,7 @@ ENV PATH=/opt/ssao/bin:$PATH \
     PYTHONDONTWRITEBYTECODE=1 \
     HOME=/home/ssao \
     MESA_SHADER_CACHE_DIR=/tmp/mesa-shader-cache \
+    NUMBA_CACHE_DIR=/tmp/numba-cache \
     SSAO_HOST=0.0.0.0 \
     SSAO_PORT=8000
 WORKDIR /home/ssao

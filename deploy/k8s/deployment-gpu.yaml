@@ -114,6 +114,8 @@ spec:
             capabilities:
               drop: ["ALL"]
           volumeMounts:
+            # The one writable folder: uploads, Mesa's shader cache and Numba's compiled kernels (the image's
+            # MESA_SHADER_CACHE_DIR and NUMBA_CACHE_DIR).
             - name: tmp
               mountPath: /tmp
       volumes:

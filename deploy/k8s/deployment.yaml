@@ -112,7 +112,8 @@ spec:
             capabilities:
               drop: ["ALL"]
           volumeMounts:
-            # Uploads spooled by the multipart parser, Mesa's shader cache (MESA_SHADER_CACHE_DIR).
+            # The one writable folder: uploads spooled by the multipart parser, Mesa's shader cache
+            # (MESA_SHADER_CACHE_DIR) and Numba's compiled kernels (NUMBA_CACHE_DIR).
             - name: tmp
               mountPath: /tmp
       volumes:

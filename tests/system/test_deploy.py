@@ -135,6 +135,8 @@ def test_dockerfile_agrees_with_code() -> None:
         health = effective(target, "HEALTHCHECK")[-1]
         assert "/healthz" in health and "urllib" in health and "curl" not in health
         assert "SSAO_PORT" in health  # follows the port the service listens on
+        # the caches go where deploy/k8s mounts its one writable folder (readOnlyRootFilesystem)
+        assert env["MESA_SHADER_CACHE_DIR"].startswith("/tmp/") and env["NUMBA_CACHE_DIR"].startswith("/tmp/")
 
     scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
     assert scripts["ssao-service"] == "service.cli:main"
@@ -212,9 +214,11 @@ def test_dockerfile_copy_sources_exist_and_survive_dockerignore() -> None:
         assert ignored(unwanted), f"{unwanted} should stay out of the build context"
 
 
-def test_installed_wheel_renders(tmp_path: Path) -> None:
-    """The image installs the package from a wheel (not editable): build one from exactly what the Dockerfile
-    COPYs, install it apart from the checkout and render, so the GLSL files must come from the wheel."""
+@pytest.fixture(scope="module")
+def installed_wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The image installs the package from a wheel (not editable): one built from exactly what the Dockerfile
+    COPYs, installed apart from the checkout (its folder, for PYTHONPATH)."""
+    tmp_path = tmp_path_factory.mktemp("wheel")
     src = tmp_path / "src"
     src.mkdir()
     for stage, instr, args in dockerfile():
@@ -231,16 +235,50 @@ def test_installed_wheel_renders(tmp_path: Path) -> None:
         [*pip, "install", "--no-deps", "--target", str(site), str(wheel)], capture_output=True, text=True
     )
     assert r.returncode == 0, r.stderr[-3000:]
-    # -S: no site processing, so the checkout's editable-install hook cannot supply `service`.
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), sysconfig.get_paths()["purelib"]])}
-    out = tmp_path / "out"
+    return site
+
+
+def _render_from(site: Path, cwd: Path, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
+    """`ssao-service render` of a sample from the installed wheel (the default method, so Numba's kernels
+    compile too). -S: no site processing, so the checkout's editable-install hook cannot supply `service`."""
+    env = {**env, "PYTHONPATH": os.pathsep.join([str(site), sysconfig.get_paths()["purelib"]])}
     code = "import sys; from service.cli import main; sys.exit(main(sys.argv[1:]))"
-    args = ["render", "--sample", "still-life", "--width", "32", "--height", "32", "--out-dir", str(out)]
-    r = subprocess.run(
-        [sys.executable, "-S", "-c", code, *args], capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120
+    args = ["render", "--sample", "still-life", "--width", "32", "--height", "32", "--out-dir", str(cwd / "out")]
+    return subprocess.run(
+        [sys.executable, "-S", "-c", code, *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=300
     )
+
+
+def test_installed_wheel_renders(installed_wheel: Path, tmp_path: Path) -> None:
+    """Rendered from the wheel alone, the GLSL files must come from the wheel."""
+    r = _render_from(installed_wheel, tmp_path, dict(os.environ))
     assert r.returncode == 0, r.stderr[-3000:]
-    assert {p.name for p in out.iterdir()} >= {"ao.png", "normal.png", "depth.png", "meta.json"}
+    assert {p.name for p in (tmp_path / "out").iterdir()} >= {"ao.png", "normal.png", "depth.png", "meta.json"}
+
+
+def test_the_installed_wheel_renders_on_a_read_only_root_filesystem(installed_wheel: Path, tmp_path: Path) -> None:
+    """deploy/k8s runs the image with readOnlyRootFilesystem: the installed package and HOME cannot be
+    written, the temp folder (an emptyDir) can. Numba then found no folder for its kernels' cache and refused
+    at import every module with one ("cannot cache function ...: no locator available"), so the server could
+    not start; the Dockerfile names /tmp for it, and the package falls back there by itself
+    (service/__init__.py: numba_cache_dir). Here the package and HOME are made immutable (chattr +i, which
+    holds for root too) and nothing names the cache's folder."""
+    site = tmp_path / "site"
+    shutil.copytree(installed_wheel, site, ignore=shutil.ignore_patterns("__pycache__"))
+    home, temp = tmp_path / "home", tmp_path / "tmp"
+    home.mkdir()
+    temp.mkdir()
+    frozen = [str(site), str(home)]
+    subprocess.run(["chattr", "-R", "+i", *frozen], check=True)
+    try:
+        assert not os.access(site, os.W_OK) and not os.access(home, os.W_OK)  # what the image's user finds
+        env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "XDG_CACHE_HOME")}
+        r = _render_from(site, temp, {**env, "HOME": str(home), "TMPDIR": str(temp)})
+    finally:
+        subprocess.run(["chattr", "-R", "-i", *frozen], check=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert any((temp / "ssao-numba-cache").rglob("*.nbi")), "the kernels' cache should be in the temp folder"
+    assert (temp / "out" / "ao.png").is_file()
 
 
 # ---- the app's routes --------------------------------------------------------------------------------------

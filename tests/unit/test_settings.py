@@ -40,3 +40,23 @@ def test_explicit_thread_count_wins(cores, monkeypatch: pytest.MonkeyPatch) -> N
     monkeypatch.setenv("SSAO_WORKERS", "5")
     s = Settings(_env_file=None)
     assert (s.workers, s.llvmpipe_threads()) == (5, 3)
+
+
+def test_numba_caches_in_the_temp_folder_only_where_it_has_no_place_of_its_own(tmp_path) -> None:
+    """service/__init__.py: NUMBA_CACHE_DIR is set only where neither the package's folder nor the user's
+    cache folder can be written (a read-only root filesystem), and then to a folder in the temp folder."""
+    from service import NUMBA_FALLBACK, numba_cache_dir
+
+    package, user, temp = tmp_path / "pkg", tmp_path / "home" / ".cache" / "numba", tmp_path / "tmp"
+    for writable, expected in (
+        ({package, user}, None),
+        ({package}, None),
+        ({user}, None),
+        (set(), str(temp / NUMBA_FALLBACK)),
+    ):
+        assert numba_cache_dir(package, user, temp, writable=lambda p, w=writable: p in w) == expected
+    # the real test of writability: a folder yet to be made is writable where its nearest existing one is
+    (tmp_path / "home").mkdir()
+    assert numba_cache_dir(package, user, temp) is None
+    (tmp_path / "file").write_text("")
+    assert numba_cache_dir(tmp_path / "file" / "pkg", tmp_path / "file" / "c", temp) == str(temp / NUMBA_FALLBACK)
