@@ -273,6 +273,7 @@ class RenderPool:
                 self._queue.appendleft(item)
                 return
             index = next((i for i in self._idle if item.job.mesh_id in self.workers[i].meshes), None)
+            self._busy += 1  # from the hand-over: admission counts it with the queue's items at once
             self._idle.pop(next(iter(self._idle)) if index is None else index).set_result(item)
 
     def submit(
@@ -331,18 +332,18 @@ class RenderPool:
                 item = await handed
             except asyncio.CancelledError:  # closing; a job handed over in the meantime goes back, not lost
                 if self._queue is not None and handed.done() and not handed.cancelled():
+                    self._busy -= 1
                     self._queue.appendleft(handed.result())
                 raise
             finally:
                 if self._idle.get(worker.index) is handed:
                     del self._idle[worker.index]
-            if item.future.done():
-                continue
-            if time.monotonic() >= item.deadline:
-                item.future.set_exception(JobTimeout("the request's deadline passed while it was queued"))
+            if item.future.done() or time.monotonic() >= item.deadline:
+                self._busy -= 1
+                if not item.future.done():
+                    item.future.set_exception(JobTimeout("the request's deadline passed while it was queued"))
                 continue
             item.started = True
-            self._busy += 1
             assert worker.lock is not None
             try:
                 async with worker.lock:

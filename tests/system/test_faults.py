@@ -185,6 +185,39 @@ def test_queue_full_is_a_fast_503_with_retry_after(solo) -> None:
     _assert_whole(solo)
 
 
+def test_jobs_submitted_at_once_are_admitted_up_to_the_queue_bound(solo) -> None:
+    """Jobs submitted in one step of the event loop (as a batch's views are): one for the idle worker, one for
+    the queue's place, the third refused. A job handed to a worker counts from the hand-over, before the
+    worker's slot runs: counted only once it ran, the third was admitted too."""
+    import asyncio
+
+    from service.render.job import MeshData, RenderJob
+    from service.render.pool import PoolFull
+    from service.scene.samples import get_sample
+    from tests.conftest import make_camera
+
+    _assert_whole(solo)
+    g = get_sample("still-life").geometry
+    cam = make_camera(g, (2.6, 2.2, 3.2), (0.0, 0.5, -0.5), width=48, height=48)
+    job = RenderJob(g.mesh_id, cam, "hemisphere", 8, 0.5, True, ("ao",), mesh=MeshData.of(g))
+
+    async def burst() -> list[str]:
+        pool = solo.app.state.pool
+        outcomes, futures = [], []
+        for _ in range(3):
+            try:
+                futures.append(pool.submit(job, job.mesh))
+                outcomes.append("admitted")
+            except PoolFull:
+                outcomes.append("refused")
+        results = await asyncio.gather(*futures, return_exceptions=True)
+        assert all(isinstance(r, dict) for r in results), results
+        return outcomes
+
+    assert solo.portal.call(burst) == ["admitted", "admitted", "refused"]
+    _assert_whole(solo)
+
+
 # -- deadlines --------------------------------------------------------------------------------------------
 DEADLINE_S = 1.0
 TOO_HEAVY = {"width": 2048, "height": 2048, "samples": 256}  # ~9 s here: far past the deadline
