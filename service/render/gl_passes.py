@@ -166,12 +166,13 @@ def denoise(
         "u_ndc_offset": cam.offset,
     }
     spans = screen_box.on_grid(frame.spans, (w, h))
+    run = _Passes(pl, job, f, uniforms, frame, spans)
     if f.super_tile:
-        ao_tex = _super_tile(pl, job, f, ao_tex, uniforms, frame, spans)
+        ao_tex = _super_tile(run, ao_tex)
     if blocks and not guided and blocked(f, bent_tex is not None):
-        return _denoise_blocked(pl, job, f, ao_tex, uniforms, frame, spans), None
+        return _denoise_blocked(run, ao_tex), None
     if bent_tex is None and pl.image_stores:
-        return _denoise_stored_pairs(pl, job, f, ao_tex, uniforms, frame, guided, spans), None
+        return _denoise_stored_pairs(run, ao_tex, guided), None
     src, bsrc = ao_tex, bent_tex
     passes = f.passes()
     for k, (direction, step) in enumerate(passes):
@@ -197,18 +198,27 @@ def _pass_format(job: RenderJob, ao_tex: moderngl.Texture, last: bool) -> tuple[
     return (1, "f4" if job.ao_float else "f1") if last else (4, ao_tex.dtype)
 
 
-def _denoise_stored_pairs(
-    pl: Any,
-    job: RenderJob,
-    f: filters.Filter,
-    ao_tex: moderngl.Texture,
-    uniforms: dict,
-    frame: Any,
-    guided: bool,
-    spans: screen_box.Spans | None,
-) -> moderngl.Texture:
+@dataclasses.dataclass(frozen=True)
+class _Passes:
+    """What a denoiser's passes of one kind are drawn with: the pipeline, the job, its filter, the uniforms
+    every pass shares, the frame and the spans of the AO's grid."""
+
+    pl: Any
+    job: RenderJob
+    f: filters.Filter
+    uniforms: dict[str, Any]
+    frame: Any
+    spans: screen_box.Spans | None
+
+    @property
+    def parts(self) -> tuple[Any, RenderJob, filters.Filter, dict[str, Any], Any, screen_box.Spans | None]:
+        return self.pl, self.job, self.f, self.uniforms, self.frame, self.spans  # (astuple would deep-copy)
+
+
+def _denoise_stored_pairs(run: _Passes, ao_tex: moderngl.Texture, guided: bool) -> moderngl.Texture:
     """blur.frag's stored pairs (BLOCKS 3): every pass two pixels a fragment, written with image stores into a
     texture of the usual layout; the same weights and sums as a pixel a fragment, bit for bit."""
+    pl, job, f, uniforms, frame, spans = run.parts
     cam = job.camera
     w, h = ao_tex.size
     src = ao_tex
@@ -236,16 +246,9 @@ def _denoise_stored_pairs(
     return src
 
 
-def _super_tile(
-    pl: Any,
-    job: RenderJob,
-    f: filters.Filter,
-    ao_tex: moderngl.Texture,
-    uniforms: dict,
-    frame: Any,
-    spans: screen_box.Spans | None,
-) -> moderngl.Texture:
+def _super_tile(run: _Passes, ao_tex: moderngl.Texture) -> moderngl.Texture:
     """blur.frag's DIAGONAL pass: the super-tile's four phases averaged, into guided texels for the blur."""
+    pl, job, f, uniforms, frame, spans = run.parts
     prog = blur_program(pl, f, job.camera.orthographic, job.normal_encoding, False, True, diagonal=True)
     set_uniforms(prog, uniforms)
     dst = frame.texture(ao_tex.size, 4, ao_tex.dtype)
@@ -256,17 +259,10 @@ def _super_tile(
     return dst
 
 
-def _denoise_blocked(
-    pl: Any,
-    job: RenderJob,
-    f: filters.Filter,
-    ao_tex: moderngl.Texture,
-    uniforms: dict,
-    frame: Any,
-    spans: screen_box.Spans | None,
-) -> moderngl.Texture:
+def _denoise_blocked(run: _Passes, ao_tex: moderngl.Texture) -> moderngl.Texture:
     """blur.frag's blocked passes: the horizontal one two pixels a fragment into half-width targets of the
     even and odd columns, the vertical one a 2x2 block a fragment (3 texels a pixel each, not 5)."""
+    pl, job, f, uniforms, frame, spans = run.parts
     cam = job.camera
     w, h = ao_tex.size
     half_w, half_h = (w + 1) // 2, (h + 1) // 2
