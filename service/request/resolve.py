@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from service.request.errors import RequestError
 from service.request.mesh_cache import MeshCache
 from service.request.params import RenderParams
-from service.scene import normals
+from service.scene import normals, solid
 from service.scene.mesh import Geometry, MeshError, content_id, load_mesh
 from service.scene.samples import DEFAULT_SAMPLE, SampleScene, get_sample
 from service.settings import Settings
@@ -48,9 +48,10 @@ def unknown_mesh(mesh_id: str, loc: list[str | int]) -> RequestError:
 
 
 def warm_up() -> None:
-    """Compile what parsing an upload runs compiled (the crease normals' corner grouping), at the server's
-    start rather than in its first upload."""
+    """Compile what parsing an upload runs compiled (the crease normals, the open mesh's rims), at the
+    server's start rather than in its first upload."""
     normals.warm_up()
+    solid.warm_up()
 
 
 async def resolve_geometry(p: RenderParams, upload: Upload | None, cache: MeshCache, s: Settings) -> Resolved:

@@ -9,11 +9,31 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 
-def _face_normals(v: np.ndarray, f: np.ndarray):
-    """Unit face normals and doubled areas of the non-degenerate faces, plus the kept faces."""
+@numba.njit(nogil=True, cache=True)
+def _face_cross(v: np.ndarray, f: np.ndarray, cross: np.ndarray, area2: np.ndarray) -> None:
+    """Each face's (b - a) x (c - a) and its length, in one pass: the same operations in the same order as
+    face_cross_numpy (its twin), which made 5 temporaries of (F, 3) (1.1M faces: 0.33 s)."""
+    for i in range(len(f)):
+        a, b, c = f[i, 0], f[i, 1], f[i, 2]
+        ux, uy, uz = v[b, 0] - v[a, 0], v[b, 1] - v[a, 1], v[b, 2] - v[a, 2]
+        wx, wy, wz = v[c, 0] - v[a, 0], v[c, 1] - v[a, 1], v[c, 2] - v[a, 2]
+        x, y, z = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        cross[i, 0], cross[i, 1], cross[i, 2] = x, y, z
+        area2[i] = np.sqrt(x * x + y * y + z * z)
+
+
+def face_cross_numpy(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The twin of _face_cross."""
     a = v[f[:, 0]]
     cross = np.cross(v[f[:, 1]] - a, v[f[:, 2]] - a)
-    area2 = np.sqrt((cross * cross).sum(axis=1))
+    return cross, np.sqrt((cross * cross).sum(axis=1))
+
+
+def _face_normals(v: np.ndarray, f: np.ndarray):
+    """Unit face normals and doubled areas of the non-degenerate faces, plus the kept faces."""
+    v, f = np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(f, dtype=np.int64)
+    cross, area2 = np.empty((len(f), 3)), np.empty(len(f))
+    _face_cross(v, f, cross, area2)
     keep = area2 > 0
     if not keep.all():
         f, cross, area2 = f[keep], cross[keep], area2[keep]
@@ -96,8 +116,8 @@ def crease_normals(v: np.ndarray, f: np.ndarray, crease_deg: float):
 
 
 def warm_up() -> None:
-    """Compile (or load from Numba's on-disk cache: ~0.2 s) the corner grouping, so that the process that
-    parses uploads pays it at start, not in its first upload (a cold compile takes ~7 s)."""
+    """Compile (or load from Numba's on-disk cache: ~0.2 s) the corner grouping and the face normals, so that
+    the process that parses uploads pays it at start, not in its first upload (a cold compile takes ~7 s)."""
     crease_normals(np.eye(3), np.array([[0, 1, 2]]), 60.0)
 
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
@@ -92,7 +93,7 @@ def find(vertices: np.ndarray, faces: np.ndarray) -> Solid:
         return NOT_SOLID  # a directed edge twice: non-manifold, or two faces wound against each other
     loops = None
     if not np.array_equal(forward, backward):
-        rim = np.setdiff1d(backward, forward, assume_unique=True)  # b -> a whose a -> b no face runs
+        rim = _missing(backward, forward)  # b -> a whose a -> b no face runs
         loops = _loops(rim % n, rim // n)
         if loops is None or max(len(loop) for loop in loops) > MAX_CAP_LOOP:
             # no cap for this hole (_cap), known before the pieces: a 1.1M-triangle scan whose rims are
@@ -197,6 +198,28 @@ def _loops(a: np.ndarray, b: np.ndarray) -> list[np.ndarray] | None:
             return None
         loops.append(np.array(loop, dtype=np.int64))
     return loops
+
+
+@numba.njit(nogil=True, cache=True)
+def _missing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The values of sorted ``a`` that sorted ``b`` lacks, in order, by one merge of the two: what
+    np.setdiff1d(a, b, assume_unique=True) gives (the twin in the tests), which took 0.24 s for the 3.3M
+    edge keys of a 1.1M-triangle scan."""
+    out = np.empty(len(a), dtype=a.dtype)
+    k = j = 0
+    for i in range(len(a)):
+        x = a[i]
+        while j < len(b) and b[j] < x:
+            j += 1
+        if j == len(b) or b[j] != x:
+            out[k] = x
+            k += 1
+    return out[:k]
+
+
+def warm_up() -> None:
+    """Compile (or load from Numba's cache) the rim's merge at start, not in the first open mesh's upload."""
+    _missing(np.arange(3, dtype=np.int64), np.arange(2, dtype=np.int64))
 
 
 def _caps(pos: np.ndarray, f: np.ndarray, labels: np.ndarray, loops: list[np.ndarray]) -> np.ndarray | None:

@@ -81,3 +81,23 @@ def test_crease_angle_splits_where_it_should() -> None:
         pos, _, labels = crease_normals(v, f, crease)
         assert len(np.unique(labels[:, 2])) == groups
         assert np.array_equal(pos[labels[:, 2]], np.broadcast_to(v[apex], (40, 3)))
+
+
+def test_compiled_face_cross_products_are_the_twins_bit_for_bit() -> None:
+    """_face_cross (one compiled pass) against face_cross_numpy: the same operations in the same order, so
+    the same bits; degenerate faces (area 0) included, as _face_normals drops them after."""
+    from service.scene.normals import _face_cross, face_cross_numpy
+
+    rng = np.random.default_rng(5)
+    spot = trimesh.load(MESHES / "spot.obj", process=False)
+    cases = [
+        (np.asarray(spot.vertices, dtype=np.float64), np.asarray(spot.faces, dtype=np.int64)),
+        (rng.normal(size=(500, 3)) * 1e3, rng.integers(0, 500, size=(2000, 3))),  # repeats: area 0
+        (rng.normal(size=(50, 3)) * 1e-30, rng.integers(0, 50, size=(100, 3))),
+    ]
+    for v, f in cases:
+        cross, area2 = np.empty((len(f), 3)), np.empty(len(f))
+        _face_cross(v, f, cross, area2)
+        want_cross, want_area2 = face_cross_numpy(v, f)
+        assert np.array_equal(cross, want_cross) and np.array_equal(area2, want_area2)
+    assert (area2 == 0).any()  # the random case's repeated corners

@@ -191,3 +191,16 @@ def test_a_level_with_a_folded_fin_is_a_solid_with_the_fin_moved_last() -> None:
     closed, same = solid.find_reordered(ball.vertices, ball.faces)
     assert closed is ball.faces or np.array_equal(closed, ball.faces)
     assert same.faces == len(ball.faces)
+
+
+def test_the_rims_merge_is_setdiff_on_sorted_keys() -> None:
+    """solid._missing (one compiled merge of two sorted arrays) against np.setdiff1d, its twin."""
+    rng = np.random.default_rng(3)
+    cases = [(np.arange(0), np.arange(5)), (np.arange(5), np.arange(0)), (np.arange(6), np.arange(6))]
+    for n, m, top in ((1000, 1000, 1500), (5000, 200, 10**9), (200, 5000, 4000), (1, 1, 2)):
+        a = np.unique(rng.integers(0, top, size=n))
+        b = np.unique(rng.integers(0, top, size=m))
+        cases.append((a, b))
+    for a, b in cases:
+        a, b = a.astype(np.int64), b.astype(np.int64)
+        assert np.array_equal(solid._missing(a, b), np.setdiff1d(a, b, assume_unique=True)), (len(a), len(b))
