@@ -2,14 +2,15 @@
 
 llvmpipe runs a fragment shader's branches both ways across a pixel block, so a pass that returns early on
 background still pays for it: the 512² bunny's blur took 6-10 ms whether the bunny covered 53% of the frame
-or 1%, and the upsample 5-7 ms (bench/blur_cost.py's frame; the hemisphere's AO pass, whose sample loop does
-end early, fell with the cover). The AO pass, the denoiser's passes and the upsample draw only within
-:class:`Spans`: for each band of ``BAND`` rows, the columns from its first surface pixel to its last (from the
-G-buffer, read back once a frame anyway), each band one scissored draw. What lies outside is background in
-the G-buffer, where every one of those passes writes a constant (AO 1, the guided texel's background, no
-bent normal): the targets are cleared to it first, so the images are the same bit for bit
+or 1%, and the upsample 5-7 ms (the same view from four distances; the hemisphere's AO pass, whose sample
+loop does end early, fell with the cover). The AO pass, the denoiser's passes and the upsample draw only
+within :class:`Spans`: for each band of ``BAND`` rows, the columns from its first surface pixel to its last
+(from the G-buffer, read back once a frame anyway), each band one scissored draw. What lies outside is
+background in the G-buffer, where every one of those passes writes a constant (AO 1, the guided texel's
+background, no bent normal): the targets are cleared to it first, so the images are the same bit for bit
 (tests/gl/test_screen_box.py). The downsample and the rasterising passes are left whole: the first is a
-copy (about 1 ms for its targets at 512²), the others cover their triangles only.
+copy (about 1 ms for its targets at 512²), the others cover their triangles only. bench/screen_box.py
+measures what the spans save.
 """
 
 from __future__ import annotations
