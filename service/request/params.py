@@ -237,9 +237,9 @@ class RenderParams(BaseModel):
 
     camera: CameraSpec | None = Field(
         None,
-        description="the view; default: the sample's own, or for a mesh a look-at framing its bounding sphere from "
-        "the front (+z for Y up, -y for Z up), 30 degrees towards +x and 20 above, fov_y_deg 45 (meta.note gives "
-        "the eye)",
+        description="the view; default: the sample's own, or for a mesh a look-at from the front (+z for Y up, -y "
+        "for Z up), 30 degrees towards +x and 20 above, fov_y_deg 45, as close as the mesh fits with a 5% margin "
+        "(meta.note gives the eye)",
     )
     up: Direction = Field(
         (0.0, 1.0, 0.0),

@@ -220,8 +220,9 @@ def test_bad_params_name_the_field(client, params, status, loc, text) -> None:
 
 @pytest.mark.parametrize("size", [(128, 80), (80, 128)])
 def test_upload_without_a_camera_is_framed(client, size) -> None:
-    """A file and no camera: the mesh's bounding sphere framed in the narrower field of view, from the front
-    turned towards +x and above (views.framing); meta.note says so and gives the eye, meta.camera agrees."""
+    """A file and no camera: the mesh framed from the front turned towards +x and above, as close as its
+    vertices fit both fields of view with a 5% margin and centred (views.framing); meta.note says so and
+    gives the eye, meta.camera agrees."""
     w, h = size
     spot = ("spot.obj", project_mesh("spot.obj").read_bytes())
     r = _post(client, {"width": w, "height": h, "outputs": ["normal"]}, spot)
@@ -237,6 +238,14 @@ def test_upload_without_a_camera_is_framed(client, size) -> None:
     assert 0.1 < surface.mean() < 0.6, surface.mean()
     # the whole mesh in frame, a margin to spare on every side
     assert not (surface[:2].any() or surface[-2:].any() or surface[:, :2].any() or surface[:, -2:].any())
+    # and no more: along the axis that limits it the mesh spans the frame but for the margin, centred (the
+    # bounding sphere framed left 15 and 9 of the 80 rows free)
+    gaps = []
+    for axis, n in ((1, h), (0, w)):  # rows, then columns
+        hit = np.flatnonzero(surface.any(axis=axis))
+        gaps.append((int(hit[0]), n - 1 - int(hit[-1]), n))
+    tight = min(gaps, key=lambda g: (g[0] + g[1]) / g[2])
+    assert max(tight[0], tight[1]) <= 0.05 * tight[2] / 2 + 2 and abs(tight[0] - tight[1]) <= 2, gaps
     # the single-image routes take it too
     png = _post(client, {"width": w, "height": h}, spot, "/v1/render/ao.png")
     assert png.status_code == 200 and png.headers["content-type"] == "image/png"
