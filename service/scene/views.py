@@ -270,7 +270,9 @@ def framing(
     tan_x = tan_y * width / max(height, 1)
     eye = cam.orbit_eye(center, 1.0, np.radians(FRAMING_AZIMUTH_DEG), np.radians(FRAMING_ELEVATION_DEG), up)
     back = (eye - center) / np.linalg.norm(eye - center)  # from the centre towards the camera
-    basis = cam.look_at(eye, center, np.asarray(up, dtype=np.float64))[:3, :3]  # columns: right, up, back
+    # columns: right, up, back; contiguous, or NumPy hands the (N,3) @ (3,3) to OpenBLAS's threaded path
+    # (30-50 ms where it took 0.3 on a busy host: docs/performance.md, rays at Embree's rate)
+    basis = np.ascontiguousarray(cam.look_at(eye, center, np.asarray(up, dtype=np.float64))[:3, :3])
     used = geometry.vertices if geometry.every_vertex_used else geometry.vertices[np.unique(geometry.faces)]
     rel = (np.asarray(used, dtype=np.float64) - center) @ basis  # (x right, y up, z towards the camera)
     x, y, z = rel[:, 0], rel[:, 1], rel[:, 2]
