@@ -285,6 +285,9 @@ def framing(
         hi, lo = float(np.max(z + k * coord)), float(np.max(z - k * coord))
         shift.append((hi - lo) / (2 * k))
         dist.append((hi + lo) / 2)
-    distance = max(*dist, float(z.max()) + 1e-3 * radius)  # every vertex in front of the eye
+    # Every vertex in front of the eye, by a tenth of the bounding radius at least: a mesh that is thin
+    # across the view (a needle pointing at the camera) would otherwise put the eye on its tip, and the depth
+    # range's near plane with it. Where the silhouette decides (any mesh of some width) this never binds.
+    distance = max(*dist, float(z.max()) + 0.1 * radius)
     target = center + shift[0] * basis[:, 0] + shift[1] * basis[:, 1]
     return CameraSpec.look_at(target + distance * back, target, up, fov_y_deg=fov_y_deg)
