@@ -180,9 +180,10 @@ def denoise(
         prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, bent_tex is not None, not last)
         prog["u_kernel"].write(np.asarray(f.kernel, dtype="f4").tobytes())
         set_uniforms(prog, {**uniforms, "u_direction": direction, "u_step": step})
-        dst = frame.texture((w, h), *_pass_format(job, ao_tex, last))
+        comps, dtype, background = _pass_target(job, ao_tex, last)
+        dst = frame.texture((w, h), comps, dtype)
         bdst = None if bsrc is None else frame.texture((w, h), 4, "f2")
-        screen_box.fill(frame, spans, (dst, AO_BACKGROUND if last else GUIDED_BACKGROUND), (bdst, BENT_BACKGROUND))
+        screen_box.fill(frame, spans, (dst, background), (bdst, BENT_BACKGROUND))
         fbo = frame.own(pl.ctx.framebuffer([dst] if bdst is None else [dst, bdst]))
         fbo.use()
         src.use(0)
@@ -193,9 +194,10 @@ def denoise(
     return src, bsrc
 
 
-def _pass_format(job: RenderJob, ao_tex: moderngl.Texture, last: bool) -> tuple[int, str]:
-    """(components, dtype) of a denoiser pass's target: AO alone after the last pass, else the guided texel."""
-    return (1, "f4" if job.ao_float else "f1") if last else (4, ao_tex.dtype)
+def _pass_target(job: RenderJob, ao_tex: moderngl.Texture, last: bool) -> tuple[int, str, tuple[float, ...]]:
+    """(components, dtype, what it holds on background) of a denoiser pass's target: AO alone after the last
+    pass, else the guided texel."""
+    return (1, "f4" if job.ao_float else "f1", AO_BACKGROUND) if last else (4, ao_tex.dtype, GUIDED_BACKGROUND)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,13 +227,13 @@ def _denoise_stored_pairs(run: _Passes, ao_tex: moderngl.Texture, guided: bool) 
     passes = f.passes()
     for k, (direction, step) in enumerate(passes):
         last = k == len(passes) - 1 and not guided
-        comps, dtype = _pass_format(job, ao_tex, last)
+        comps, dtype, background = _pass_target(job, ao_tex, last)
         fmt = IMAGE_FORMATS[dtype, comps]
         prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, False, not last, STORED_PAIRS, out_format=fmt)
         prog["u_kernel"].write(np.asarray(f.kernel, dtype="f4").tobytes())
         set_uniforms(prog, {**uniforms, "u_direction": direction, "u_step": step, "u_out": 1})
         dst = frame.texture((w, h), comps, dtype)
-        screen_box.fill(frame, spans, (dst, GUIDED_BACKGROUND if not last else AO_BACKGROUND))
+        screen_box.fill(frame, spans, (dst, background))
         # The fragments: runs of `step` pairs, 2 x step pixels each, along the pass's axis.
         along = w if direction == (1, 0) else h
         runs = -(-along // (2 * step)) * step

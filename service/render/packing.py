@@ -259,6 +259,6 @@ def world_positions(depth: np.ndarray, cam: Camera) -> np.ndarray:
     """(H, W, 3) float32 world-space positions of float view depths (0 = no surface: NaN there)."""
     p = positions_from_depth01(depth.astype(np.float64) / cam.far, cam.far, cam.scale, cam.offset, cam.orthographic)
     c2w = cam.camera_to_world
-    world = p @ c2w[:3, :3].T + c2w[:3, 3]
+    world = p @ np.ascontiguousarray(c2w[:3, :3].T) + c2w[:3, 3]  # contiguous: see camera.fit_near_far
     world[depth <= 0] = np.nan
     return world.astype(np.float32)

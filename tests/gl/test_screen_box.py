@@ -61,7 +61,7 @@ def test_spans_hold_every_surface_pixel_band_by_band(seed: int) -> None:
         if len(cols) == 0:
             assert not covering
         else:
-            assert covering == [r for r in covering if (r[0], r[2]) == (cols[0], cols[-1] + 1)] and len(covering) == 1
+            assert [(r[0], r[2]) for r in covering] == [(cols[0], cols[-1] + 1)]
     assert not spans.whole
 
 
