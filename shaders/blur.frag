@@ -32,10 +32,13 @@
 //     which llvmpipe also rounded towards zero, -0.05 of an 8-bit code a pass) or RGBA32F for float AO
 //     and the float G-buffer; the last pass writes AO alone (R8 / R32F). The second fetch was 30% of the
 //     blur (0.70x with one);
-//   - blocks (BLOCKS 1, 2: the usual step-1 5-tap blur without bent normals; gl_passes.blocked): the
-//     horizontal pass computes two pixels a fragment from 6 texels into half-width targets of the even and
-//     odd columns, the vertical one a 2x2 block from 12 (3 + 3 texels a pixel, not 5 + 5), written as one
-//     texel (gl_passes.read_ao unblocks it): 0.60x the one-texel passes, bit-identical output;
+//   - blocks (BLOCKS 1, 2: the usual step-1 blur without bent normals, any contiguous run of taps;
+//     gl_passes.blocked): the horizontal pass computes two pixels a fragment from 6 texels (the 9-tap kernel
+//     from 10) into half-width targets of the even and odd columns, the vertical one a 2x2 block from 12
+//     (3 + 3 texels a pixel, not 5 + 5), written as one texel (gl_passes.read_ao unblocks it): 0.60x the
+//     one-texel passes, bit-identical output. The tap loop (blur_run) computes its offset from the index:
+//     with a `continue` to skip the centre the 5-tap passes cost twice as much (6.9 -> 17 ms, cornell-box
+//     512²), the unrolling lost;
 //   - stored pairs (BLOCKS 3: every other pass without bent normals where GL 4.2 is there: the a-trous at
 //     any step, any pass at half resolution, whose last keeps the guided texel for the upsample): two
 //     pixels a fragment from 6 texels, imageStore'd where they lie. rtao's a-trous (stanford-bunny/front,
@@ -70,6 +73,16 @@
 #ifndef DIAGONAL
 #define DIAGONAL 0
 #endif
+#ifndef KERNEL_SIZE
+#define KERNEL_SIZE 3
+#endif
+#ifndef KERNEL_FADE
+#define KERNEL_FADE 0
+#endif
+// The blocked passes' taps (BLOCKS 1-3): the offsets -HALF_TAPS .. HALF_TAPS, contiguous (gl_passes.blocked),
+// and the SPAN texels two neighbouring pixels read between them.
+#define HALF_TAPS (TAP_COUNT / 2)
+#define SPAN (TAP_COUNT + 2)
 const int OFFSETS[TAP_COUNT] = TAP_OFFSETS;  // the taps besides the centre, in steps
 
 uniform sampler2D u_ao;        // guided texel (AO, depth/far, normal bytes), NEAREST, read with texelFetch
@@ -78,7 +91,11 @@ uniform sampler2D u_bent_in;   // RGBA16F bent normals (xyz), with BENT
 uniform ivec2 u_direction;     // (1,0) or (0,1)
 uniform int u_step;            // pixels between taps
 uniform ivec2 u_size;          // the image's size in pixels (BLOCKS 2 reads half-width textures)
-uniform float u_kernel[3];     // weight of tap |k|, k = 0, 1, 2
+uniform float u_kernel[KERNEL_SIZE];  // weight of tap |k|, k = 0 .. KERNEL_SIZE - 1
+#if KERNEL_FADE
+uniform float u_kernel_narrow[KERNEL_SIZE];  // where R spans up to u_fade_texels.x texels (denoise.py: narrow)
+uniform vec2 u_fade_texels;                  // u_kernel from .y texels, a mix between
+#endif
 uniform float u_radius;        // AO radius R, world units
 uniform float u_plane;         // tangent-plane distance scale, fraction of R
 uniform float u_depth_steps;   // and in steps of the 16-bit depth, added in quadrature
@@ -117,7 +134,7 @@ vec3 texel_point(vec2 q, vec2 size, float d) {
 // base0 + k base_step + d (ray0 + k ray_step).
 struct Centre {
     vec3 n0, base0, ray0, base_step, ray_step, p0;
-    float inv_plane, inv_extent2;
+    float inv_plane, inv_extent2, fade;
 };
 
 Centre centre_of(ivec2 px, vec4 t, vec2 size, ivec2 offset1) {
@@ -135,7 +152,21 @@ Centre centre_of(ivec2 px, vec4 t, vec2 size, ivec2 offset1) {
     c.inv_plane = inversesqrt(max(plane * plane + quantum * quantum, 1e-30));
     float inv_extent = 1.0 / max(u_extent * u_radius, 1e-30);
     c.inv_extent2 = inv_extent * inv_extent;
+#if KERNEL_FADE
+    c.fade = radius_share(c.p0, size, u_ndc_scale, u_radius, u_fade_texels);
+#else
+    c.fade = 0.0;
+#endif
     return c;
+}
+
+// The kernel's weight of tap i at this centre.
+float kernel_weight(Centre c, int i) {
+#if KERNEL_FADE
+    return mix(u_kernel_narrow[abs(i)], u_kernel[abs(i)], c.fade);
+#else
+    return u_kernel[abs(i)];
+#endif
 }
 
 // How well a neighbour at d from the centre's point (guided texel tq, at pixel q) lies on its surface.
@@ -160,23 +191,25 @@ float surface_weight(Centre c, vec3 d, vec4 tq, ivec2 q, vec2 size) {
 // The weight of the neighbour i taps away, guided texel tq, at pixel q (inside: within the image).
 float tap_weight(Centre c, int i, vec4 tq, ivec2 q, vec2 size, bool inside) {
     vec3 d = c.base0 + float(i) * c.base_step + (c.ray0 + float(i) * c.ray_step) * tq.g - c.p0;
-    return (inside && tq.g < 1.0) ? u_kernel[abs(i)] * surface_weight(c, d, tq, q, size) : 0.0;
+    return (inside && tq.g < 1.0) ? kernel_weight(c, i) * surface_weight(c, d, tq, q, size) : 0.0;
 }
 
 #if BLOCKS
-// The blocked step-1 blur of the 5-tap filter: AO at pixel px (guided texel t) from its neighbours at
-// -2, -1, 1, 2 along dir (ok: each inside the image). The centre lies on its own plane with its own normal:
-// its weight is the kernel's alone.
-float blur5(ivec2 px, vec2 size, ivec2 dir, vec4 t, vec4 q0, vec4 q1, vec4 q2, vec4 q3, bvec4 ok) {
+// The blocked blur: AO at pixel px from the guided texels T[first .. first + TAP_COUNT] (T[first + HALF_TAPS]
+// its own) along dir, ok[k]: T[k] inside the image. The centre lies on its own plane with its own normal: its
+// weight is the kernel's alone. Constant bounds: unrolled, and the texels the pixels of a block share are
+// fetched once.
+float blur_run(ivec2 px, vec2 size, ivec2 dir, vec4 T[SPAN], bool ok[SPAN], int first) {
+    vec4 t = T[first + HALF_TAPS];
     if (t.g >= 1.0) return 1.0;
     Centre c = centre_of(px, t, size, dir);
-    vec4 qs[4] = vec4[4](q0, q1, q2, q3);
-    float wsum = u_kernel[0];
+    float wsum = kernel_weight(c, 0);
     float sum = t.r * wsum;
-    for (int j = 0; j < 4; ++j) {
-        int i = j < 2 ? j - 2 : j - 1;  // -2, -1, 1, 2
-        float w = tap_weight(c, i, qs[j], px + dir * i, size, ok[j]);
-        sum += qs[j].r * w;
+    for (int j = 0; j < TAP_COUNT; ++j) {
+        int i = j < HALF_TAPS ? j - HALF_TAPS : j - HALF_TAPS + 1;  // -HALF_TAPS .. -1, 1 .. HALF_TAPS
+        vec4 tq = T[first + HALF_TAPS + i];
+        float w = tap_weight(c, i, tq, px + dir * i, size, ok[first + HALF_TAPS + i]);
+        sum += tq.r * w;
         wsum += w;
     }
     return sum / wsum;
@@ -194,7 +227,7 @@ float blur5(ivec2 px, vec2 size, ivec2 dir, vec4 t, vec4 q0, vec4 q1, vec4 q2, v
 // fetches alone, unweighted, 8.2 ms.
 const float DIAG_CENTRE = 1.0 / 16.0;
 // The weight of the tap (dx, dy) texels away from the centre (guided texel tq), its point rebuilt from the
-// centre's ray and the rays' steps along x (c) and y (ys, yr), as blur5's taps are.
+// centre's ray and the rays' steps along x (c) and y (ys, yr), as blur_run's taps are.
 float diagonal_weight(Centre c, vec3 ys, vec3 yr, vec2 o, vec4 tq, ivec2 q, vec2 size, ivec2 isize) {
     vec3 d = c.base0 + o.x * c.base_step + o.y * ys + (c.ray0 + o.x * c.ray_step + o.y * yr) * tq.g - c.p0;
     bool ok = all(greaterThanEqual(q, ivec2(0))) && all(lessThan(q, isize)) && tq.g < 1.0;
@@ -224,9 +257,10 @@ void main() {
     f_ao = t.g >= 1.0 ? vec4(1.0, t.gba) : vec4(ao, t.gba);
 }
 #elif BLOCKS == 3
-// Either pass at any step s, two pixels a fragment: x0 and x0 + s along the pass's axis from the 6 texels
-// x0 - 2s .. x0 + 3s, each stored where it lies (imageStore, GL 4.2), so the result keeps the usual layout
-// for the next pass, the upsample or the readback. Fragment a of the axis: x0 = (a / s) 2s + a % s.
+// Either pass at any step s, two pixels a fragment: x0 and x0 + s along the pass's axis from the SPAN texels
+// x0 - HALF_TAPS s .. x0 + (HALF_TAPS + 1) s, each stored where it lies (imageStore, GL 4.2), so the result
+// keeps the usual layout for the next pass, the upsample or the readback. Fragment a of the axis:
+// x0 = (a / s) 2s + a % s.
 void main() {
     ivec2 f = ivec2(gl_FragCoord.xy);
     ivec2 isize = textureSize(u_ao, 0);
@@ -238,53 +272,54 @@ void main() {
     ivec2 px = along_x ? ivec2(x0, f.y) : ivec2(f.x, x0);
     ivec2 dir = u_direction * s;
     int n = along_x ? isize.x : isize.y;
-    vec4 T[6];
-    bool ok[6];
-    for (int k = 0; k < 6; ++k) {
-        int x = x0 + (k - 2) * s;
+    vec4 T[SPAN];
+    bool ok[SPAN];
+    for (int k = 0; k < SPAN; ++k) {
+        int x = x0 + (k - HALF_TAPS) * s;
         ok[k] = x >= 0 && x < n;
-        T[k] = texelFetch(u_ao, clamp(px + dir * (k - 2), ivec2(0), isize - 1), 0);
+        T[k] = texelFetch(u_ao, clamp(px + dir * (k - HALF_TAPS), ivec2(0), isize - 1), 0);
     }
-    float a0 = blur5(px, size, dir, T[2], T[0], T[1], T[3], T[4], bvec4(ok[0], ok[1], ok[3], ok[4]));
-    float a1 = blur5(px + dir, size, dir, T[3], T[1], T[2], T[4], T[5], bvec4(ok[1], ok[2], ok[4], ok[5]));
+    float a0 = blur_run(px, size, dir, T, ok, 0);
+    float a1 = blur_run(px + dir, size, dir, T, ok, 1);
 #if GUIDE_OUT
-    if (ok[2]) imageStore(u_out, px, vec4(a0, T[2].gba));
-    if (ok[3]) imageStore(u_out, px + dir, vec4(a1, T[3].gba));
+    if (ok[HALF_TAPS]) imageStore(u_out, px, vec4(a0, T[HALF_TAPS].gba));
+    if (ok[HALF_TAPS + 1]) imageStore(u_out, px + dir, vec4(a1, T[HALF_TAPS + 1].gba));
 #else
-    if (ok[2]) imageStore(u_out, px, vec4(a0));
-    if (ok[3]) imageStore(u_out, px + dir, vec4(a1));
+    if (ok[HALF_TAPS]) imageStore(u_out, px, vec4(a0));
+    if (ok[HALF_TAPS + 1]) imageStore(u_out, px + dir, vec4(a1));
 #endif
 }
 #elif BLOCKS == 1
-// The horizontal pass, two pixels a fragment (2x and 2x + 1 of row y): 6 texels for both, not 10; each
-// written as its guided texel to its half-width target (the even and the odd columns).
+// The horizontal pass, two pixels a fragment (2x and 2x + 1 of row y): SPAN texels for both, not
+// 2 (TAP_COUNT + 1); each written as its guided texel to its half-width target (the even and the odd columns).
 void main() {
     ivec2 px = ivec2(2 * int(gl_FragCoord.x), int(gl_FragCoord.y));
     ivec2 isize = textureSize(u_ao, 0);
     vec2 size = vec2(isize);
-    vec4 T[6];
-    bool ok[6];
-    for (int k = 0; k < 6; ++k) {
-        int x = px.x - 2 + k;
+    vec4 T[SPAN];
+    bool ok[SPAN];
+    for (int k = 0; k < SPAN; ++k) {
+        int x = px.x - HALF_TAPS + k;
         ok[k] = x >= 0 && x < isize.x;
         T[k] = texelFetch(u_ao, ivec2(clamp(x, 0, isize.x - 1), px.y), 0);
     }
     ivec2 dir = ivec2(1, 0);
-    f_ao = vec4(blur5(px, size, dir, T[2], T[0], T[1], T[3], T[4], bvec4(ok[0], ok[1], ok[3], ok[4])), T[2].gba);
-    f_odd = vec4(blur5(px + dir, size, dir, T[3], T[1], T[2], T[4], T[5], bvec4(ok[1], ok[2], ok[4], ok[5])), T[3].gba);
+    f_ao = vec4(blur_run(px, size, dir, T, ok, 0), T[HALF_TAPS].gba);
+    f_odd = vec4(blur_run(px + dir, size, dir, T, ok, 1), T[HALF_TAPS + 1].gba);
 }
 #elif BLOCKS == 2
-// The vertical pass, a 2x2 block a fragment: rows 2y - 2 .. 2y + 3 of the even and the odd columns, 12
-// texels for 4 pixels, not 20; their AO as one texel (gl_passes.read_ao unblocks it).
+// The vertical pass, a 2x2 block a fragment: rows 2y - HALF_TAPS .. 2y + HALF_TAPS + 1 of the even and the
+// odd columns, 2 SPAN texels for 4 pixels, not 4 (TAP_COUNT + 1); their AO as one texel (gl_passes.read_ao
+// unblocks it).
 void main() {
     ivec2 b = ivec2(gl_FragCoord.xy);
     vec2 size = vec2(u_size);
     int y0 = 2 * b.y;
-    vec4 E[6];
-    vec4 O[6];
-    bool ok[6];
-    for (int k = 0; k < 6; ++k) {
-        int y = y0 - 2 + k;
+    vec4 E[SPAN];
+    vec4 O[SPAN];
+    bool ok[SPAN];
+    for (int k = 0; k < SPAN; ++k) {
+        int y = y0 - HALF_TAPS + k;
         ok[k] = y >= 0 && y < u_size.y;
         ivec2 q = ivec2(b.x, clamp(y, 0, u_size.y - 1));
         E[k] = texelFetch(u_ao, q, 0);
@@ -292,13 +327,11 @@ void main() {
     }
     ivec2 px = ivec2(2 * b.x, y0);
     ivec2 dir = ivec2(0, 1);
-    bvec4 lo = bvec4(ok[0], ok[1], ok[3], ok[4]);
-    bvec4 hi = bvec4(ok[1], ok[2], ok[4], ok[5]);
     f_ao = vec4(
-        blur5(px, size, dir, E[2], E[0], E[1], E[3], E[4], lo),
-        blur5(px + ivec2(1, 0), size, dir, O[2], O[0], O[1], O[3], O[4], lo),
-        blur5(px + ivec2(0, 1), size, dir, E[3], E[1], E[2], E[4], E[5], hi),
-        blur5(px + ivec2(1, 1), size, dir, O[3], O[1], O[2], O[4], O[5], hi));
+        blur_run(px, size, dir, E, ok, 0),
+        blur_run(px + ivec2(1, 0), size, dir, O, ok, 0),
+        blur_run(px + ivec2(0, 1), size, dir, E, ok, 1),
+        blur_run(px + ivec2(1, 1), size, dir, O, ok, 1));
 }
 #else
 void write_ao(float ao, vec4 t) {
@@ -322,7 +355,7 @@ void main() {
     if (t.g >= 1.0) { write_ao(1.0, t); return; }  // background: depth/far 1
     Centre c = centre_of(px, t, size, u_direction * u_step);
     // The centre tap lies on its own plane with its own normal: its weight is the kernel's alone.
-    float wsum = u_kernel[0];
+    float wsum = kernel_weight(c, 0);
     float sum = t.r * wsum;
 #ifdef BENT
     bent = texelFetch(u_bent_in, px, 0).xyz * wsum;

@@ -126,9 +126,15 @@ float bayer4(ivec2 q) {
 // pixel's depth; NumPy twin: packing.py's super_tile_share).
 const float SUPER_TILE_FROM = 32.0;  // a quarter step of 8 moves a sample 1 texel
 const float SUPER_TILE_FULL = 64.0;  // and 2
-float super_tile_share(vec3 p, vec2 size, vec2 ndc_scale, float radius) {
+// Where R projected at camera-space point p lies between texels.x and texels.y texels: 0 up to the first, 1
+// from the second (NumPy twin: packing.py's radius_share).
+float radius_share(vec3 p, vec2 size, vec2 ndc_scale, float radius, vec2 texels) {
     vec2 ppu = texels_per_unit(p, size, ndc_scale);
-    return clamp((radius * 0.5 * (ppu.x + ppu.y) - SUPER_TILE_FROM) / (SUPER_TILE_FULL - SUPER_TILE_FROM), 0.0, 1.0);
+    return clamp((radius * 0.5 * (ppu.x + ppu.y) - texels.x) / (texels.y - texels.x), 0.0, 1.0);
+}
+
+float super_tile_share(vec3 p, vec2 size, vec2 ndc_scale, float radius) {
+    return radius_share(p, size, ndc_scale, radius, vec2(SUPER_TILE_FROM, SUPER_TILE_FULL));
 }
 
 float tile_phase(ivec2 q) {

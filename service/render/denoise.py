@@ -9,8 +9,10 @@ its distance to the centre's tangent plane (in units of ``plane`` x R), normal s
 - ``blur`` (the screen-space methods): one iteration of 5 taps weighed 1/2, 1, 1, 1, 1/2, within 0.5 R. Any
   4 consecutive pixels of the 4x4-tiled rotation noise hold each of its 4 columns (rows) once, and this
   kernel is the mean of two such windows, so on a plane (where R spans more than a few pixels) it removes the
-  tile's pattern exactly (the Gaussian it replaces left a regular dither). 10 taps a pixel in all, where the
-  relative-depth blur had 18; the GL passes read them as 6 texels a pixel, blocked (shaders/blur.frag).
+  tile's pattern exactly (the Gaussian it replaces left a regular dither). Where R spans 32 texels and more
+  at a pixel, its kernel fades to 9 taps, 1/2, 1, ..., 1, 1/2 (the mean of two 8-wide windows: the tile
+  cancelled as well, and four times the pixels against the grain 16 samples leave near contacts; ``BLUR``
+  says what it buys). The GL passes read them blocked, two or four pixels a fragment (shaders/blur.frag).
 - ``atrous`` (``rtao``): an edge-aware a-trous wavelet filter (Dammertz et al. 2010, as real-time ray
   tracers denoise): 3 iterations of the 5-tap B3 spline at spacings 1, 2, 4 (a 29-pixel footprint; at half
   resolution 2 iterations, 1 and 2, with a wider extent: ``half_steps``, measured where it is set). Its
@@ -51,7 +53,7 @@ COARSE_STEP_OVER_R = 0.25
 @dataclass(frozen=True)
 class Filter:
     name: str
-    kernel: tuple[float, float, float]  # weight of tap |k| for k = 0, 1, 2
+    kernel: tuple[float, ...]  # weight of tap |k| for k = 0 .. the largest offset
     steps: tuple[int, ...]  # tap spacing of each iteration: a horizontal then a vertical pass each
     plane: float  # tangent-plane distance scale, fraction of R
     normal_squarings: int  # normal similarity to the power 2 ** normal_squarings
@@ -64,6 +66,28 @@ class Filter:
     super_tile: bool = False  # a first pass averaging the 2x2 super-tile's phases (blur.frag: DIAGONAL)
     half_steps: tuple[int, ...] = ()  # the schedule at half resolution (ao_resolution "half"); () the same
     half_extent: float = 0.0  # and its 3-D extent there; 0 the same
+    # With a narrow kernel (weights of |k| = 0, 1, ..., zero past its taps) a pixel's kernel fades from it,
+    # where R spans up to fade_texels[0] texels at its depth, to ``kernel`` from fade_texels[1]: both scaled
+    # to unit sum first, so that the mix of two kernels that cancel the 4x4 tile cancels it too.
+    narrow: tuple[float, ...] = ()
+    fade_texels: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if len(self.kernel) != max(abs(k) for k in self.offsets) + 1:
+            raise ValueError(f"filter {self.name}: a kernel weight for each |offset| 0 .. {max(self.offsets)}")
+        if self.narrow and (len(self.narrow) > len(self.kernel) or not 0 <= self.fade_texels[0] < self.fade_texels[1]):
+            raise ValueError(f"filter {self.name}: a narrow kernel no longer than its kernel, and a fade range")
+
+    def kernels(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """The weights of |k| as the passes read them: the kernel, and the narrow one padded to its length
+        (None without); with a narrow kernel both scaled to unit sum over the taps."""
+        if not self.narrow:
+            return np.asarray(self.kernel, dtype=np.float64), None
+        narrow = np.zeros(len(self.kernel))
+        narrow[: len(self.narrow)] = self.narrow
+        wide = np.asarray(self.kernel, dtype=np.float64)
+        taps = np.abs(np.asarray(self.offsets))
+        return wide / wide[taps].sum(), narrow / narrow[taps].sum()
 
     @property
     def normal_power(self) -> int:
@@ -85,7 +109,21 @@ class Filter:
         itself, or its coarse schedule without the normal weight where step >= COARSE_STEP_OVER_R x R."""
         if not self.coarse_steps or step < COARSE_STEP_OVER_R * radius:
             return self
-        return dataclasses.replace(self, steps=self.coarse_steps, normal_floor=1.0)
+        coarse = dataclasses.replace(self, steps=self.coarse_steps, normal_floor=1.0)
+        return coarse.narrow_only()  # (the coarse schedule was measured with the narrow kernel)
+
+    def for_reach(self, texels: float) -> Filter:
+        """The filter as run where R spans at most ``texels`` texels (at the frame's nearest surface): its
+        narrow kernel alone where no pixel reaches the fade, the same result for less (blur.frag's fade is 0
+        there; a margin keeps float rounding out of it)."""
+        return self.narrow_only() if self.narrow and texels < self.fade_texels[0] * (1 - 1e-3) else self
+
+    def narrow_only(self) -> Filter:
+        """The filter with its narrow kernel alone (itself without one)."""
+        if not self.narrow:
+            return self
+        k = len(self.narrow) - 1
+        return dataclasses.replace(self, kernel=self.narrow, offsets=tuple(range(-k, k + 1)), narrow=())
 
     def passes(self) -> list[tuple[tuple[int, int], int]]:
         """(direction, step) of each pass, in order; direction (1, 0) runs along rows."""
@@ -95,7 +133,7 @@ class Filter:
 # The blur's 3-D extent (0.5 R) matters where R spans few pixels: the stability suite's small depth
 # clusters at 10 and 100 units, hemisphere RMSE 0.070 -> 0.061 and 0.088 -> 0.073 (the relative-depth blur
 # it replaced: 0.063, 0.087); the training views' pooled PSNR is unchanged.
-BLUR = Filter(
+NARROW = Filter(
     "blur",
     kernel=(1.0, 1.0, 0.5),
     steps=(1,),
@@ -104,6 +142,24 @@ BLUR = Filter(
     depth_steps=1.0,
     extent=0.5,
     coarse_steps=(1, 2),
+)
+# Where R spans many texels, one 5-tap pass leaves a fine grain of the 16 samples a pixel near contacts
+# (the cornell-box sample's side walls at 512², R 61-97 texels): 9 taps weighed 1/2, 1, ..., 1, 1/2 (the
+# mean of two 8-wide windows, which also cancel the 4x4 tile) average four times the pixels. It fades in
+# from R over 32 texels to 64 (a pixel's own R, packing.glsl: radius_share), since below that it blurs
+# detail away: at 256² (54 views, R 11-163 texels) the 9 taps everywhere cost 0.09-0.11 dB held-out, the
+# fade nothing. Measured (four samples at 512² against a 4096-ray truth; grain, the RMS of the error's 9x9
+# high-pass where the truth is flat, in thousandths; cornell-box hemisphere / hbao / gtao): 7.9 / 7.3 / 11.6
+# -> 5.7 / 4.1 / 5.9, PSNR within 0.05 dB. Pooled PSNR, training / held-out, 256²: hemisphere 23.54 / 23.98
+# -> 23.55 / 23.98, hbao 23.55 / 23.12 -> 23.56 / 23.11, gtao 24.10 / 24.00 -> 24.12 / 24.00; 512²: 23.41 /
+# 23.88 -> 23.42 / 23.87, 23.43 / 23.03 -> 23.45 / 23.01, 23.93 / 23.80 -> 23.98 / 23.81. Its cost,
+# blocked as the 5 taps are: 1.5-1.6x theirs (blur.frag).
+BLUR = dataclasses.replace(
+    NARROW,
+    kernel=(1.0, 1.0, 1.0, 1.0, 0.5),
+    offsets=tuple(range(-4, 5)),
+    narrow=NARROW.kernel,
+    fade_texels=(packing.SUPER_TILE_FROM, packing.SUPER_TILE_FULL),  # the same 32 to 64 as ssrt's super-tile
 )
 ATROUS = Filter(
     "atrous",
@@ -130,7 +186,8 @@ ATROUS = Filter(
 # ssrt's blur: its step jitter and rotation follow the 8x8 super-tile where R spans 32 texels or more
 # (shaders/packing.glsl: super_tile_share, tile_phase, with what it buys and costs): the super-tile pass
 # first, then the blur.
-TILED = dataclasses.replace(BLUR, name="tiled", super_tile=True)
+# Its super-tile pass and the 5 taps already average an 8x8 box.
+TILED = dataclasses.replace(NARROW, name="tiled", super_tile=True)
 FILTERS: dict[str, Filter] = {f.name: f for f in (BLUR, ATROUS, TILED)}
 # The super-tile pass's taps (+-2, +-2: one in each phase) and its centre's weight (blur.frag: DIAG_CENTRE)
 DIAGONAL_TAPS = ((-2, -2), (2, -2), (-2, 2), (2, 2))
@@ -142,7 +199,7 @@ def tap_weight(
     n0: np.ndarray,
     pq: np.ndarray,
     nq: np.ndarray,
-    kernel_weight: float,
+    kernel_weight: float | np.ndarray,
     radius: float,
     plane: float,
     normal_power: int,
@@ -180,7 +237,7 @@ def _neighbour_weight(
     surface: np.ndarray,
     dx: int,
     dy: int,
-    kernel_weight: float,
+    kernel_weight: float | np.ndarray,
     f: Filter,
     radius: float,
     samples: int,
@@ -214,16 +271,22 @@ def filter_pass(
     radius: float,
     samples: int,
     far: float = 0.0,
+    scale: tuple[float, float] = (1.0, 1.0),
 ) -> np.ndarray:
     """One pass of blur.frag over (H, W) ``ao`` with camera-space positions and normals (H, W, 3) and the
     surface mask, row 0 at the top. ``direction`` (1, 0) runs along a row; (0, 1) along a column (GL's +y is
-    a row up; the kernel is symmetric, so the sign does not matter). Background pixels come out 1."""
+    a row up; the kernel is symmetric, so the sign does not matter). Background pixels come out 1. ``scale``
+    (the projection's x and y scale) places each pixel in the fade of a narrow kernel."""
     total = np.zeros(ao.shape, dtype=np.float64)
     wsum = np.zeros(ao.shape, dtype=np.float64)
     a = np.asarray(ao, dtype=np.float64)
+    kernel, narrow = f.kernels()
+    if narrow is not None:
+        share = packing.radius_share(positions, scale, (a.shape[1], a.shape[0]), radius, f.fade_texels)
     for i in f.offsets:
         dx, dy = direction[0] * i * step, -direction[1] * i * step
-        w = _neighbour_weight(positions, normals, surface, dx, dy, f.kernel[abs(i)], f, radius, samples, far)
+        k = kernel[abs(i)] if narrow is None else narrow[abs(i)] + (kernel[abs(i)] - narrow[abs(i)]) * share
+        w = _neighbour_weight(positions, normals, surface, dx, dy, k, f, radius, samples, far)
         total += w * _shifted(a, dy, dx, 0.0)
         wsum += w
     return np.where(surface, total / np.maximum(wsum, 1e-30), 1.0)
@@ -253,6 +316,26 @@ def super_tile_pass(
     return np.where(surface, total / wsum, 1.0)
 
 
+def reach_texels(
+    gbuffer: np.ndarray,
+    far: float,
+    scale: tuple[float, float],
+    radius: float,
+    orthographic: bool = False,
+    size: tuple[int, int] | None = None,
+) -> float:
+    """The most texels R spans in a frame of the packed ``gbuffer`` (H, W, 4), on a grid of ``size`` (W, H;
+    the G-buffer's own by default): at its nearest surface pixel, perspective, or anywhere, orthographic
+    (blur.frag's texels_per_unit); 0 on background alone."""
+    w, h = size or (gbuffer.shape[1], gbuffer.shape[0])
+    code = packing.nearest_code(gbuffer)
+    if code >= packing.BACKGROUND_CODE:
+        return 0.0
+    per_unit = 0.25 * (scale[0] * w + scale[1] * h)
+    depth = 1.0 if orthographic else max(code / packing.DEPTH_LEVELS * far, 1e-30)
+    return radius * per_unit / depth
+
+
 def _code16(ao: np.ndarray) -> np.ndarray:
     """AO rounded to the 16-bit codes of the guided texels between passes."""
     return np.floor(np.clip(ao, 0.0, 1.0) * 65535 + 0.5) / 65535
@@ -277,13 +360,13 @@ def denoise(
     positions = packing.reconstruct_positions(gbuffer, far, scale, offset)
     to_eye = packing.pixel_to_eye(w, h, scale, offset) if normal_encoding == "view" else None
     normals = packing.unpack_normal_encoded(gbuffer, normal_encoding, to_eye)
-    f = f.for_depth_step(far / packing.DEPTH_LEVELS, radius)
+    f = f.for_depth_step(far / packing.DEPTH_LEVELS, radius).for_reach(reach_texels(gbuffer, far, scale, radius))
     out = np.asarray(ao, dtype=np.float64)
     if f.super_tile:
         out = _code16(super_tile_pass(out, positions, normals, surface, f, radius, samples, far, scale))
     passes = f.passes()
     for k, (direction, step) in enumerate(passes):
-        out = filter_pass(out, positions, normals, surface, direction, step, f, radius, samples, far)
+        out = filter_pass(out, positions, normals, surface, direction, step, f, radius, samples, far, scale)
         if k < len(passes) - 1:
             out = _code16(out)
     return np.clip(np.floor(out * 255 + 0.5), 0, 255) / 255

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 from typing import Any
 
 import moderngl
@@ -62,10 +63,16 @@ STORED_PAIRS = 3
 IMAGE_FORMATS = {("nu2", 4): "rgba16", ("f4", 4): "rgba32f", ("f1", 1): "r8", ("f4", 1): "r32f"}
 
 
+def contiguous(f: filters.Filter) -> bool:
+    """Whether the filter's taps are a run -k .. k, what blur.frag's blocked passes and stored pairs read."""
+    k = len(f.offsets) // 2
+    return f.offsets == tuple(range(-k, k + 1))
+
+
 def blocked(f: filters.Filter, bent: bool) -> bool:
-    """Whether the filter runs as blur.frag's blocked passes (BLOCKS 1 and 2): one step-1 iteration of 5 taps
-    without bent normals (the blur's usual schedule); otherwise a pixel a fragment."""
-    return not bent and f.steps == (1,) and f.offsets == (-2, -1, 0, 1, 2)
+    """Whether the filter runs as blur.frag's blocked passes (BLOCKS 1 and 2): one step-1 iteration of a
+    contiguous run of taps without bent normals (the blur's usual schedule); otherwise a pixel a fragment."""
+    return not bent and f.steps == (1,) and contiguous(f)
 
 
 def read_ao(tex: moderngl.Texture, width: int, height: int, ao_float: bool) -> np.ndarray:
@@ -153,6 +160,7 @@ def denoise(
     w, h = ao_tex.size
     meth = m.METHODS[job.method]
     f = filters.FILTERS[meth.denoiser].for_resolution(job.ao_scale).for_depth_step(cam.far / DEPTH_LEVELS, job.radius)
+    f = f.for_reach(_reach(job, frame, (w, h)))
     uniforms = {
         "u_ao": 0,
         "u_bent_in": 2,
@@ -171,14 +179,14 @@ def denoise(
         ao_tex = _super_tile(run, ao_tex)
     if blocks and not guided and blocked(f, bent_tex is not None):
         return _denoise_blocked(run, ao_tex), None
-    if bent_tex is None and pl.image_stores:
+    if bent_tex is None and pl.image_stores and contiguous(f):
         return _denoise_stored_pairs(run, ao_tex, guided), None
     src, bsrc = ao_tex, bent_tex
     passes = f.passes()
     for k, (direction, step) in enumerate(passes):
         last = k == len(passes) - 1 and not guided  # (``guided``: the last one keeps the guided texel too)
         prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, bent_tex is not None, not last)
-        prog["u_kernel"].write(np.asarray(f.kernel, dtype="f4").tobytes())
+        write_kernel(prog, f)
         set_uniforms(prog, {**uniforms, "u_direction": direction, "u_step": step})
         comps, dtype, background = _pass_target(job, ao_tex, last)
         dst = frame.texture((w, h), comps, dtype)
@@ -192,6 +200,16 @@ def denoise(
         screen_box.draw(pl.ctx, pl._quad_vaos[id(prog)], spans)
         src, bsrc = dst, bdst
     return src, bsrc
+
+
+def _reach(job: RenderJob, frame: Any, size: tuple[int, int]) -> float:
+    """The most texels R spans on the AO's grid of ``size`` (denoise.reach_texels), from the G-buffer read
+    back; infinite for any other than the packed one (the fade then decides everywhere)."""
+    g = frame.gbuffer
+    if g is None or g.dtype != np.uint8 or g.ndim != 3 or g.shape[2] != 4:
+        return math.inf
+    cam = job.camera
+    return filters.reach_texels(g, cam.far, cam.scale, job.radius, cam.orthographic, size)
 
 
 def _pass_target(job: RenderJob, ao_tex: moderngl.Texture, last: bool) -> tuple[int, str, tuple[float, ...]]:
@@ -230,7 +248,7 @@ def _denoise_stored_pairs(run: _Passes, ao_tex: moderngl.Texture, guided: bool) 
         comps, dtype, background = _pass_target(job, ao_tex, last)
         fmt = IMAGE_FORMATS[dtype, comps]
         prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, False, not last, STORED_PAIRS, out_format=fmt)
-        prog["u_kernel"].write(np.asarray(f.kernel, dtype="f4").tobytes())
+        write_kernel(prog, f)
         set_uniforms(prog, {**uniforms, "u_direction": direction, "u_step": step, "u_out": 1})
         dst = frame.texture((w, h), comps, dtype)
         screen_box.fill(frame, spans, (dst, background))
@@ -274,7 +292,7 @@ def _denoise_blocked(run: _Passes, ao_tex: moderngl.Texture) -> moderngl.Texture
     screen_box.fill(frame, spans, (even, GUIDED_BACKGROUND), (odd, GUIDED_BACKGROUND), (out, AO_BACKGROUND))
     for blocks, fbo, inputs in ((1, [even, odd], [ao_tex]), (2, [out], [even, odd])):
         prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, False, False, blocks)
-        prog["u_kernel"].write(np.asarray(f.kernel, dtype="f4").tobytes())
+        write_kernel(prog, f)
         set_uniforms(prog, {**uniforms, "u_odd": 1, "u_size": (w, h)})
         frame.own(pl.ctx.framebuffer(fbo)).use()
         for unit, tex in enumerate(inputs):
@@ -284,10 +302,20 @@ def _denoise_blocked(run: _Passes, ao_tex: moderngl.Texture) -> moderngl.Texture
     return out
 
 
+def write_kernel(prog: moderngl.Program, f: filters.Filter) -> None:
+    """The filter's kernel weights (and, fading, its narrow kernel's and the fade's range) into a blur pass."""
+    kernel, narrow = f.kernels()
+    prog["u_kernel"].write(kernel.astype("f4").tobytes())
+    if narrow is not None:
+        prog["u_kernel_narrow"].write(narrow.astype("f4").tobytes())
+        prog["u_fade_texels"].value = tuple(f.fade_texels)
+
+
 def blur_defines(f: filters.Filter, orthographic: bool, encoding: str) -> str:
     offsets = [k for k in f.offsets if k != 0]
     return (
         f"#define TAP_COUNT {len(offsets)}\n#define TAP_OFFSETS int[{len(offsets)}]({', '.join(map(str, offsets))})\n"
+        f"#define KERNEL_SIZE {len(f.kernel)}\n#define KERNEL_FADE {int(bool(f.narrow))}\n"
         f"#define NORMAL_SQUARINGS {int(f.normal_squarings)}\n"
         f"#define USE_EXTENT {1 if f.extent > 0 else 0}\n" + variant_defines(orthographic, encoding)
     )

@@ -48,6 +48,13 @@ def unpack_code(texels: np.ndarray) -> np.ndarray:
     return t[..., 2].astype(np.uint16) << 8 | t[..., 3].astype(np.uint16)
 
 
+def nearest_code(texels: np.ndarray) -> int:
+    """The least depth code of a packed G-buffer's texels (..., 4): its nearest surface pixel, BACKGROUND_CODE
+    on background alone. The depth bytes read as one big-endian word (0.2 ms at 512²)."""
+    words = np.ascontiguousarray(texels, dtype=np.uint8).view(">u2")
+    return int(words[..., 1].min()) if words.size else BACKGROUND_CODE
+
+
 def unpack_mask(texels: np.ndarray) -> np.ndarray:
     """True where a surface was written."""
     return unpack_code(texels) != BACKGROUND_CODE
@@ -197,8 +204,17 @@ def super_tile_share(
 ) -> np.ndarray:
     """(...) share of the super-tile at camera-space ``positions`` (..., 3), perspective, for an image of
     ``size`` (W, H): 0 up to R projected over SUPER_TILE_FROM texels, 1 from SUPER_TILE_FULL."""
+    return radius_share(positions, scale, size, radius, (SUPER_TILE_FROM, SUPER_TILE_FULL))
+
+
+def radius_share(
+    positions: np.ndarray, scale: tuple[float, float], size: tuple[int, int], radius: float, texels: tuple[float, float]
+) -> np.ndarray:
+    """(...) where R projected at camera-space ``positions`` (..., 3), perspective, in an image of ``size``
+    (W, H) lies between ``texels`` (from, full): 0 up to the first, 1 from the second (packing.glsl's
+    radius_share)."""
     ppu = 0.5 * (scale[0] * size[0] + scale[1] * size[1]) * 0.5 / np.maximum(-positions[..., 2], 1e-30)
-    return np.clip((radius * ppu - SUPER_TILE_FROM) / (SUPER_TILE_FULL - SUPER_TILE_FROM), 0.0, 1.0)
+    return np.clip((radius * ppu - texels[0]) / (texels[1] - texels[0]), 0.0, 1.0)
 
 
 def pack_view(normal: np.ndarray, depth: np.ndarray, far: float, to_eye: np.ndarray) -> np.ndarray:

@@ -8,6 +8,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from scipy.ndimage import uniform_filter
 
 from service.render import denoise, packing
 from service.render.job import MeshData, RenderJob
@@ -49,6 +50,8 @@ def _room_job(
         ("gtao", (45, 31), 0.5),
         ("ssrt", (96, 80), 2.0),
         ("ssrt", (45, 31), 5.0),
+        ("hemisphere", (96, 80), 2.0),
+        ("hbao", (45, 31), 5.0),
     ],
 )
 @pytest.mark.parametrize("encoding", ["camera", "view"])
@@ -62,10 +65,11 @@ def test_gl_denoiser_matches_its_numpy_twin(
     raw = pipeline.render(job)
     out = pipeline.render(dataclasses.replace(job, blur=True))
     f = denoise.FILTERS[METHODS[method].denoiser]
-    if radius > 1:
+    if radius > 1:  # where ssrt's super-tile and the wide blur's kernel fade in (both from 32 to 64 texels)
         pos = packing.reconstruct_positions(raw.gbuffer, camera.far, camera.scale, camera.offset)
         share = packing.super_tile_share(pos, camera.scale, size, radius)[packing.unpack_mask(raw.gbuffer)]
         assert 0.1 < share.mean() < 0.95 and share.max() > 0.5, (share.mean(), share.max())
+        assert f.super_tile or f.fade_texels == (packing.SUPER_TILE_FROM, packing.SUPER_TILE_FULL)
     twin = denoise.denoise(
         ao_float(raw), raw.gbuffer, camera.far, camera.scale, camera.offset, f, job.radius, job.samples, encoding
     )
@@ -168,14 +172,45 @@ def test_super_tile_pass_removes_the_8x8_pattern_on_a_plane() -> None:
     ao = np.tile(tile + phase_shift, (8, 8))
     # R 20: 160-380 texels here (share 1); its 3-D extent (0.5 R) leaves the kernels as they are
     tiled = denoise.denoise(ao, gbuf, far, scale, offset, denoise.TILED, radius=20.0, samples=16)[6:-6, 6:-6]
-    blur = denoise.denoise(ao, gbuf, far, scale, offset, denoise.BLUR, radius=20.0, samples=16)[6:-6, 6:-6]
-    # measured: 1 code apart (DIAG_CENTRE's 1.6% off balance, the roundings); the blur alone 48 codes
+    blur = denoise.denoise(ao, gbuf, far, scale, offset, denoise.NARROW, radius=20.0, samples=16)[6:-6, 6:-6]
+    # measured: 1 code apart (DIAG_CENTRE's 1.6% off balance, the roundings); the 5-tap blur alone 48 codes
     assert tiled.max() - tiled.min() <= 2 / 255, (tiled.min(), tiled.max())
     assert blur.max() - blur.min() >= 30 / 255, (blur.min(), blur.max())
     assert abs(tiled.mean() - ao.mean()) <= 1 / 255
     # R 0.05: under 2 texels, share 0
     small = denoise.denoise(ao, gbuf, far, scale, offset, denoise.TILED, radius=0.05, samples=16)
-    assert np.array_equal(small, denoise.denoise(ao, gbuf, far, scale, offset, denoise.BLUR, radius=0.05, samples=16))
+    assert np.array_equal(small, denoise.denoise(ao, gbuf, far, scale, offset, denoise.NARROW, radius=0.05, samples=16))
+
+
+def test_the_wide_blur_fades_in_where_r_spans_many_texels_and_keeps_the_noise_cancelled() -> None:
+    """The screen-space blur's kernel is the 5 taps where R spans up to 32 texels, the 9 taps from 64, a mix
+    between (per pixel, packing.radius_share): each cancels the 4x4 tile on a plane, and so does the mix;
+    where no pixel reaches the fade the narrow filter runs alone (for_reach) with the same result."""
+    gbuf, far, scale, offset = _plane_gbuffer(30.0, size=64)
+    tile = np.random.default_rng(7).uniform(0.3, 0.9, (4, 4))
+    ao = np.tile(tile, (16, 16)) + np.random.default_rng(8).normal(0.0, 0.05, (64, 64))  # the tile and grain
+    ao = np.clip(ao, 0.0, 1.0)
+    pos = packing.reconstruct_positions(gbuf, far, scale, offset)
+    reach = denoise.reach_texels(gbuf, far, scale, 1.0)  # texels R 1 spans at the nearest pixel
+    spread = {}
+    for want in (0.0, 0.5, 1.0):  # the share at the plane's nearest pixel
+        radius = (32.0 + 32.0 * want) / reach if want > 0 else 31.0 / reach
+        share = packing.radius_share(pos, scale, (64, 64), radius, denoise.BLUR.fade_texels)
+        assert abs(share.max() - want) < 1e-6
+        out = denoise.denoise(ao, gbuf, far, scale, offset, denoise.BLUR, radius=radius, samples=16)
+        narrow = denoise.denoise(ao, gbuf, far, scale, offset, denoise.NARROW, radius=radius, samples=16)
+        inner, inner_narrow = out[8:-8, 8:-8], narrow[8:-8, 8:-8]
+        if want == 0.0:
+            assert np.array_equal(out, narrow)  # no pixel in the fade: the 5 taps alone
+        else:
+            assert not np.array_equal(out, narrow)
+        # the grain: the wider kernel leaves less of it
+        spread[want] = float(np.std(inner - uniform_filter(inner, 9)))
+        assert spread[want] <= float(np.std(inner_narrow - uniform_filter(inner_narrow, 9))) + 1e-9
+        # the tile's pattern: its 16 phases' means are alike (the grain averaged over 144 pixels a phase)
+        phases = inner.reshape(12, 4, 12, 4).mean(axis=(0, 2))
+        assert phases.max() - phases.min() < 0.02, phases
+    assert spread[1.0] < 0.75 * spread[0.0], spread
 
 
 def test_convex_edge_neighbours_get_little_weight() -> None:

@@ -1,5 +1,6 @@
 """The step jitter of the hemisphere, hbao and gtao (service/render/methods.py: step_jitter, noise_tile): the
-tile's properties, and what it is for, no streaks on the cornell-box sample's grazing side walls."""
+tile's properties, and what it is for, no streaks on the cornell-box sample's grazing side walls; and the
+blur's wide kernel there (service/render/denoise.py: BLUR), no grain."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from scipy.ndimage import uniform_filter1d
 from bench import reference_cache
 from bench.harness import ao_of
 from bench.samples import sample_job
-from service.render import methods, packing
+from service.render import denoise, methods, packing
 from service.scene.samples import get_sample
 
 
@@ -36,15 +37,9 @@ def test_the_jitter_tile_spreads_every_4x4_block_and_never_repeats_one() -> None
     assert np.array_equal(tile[..., 2], np.clip(np.floor(j * 255 + 0.5), 0, 255).astype(np.uint8))
 
 
-# The coherence along y (8 rows) of the signed error's horizontal high-pass over the side walls (normals
-# along +-x), at 512² against a 256-ray reference, mean of the two walls. Streaks make it high; grain, low.
-# Measured with this tile / before it (hbao and gtao jittered by a 4x4 Bayer value, the hemisphere's kernel
-# lengths the same in every pixel): hemisphere 0.54 / 0.77, hbao 0.41 / 0.65, gtao 0.23 / 0.67.
-STREAK_BOUND = {"hemisphere": 0.62, "hbao": 0.52, "gtao": 0.45}
-
-
-@pytest.mark.parametrize("method", sorted(STREAK_BOUND))
-def test_no_streaks_on_the_cornell_box_side_walls(pipeline, method: str) -> None:
+def _side_walls(pipeline, method: str) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The error's horizontal high-pass on the cornell-box sample at 512² against a 256-ray reference, and the
+    side walls (normals along +-x) where its 9-pixel window lies on the wall."""
     s = get_sample("cornell-box")
     job = sample_job("cornell-box", 512, method)
     ref = reference_cache.reference(s.geometry, job.camera, s.radius, 256)["ao"]
@@ -53,11 +48,50 @@ def test_no_streaks_on_the_cornell_box_side_walls(pipeline, method: str) -> None
     high = err - uniform_filter1d(err, 9, axis=1)
     normal_x = packing.unpack_normal(res.gbuffer)[..., 0]
     mask = packing.unpack_mask(res.gbuffer)
+    walls = []
+    for wall in (mask & (normal_x > 0.9), mask & (normal_x < -0.9)):
+        walls.append(wall & np.roll(wall, 4, axis=1) & np.roll(wall, -4, axis=1))
+    return high, walls
+
+
+# The coherence along y (8 rows) of that high-pass, mean of the two walls, after the 5-tap blur (what the
+# jitter was measured with: the wider kernel's fade leaves mostly the walls' vertical bias, so coherence
+# rises as the grain falls, and the test below holds the amplitudes). Streaks make it high; grain, low.
+# Measured with this tile / before it (hbao and gtao jittered by a 4x4 Bayer value, the hemisphere's kernel
+# lengths the same in every pixel): hemisphere 0.54 / 0.77, hbao 0.41 / 0.65, gtao 0.23 / 0.67.
+STREAK_BOUND = {"hemisphere": 0.62, "hbao": 0.52, "gtao": 0.45}
+
+
+@pytest.mark.parametrize("method", sorted(STREAK_BOUND))
+def test_no_streaks_on_the_cornell_box_side_walls(pipeline, method: str, monkeypatch) -> None:
+    monkeypatch.setitem(denoise.FILTERS, "blur", denoise.NARROW)
+    high, walls = _side_walls(pipeline, method)
     lag = 8
     corr = []
-    for wall in (mask & (normal_x > 0.9), mask & (normal_x < -0.9)):
-        near = wall & np.roll(wall, 4, axis=1) & np.roll(wall, -4, axis=1)  # the high-pass's window on the wall
+    for near in walls:
         both = near[:-lag] & near[lag:]
         assert both.sum() > 5000
         corr.append(np.corrcoef(high[:-lag][both], high[lag:][both])[0, 1])
     assert np.mean(corr) < STREAK_BOUND[method], corr
+
+
+# The blur as shipped (its kernel fades to 9 taps where R spans 32 texels and more: R 61-97 here), in
+# thousandths, mean of the two walls: the grain, the RMS of the high-pass (the 256-ray reference's own is
+# about 5 of it), and the streaks, the RMS of its mean over 16 rows. Measured, 5 taps / as shipped: grain
+# hemisphere 8.44 / 7.36, hbao 8.29 / 6.81, gtao 12.08 / 7.56; streaks 6.69 / 6.20, 6.09 / 5.51, 7.99 / 6.05.
+GRAIN_BOUND = {"hemisphere": 7.8, "hbao": 7.4, "gtao": 8.6}
+STREAKS_BOUND = {"hemisphere": 6.55, "hbao": 5.95, "gtao": 6.8}
+
+
+@pytest.mark.parametrize("method", sorted(GRAIN_BOUND))
+def test_the_side_walls_show_little_grain_and_no_streaks(pipeline, method: str) -> None:
+    high, walls = _side_walls(pipeline, method)
+    grain, streaks = [], []
+    along_y = uniform_filter1d(high, 16, axis=0)
+    for near in walls:
+        inner = near & np.roll(near, 8, axis=0) & np.roll(near, -8, axis=0)  # the 16 rows' window on the wall
+        assert inner.sum() > 5000
+        grain.append(1000 * np.sqrt(np.mean(high[inner] ** 2)))
+        streaks.append(1000 * np.sqrt(np.mean(along_y[inner] ** 2)))
+    assert np.mean(grain) < GRAIN_BOUND[method], grain
+    assert np.mean(streaks) < STREAKS_BOUND[method], streaks
