@@ -159,8 +159,10 @@ DEFAULT_COST_FACTOR = 1.5
 # the chart: an entry the last chart chose (marked "incumbent" in the table by bench.accuracy) keeps its place
 # up to (1 + band) x the budget, any other must come in under (1 - band) x. rtao/high@half measured 1.42x,
 # 1.59x and 1.31-1.38x of the old default in runs a few days apart on this 2-core host, and the default
-# went back and forth with it.
-DEFAULT_COST_BAND = 0.05
+# went back and forth with it; with a band of 0.05 it flipped again (2026-12-24) when rtao/ultra@half, at
+# 1.58x in one run, came in at 1.39x in the next, an hour later on the same code: the ratios move by about
+# 10% between runs here, so the band is as wide.
+DEFAULT_COST_BAND = 0.10
 
 
 def _within_budget(e: dict[str, Any], budget: float) -> bool:

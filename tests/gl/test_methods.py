@@ -276,8 +276,8 @@ def test_default_is_the_most_accurate_entry_within_the_cost_budget() -> None:
 
 
 def test_the_default_keeps_its_place_within_the_band(monkeypatch) -> None:
-    """The band about the budget: the last chart's choice (incumbent) stays while it costs up to 1.05 x the
-    budget; another entry must come in under 0.95 x to take its place, however accurate."""
+    """The band about the budget: the last chart's choice (incumbent) stays while it costs up to 1.1 x the
+    budget; another entry must come in under 0.9 x to take its place, however accurate."""
     base = {"method": "hemisphere", "preset": "medium", "samples": 16, "blur": True, "ms": 20.0, "psnr": 24.0}
 
     def entry(preset: str, ms: float, psnr: float, incumbent: bool = False) -> dict:
@@ -290,10 +290,10 @@ def test_the_default_keeps_its_place_within_the_band(monkeypatch) -> None:
         return auto.default_choice("llvmpipe").preset
 
     budget = auto.DEFAULT_COST_FACTOR * base["ms"]  # 30 ms
-    assert pick(entry("medium", 27.0, 35.0, True), entry("high", 29.0, 37.0)) == "medium"  # 29 > 0.95 x 30
-    assert pick(entry("medium", 27.0, 35.0, True), entry("high", 28.0, 37.0)) == "high"  # 28 < 28.5
-    assert pick(entry("medium", 27.0, 35.0), entry("high", 31.0, 37.0, True)) == "high"  # 31 < 1.05 x 30
-    assert pick(entry("medium", 27.0, 35.0), entry("high", 32.0, 37.0, True)) == "medium"  # 32 > 31.5
+    assert pick(entry("medium", 25.0, 35.0, True), entry("high", 28.0, 37.0)) == "medium"  # 28 > 0.9 x 30
+    assert pick(entry("medium", 25.0, 35.0, True), entry("high", 26.5, 37.0)) == "high"  # 26.5 < 27
+    assert pick(entry("medium", 25.0, 35.0), entry("high", 32.5, 37.0, True)) == "high"  # 32.5 < 1.1 x 30
+    assert pick(entry("medium", 25.0, 35.0), entry("high", 33.5, 37.0, True)) == "medium"  # 33.5 > 33
     assert budget == 30.0
 
 
