@@ -33,8 +33,8 @@
 //     and the float G-buffer; the last pass writes AO alone (R8 / R32F). The second fetch was 30% of the
 //     blur (0.70x with one);
 //   - blocks (BLOCKS 1, 2: the usual step-1 blur without bent normals, any contiguous run of taps;
-//     gl_passes.blocked): the horizontal pass computes two pixels a fragment from 6 texels (the 9-tap kernel
-//     from 10) into half-width targets of the even and odd columns, the vertical one a 2x2 block from 12
+//     gl_passes.blocked): the horizontal pass computes two pixels a fragment from 6 texels (the wide kernels
+//     from 8 and 10) into half-width targets of the even and odd columns, the vertical one a 2x2 block from 12
 //     (3 + 3 texels a pixel, not 5 + 5), written as one texel (gl_passes.read_ao unblocks it): 0.60x the
 //     one-texel passes, bit-identical output. The tap loop (blur_run) computes its offset from the index:
 //     with a `continue` to skip the centre the 5-tap passes cost twice as much (6.9 -> 17 ms, cornell-box
@@ -44,6 +44,9 @@
 //     pixels a fragment from 6 texels, imageStore'd where they lie. rtao's a-trous (stanford-bunny/front,
 //     10 interleaved frames each): 512² at half resolution 10.7 -> 8.9 ms, 512² 59.0 -> 46.7 ms, cornell
 //     256² half 4.8 -> 3.7 ms; bit-identical output. Four pixels a fragment (8 texels) was no faster.
+// Where the time goes (cornell-box 512², interleaved): the fetches are a third of it, the 5-tap blocked
+// passes 6.4 -> 4.4 ms with 4 of their 6 texels not fetched (a timing probe, wrong output), while unpacking
+// every neighbour's normal changed nothing measurable, nor did taking the centre's rays from uniforms.
 // Measured and left: a 4-tap box (-1 .. 2: also removes the 4x4 noise tile, 8 taps, not 10) cost 0.86x
 // (0.90x with one texel a tap) but shifts AO half a pixel a pass: pooled PSNR at 256² (54 views) hemisphere
 // -0.015, hbao -0.045, gtao -0.08, ssrt -0.68 dB; the rational 1 / (1 + x + x²/2) for exp(-x) cost 7% more

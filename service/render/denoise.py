@@ -10,9 +10,10 @@ its distance to the centre's tangent plane (in units of ``plane`` x R), normal s
   4 consecutive pixels of the 4x4-tiled rotation noise hold each of its 4 columns (rows) once, and this
   kernel is the mean of two such windows, so on a plane (where R spans more than a few pixels) it removes the
   tile's pattern exactly (the Gaussian it replaces left a regular dither). Where R spans 32 texels and more
-  at a pixel, its kernel fades to 9 taps, 1/2, 1, ..., 1, 1/2 (the mean of two 8-wide windows: the tile
-  cancelled as well, and four times the pixels against the grain 16 samples leave near contacts; ``BLUR``
-  says what it buys). The GL passes read them blocked, two or four pixels a fragment (shaders/blur.frag).
+  at a pixel, its kernel fades to 7 taps (1, 1, 1, 2, 1, 1, 1: the tile cancelled as well, and twice the
+  pixels against the grain 16 samples leave near contacts); ``wide`` (gtao's, whose AO pass costs more) to 9
+  (1/2, 1, ..., 1, 1/2: four times the pixels). ``BLUR`` says what they buy and cost. The GL passes read
+  them blocked, two or four pixels a fragment (shaders/blur.frag).
 - ``atrous`` (``rtao``): an edge-aware a-trous wavelet filter (Dammertz et al. 2010, as real-time ray
   tracers denoise): 3 iterations of the 5-tap B3 spline at spacings 1, 2, 4 (a 29-pixel footprint; at half
   resolution 2 iterations, 1 and 2, with a wider extent: ``half_steps``, measured where it is set). Its
@@ -144,23 +145,28 @@ NARROW = Filter(
     coarse_steps=(1, 2),
 )
 # Where R spans many texels, one 5-tap pass leaves a fine grain of the 16 samples a pixel near contacts
-# (the cornell-box sample's side walls at 512², R 61-97 texels): 9 taps weighed 1/2, 1, ..., 1, 1/2 (the
-# mean of two 8-wide windows, which also cancel the 4x4 tile) average four times the pixels. It fades in
-# from R over 32 texels to 64 (a pixel's own R, packing.glsl: radius_share), since below that it blurs
-# detail away: at 256² (54 views, R 11-163 texels) the 9 taps everywhere cost 0.09-0.11 dB held-out, the
-# fade nothing. Measured (four samples at 512² against a 4096-ray truth; grain, the RMS of the error's 9x9
-# high-pass where the truth is flat, in thousandths; cornell-box hemisphere / hbao / gtao): 7.9 / 7.3 / 11.6
-# -> 5.7 / 4.1 / 5.9, PSNR within 0.05 dB. Pooled PSNR, training / held-out, 256²: hemisphere 23.54 / 23.98
-# -> 23.55 / 23.98, hbao 23.55 / 23.12 -> 23.56 / 23.11, gtao 24.10 / 24.00 -> 24.12 / 24.00; 512²: 23.41 /
-# 23.88 -> 23.42 / 23.87, 23.43 / 23.03 -> 23.45 / 23.01, 23.93 / 23.80 -> 23.98 / 23.81. Its cost,
-# blocked as the 5 taps are: 1.5-1.6x theirs (blur.frag).
+# (the cornell-box sample's side walls at 512², R 61-97 texels). A wider kernel that still cancels the 4x4
+# tile averages more pixels: 7 taps weighed 1, 1, 1, 2, 1, 1, 1 (the mean of the two 4-wide windows that end
+# at the centre) or 9 taps weighed 1/2, 1, ..., 1, 1/2 (of two 8-wide windows), and so does any mix of a wide
+# kernel and the 5 taps. It fades in from R over 32 texels to 64 (a pixel's own R, packing.glsl:
+# radius_share), since below that it blurs detail away: at 256² (54 views, R 11-163 texels) 9 taps everywhere
+# cost 0.09-0.11 dB held-out, the fade nothing. Each method takes the widest that keeps its blur within a
+# third of its AO pass (issue 12): blocked like the 5 taps, 7 cost 1.2-1.3x theirs and 9 1.5-1.7x (512²,
+# bunny front and cornell-box, interleaved): the hemisphere and hbao (blur / ao 0.19-0.23 with 5 taps) take
+# 7, gtao (0.12-0.16) 9. Measured (four samples at 512² against a 4096-ray truth; grain, the RMS of the
+# error's 9x9 high-pass where the truth is flat, in thousandths; cornell-box): the hemisphere 7.9 -> 6.5 (9
+# taps: 5.7), hbao 7.3 -> 5.2 (4.1), gtao 11.6 -> 5.9, PSNR within 0.06 dB. Pooled PSNR, training /
+# held-out: 256² hemisphere 23.540 / 23.978 -> 23.547 / 23.979, hbao 23.548 / 23.116 -> 23.561 / 23.112,
+# gtao 24.095 / 23.996 -> 24.120 / 24.003; 512² 23.405 / 23.877 -> 23.412 / 23.877, 23.430 / 23.028 ->
+# 23.445 / 23.024, 23.933 / 23.800 -> 23.981 / 23.810.
 BLUR = dataclasses.replace(
     NARROW,
-    kernel=(1.0, 1.0, 1.0, 1.0, 0.5),
-    offsets=tuple(range(-4, 5)),
+    kernel=(2.0, 1.0, 1.0, 1.0),
+    offsets=tuple(range(-3, 4)),
     narrow=NARROW.kernel,
     fade_texels=(packing.SUPER_TILE_FROM, packing.SUPER_TILE_FULL),  # the same 32 to 64 as ssrt's super-tile
 )
+WIDE = dataclasses.replace(BLUR, name="wide", kernel=(1.0, 1.0, 1.0, 1.0, 0.5), offsets=tuple(range(-4, 5)))
 ATROUS = Filter(
     "atrous",
     kernel=(3 / 8, 1 / 4, 1 / 16),
@@ -188,7 +194,7 @@ ATROUS = Filter(
 # first, then the blur.
 # Its super-tile pass and the 5 taps already average an 8x8 box.
 TILED = dataclasses.replace(NARROW, name="tiled", super_tile=True)
-FILTERS: dict[str, Filter] = {f.name: f for f in (BLUR, ATROUS, TILED)}
+FILTERS: dict[str, Filter] = {f.name: f for f in (BLUR, WIDE, ATROUS, TILED)}
 # The super-tile pass's taps (+-2, +-2: one in each phase) and its centre's weight (blur.frag: DIAG_CENTRE)
 DIAGONAL_TAPS = ((-2, -2), (2, -2), (-2, 2), (2, 2))
 DIAGONAL_CENTRE = 1.0 / 16.0

@@ -8,7 +8,6 @@ import dataclasses
 
 import numpy as np
 import pytest
-from scipy.ndimage import uniform_filter
 
 from service.render import denoise, packing
 from service.render.job import MeshData, RenderJob
@@ -52,6 +51,7 @@ def _room_job(
         ("ssrt", (45, 31), 5.0),
         ("hemisphere", (96, 80), 2.0),
         ("hbao", (45, 31), 5.0),
+        ("gtao", (96, 80), 2.0),
     ],
 )
 @pytest.mark.parametrize("encoding", ["camera", "view"])
@@ -182,35 +182,41 @@ def test_super_tile_pass_removes_the_8x8_pattern_on_a_plane() -> None:
     assert np.array_equal(small, denoise.denoise(ao, gbuf, far, scale, offset, denoise.NARROW, radius=0.05, samples=16))
 
 
-def test_the_wide_blur_fades_in_where_r_spans_many_texels_and_keeps_the_noise_cancelled() -> None:
-    """The screen-space blur's kernel is the 5 taps where R spans up to 32 texels, the 9 taps from 64, a mix
-    between (per pixel, packing.radius_share): each cancels the 4x4 tile on a plane, and so does the mix;
-    where no pixel reaches the fade the narrow filter runs alone (for_reach) with the same result."""
+# The grain a wide kernel leaves of the narrow one's, white noise on a plane: by the kernels alone 0.71x for
+# 7 taps (6.4 against 4.57 pixels' worth an axis) and 0.47x for 9 (9.8); measured with the surface weights
+# 0.76x and 0.60x.
+@pytest.mark.parametrize(("f", "grain_ratio"), [(denoise.BLUR, 0.82), (denoise.WIDE, 0.66)], ids=["blur", "wide"])
+def test_the_wide_kernel_fades_in_where_r_spans_many_texels_and_keeps_the_noise_cancelled(
+    f: denoise.Filter, grain_ratio: float
+) -> None:
+    """The screen-space blur's kernel is the 5 taps where R spans up to 32 texels, the 7 (``blur``) or 9
+    (``wide``) from 64, a mix between (per pixel, packing.radius_share): each cancels the 4x4 tile on a
+    plane, and so does the mix; where no pixel reaches the fade the narrow filter runs alone (for_reach) with
+    the same result."""
     gbuf, far, scale, offset = _plane_gbuffer(30.0, size=64)
     tile = np.random.default_rng(7).uniform(0.3, 0.9, (4, 4))
     ao = np.tile(tile, (16, 16)) + np.random.default_rng(8).normal(0.0, 0.05, (64, 64))  # the tile and grain
     ao = np.clip(ao, 0.0, 1.0)
     pos = packing.reconstruct_positions(gbuf, far, scale, offset)
-    reach = denoise.reach_texels(gbuf, far, scale, 1.0)  # texels R 1 spans at the nearest pixel
+    reach = denoise.reach_texels(gbuf, far, scale, 1.0)  # texels R 1 spans at the plane's nearest pixel
+    farthest = reach * pos[..., 2].max() / pos[..., 2].min()  # and at its farthest (texels go as 1 / depth)
     spread = {}
-    for want in (0.0, 0.5, 1.0):  # the share at the plane's nearest pixel
-        radius = (32.0 + 32.0 * want) / reach if want > 0 else 31.0 / reach
-        share = packing.radius_share(pos, scale, (64, 64), radius, denoise.BLUR.fade_texels)
-        assert abs(share.max() - want) < 1e-6
-        out = denoise.denoise(ao, gbuf, far, scale, offset, denoise.BLUR, radius=radius, samples=16)
+    # R: no pixel in the fade; the nearest pixel half-way in; every pixel past it (the wide kernel alone)
+    for case, radius in (("narrow", 31.0 / reach), ("half", 48.0 / reach), ("wide", 65.0 / farthest)):
+        share = packing.radius_share(pos, scale, (64, 64), radius, f.fade_texels)
+        assert {"narrow": share.max() == 0, "half": abs(share.max() - 0.5) < 1e-6, "wide": share.min() == 1}[case]
+        out = denoise.denoise(ao, gbuf, far, scale, offset, f, radius=radius, samples=16)
         narrow = denoise.denoise(ao, gbuf, far, scale, offset, denoise.NARROW, radius=radius, samples=16)
         inner, inner_narrow = out[8:-8, 8:-8], narrow[8:-8, 8:-8]
-        if want == 0.0:
-            assert np.array_equal(out, narrow)  # no pixel in the fade: the 5 taps alone
-        else:
-            assert not np.array_equal(out, narrow)
-        # the grain: the wider kernel leaves less of it
-        spread[want] = float(np.std(inner - uniform_filter(inner, 9)))
-        assert spread[want] <= float(np.std(inner_narrow - uniform_filter(inner_narrow, 9))) + 1e-9
+        assert np.array_equal(out, narrow) == (case == "narrow")  # out of the fade: the 5 taps alone
+        # the grain: what is left of it about the flat value the tile averages to, less with the wider kernel
+        spread[case] = float(np.sqrt(np.mean((inner - tile.mean()) ** 2)))
+        narrow_spread = float(np.sqrt(np.mean((inner_narrow - tile.mean()) ** 2)))
+        assert spread[case] <= narrow_spread + 1e-9
         # the tile's pattern: its 16 phases' means are alike (the grain averaged over 144 pixels a phase)
         phases = inner.reshape(12, 4, 12, 4).mean(axis=(0, 2))
         assert phases.max() - phases.min() < 0.02, phases
-    assert spread[1.0] < 0.75 * spread[0.0], spread
+    assert spread["wide"] < grain_ratio * narrow_spread, (spread, narrow_spread)
 
 
 def test_convex_edge_neighbours_get_little_weight() -> None:

@@ -1,6 +1,6 @@
 """The step jitter of the hemisphere, hbao and gtao (service/render/methods.py: step_jitter, noise_tile): the
 tile's properties, and what it is for, no streaks on the cornell-box sample's grazing side walls; and the
-blur's wide kernel there (service/render/denoise.py: BLUR), no grain."""
+blur's wide kernels there (service/render/denoise.py: BLUR, WIDE), less grain."""
 
 from __future__ import annotations
 
@@ -64,7 +64,8 @@ STREAK_BOUND = {"hemisphere": 0.62, "hbao": 0.52, "gtao": 0.45}
 
 @pytest.mark.parametrize("method", sorted(STREAK_BOUND))
 def test_no_streaks_on_the_cornell_box_side_walls(pipeline, method: str, monkeypatch) -> None:
-    monkeypatch.setitem(denoise.FILTERS, "blur", denoise.NARROW)
+    for name in ("blur", "wide"):
+        monkeypatch.setitem(denoise.FILTERS, name, denoise.NARROW)
     high, walls = _side_walls(pipeline, method)
     lag = 8
     corr = []
@@ -75,12 +76,13 @@ def test_no_streaks_on_the_cornell_box_side_walls(pipeline, method: str, monkeyp
     assert np.mean(corr) < STREAK_BOUND[method], corr
 
 
-# The blur as shipped (its kernel fades to 9 taps where R spans 32 texels and more: R 61-97 here), in
-# thousandths, mean of the two walls: the grain, the RMS of the high-pass (the 256-ray reference's own is
-# about 5 of it), and the streaks, the RMS of its mean over 16 rows. Measured, 5 taps / as shipped: grain
-# hemisphere 8.44 / 7.36, hbao 8.29 / 6.81, gtao 12.08 / 7.56; streaks 6.69 / 6.20, 6.09 / 5.51, 7.99 / 6.05.
-GRAIN_BOUND = {"hemisphere": 7.8, "hbao": 7.4, "gtao": 8.6}
-STREAKS_BOUND = {"hemisphere": 6.55, "hbao": 5.95, "gtao": 6.8}
+# The blur as shipped (its kernel fades to 7 taps, gtao's to 9, where R spans 32 texels and more: R 61-97
+# here), in thousandths, mean of the two walls: the grain, the RMS of the high-pass (the 256-ray reference's
+# own is about 5 of it), and the streaks, the RMS of its mean over 16 rows. Measured, 5 taps / as shipped:
+# grain hemisphere 8.44 / 7.66, hbao 8.29 / 7.21, gtao 12.08 / 7.56; streaks 6.69 / 6.37, 6.09 / 5.63, 7.99 /
+# 6.05.
+GRAIN_BOUND = {"hemisphere": 8.0, "hbao": 7.7, "gtao": 8.6}
+STREAKS_BOUND = {"hemisphere": 6.55, "hbao": 5.9, "gtao": 6.8}
 
 
 @pytest.mark.parametrize("method", sorted(GRAIN_BOUND))
