@@ -333,13 +333,11 @@ def reach_texels(
     """The most texels R spans in a frame of the packed ``gbuffer`` (H, W, 4), on a grid of ``size`` (W, H;
     the G-buffer's own by default): at its nearest surface pixel, perspective, or anywhere, orthographic
     (blur.frag's texels_per_unit); 0 on background alone."""
-    w, h = size or (gbuffer.shape[1], gbuffer.shape[0])
     code = packing.nearest_code(gbuffer)
     if code >= packing.BACKGROUND_CODE:
         return 0.0
-    per_unit = 0.25 * (scale[0] * w + scale[1] * h)
-    depth = 1.0 if orthographic else max(code / packing.DEPTH_LEVELS * far, 1e-30)
-    return radius * per_unit / depth
+    depth = 1.0 if orthographic else code / packing.DEPTH_LEVELS * far
+    return float(radius * packing.texels_per_unit(depth, scale, size or (gbuffer.shape[1], gbuffer.shape[0])))
 
 
 def _code16(ao: np.ndarray) -> np.ndarray:
@@ -366,7 +364,9 @@ def denoise(
     positions = packing.reconstruct_positions(gbuffer, far, scale, offset)
     to_eye = packing.pixel_to_eye(w, h, scale, offset) if normal_encoding == "view" else None
     normals = packing.unpack_normal_encoded(gbuffer, normal_encoding, to_eye)
-    f = f.for_depth_step(far / packing.DEPTH_LEVELS, radius).for_reach(reach_texels(gbuffer, far, scale, radius))
+    f = f.for_depth_step(far / packing.DEPTH_LEVELS, radius)
+    if f.narrow:
+        f = f.for_reach(reach_texels(gbuffer, far, scale, radius))
     out = np.asarray(ao, dtype=np.float64)
     if f.super_tile:
         out = _code16(super_tile_pass(out, positions, normals, surface, f, radius, samples, far, scale))

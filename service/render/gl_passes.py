@@ -160,7 +160,8 @@ def denoise(
     w, h = ao_tex.size
     meth = m.METHODS[job.method]
     f = filters.FILTERS[meth.denoiser].for_resolution(job.ao_scale).for_depth_step(cam.far / DEPTH_LEVELS, job.radius)
-    f = f.for_reach(_reach(job, frame, (w, h)))
+    if f.narrow:  # (the G-buffer's nearest depth: 0.2 ms at 512², for the filters that fade alone)
+        f = f.for_reach(_reach(job, frame, (w, h)))
     uniforms = {
         "u_ao": 0,
         "u_bent_in": 2,

@@ -207,13 +207,19 @@ def super_tile_share(
     return radius_share(positions, scale, size, radius, (SUPER_TILE_FROM, SUPER_TILE_FULL))
 
 
+def texels_per_unit(depth: np.ndarray | float, scale: tuple[float, float], size: tuple[int, int]) -> np.ndarray:
+    """Texels a camera-space unit spans at view ``depth`` in an image of ``size`` (W, H), the mean of the two
+    axes (packing.glsl's texels_per_unit, averaged as its users average it; orthographic: depth 1)."""
+    return 0.25 * (scale[0] * size[0] + scale[1] * size[1]) / np.maximum(depth, 1e-30)
+
+
 def radius_share(
     positions: np.ndarray, scale: tuple[float, float], size: tuple[int, int], radius: float, texels: tuple[float, float]
 ) -> np.ndarray:
     """(...) where R projected at camera-space ``positions`` (..., 3), perspective, in an image of ``size``
     (W, H) lies between ``texels`` (from, full): 0 up to the first, 1 from the second (packing.glsl's
     radius_share)."""
-    ppu = 0.5 * (scale[0] * size[0] + scale[1] * size[1]) * 0.5 / np.maximum(-positions[..., 2], 1e-30)
+    ppu = texels_per_unit(-positions[..., 2], scale, size)
     return np.clip((radius * ppu - texels[0]) / (texels[1] - texels[0]), 0.0, 1.0)
 
 
