@@ -13,8 +13,9 @@
 //     a sizeable part of R, service/render/denoise.py's coarse schedule);
 //   - with USE_EXTENT, its 3-D distance r, in units of u_extent * R: AO varies over about R, so the
 //     filter's world footprint stays a fraction of R whatever R's size in pixels.
-// weight = kernel[|k|] * exp(-h^2 - r^2) * similarity. With BENT defined the bent normals (RGBA16F, not
-// normalised) are averaged with the same weights in the same pass.
+// weight = kernel[|k|] * exp(-h^2 - r^2) * similarity; the pass's result their weighted mean or, with
+// LOCAL_LINEAR (rtao's a-trous), a weighted straight-line fit's value at the centre (pass_result). With BENT
+// defined the bent normals (RGBA16F, not normalised) are averaged with the same weights in the same pass.
 //
 // Its cost, issue 12's "at most a third of the AO pass" (bench/blur_cost.py: blur / ao, the median of 15
 // interleaved frames of stanford-bunny/front; this and the blur before it run in turn, two runs each, on a
@@ -56,7 +57,7 @@
 //
 // The pipeline compiles one program per filter, normal encoding, bent-normal need and pass kind,
 // prepending
-//   #define TAP_COUNT n, TAP_OFFSETS int[n](...), NORMAL_SQUARINGS n, USE_EXTENT 0|1, GUIDE_OUT 0|1,
+//   #define TAP_COUNT n, TAP_OFFSETS int[n](...), NORMAL_SQUARINGS n, USE_EXTENT 0|1, LOCAL_LINEAR 0|1, GUIDE_OUT 0|1,
 //   BLOCKS 0|1|2|3 (3: OUT_FORMAT and #version 420), ORTHOGRAPHIC 0|1, VIEW_ENCODING 0|1 (and BENT)
 // because llvmpipe runs both sides of a branch on a uniform; the tap loops are unrolled over constant
 // offsets, the neighbour's position is its depth times the centre's ray plus k ray steps, the power is
@@ -82,6 +83,9 @@
 #ifndef KERNEL_FADE
 #define KERNEL_FADE 0
 #endif
+#ifndef LOCAL_LINEAR
+#define LOCAL_LINEAR 0
+#endif
 // The blocked passes' taps (BLOCKS 1-3): the offsets -HALF_TAPS .. HALF_TAPS, contiguous (gl_passes.blocked),
 // and the SPAN texels two neighbouring pixels read between them.
 #define HALF_TAPS (TAP_COUNT / 2)
@@ -98,6 +102,9 @@ uniform float u_kernel[KERNEL_SIZE];  // weight of tap |k|, k = 0 .. KERNEL_SIZE
 #if KERNEL_FADE
 uniform float u_kernel_narrow[KERNEL_SIZE];  // where R spans up to u_fade_texels.x texels (denoise.py: narrow)
 uniform vec2 u_fade_texels;                  // u_kernel from .y texels, a mix between
+#endif
+#if LOCAL_LINEAR
+uniform float u_slope_ridge;   // the local-linear fit's ridge, in taps² (denoise.py: slope_ridge)
 #endif
 uniform float u_radius;        // AO radius R, world units
 uniform float u_plane;         // tangent-plane distance scale, fraction of R
@@ -197,6 +204,36 @@ float tap_weight(Centre c, int i, vec4 tq, ivec2 q, vec2 size, bool inside) {
     return (inside && tq.g < 1.0) ? kernel_weight(c, i) * surface_weight(c, d, tq, q, size) : 0.0;
 }
 
+// A pass's result from its weighted sums over the taps x (in taps from the centre) of AO a: sum w, sum w a and,
+// with LOCAL_LINEAR, sum w x, sum w x², sum w x a. The plain weighted mean; or the local-linear fit's value at
+// the centre, the mean less the fitted slope times the taps' mean offset (0 where they lie evenly about the
+// centre): where the surface weights keep one side alone (a concave crease, AO's minimum) the mean was biased
+// open by the slope across that side (denoise.py: slope_ridge, with what it buys).
+struct Sums {
+    float w, wa, wx, wxx, wxa;
+};
+
+float pass_result(Sums s) {
+    float mean = s.wa / s.w;
+#if LOCAL_LINEAR
+    float xm = s.wx / s.w;
+    float slope = (s.wxa / s.w - xm * mean) / (s.wxx / s.w - xm * xm + u_slope_ridge);
+    return clamp(mean - slope * xm, 0.0, 1.0);
+#else
+    return mean;
+#endif
+}
+
+void add_tap(inout Sums s, float w, float x, float a) {
+    s.w += w;
+    s.wa += w * a;
+#if LOCAL_LINEAR
+    s.wx += w * x;
+    s.wxx += w * x * x;
+    s.wxa += w * x * a;
+#endif
+}
+
 #if BLOCKS
 // The blocked blur: AO at pixel px from the guided texels T[first .. first + TAP_COUNT] (T[first + HALF_TAPS]
 // its own) along dir, ok[k]: T[k] inside the image. The centre lies on its own plane with its own normal: its
@@ -206,16 +243,14 @@ float blur_run(ivec2 px, vec2 size, ivec2 dir, vec4 T[SPAN], bool ok[SPAN], int 
     vec4 t = T[first + HALF_TAPS];
     if (t.g >= 1.0) return 1.0;
     Centre c = centre_of(px, t, size, dir);
-    float wsum = kernel_weight(c, 0);
-    float sum = t.r * wsum;
+    float w0 = kernel_weight(c, 0);
+    Sums s = Sums(w0, t.r * w0, 0.0, 0.0, 0.0);
     for (int j = 0; j < TAP_COUNT; ++j) {
         int i = j < HALF_TAPS ? j - HALF_TAPS : j - HALF_TAPS + 1;  // -HALF_TAPS .. -1, 1 .. HALF_TAPS
         vec4 tq = T[first + HALF_TAPS + i];
-        float w = tap_weight(c, i, tq, px + dir * i, size, ok[first + HALF_TAPS + i]);
-        sum += tq.r * w;
-        wsum += w;
+        add_tap(s, tap_weight(c, i, tq, px + dir * i, size, ok[first + HALF_TAPS + i]), float(i), tq.r);
     }
-    return sum / wsum;
+    return pass_result(s);
 }
 #endif
 
@@ -358,10 +393,10 @@ void main() {
     if (t.g >= 1.0) { write_ao(1.0, t); return; }  // background: depth/far 1
     Centre c = centre_of(px, t, size, u_direction * u_step);
     // The centre tap lies on its own plane with its own normal: its weight is the kernel's alone.
-    float wsum = kernel_weight(c, 0);
-    float sum = t.r * wsum;
+    float w0 = kernel_weight(c, 0);
+    Sums s = Sums(w0, t.r * w0, 0.0, 0.0, 0.0);
 #ifdef BENT
-    bent = texelFetch(u_bent_in, px, 0).xyz * wsum;
+    bent = texelFetch(u_bent_in, px, 0).xyz * w0;
 #endif
     for (int j = 0; j < TAP_COUNT; ++j) {
         int i = OFFSETS[j];
@@ -370,16 +405,15 @@ void main() {
         q = clamp(q, ivec2(0), isize - 1);
         vec4 tq = texelFetch(u_ao, q, 0);
         float w = tap_weight(c, i, tq, q, size, inside);
-        sum += tq.r * w;
+        add_tap(s, w, float(i), tq.r);
 #ifdef BENT
         bent += texelFetch(u_bent_in, q, 0).xyz * w;
 #endif
-        wsum += w;
     }
-    // kernel[0] > 0, so wsum > 0.
-    write_ao(sum / max(wsum, 1e-30), t);
+    // kernel[0] > 0, so s.w > 0. (Bent normals take the plain mean.)
+    write_ao(pass_result(s), t);
 #ifdef BENT
-    f_bent = vec4(bent / max(wsum, 1e-30), 0.0);
+    f_bent = vec4(bent / s.w, 0.0);
 #endif
 }
 #endif

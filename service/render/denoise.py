@@ -19,7 +19,8 @@ its distance to the centre's tangent plane (in units of ``plane`` x R), normal s
   resolution 2 iterations, 1 and 2, with a wider extent: ``half_steps``, measured where it is set). Its
   3-D extent shrinks with the ray count as extent / sqrt(rays): fewer rays, more noise, a wider blur is
   worth its bias; measured (bench views, 256², against the truth) the best extent was about 0.14 R at 8 rays,
-  0.2 R at 4 and 0.28 R at 2.
+  0.2 R at 4 and 0.28 R at 2. Each of its passes takes a weighted straight-line fit's value at the centre,
+  not the weighted mean (``slope_ridge``): the mean biased concave creases open.
 
 What the GL passes read is the AO pass's "guided" texel (AO, depth/far, the normal bytes; RGBA16), the one
 fetch a tap that made the blur cheap (shaders/blur.frag has the measurements): the twin computes the same
@@ -72,6 +73,11 @@ class Filter:
     # to unit sum first, so that the mix of two kernels that cancel the 4x4 tile cancels it too.
     narrow: tuple[float, ...] = ()
     fade_texels: tuple[float, float] = (0.0, 0.0)
+    # With a ridge, a pass's result is the value at the centre of a weighted straight-line fit of AO against
+    # the tap's offset (in taps), its slope's denominator plus the ridge (in taps²), not the weighted mean:
+    # the two differ where the surface weights keep one side alone, as at a concave crease (measured at
+    # ATROUS). None: the mean.
+    slope_ridge: float | None = None
 
     def __post_init__(self) -> None:
         if len(self.kernel) != max(abs(k) for k in self.offsets) + 1:
@@ -188,6 +194,21 @@ ATROUS = Filter(
     # (stanford-bunny/front, 15 frames each in turn).
     half_steps=(1, 2),
     half_extent=0.5,
+    # At a concave crease AO is least and rises away from it along each face, while the surface weights keep
+    # the centre's face alone: the taps lie on one side and their weighted mean came out open, by +0.012 to
+    # +0.030 at the crease's pixels, fading over 4 pixels (the four samples at 512², 8 rays, against a
+    # 4096-ray truth; the raw AO is unbiased there). A straight-line fit of AO against the tap's offset,
+    # taken at the centre, follows the slope instead; the ridge (in taps², added to the offsets' variance)
+    # keeps the fitted slope from amplifying the noise where the taps crowd the centre. Tuned on the training
+    # views (256², pooled PSNR, training / held-out): at 16 rays at half resolution the mean 37.43 / 37.27
+    # dB, ridge 0.02 37.60 / 37.60, 0.05 37.62 / 37.62, 0.1 37.63 / 37.62, 0.2 37.62 / 37.58, 0.5 37.57 /
+    # 37.49; at 8 rays 39.63 / 38.90 -> 0.1 39.98 / 39.24, 0.2 40.01 / 39.28; at 4 rays 37.78 / 36.85 ->
+    # 0.2 38.09 / 37.26 (0.02 loses: 37.59 / 36.73); at 8 rays at half resolution 0.2 is best too. The
+    # fewer the rays, the larger the best ridge; 0.2 is within 0.01 dB of each one's best on training. The
+    # bias within 2 pixels of a crease falls by 39-46% (tests/gl/test_accuracy.py: CREASE_BIAS). It costs
+    # nothing measurable: three more sums a tap in fetch-bound passes (512², 15 interleaved frames, blur
+    # ms 0.95-1.02x at half resolution, 0.96-1.12x at full, the host's noise).
+    slope_ridge=0.2,
 )
 # ssrt's blur: its step jitter and rotation follow the 8x8 super-tile where R spans 32 texels or more
 # (shaders/packing.glsl: super_tile_share, tile_phase, with what it buys and costs): the super-tile pass
@@ -283,9 +304,8 @@ def filter_pass(
     surface mask, row 0 at the top. ``direction`` (1, 0) runs along a row; (0, 1) along a column (GL's +y is
     a row up; the kernel is symmetric, so the sign does not matter). Background pixels come out 1. ``scale``
     (the projection's x and y scale) places each pixel in the fade of a narrow kernel."""
-    total = np.zeros(ao.shape, dtype=np.float64)
-    wsum = np.zeros(ao.shape, dtype=np.float64)
     a = np.asarray(ao, dtype=np.float64)
+    sums = np.zeros((5, *a.shape))  # sum w, w a, w x, w x², w x a (blur.frag: Sums)
     kernel, narrow = f.kernels()
     if narrow is not None:
         share = packing.radius_share(positions, scale, (a.shape[1], a.shape[0]), radius, f.fade_texels)
@@ -293,9 +313,23 @@ def filter_pass(
         dx, dy = direction[0] * i * step, -direction[1] * i * step
         k = kernel[abs(i)] if narrow is None else narrow[abs(i)] + (kernel[abs(i)] - narrow[abs(i)]) * share
         w = _neighbour_weight(positions, normals, surface, dx, dy, k, f, radius, samples, far)
-        total += w * _shifted(a, dy, dx, 0.0)
-        wsum += w
-    return np.where(surface, total / np.maximum(wsum, 1e-30), 1.0)
+        aq = _shifted(a, dy, dx, 0.0)
+        sums[:2] += (w, w * aq)
+        if f.slope_ridge is not None:
+            sums[2:] += (w * i, w * i * i, w * i * aq)
+    return np.where(surface, pass_result(sums, f.slope_ridge), 1.0)
+
+
+def pass_result(sums: np.ndarray, slope_ridge: float | None) -> np.ndarray:
+    """blur.frag's pass_result from the sums (5, ...) of w, w a, w x, w x², w x a over the taps: the weighted
+    mean, or with a ridge the local-linear fit's value at the centre (x = 0), within [0, 1]."""
+    w = np.maximum(sums[0], 1e-30)
+    mean = sums[1] / w
+    if slope_ridge is None:
+        return mean
+    xm = sums[2] / w
+    slope = (sums[4] / w - xm * mean) / (sums[3] / w - xm * xm + slope_ridge)
+    return np.clip(mean - slope * xm, 0.0, 1.0)
 
 
 def super_tile_pass(

@@ -304,9 +304,12 @@ def _denoise_blocked(run: _Passes, ao_tex: moderngl.Texture) -> moderngl.Texture
 
 
 def write_kernel(prog: moderngl.Program, f: filters.Filter) -> None:
-    """The filter's kernel weights (and, fading, its narrow kernel's and the fade's range) into a blur pass."""
+    """The filter's kernel weights (and, fading, its narrow kernel's and the fade's range; fitting, its slope's
+    ridge) into a blur pass."""
     kernel, narrow = f.kernels()
     prog["u_kernel"].write(kernel.astype("f4").tobytes())
+    if f.slope_ridge is not None:
+        prog["u_slope_ridge"].value = f.slope_ridge
     if narrow is not None:
         prog["u_kernel_narrow"].write(narrow.astype("f4").tobytes())
         prog["u_fade_texels"].value = tuple(f.fade_texels)
@@ -318,7 +321,8 @@ def blur_defines(f: filters.Filter, orthographic: bool, encoding: str) -> str:
         f"#define TAP_COUNT {len(offsets)}\n#define TAP_OFFSETS int[{len(offsets)}]({', '.join(map(str, offsets))})\n"
         f"#define KERNEL_SIZE {len(f.kernel)}\n#define KERNEL_FADE {int(bool(f.narrow))}\n"
         f"#define NORMAL_SQUARINGS {int(f.normal_squarings)}\n"
-        f"#define USE_EXTENT {1 if f.extent > 0 else 0}\n" + variant_defines(orthographic, encoding)
+        f"#define USE_EXTENT {1 if f.extent > 0 else 0}\n#define LOCAL_LINEAR {int(f.slope_ridge is not None)}\n"
+        + variant_defines(orthographic, encoding)
     )
 
 

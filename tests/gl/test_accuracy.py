@@ -13,11 +13,12 @@ from functools import cache
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from bench import reference_cache
 from bench.harness import ao_of, eval_mask, job_for, metrics
 from bench.scenes import HELD_OUT, bench_views, missing_meshes
-from service.render import auto
+from service.render import auto, packing
 from service.render.methods import METHODS
 
 SIZE = 128
@@ -58,10 +59,10 @@ MEASURED = {
         "stanford-bunny/front": 0.03,
     },
     "rtao": {
-        "crease/front": 0.0089,
-        "sphere-floor/low": 0.0091,
-        "cornell/front": 0.0214,
-        "spot/three-quarter": 0.0118,
+        "crease/front": 0.0085,
+        "sphere-floor/low": 0.0088,
+        "cornell/front": 0.021,
+        "spot/three-quarter": 0.0116,
         "stanford-bunny/front": 0.0223,
     },
 }
@@ -71,11 +72,11 @@ MEASURED = {
 # with the full frame's schedule there: 0.0088, 0.0097, 0.0199, 0.013, 0.0237).
 HALF_SIZE = 256
 MEASURED_HALF = {
-    "crease/front": 0.0085,
-    "sphere-floor/low": 0.01,
-    "cornell/front": 0.0178,
-    "spot/three-quarter": 0.0124,
-    "stanford-bunny/front": 0.0243,
+    "crease/front": 0.0076,
+    "sphere-floor/low": 0.0097,
+    "cornell/front": 0.0166,
+    "spot/three-quarter": 0.0117,
+    "stanford-bunny/front": 0.0229,
 }
 
 
@@ -118,6 +119,43 @@ def test_rtao_at_half_resolution_within_its_error_bound(pipeline, view: str) -> 
     m = _scored(pipeline, view, "rtao", HALF_SIZE, ao_scale=0.5)
     assert np.isfinite(m["rmse"]) and m["pixels"] > 8000
     assert m["rmse"] <= bound(MEASURED_HALF[view]), (view, m["rmse"])
+
+
+# rtao's mean signed error over the pixels within 2 of a crease (a normal turning by more than 45 degrees
+# between neighbours), at half resolution (the default's path) and at full with 4 rays. Measured: the a-trous
+# taking the weighted mean biased them open, as its taps keep one face there and AO rises away from a concave
+# crease, +0.0233 / +0.0149 and +0.0201 / +0.0205; its local-linear fit (denoise.py: slope_ridge) +0.0142 /
+# +0.0084 and +0.0109 / +0.0122.
+CREASE_BIAS = {
+    ("crease/front", 0.5): 0.0142,
+    ("cornell/front", 0.5): 0.0084,
+    ("crease/front", 1.0): 0.0109,
+    ("cornell/front", 1.0): 0.0122,
+}
+
+
+def near_crease(gbuffer: np.ndarray, mask: np.ndarray, pixels: float = 2.0) -> np.ndarray:
+    """The pixels of ``mask`` within ``pixels`` of one whose normal and a neighbour's are > 45 degrees apart."""
+    n = packing.unpack_normal(gbuffer)
+    edge = np.zeros_like(mask)
+    for a, b in ((np.s_[:, :-1], np.s_[:, 1:]), (np.s_[:-1, :], np.s_[1:, :])):
+        turn = ((n[a] * n[b]).sum(-1) < np.cos(np.radians(45))) & mask[a] & mask[b]
+        edge[a] |= turn
+        edge[b] |= turn
+    return mask & (ndimage.distance_transform_edt(~edge) < pixels)
+
+
+@pytest.mark.parametrize(("view", "ao_scale"), list(CREASE_BIAS))
+def test_rtao_keeps_concave_creases_dark(pipeline, view: str, ao_scale: float) -> None:
+    bv = _view(view)
+    size, samples = (HALF_SIZE, 16) if ao_scale < 1 else (SIZE, 4)
+    job = dataclasses.replace(job_for(bv, size, "rtao"), samples=samples, ao_scale=ao_scale)
+    ref = reference_cache.reference(bv.scene.geometry, job.camera, bv.scene.radius, REFERENCE_RAYS)
+    res = pipeline.render(job)
+    near = near_crease(res.gbuffer, eval_mask(res.gbuffer, ref, job.camera))
+    assert near.sum() > 400
+    bias = float((ao_of(res) - ref["ao"])[near].mean())
+    assert abs(bias) <= CREASE_BIAS[view, ao_scale] * 1.25 + 0.002, (view, ao_scale, bias)
 
 
 REAL_HELD_OUT = ("stanford-bunny", "teapot", "rocker-arm")

@@ -233,6 +233,45 @@ def test_convex_edge_neighbours_get_little_weight() -> None:
     assert w < 0.01 and same > 0.99
 
 
+def _valley_gbuffer(size: int = 64) -> tuple[np.ndarray, float, tuple, tuple, np.ndarray]:
+    """A packed G-buffer of a concave crease seen head on: two planes through (0, 0, -3), their normals 45
+    degrees either side of the view axis, meeting in the column at the image's centre; and each pixel's
+    distance in columns to that crease."""
+    far = 10.0
+    scale, offset = (1.0, 1.0), (0.0, 0.0)
+    rays = packing.view_rays(size, size, scale, offset)
+    p0 = np.array([0.0, 0.0, -3.0])
+    normals = [np.array([s * np.sqrt(0.5), 0.0, np.sqrt(0.5)]) for s in (1.0, -1.0)]
+    hits = [(p0 @ n) / (rays @ n) for n in normals]  # the nearer plane is the one seen: a valley
+    right = hits[1] < hits[0]
+    n = np.where(right[..., None], normals[1], normals[0])
+    g = packing.pack(n, np.minimum(*hits), far)
+    columns = np.abs(np.arange(size) - (size - 1) / 2.0)[None, :].repeat(size, 0)
+    return g, far, scale, offset, columns
+
+
+def test_atrous_fit_keeps_the_crease_value_where_its_taps_keep_one_face() -> None:
+    """AO falling linearly to its minimum at a concave crease (as it does): at the crease the a-trous's taps
+    keep the centre's face alone, so their weighted mean is biased open by the slope over its footprint; the
+    local-linear fit (slope_ridge) takes most of it away, and on the faces, where the taps lie about the centre
+    and AO is linear, both are exact."""
+    gbuf, far, scale, offset, columns = _valley_gbuffer()
+    ao = 0.3 + 0.01 * columns
+    mean = dataclasses.replace(denoise.ATROUS, slope_ridge=None)
+    # R 10: its 3-D extent (0.3 R / sqrt(8)) leaves the kernel's footprint as it is
+    out = {f: denoise.denoise(ao, gbuf, far, scale, offset, f, radius=10.0, samples=8) for f in (mean, denoise.ATROUS)}
+    rows = slice(12, -12)
+    crease = (columns < 1)[rows]
+    faces = ((columns > 14) & (columns < 20))[rows]
+    err = {f: (o - ao)[rows] for f, o in out.items()}
+    # measured: the mean +0.0244 at the crease's two columns, the fit +0.0087 (its ridge shrinks the slope
+    # by a third in each pass: less noise through the fit)
+    assert err[mean][crease].mean() > 0.02, err[mean][crease].mean()
+    assert err[denoise.ATROUS][crease].mean() < 0.45 * err[mean][crease].mean(), err[denoise.ATROUS][crease].mean()
+    for e in err.values():
+        assert np.abs(e[faces]).max() <= 1 / 255, np.abs(e[faces]).max()
+
+
 def test_atrous_extent_shrinks_with_rays_and_limits_the_world_footprint() -> None:
     f = denoise.ATROUS
     assert f.extent_for(2) > f.extent_for(4) > f.extent_for(8) > 0
