@@ -3,7 +3,7 @@
 // "half"). Half texel q was computed at full texel 2q (shaders/downsample.frag), so its surface point is the
 // full G-buffer's there. A full-resolution pixel takes the 2x2 half-resolution samples around it: bilinear weights, each
 // times how close the sample's surface point lies to the pixel's tangent plane (distance over the pixel's
-// depth, against u_plane_sigma), so that samples across a depth edge or on another surface drop out and a
+// depth, against u_plane_sigma and u_depth_steps of the 16-bit depth in quadrature), so that samples across a depth edge or on another surface drop out and a
 // wall seen at a grazing angle still interpolates along itself. When every sample drops out, the one nearest
 // the plane is taken. NumPy twin: service/render/upsample.py.
 // With BENT 1 the half-resolution bent normals (u_bent) come up with the same weights (u_bent_out, or the
@@ -35,6 +35,7 @@ uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
 uniform float u_plane_sigma;
+uniform float u_depth_steps;
 uniform sampler2D u_bent;           // BENT: the half-resolution bent normals (RGBA16F xyz, not normalised)
 #if STORED_QUADS
 layout(OUT_FORMAT) uniform writeonly image2D u_out;  // the full-resolution AO (r8, or r32f for float AO)
@@ -85,6 +86,8 @@ vec4 upsampled(ivec2 px, vec4 t, vec2 size, ivec2 q0, Taps taps) {
     // degree perspective frame is as tall as this one (ORTHO_DEPTH / ndc_scale.y), not the eye's distance,
     // which an orthographic view leaves free.
     float depth = ORTHOGRAPHIC == 1 ? ORTHO_DEPTH / u_ndc_scale.y : max(-p.z, 1e-6);
+    float quantum = u_depth_steps * u_far / DEPTH_LEVELS / depth;
+    float sigma = sqrt(u_plane_sigma * u_plane_sigma + quantum * quantum);
     // this pixel's centre in half-resolution texel coordinates (texel centres at integers: q at full 2q)
     vec2 uv = vec2(px) * 0.5;
     vec2 f = clamp(uv - vec2(q0), 0.0, 1.0);
@@ -99,7 +102,7 @@ vec4 upsampled(ivec2 px, vec4 t, vec2 size, ivec2 q0, Taps taps) {
         ivec2 d = ivec2(k & 1, k >> 1);
         float dist = abs(dot(n, taps.p[k] - p)) / depth;
         float wb = (d.x == 1 ? f.x : 1.0 - f.x) * (d.y == 1 ? f.y : 1.0 - f.y);
-        float w = wb * exp(-dist / u_plane_sigma);
+        float w = wb * exp(-dist / sigma);
         sum += taps.ao[k] * w;
         wsum += w;
         if (BENT == 1) bent += taps.bent[k] * w;

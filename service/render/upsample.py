@@ -2,8 +2,9 @@
 reads the full G-buffer there), and the NumPy twin of shaders/upsample.frag, guided by the full G-buffer.
 
 A full-resolution pixel takes the 2x2 half-resolution samples around it, bilinear weights times
-exp(-d / PLANE_SIGMA), d the distance of the sample's surface point to the pixel's tangent plane over the
-pixel's depth; when every weight is below 1e-4 it takes the sample nearest the plane.
+exp(-d / sigma), d the distance of the sample's surface point to the pixel's tangent plane over the pixel's
+depth, sigma PLANE_SIGMA and DEPTH_STEPS of the 16-bit depth in quadrature; when every weight is below 1e-4
+it takes the sample nearest the plane.
 """
 
 from __future__ import annotations
@@ -15,10 +16,20 @@ import numpy as np
 from service.render import packing
 from service.scene.camera import Camera
 
-# Plane distance (relative to depth) that weighs a half-resolution sample e^-1. Measured
-# (bench/limits.py, half resolution): 0.01-0.05 within 0.02 dB of each other; wider lets AO leak across
-# creases, narrower falls back to the nearest sample too often.
-PLANE_SIGMA = 0.02
+# Plane distance (relative to depth) that weighs a half-resolution sample e^-1, with DEPTH_STEPS steps of
+# the 16-bit depth (far/65535, over the pixel's depth) added in quadrature, what quantisation puts a sample
+# of the same plane off it by (the stability suite's depth clusters, where far is 100-1000x the depth).
+# A sample off the pixel's tangent plane is on another surface or across a crease, where AO changes fast:
+# the tighter the better down to 0.002. Measured (rtao at half resolution, the bench views, pooled PSNR
+# training / held-out; "oracle": the reference itself at the half texels, upsampled, what the upsample
+# alone allows): 16 rays at 256² 0.02 (before) 37.62 / 37.58 dB (oracle 39.77 / 40.75), 0.01 37.84 /
+# 37.78, 0.005 38.07 / 37.91, 0.003 38.20 / 37.94, 0.002 38.23 / 37.94 (oracle 40.80 / 41.58), 0.001
+# 38.13 / 37.91, 0.0005 37.88 / 37.85 (too many pixels take the one nearest sample); held-out 4 / 8 / 32
+# rays 33.92 / 35.94 / 38.82 -> 34.03 / 36.16 / 39.33, 16 rays at 512² 40.40 -> 40.95. (An older
+# measurement, bench/limits.py with the AO then in 8 bits, found 0.01-0.05 alike.) A wider footprint (4x4
+# samples, a tent of radius 2) or a local-linear fit over it lost 1.5-2.8 dB on the oracle: it blurs.
+PLANE_SIGMA = 0.002
+DEPTH_STEPS = 1.0
 # An orthographic view's plane distances are over ORTHO_DEPTH / its NDC y scale: the depth at which a 40 degree
 # perspective frame is as tall as its own, where PLANE_SIGMA was measured, whatever the eye's distance (which
 # an orthographic view leaves free). Over -z, half-resolution rtao on the built-in samples' orthographic views
@@ -97,6 +108,7 @@ def _upsampled(
     bg_half = ~packing.unpack_mask(downsampled(gbuffer))[::-1]
     # orthographic: the depth at which a 40 degree perspective frame is as tall (the eye's distance is free)
     depth = ORTHO_DEPTH / cam.scale[1] if cam.orthographic else np.maximum(-p[..., 2], 1e-6)
+    sigma = np.hypot(plane_sigma, DEPTH_STEPS * cam.far / packing.DEPTH_LEVELS / depth)
     ys, xs = np.mgrid[0:h_full, 0:w_full]
     uv_x, uv_y = xs * 0.5, ys * 0.5
     x0 = np.clip(np.floor(uv_x).astype(int), 0, w - 2)
@@ -114,7 +126,7 @@ def _upsampled(
         dist = np.abs(np.einsum("...k,...k->...", n, ph[qy, qx] - p)) / depth
         v = vh[qy, qx]
         wb = (fx if dx else 1 - fx) * (fy if dy else 1 - fy)
-        wt = np.where(valid, wb * np.exp(-dist / plane_sigma), 0.0)
+        wt = np.where(valid, wb * np.exp(-dist / sigma), 0.0)
         total += v * wt[..., None]
         wsum += wt
         better = valid & (dist < best)

@@ -72,11 +72,11 @@ MEASURED = {
 # with the full frame's schedule there: 0.0088, 0.0097, 0.0199, 0.013, 0.0237).
 HALF_SIZE = 256
 MEASURED_HALF = {
-    "crease/front": 0.0076,
+    "crease/front": 0.0077,
     "sphere-floor/low": 0.0097,
     "cornell/front": 0.0166,
     "spot/three-quarter": 0.0117,
-    "stanford-bunny/front": 0.0229,
+    "stanford-bunny/front": 0.0227,
 }
 
 
@@ -124,11 +124,12 @@ def test_rtao_at_half_resolution_within_its_error_bound(pipeline, view: str) -> 
 # rtao's mean signed error over the pixels within 2 of a crease (a normal turning by more than 45 degrees
 # between neighbours), at half resolution (the default's path) and at full with 4 rays. Measured: the a-trous
 # taking the weighted mean biased them open, as its taps keep one face there and AO rises away from a concave
-# crease, +0.0233 / +0.0149 and +0.0201 / +0.0205; its local-linear fit (denoise.py: slope_ridge) +0.0142 /
-# +0.0084 and +0.0109 / +0.0122.
+# crease, +0.0253 / +0.0152 and +0.0201 / +0.0205; its local-linear fit (denoise.py: slope_ridge) +0.0162 /
+# +0.0085 and +0.0109 / +0.0122. (With the upsample's plane sigma at 0.02, before 0.002, half resolution's
+# +0.0142 / +0.0084 with the fit: the samples across the crease it let in were dark too.)
 CREASE_BIAS = {
-    ("crease/front", 0.5): 0.0142,
-    ("cornell/front", 0.5): 0.0084,
+    ("crease/front", 0.5): 0.0162,
+    ("cornell/front", 0.5): 0.0085,
     ("crease/front", 1.0): 0.0109,
     ("cornell/front", 1.0): 0.0122,
 }

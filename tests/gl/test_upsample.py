@@ -219,6 +219,29 @@ def test_half_resolution_costs_little_accuracy(pipeline) -> None:
         assert np.abs(ao_float(half) - ao_float(full))[mask].mean() < 0.02
 
 
+# The upsample alone: the reference itself at the half texels (each at its full texel 2q), brought up with
+# the full G-buffer, against the reference (RMSE on the evaluation mask, 256²). Measured with PLANE_SIGMA 0.02
+# (before): 0.01023 and 0.00909; with 0.002: 0.00855 and 0.00831 (a sample off the pixel's tangent plane is
+# across a crease or on another surface, where AO changes fast).
+UPSAMPLE_ALONE = {"stairs/side": 0.00855, "boxes/above": 0.00831}
+
+
+@pytest.mark.parametrize("view", list(UPSAMPLE_ALONE))
+def test_the_upsample_alone_keeps_to_the_pixels_surface(pipeline, view: str) -> None:
+    from bench import reference_cache
+    from bench.harness import eval_mask, job_for
+    from bench.scenes import bench_views
+
+    (bv,) = bench_views(names=[view])
+    job = job_for(bv, 256, "hemisphere")
+    ref = reference_cache.reference(bv.scene.geometry, job.camera, bv.scene.radius, 256)
+    res = pipeline.render(job)
+    mask = eval_mask(res.gbuffer, ref, job.camera)
+    up = upsample.upsample(upsample.downsampled(ref["ao"][..., None])[..., 0], res.gbuffer, job.camera)
+    rmse = float(np.sqrt(np.mean((up[mask] - ref["ao"][mask]) ** 2)))
+    assert rmse <= UPSAMPLE_ALONE[view] * 1.04, (view, rmse)
+
+
 def test_orthographic_half_resolution_does_not_depend_on_the_eyes_distance(pipeline) -> None:
     """An orthographic view at half resolution: rtao within 3 dB of its full-resolution frame against the truth
     (measured 1.7; perspective views lose 1-3 dB at 512²), and the same with the eye 100x as far along its
