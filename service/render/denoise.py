@@ -76,7 +76,8 @@ class Filter:
     # With a ridge, a pass's result is the value at the centre of a weighted straight-line fit of AO against
     # the tap's offset (in taps), its slope's denominator plus the ridge (in taps²), not the weighted mean:
     # the two differ where the surface weights keep one side alone, as at a concave crease (measured at
-    # ATROUS). None: the mean.
+    # ATROUS). For 1 sample a pixel with extent_per_sample (shrinking as samples^-1/2, as the noise does);
+    # None: the mean.
     slope_ridge: float | None = None
 
     def __post_init__(self) -> None:
@@ -104,6 +105,11 @@ class Filter:
         if self.extent <= 0:
             return 0.0
         return self.extent / math.sqrt(max(int(samples), 1)) if self.extent_per_sample else self.extent
+
+    def ridge_for(self, samples: int) -> float | None:
+        if self.slope_ridge is None or not self.extent_per_sample:
+            return self.slope_ridge
+        return self.slope_ridge / math.sqrt(max(int(samples), 1))
 
     def for_resolution(self, ao_scale: float) -> Filter:
         """The filter as run on AO at ``ao_scale`` of the frame's resolution: at half, its half schedule."""
@@ -191,9 +197,13 @@ ATROUS = Filter(
     # the same schedule lost training PSNR (39.62 -> 39.50 dB; with extent 0.4, -0.07 to -0.4 dB at 4-32 rays
     # and -0.22 at 512²) and stays as it was. At 512² (AO at 256²; 8 rays) half resolution's schedule is
     # about even: 38.48 / 38.23 -> 38.30 / 38.31 dB (extent 0.4: 38.35 / 38.39); its blur there 14.2 -> 8.9 ms
-    # (stanford-bunny/front, 15 frames each in turn).
+    # (stanford-bunny/front, 15 frames each in turn). Retuned once the upsample kept to the tangent plane
+    # and the passes fitted a slope (below; training / held-out at 256² at half resolution, 16 rays): extent
+    # 0.4 / 0.5 / 0.6 / 0.7 / 0.8 38.04 / 38.23 / 38.29 / 38.27 / 38.21 dB training; 0.7 with the ridge
+    # for the rays (below) 38.23 / 37.94 -> 38.32 / 38.14, 4 rays 34.77 / 34.03 -> 34.88 / 34.14, 8 rays
+    # 36.68 / 36.16 -> 36.79 / 36.33, 32 rays 39.32 / 39.33 -> 39.36 / 39.51.
     half_steps=(1, 2),
-    half_extent=0.5,
+    half_extent=0.7,
     # At a concave crease AO is least and rises away from it along each face, while the surface weights keep
     # the centre's face alone: the taps lie on one side and their weighted mean came out open, by +0.012 to
     # +0.030 at the crease's pixels, fading over 4 pixels (the four samples at 512², 8 rays, against a
@@ -204,11 +214,14 @@ ATROUS = Filter(
     # dB, ridge 0.02 37.60 / 37.60, 0.05 37.62 / 37.62, 0.1 37.63 / 37.62, 0.2 37.62 / 37.58, 0.5 37.57 /
     # 37.49; at 8 rays 39.63 / 38.90 -> 0.1 39.98 / 39.24, 0.2 40.01 / 39.28; at 4 rays 37.78 / 36.85 ->
     # 0.2 38.09 / 37.26 (0.02 loses: 37.59 / 36.73); at 8 rays at half resolution 0.2 is best too. The
-    # fewer the rays, the larger the best ridge; 0.2 is within 0.01 dB of each one's best on training. The
-    # bias within 2 pixels of a crease falls by 39-46% (tests/gl/test_accuracy.py: CREASE_BIAS). It costs
-    # nothing measurable: three more sums a tap in fetch-bound passes (512², 15 interleaved frames, blur
-    # ms 0.95-1.02x at half resolution, 0.96-1.12x at full, the host's noise).
-    slope_ridge=0.2,
+    # fewer the rays, the larger the best ridge, so it shrinks as rays^-1/2 as the noise does: 0.4 for one
+    # ray, 0.2 at 4, 0.1 at 16 (with the tighter upsample and the wider half extent, at half resolution:
+    # 4 rays best at 0.2, 8 at 0.1-0.14, 16 and 32 at 0.05-0.1; one ray's 0.3 / 0.4 / 0.5 within 0.03 dB on
+    # training at 4-32 rays and both resolutions). The bias within 2 pixels of a crease falls by 39-46%
+    # (tests/gl/test_accuracy.py: CREASE_BIAS). It costs nothing measurable: three more sums a tap in
+    # fetch-bound passes (512², 15 interleaved frames, blur ms 0.95-1.02x at half resolution, 0.96-1.12x at
+    # full, the host's noise).
+    slope_ridge=0.4,
 )
 # ssrt's blur: its step jitter and rotation follow the 8x8 super-tile where R spans 32 texels or more
 # (shaders/packing.glsl: super_tile_share, tile_phase, with what it buys and costs): the super-tile pass
@@ -317,7 +330,7 @@ def filter_pass(
         sums[:2] += (w, w * aq)
         if f.slope_ridge is not None:
             sums[2:] += (w * i, w * i * i, w * i * aq)
-    return np.where(surface, pass_result(sums, f.slope_ridge), 1.0)
+    return np.where(surface, pass_result(sums, f.ridge_for(samples)), 1.0)
 
 
 def pass_result(sums: np.ndarray, slope_ridge: float | None) -> np.ndarray:

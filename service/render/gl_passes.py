@@ -170,6 +170,7 @@ def denoise(
         "u_depth_steps": f.depth_steps,
         "u_normal_floor": f.normal_floor,
         "u_extent": f.extent_for(meth.rays(job.samples)),
+        "u_slope_ridge": f.ridge_for(meth.rays(job.samples)),
         "u_far": cam.far,
         "u_ndc_scale": cam.scale,
         "u_ndc_offset": cam.offset,
@@ -304,12 +305,9 @@ def _denoise_blocked(run: _Passes, ao_tex: moderngl.Texture) -> moderngl.Texture
 
 
 def write_kernel(prog: moderngl.Program, f: filters.Filter) -> None:
-    """The filter's kernel weights (and, fading, its narrow kernel's and the fade's range; fitting, its slope's
-    ridge) into a blur pass."""
+    """The filter's kernel weights (and, fading, its narrow kernel's and the fade's range) into a blur pass."""
     kernel, narrow = f.kernels()
     prog["u_kernel"].write(kernel.astype("f4").tobytes())
-    if f.slope_ridge is not None:
-        prog["u_slope_ridge"].value = f.slope_ridge
     if narrow is not None:
         prog["u_kernel_narrow"].write(narrow.astype("f4").tobytes())
         prog["u_fade_texels"].value = tuple(f.fade_texels)

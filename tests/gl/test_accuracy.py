@@ -63,7 +63,7 @@ MEASURED = {
         "sphere-floor/low": 0.0088,
         "cornell/front": 0.021,
         "spot/three-quarter": 0.0116,
-        "stanford-bunny/front": 0.0223,
+        "stanford-bunny/front": 0.0224,
     },
 }
 
@@ -72,10 +72,10 @@ MEASURED = {
 # with the full frame's schedule there: 0.0088, 0.0097, 0.0199, 0.013, 0.0237).
 HALF_SIZE = 256
 MEASURED_HALF = {
-    "crease/front": 0.0077,
-    "sphere-floor/low": 0.0097,
-    "cornell/front": 0.0166,
-    "spot/three-quarter": 0.0117,
+    "crease/front": 0.0079,
+    "sphere-floor/low": 0.0095,
+    "cornell/front": 0.0159,
+    "spot/three-quarter": 0.0116,
     "stanford-bunny/front": 0.0227,
 }
 
@@ -124,12 +124,11 @@ def test_rtao_at_half_resolution_within_its_error_bound(pipeline, view: str) -> 
 # rtao's mean signed error over the pixels within 2 of a crease (a normal turning by more than 45 degrees
 # between neighbours), at half resolution (the default's path) and at full with 4 rays. Measured: the a-trous
 # taking the weighted mean biased them open, as its taps keep one face there and AO rises away from a concave
-# crease, +0.0253 / +0.0152 and +0.0201 / +0.0205; its local-linear fit (denoise.py: slope_ridge) +0.0162 /
-# +0.0085 and +0.0109 / +0.0122. (With the upsample's plane sigma at 0.02, before 0.002, half resolution's
-# +0.0142 / +0.0084 with the fit: the samples across the crease it let in were dark too.)
+# crease, +0.0358 / +0.0204 (half resolution's extent 0.7; at 0.5 +0.0253 / +0.0152) and +0.0201 / +0.0205;
+# its local-linear fit (denoise.py: slope_ridge) +0.0158 / +0.0079 and +0.0109 / +0.0122.
 CREASE_BIAS = {
-    ("crease/front", 0.5): 0.0162,
-    ("cornell/front", 0.5): 0.0085,
+    ("crease/front", 0.5): 0.0158,
+    ("cornell/front", 0.5): 0.0079,
     ("crease/front", 1.0): 0.0109,
     ("cornell/front", 1.0): 0.0122,
 }
