@@ -191,7 +191,9 @@ def main(argv: list[str] | None = None) -> None:
     )
     add(
         f"- Every case renders {size}x{size} pixels unless its shot names a size; methods at their default "
-        "preset (hemisphere, hbao, gtao 16 samples, ssrt 24, rtao 8 rays) with their denoiser on."
+        "preset (hemisphere, hbao, gtao 16 samples, ssrt 24, rtao 8 rays) with their denoiser on; `default`: "
+        "what a request that names no method gets for the shot (service/render/auto.py: default_choice; here "
+        "rtao/high, 16 rays, at half resolution)."
     )
     add(
         f"- Truth: `service/render/raytrace.py` (Embree), a primary ray per pixel centre, {rays} AO rays "

@@ -12,7 +12,7 @@ import numpy as np
 from bench import reference_cache
 from bench.harness import REFERENCE_RAYS
 from bench.stability import scenes as S
-from service.render import packing
+from service.render import auto, packing
 from service.render.job import MeshData, RenderJob, RenderResult, crop_result
 from service.render.methods import METHODS
 from service.render.raytrace import Tracer, camera_facing
@@ -21,7 +21,11 @@ from service.scene import views
 
 ROOT = Path(__file__).resolve().parents[2]  # the checkout (this file is bench/stability/runner.py)
 SIZE = 256
-METHOD_ORDER = ("hemisphere", "hbao", "gtao", "ssrt", "rtao")
+# "default": what a request that names no method gets for the shot (service/render/auto.py: default_choice,
+# as service/request/plan.py asks it: half resolution allowed, the view's radius reach), rtao/high at half
+# resolution on llvmpipe: the one path here whose AO is not computed at every pixel.
+DEFAULT = "default"
+METHOD_ORDER = ("hemisphere", "hbao", "gtao", "ssrt", "rtao", DEFAULT)
 GL_METHODS = ("hemisphere", "hbao", "gtao", "ssrt")
 FLOAT_METHODS = ("hemisphere", "hbao", "gtao")  # what the float G-buffer variant runs (one layer, no extra targets)
 ORBIT_FRAMES = 16
@@ -123,19 +127,26 @@ class Runner:
         outputs: tuple[str, ...] = ("ao",),
     ) -> RenderJob:
         g = case.geometry
+        radius = case.radius if radius is None else radius
+        ao_scale = 1.0
+        if method == DEFAULT:
+            reach = views.radius_reach(camera, g, radius)
+            c = auto.default_choice(self.pipeline.renderer, blur, ("full", "half"), reach)
+            method, samples, ao_scale = c.method, samples or c.samples, c.ao_scale
         meth = METHODS[method]
         return RenderJob(
             mesh_id=g.mesh_id,
             camera=camera,
             method=method,
             samples=samples or meth.default_samples,
-            radius=case.radius if radius is None else radius,
+            radius=radius,
             blur=blur and meth.blurred,
             outputs=outputs,
             params=dict(params or {}),
             mesh=MeshData.of(g),
             crop=crop,
             normal_encoding=normal_encoding,
+            ao_scale=ao_scale,
         )
 
     def render(self, job: RenderJob, float_gbuffer: bool = False) -> Frame:
