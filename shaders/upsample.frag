@@ -3,8 +3,7 @@
 // "half"). Half texel q was computed at full texel 2q (shaders/downsample.frag), so its surface point is the
 // full G-buffer's there. A full-resolution pixel takes the 2x2 half-resolution samples around it: bilinear weights, each
 // times how close the sample's surface point lies to the pixel's tangent plane (distance over the pixel's
-// depth, against u_plane_sigma, or u_plane_sigma_smooth for a sample whose normal is near the pixel's, and
-// u_depth_steps of the 16-bit depth in quadrature), so that samples across a depth edge or on another surface drop out and a
+// depth, against u_plane_sigma and u_depth_steps of the 16-bit depth in quadrature), so that samples across a depth edge or on another surface drop out and a
 // wall seen at a grazing angle still interpolates along itself. When every sample drops out, the one nearest
 // the plane is taken. NumPy twin: service/render/upsample.py.
 // With BENT 1 the half-resolution bent normals (u_bent) come up with the same weights (u_bent_out, or the
@@ -36,9 +35,7 @@ uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
 uniform float u_far;
 uniform float u_plane_sigma;
-uniform float u_plane_sigma_smooth;
 uniform float u_depth_steps;
-const int SMOOTH_SQUARINGS = 5;     // upsample.py: SMOOTH_SQUARINGS
 uniform sampler2D u_bent;           // BENT: the half-resolution bent normals (RGBA16F xyz, not normalised)
 #if STORED_QUADS
 layout(OUT_FORMAT) uniform writeonly image2D u_out;  // the full-resolution AO (r8, or r32f for float AO)
@@ -55,7 +52,6 @@ layout(location = 1) out vec4 f_bent;
 struct Taps {
     bool ok[4];
     vec3 p[4];
-    vec3 n[4];
     float ao[4];
     vec3 bent[4];
 };
@@ -69,13 +65,11 @@ Taps fetch_taps(ivec2 q0, vec2 size) {
         vec4 g = texelFetch(u_ao, q, 0);
         taps.ok[k] = g.g < 1.0;  // not the background's depth/far
         taps.p[k] = point_at_depth(fq, g.g, size, u_ndc_scale, u_ndc_offset, u_far);
-        taps.n[k] = gbuffer_normal(vec4(g.ba, 0.0, 0.0), fq, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
         taps.ao[k] = g.r;
 #else
         vec4 tq = texelFetch(u_gbuffer, fq, 0);
         taps.ok[k] = !is_background(tq);
         taps.p[k] = texel_position(fq, tq, size, u_ndc_scale, u_ndc_offset, u_far);
-        taps.n[k] = gbuffer_normal(tq, fq, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
         taps.ao[k] = texelFetch(u_ao, q, 0).r;
 #endif
         taps.bent[k] = BENT == 1 ? texelFetch(u_bent, q, 0).xyz : vec3(0.0);
@@ -93,6 +87,7 @@ vec4 upsampled(ivec2 px, vec4 t, vec2 size, ivec2 q0, Taps taps) {
     // which an orthographic view leaves free.
     float depth = ORTHOGRAPHIC == 1 ? ORTHO_DEPTH / u_ndc_scale.y : max(-p.z, 1e-6);
     float quantum = u_depth_steps * u_far / DEPTH_LEVELS / depth;
+    float sigma = sqrt(u_plane_sigma * u_plane_sigma + quantum * quantum);
     // this pixel's centre in half-resolution texel coordinates (texel centres at integers: q at full 2q)
     vec2 uv = vec2(px) * 0.5;
     vec2 f = clamp(uv - vec2(q0), 0.0, 1.0);
@@ -106,12 +101,6 @@ vec4 upsampled(ivec2 px, vec4 t, vec2 size, ivec2 q0, Taps taps) {
         if (!taps.ok[k]) continue;
         ivec2 d = ivec2(k & 1, k >> 1);
         float dist = abs(dot(n, taps.p[k] - p)) / depth;
-        // A sample whose normal is near the pixel's lies on the same smooth surface, off the tangent plane
-        // by its curvature: the looser sigma (upsample.py: PLANE_SIGMA_SMOOTH)
-        float sim = max(dot(n, taps.n[k]), 0.0);
-        for (int i = 0; i < SMOOTH_SQUARINGS; ++i) sim *= sim;
-        float plane = mix(u_plane_sigma, u_plane_sigma_smooth, sim);
-        float sigma = sqrt(plane * plane + quantum * quantum);
         float wb = (d.x == 1 ? f.x : 1.0 - f.x) * (d.y == 1 ? f.y : 1.0 - f.y);
         float w = wb * exp(-dist / sigma);
         sum += taps.ao[k] * w;

@@ -415,7 +415,6 @@ def half_resolution_ao(
         "u_ndc_offset": cam.offset,
         "u_far": cam.far,
         "u_plane_sigma": upsample.PLANE_SIGMA,
-        "u_plane_sigma_smooth": upsample.PLANE_SIGMA_SMOOTH,
         "u_depth_steps": upsample.DEPTH_STEPS,
     }
     set_uniforms(prog, {**uniforms, "u_out": 2, "u_bent_out": 3} if quads else uniforms)

@@ -28,19 +28,16 @@ from service.scene.camera import Camera
 # rays 33.92 / 35.94 / 38.82 -> 34.03 / 36.16 / 39.33, 16 rays at 512² 40.40 -> 40.95. (An older
 # measurement, bench/limits.py with the AO then in 8 bits, found 0.01-0.05 alike.) A wider footprint (4x4
 # samples, a tent of radius 2) or a local-linear fit over it lost 1.5-2.8 dB on the oracle: it blurs.
+# Tried and left: a looser sigma (0.02) for a sample whose normal is near the pixel's (mixed in by the
+# normals' cosine^32: the same smooth surface, off the plane by its curvature), +0.13 dB training but +0.01
+# held-out (16 rays, the a-trous retuned), for 20% more upsample (the tap's normal decoded: 512², medians of
+# 15 frames, three runs in turn, bunny 3.98-4.57 -> 4.92-6.36 ms, cornell-box 3.75-4.08 -> 4.24-5.00). The
+# stability suite's depth clusters (small boxes and a ball on a tile, each a fifth of the frame) prefer 0.02
+# everywhere: the default's RMSE there 0.046 / 0.049 / 0.054 at 0.02, 0.055 / 0.059 / 0.063 at 0.002
+# (clusters at 10, 100, 1000; docs/stability.md), the smooth sigma changing nothing there: what their crease
+# and contact pixels lose, the bench views' (real meshes among them) gain.
 PLANE_SIGMA = 0.002
 DEPTH_STEPS = 1.0
-# A sample whose normal is near the pixel's lies on the same smooth surface, off the tangent plane by its
-# curvature: its sigma mixes towards PLANE_SIGMA_SMOOTH by the normals' cosine to the power
-# 2^SMOOTH_SQUARINGS (cos^32: 0.61 at 10 degrees, 0.14 at 20). Measured as above (16 rays, with the a-trous
-# retuned for the tighter sigma): 0.002 alone 38.32 / 38.14 dB, with the smooth one at 0.02 and cos^32
-# 38.45 / 38.15 (cos^8 / ^128 / ^512 38.38 / 38.44 / 38.39 training; smooth 0.01 / 0.05 38.45 / 38.42;
-# strict 0.001 38.50). The stability suite's depth clusters (small boxes and a ball on a tile, each a fifth
-# of the frame) keep preferring the old 0.02 everywhere: the default's RMSE there 0.046 / 0.049 / 0.054 at
-# 0.02, 0.055 / 0.059 / 0.063 now (clusters at 10, 100, 1000; docs/stability.md), the smooth sigma changing
-# nothing: what their crease and contact pixels lose, the bench views' (real meshes among them) gain.
-PLANE_SIGMA_SMOOTH = 0.02
-SMOOTH_SQUARINGS = 5
 # An orthographic view's plane distances are over ORTHO_DEPTH / its NDC y scale: the depth at which a 40 degree
 # perspective frame is as tall as its own, where PLANE_SIGMA was measured, whatever the eye's distance (which
 # an orthographic view leaves free). Over -z, half-resolution rtao on the built-in samples' orthographic views
@@ -84,11 +81,10 @@ def upsample(
     cam: Camera,
     normal_encoding: str = "camera",
     plane_sigma: float = PLANE_SIGMA,
-    plane_sigma_smooth: float = PLANE_SIGMA_SMOOTH,
 ) -> np.ndarray:
     """(H,W) float AO from (h,w) ``ao_half`` in [0,1] (half texel q computed at full texel 2q); the full
     G-buffer (row 0 at the top) packed as the shaders pack it; ``cam`` the full-resolution camera."""
-    return _upsampled(ao_half[..., None], gbuffer, cam, normal_encoding, (plane_sigma, plane_sigma_smooth), 1.0)[..., 0]
+    return _upsampled(ao_half[..., None], gbuffer, cam, normal_encoding, plane_sigma, 1.0)[..., 0]
 
 
 def upsample_bent(
@@ -97,22 +93,15 @@ def upsample_bent(
     cam: Camera,
     normal_encoding: str = "camera",
     plane_sigma: float = PLANE_SIGMA,
-    plane_sigma_smooth: float = PLANE_SIGMA_SMOOTH,
 ) -> np.ndarray:
     """(H,W,3) bent normals (not normalised, as the denoiser leaves them) from (h,w,3) ``bent_half``, with
     upsample's weights; 0 where nothing was drawn."""
-    return _upsampled(bent_half, gbuffer, cam, normal_encoding, (plane_sigma, plane_sigma_smooth), 0.0)
+    return _upsampled(bent_half, gbuffer, cam, normal_encoding, plane_sigma, 0.0)
 
 
 def _upsampled(
-    half: np.ndarray,
-    gbuffer: np.ndarray,
-    cam: Camera,
-    normal_encoding: str,
-    sigmas: tuple[float, float],
-    background: float,
+    half: np.ndarray, gbuffer: np.ndarray, cam: Camera, normal_encoding: str, plane_sigma: float, background: float
 ) -> np.ndarray:
-    plane_sigma, plane_sigma_smooth = sigmas
     h_full, w_full = gbuffer.shape[:2]
     h, w = half.shape[:2]
     # GL's texel rows run bottom-up: work in that frame, as the shader does, and flip back at the end
@@ -124,11 +113,10 @@ def _upsampled(
         to_eye = packing.pixel_to_eye(w_full, h_full, cam.scale, cam.offset, cam.orthographic)
     n = packing.unpack_normal_encoded(gbuffer, normal_encoding, to_eye)[::-1]
     ph = downsampled(p[::-1])[::-1]  # half texel q's point: the full texel 2q's
-    nh = downsampled(n[::-1])[::-1]  # and its normal
     bg_half = ~packing.unpack_mask(downsampled(gbuffer))[::-1]
     # orthographic: the depth at which a 40 degree perspective frame is as tall (the eye's distance is free)
     depth = ORTHO_DEPTH / cam.scale[1] if cam.orthographic else np.maximum(-p[..., 2], 1e-6)
-    quantum = DEPTH_STEPS * cam.far / packing.DEPTH_LEVELS / depth
+    sigma = np.hypot(plane_sigma, DEPTH_STEPS * cam.far / packing.DEPTH_LEVELS / depth)
     ys, xs = np.mgrid[0:h_full, 0:w_full]
     uv_x, uv_y = xs * 0.5, ys * 0.5
     x0 = np.clip(np.floor(uv_x).astype(int), 0, w - 2)
@@ -146,8 +134,6 @@ def _upsampled(
         dist = np.abs(np.einsum("...k,...k->...", n, ph[qy, qx] - p)) / depth
         v = vh[qy, qx]
         wb = (fx if dx else 1 - fx) * (fy if dy else 1 - fy)
-        sim = np.maximum(np.einsum("...k,...k->...", n, nh[qy, qx]), 0.0) ** (2**SMOOTH_SQUARINGS)
-        sigma = np.hypot(plane_sigma + (plane_sigma_smooth - plane_sigma) * sim, quantum)
         wt = np.where(valid, wb * np.exp(-dist / sigma), 0.0)
         total += v * wt[..., None]
         wsum += wt

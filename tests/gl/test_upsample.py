@@ -222,9 +222,8 @@ def test_half_resolution_costs_little_accuracy(pipeline) -> None:
 # The upsample alone: the reference itself at the half texels (each at its full texel 2q), brought up with
 # the full G-buffer, against the reference (RMSE on the evaluation mask, 256²). Measured with PLANE_SIGMA 0.02
 # (before): 0.01023 and 0.00909; with 0.002: 0.00855 and 0.00831 (a sample off the pixel's tangent plane is
-# across a crease or on another surface, where AO changes fast); with PLANE_SIGMA_SMOOTH 0.02 for samples whose
-# normal is near the pixel's: 0.00854 and 0.00839.
-UPSAMPLE_ALONE = {"stairs/side": 0.00854, "boxes/above": 0.00839}
+# across a crease or on another surface, where AO changes fast).
+UPSAMPLE_ALONE = {"stairs/side": 0.00855, "boxes/above": 0.00831}
 
 
 @pytest.mark.parametrize("view", list(UPSAMPLE_ALONE))
