@@ -323,7 +323,7 @@ def rays_table(rows: list[dict[str, Any]]) -> str:
 def _traced_min_level() -> int:
     from service.render import lod
 
-    return lod.TRACED_MIN_LEVEL
+    return lod.TRACED_MIN_LEVEL_HALF  # the default's: at half resolution
 
 
 def _target() -> str:

@@ -306,7 +306,7 @@ class GpuMeshes:
             data = self._data[job.mesh_id]
             gm.lods = lod.MeshLods(data.vertices, data.faces)
         level, density = lod.choose_level(gm.lods, job.camera)
-        if level < (lod.TRACED_MIN_LEVEL if METHODS[job.method].raster_surface else 1):
+        if level < (lod.traced_min_level(job.ao_scale) if METHODS[job.method].raster_surface else 1):
             return gm, 0, density
         if level not in gm.levels:
             lv = gm.lods.level(level)

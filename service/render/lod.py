@@ -39,8 +39,21 @@ TARGET_PIXELS = 4.0
 # default (rtao high at half resolution), its frame with the level against the full mesh, interleaved
 # (bench/limits.py, docs/performance.md): level 1, stanford-bunny/back 512², 1.05x; level 2, the rocker arm
 # (20k triangles) at 256² 1.13x, the bunny front 0.97x; level 3, the bunny back 0.92x; a 1.1M-triangle bunny
-# at levels 4 and 6: 0.57x at 512², 0.27x at 256². So 3: an eighth of the triangles or fewer.
+# at levels 4 and 6: 0.57x at 512², 0.27x at 256². So 3: an eighth of the triangles or fewer. At half
+# resolution 4, since the upsample kept to the pixel's tangent plane (upsample.py: PLANE_SIGMA 0.002): over a
+# level the pixel's point is the level's and the half texels' the traced full mesh's, so the level's frame
+# missed what the full mesh's gained there; the bunny back at level 3 cost -0.24 dB (36.99 -> 36.75; at the
+# old sigma 0.02 36.77 -> 36.73) for 0.92x of the frame. The 1.1M-triangle bunny's levels 4 and 6 cost -0.11
+# and -0.06.
 TRACED_MIN_LEVEL = 3
+TRACED_MIN_LEVEL_HALF = 4
+
+
+def traced_min_level(ao_scale: float) -> int:
+    """The least level a method that traces its own points draws, for AO at ``ao_scale`` of the frame."""
+    return TRACED_MIN_LEVEL_HALF if ao_scale < 1 else TRACED_MIN_LEVEL
+
+
 # A mesh this large is clustered on a grid (cluster_vertices) to PRECLUSTER_RATIO x a level's triangles before
 # the quadric decimation: fast-simplification's cost is its input's, 2.6-3.0 s for the bunny subdivided
 # twice (1.1M triangles, the weld included) to any level, paid by the first view that needs one; clustered

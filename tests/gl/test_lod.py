@@ -208,7 +208,9 @@ def test_level_is_built_once_per_mesh(pipeline) -> None:
 
 
 def test_meta_says_which_level_and_off_turns_it_off(client) -> None:
-    g = _dense_sphere_on_floor(5)
+    # (82k triangles: the view picks level 5, past the default's lod.TRACED_MIN_LEVEL_HALF; the 20k-triangle
+    # ball's coarsest level is 3)
+    g = _dense_sphere_on_floor(6)
     obj = trimesh.Trimesh(g.vertices, g.faces, process=False).export(file_type="obj").encode()
     params = {"camera": {"eye": [0.2, 1.6, 3.2], "target": [0, 0.4, 0]}, "width": 96, "height": 96}
     metas = {}
@@ -223,8 +225,11 @@ def test_meta_says_which_level_and_off_turns_it_off(client) -> None:
     assert metas["auto"]["level"] >= 1 and metas["auto"]["triangles"] < len(g.faces) / 2
     assert metas["auto"]["pixels_per_triangle"] < lod.TARGET_PIXELS
     assert metas["off"] == {"level": 0, "triangles": len(g.faces), "pixels_per_triangle": None}
-    # rtao draws a level from TRACED_MIN_LEVEL on (its points then come from primary rays against the full
-    # mesh), the reference never: a far view (level >= 2) and one the density puts at level 1
+    # rtao draws a level from TRACED_MIN_LEVEL on at full resolution (its points then come from primary rays
+    # against the full mesh), the reference never: a far view (level >= 2) and one the density puts at level 1
+    # (the 20k-triangle ball)
+    g = _dense_sphere_on_floor(5)
+    obj = trimesh.Trimesh(g.vertices, g.faces, process=False).export(file_type="obj").encode()
     lods = lod.MeshLods(g.vertices, g.faces)
     eyes = {}
     for d in np.geomspace(0.7, 8.0, 40):
