@@ -3,8 +3,9 @@
 // "half"). Half texel q was computed at full texel 2q (shaders/downsample.frag), so its surface point is the
 // full G-buffer's there. A full-resolution pixel takes the 2x2 half-resolution samples around it: bilinear weights, each
 // times how close the sample's surface point lies to the pixel's tangent plane (distance over the pixel's
-// depth, against u_plane_sigma and u_depth_steps of the 16-bit depth in quadrature), so that samples across a depth edge or on another surface drop out and a
-// wall seen at a grazing angle still interpolates along itself. When every sample drops out, the one nearest
+// depth, against u_plane_sigma and u_depth_steps of the 16-bit depth in quadrature), so that samples
+// across a depth edge, a crease or on another surface drop out and a wall seen at a grazing angle still
+// interpolates along itself. When every sample drops out, the one nearest
 // the plane is taken. NumPy twin: service/render/upsample.py.
 // With BENT 1 the half-resolution bent normals (u_bent) come up with the same weights (u_bent_out, or the
 // second colour target).

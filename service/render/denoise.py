@@ -107,6 +107,7 @@ class Filter:
         return self.extent / math.sqrt(max(int(samples), 1)) if self.extent_per_sample else self.extent
 
     def ridge_for(self, samples: int) -> float | None:
+        """The slope's ridge at ``samples`` a pixel (None: the pass takes the weighted mean)."""
         if self.slope_ridge is None or not self.extent_per_sample:
             return self.slope_ridge
         return self.slope_ridge / math.sqrt(max(int(samples), 1))
