@@ -26,8 +26,9 @@ from service.scene.camera import Camera
 # 37.78, 0.005 38.07 / 37.91, 0.003 38.20 / 37.94, 0.002 38.23 / 37.94 (oracle 40.80 / 41.58), 0.001
 # 38.13 / 37.91, 0.0005 37.88 / 37.85 (too many pixels take the one nearest sample); held-out 4 / 8 / 32
 # rays 33.92 / 35.94 / 38.82 -> 34.03 / 36.16 / 39.33, 16 rays at 512² 40.40 -> 40.95. (An older
-# measurement, bench/limits.py with the AO then in 8 bits, found 0.01-0.05 alike.) A wider footprint (4x4
-# samples, a tent of radius 2) or a local-linear fit over it lost 1.5-2.8 dB on the oracle: it blurs.
+# measurement, bench/limits.py, found 0.01-0.05 within 0.02 dB of each other; on this chart they are not.)
+# A wider footprint (4x4 samples, a tent of radius 2) or a local-linear fit over it lost 1.5-2.8 dB on the
+# oracle: it blurs.
 # Tried and left: a looser sigma (0.02) for a sample whose normal is near the pixel's (mixed in by the
 # normals' cosine^32: the same smooth surface, off the plane by its curvature), +0.13 dB training but +0.01
 # held-out (16 rays, the a-trous retuned), for 20% more upsample (the tap's normal decoded: 512², medians of
