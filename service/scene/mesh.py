@@ -40,7 +40,7 @@ from service.scene.mesh_formats import (
     obj_scan,
     short_error,
 )
-from service.scene.normals import crease_normals, flat_normals, own_normals
+from service.scene.normals import crease_normals_welded, flat_normals, own_normals
 
 __all__ = [
     "FORMATS",
@@ -363,6 +363,7 @@ def _build_inner(parts: list, mode: str, crease: float, mesh_id: str, label: str
         (own if n is not None else computed).append((v, f, n))
 
     blocks = []  # (vertices float64, normals float64 unit, faces int64)
+    welded = None
     for v, f, n in own:
         blocks.append(own_normals(v, f, n))
     if computed:
@@ -372,7 +373,11 @@ def _build_inner(parts: list, mode: str, crease: float, mesh_id: str, label: str
             offsets = np.cumsum([0] + [len(p[0]) for p in computed[:-1]])
             v = np.concatenate([p[0] for p in computed])
             f = np.concatenate([p[1] + o for p, o in zip(computed, offsets, strict=True)])
-        blocks.append(flat_normals(v, f) if mode == "flat" else crease_normals(v, f, crease))
+        if mode == "flat":
+            blocks.append(flat_normals(v, f))
+        else:
+            *block, welded = crease_normals_welded(v, f, crease)
+            blocks.append(tuple(block))
 
     blocks = [b for b in blocks if len(b[2])]
     if not blocks:
@@ -388,5 +393,6 @@ def _build_inner(parts: list, mode: str, crease: float, mesh_id: str, label: str
     for a in (vertices, normals, faces, bounds):
         a.setflags(write=False)
     # Found here, where meshes load (off the server's event loop), not on first use (the bunny: 26 ms).
-    closed = solid.find(vertices, faces)
+    # The crease normals' weld is the whole mesh's when they made every block.
+    closed = solid.find(vertices, faces, welded if len(blocks) == 1 and not own else None)
     return Geometry(vertices=vertices, normals=normals, faces=faces, bounds=bounds, mesh_id=mesh_id, solid_hint=closed)

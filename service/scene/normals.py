@@ -81,17 +81,23 @@ def weld_hash(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return key, (bits[:, 0] | (bits[:, 1] << np.uint64(32))) ^ (bits[:, 2] * np.uint64(0x9E3779B97F4A7C15))
 
 
-def weld(v: np.ndarray, f: np.ndarray):
-    """Merge vertices with bit-identical float32 positions (UV seams, STL triangle soup)."""
+def _weld(v: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(first, inverse, by_hash) of weld: by_hash False where a collision sent it to the row sort."""
     # sorting one 64-bit hash is several times faster than sorting 12-byte rows; collisions are
     # detected below and fall back to the exact (slow) row sort
     key, h = weld_hash(v)
     _, first, inverse = np.unique(h, return_index=True, return_inverse=True)
     inverse = inverse.reshape(-1)
-    if not np.array_equal(key[first][inverse], key):
-        rows = key.view(np.dtype((np.void, key.dtype.itemsize * 3))).ravel()
-        _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
-        inverse = inverse.reshape(-1)
+    if np.array_equal(key[first][inverse], key):
+        return first, inverse, True
+    rows = key.view(np.dtype((np.void, key.dtype.itemsize * 3))).ravel()
+    _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
+    return first, inverse.reshape(-1), False
+
+
+def weld(v: np.ndarray, f: np.ndarray):
+    """Merge vertices with bit-identical float32 positions (UV seams, STL triangle soup)."""
+    first, inverse, _ = _weld(v)
     return v[first], inverse[f]
 
 
@@ -102,17 +108,34 @@ def crease_normals(v: np.ndarray, f: np.ndarray, crease_deg: float):
     The corner grouping is compiled (_crease_groups; crease_normals_numpy is its twin, the tests hold it
     to it): on a 1.1M-triangle scan the twin spent most of its time in an argsort of 3.3M edge keys, a
     sparse graph and scipy's connected components (load_mesh of its PLY 3.80 -> 2.33 s)."""
-    pos, f = weld(v, f)
+    return crease_normals_welded(v, f, crease_deg)[:3]
+
+
+def crease_normals_welded(v: np.ndarray, f: np.ndarray, crease_deg: float):
+    """crease_normals, and its result welded as weld(vertices, faces) would weld it ((W,3) positions,
+    (F,3) int64 faces: the same arrays), or None where the weld's hash collided (then weld sorts rows and
+    numbers otherwise). The weld is the one it made first, kept for solid.find: welding the result again
+    cost 0.15 s of a 1.1M-triangle PLY's 1.5 s load_mesh."""
+    first, inverse, by_hash = _weld(v)
+    pos, f = v[first], inverse[f]
     f, fn, area2 = _face_normals(pos, f)
     m = len(f)
     if m == 0:
-        return pos[:0], pos[:0], f
+        return pos[:0], pos[:0], f, None
     cos_limit = float(np.cos(np.radians(crease_deg)) - 1e-12)
     # One signature only (float64, int64, C order), the one warm_up compiles: another would compile at
     # request time, ~7 s on this machine.
     f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (pos, fn, area2)]
     labels, sums, last = _crease_groups(f64[0], np.ascontiguousarray(f, dtype=np.int64), f64[1], f64[2], cos_limit)
-    return _group_normals(pos, f, fn, labels, sums, last)
+    verts, normals, faces = _group_normals(pos, f, fn, labels, sums, last)
+    if not by_hash:
+        return verts, normals, faces, None
+    # Every output vertex is a copy of a welded one (a group lies in one vertex's fan), so welding the
+    # output gives the welded vertices it uses, still in the hash's order, renumbered by rank.
+    used = np.zeros(len(pos), dtype=bool)
+    used[f.ravel()[last]] = True
+    rank = np.cumsum(used) - 1
+    return verts, normals, faces, (pos[used], rank[f])
 
 
 def warm_up() -> None:

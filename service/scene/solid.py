@@ -72,7 +72,7 @@ class Solid:
 NOT_SOLID = Solid()
 
 
-def find(vertices: np.ndarray, faces: np.ndarray) -> Solid:
+def find(vertices: np.ndarray, faces: np.ndarray, welded: tuple[np.ndarray, np.ndarray] | None = None) -> Solid:
     """The mesh as solids: every edge, with coincident vertices welded (crease normals split them), shared
     by exactly two faces that run it in opposite directions once its holes are capped (Solid.caps), and every
     connected piece enclosing a volume of the same sign; otherwise NOT_SOLID (non-manifold, mixed winding, a
@@ -81,7 +81,8 @@ def find(vertices: np.ndarray, faces: np.ndarray) -> Solid:
         return NOT_SOLID
     v = np.asarray(vertices, dtype=np.float64)
     fi = np.asarray(faces, dtype=np.int64)
-    pos, f = weld(v, fi)
+    # (given: weld(v, fi), as normals.crease_normals_welded kept it)
+    pos, f = welded if welded is not None else weld(v, fi)
     if np.any((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])):
         return NOT_SOLID
     mesh_faces = len(f)

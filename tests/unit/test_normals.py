@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from service.scene.normals import crease_normals, crease_normals_numpy
+from service.scene import normals, solid
+from service.scene.normals import crease_normals, crease_normals_numpy, crease_normals_welded, weld
+from tests.conftest import shared_mesh
 
 MESHES = Path(__file__).resolve().parents[2] / "meshes"
 
@@ -67,6 +69,51 @@ def test_compiled_crease_normals_are_the_twins(name: str, crease: float) -> None
     assert np.array_equal(pos, pos_ref)
     # the corner angles' dot products are summed in another order than einsum's: last-bit differences
     np.testing.assert_allclose(normals, normals_ref, rtol=0, atol=1e-12)
+
+
+def _same_solid(a: solid.Solid, b: solid.Solid) -> bool:
+    fields = ("bounds", "vertex_piece", "caps", "cap_piece")
+    return (a.winding, a.faces) == (b.winding, b.faces) and all(
+        np.array_equal(getattr(a, k), getattr(b, k)) for k in fields
+    )
+
+
+@pytest.mark.parametrize("name", [*_cases(), "spot-unused-and-degenerate", "sphere-holed", "bunny"])
+def test_the_weld_crease_normals_keep_is_the_one_weld_makes_of_their_result(name: str) -> None:
+    """load_mesh hands solid.find the crease normals' weld rather than welding their result again: it must be
+    the very arrays weld makes (the same numbering, so the same pieces, in the same order), here with unused
+    and degenerate faces' vertices (welded first, then dropped) and on the bunny, whose holes are capped."""
+    if name == "bunny":  # extra coverage
+        m = trimesh.load(shared_mesh("stanford-bunny.obj"), force="mesh", process=False)
+        v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    elif name == "sphere-holed":  # two holes, capped
+        m = trimesh.creation.icosphere(3)
+        v, f = np.asarray(m.vertices), np.delete(np.asarray(m.faces), [0, 200], axis=0)
+    elif name == "spot-unused-and-degenerate":
+        v, f = _cases()["spot"]
+        v = np.r_[v, [[9.0, 9.0, 9.0]], v[:5]]  # an unused vertex and copies of five others
+        f = np.r_[f, [[0, 0, 1], [2, 3, 2]], len(v) - 5 + f[:40] % 5]
+    else:
+        v, f = _cases()[name]
+    v = v.astype(np.float32).astype(np.float64)  # as load_mesh hands them over
+    pos, _, faces, welded = crease_normals_welded(v, f, 30.0)
+    assert welded is not None
+    again = weld(pos.astype(np.float32).astype(np.float64), faces.astype(np.int64))
+    assert np.array_equal(welded[0], again[0]) and np.array_equal(welded[1], again[1])
+    out_v, out_f = pos.astype(np.float32), faces.astype(np.uint32)
+    found = solid.find(out_v, out_f, welded)
+    assert _same_solid(found, solid.find(out_v, out_f))
+    if name in ("sphere-holed", "bunny"):
+        assert found.winding == 1 and found.capped
+
+
+def test_a_weld_whose_hash_collides_keeps_no_weld(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Where the hash collides weld sorts rows instead and numbers otherwise: nothing is kept, find welds."""
+    key_of = normals.weld_hash
+    monkeypatch.setattr(normals, "weld_hash", lambda v: (key_of(v)[0], np.zeros(len(v), np.uint64)))
+    v, f = _cases()["box"]
+    _, _, faces, welded = crease_normals_welded(np.asarray(v, float), f, 30.0)
+    assert welded is None and len(faces) == 12
 
 
 def test_crease_angle_splits_where_it_should() -> None:

@@ -10,6 +10,7 @@ import trimesh
 
 from service.render.job import MeshData
 from service.scene import ground, solid
+from service.scene import mesh as mesh_module
 from service.scene.mesh import geometry_from_arrays, load_mesh
 from tests.conftest import project_mesh, shared_mesh
 
@@ -204,3 +205,38 @@ def test_the_rims_merge_is_setdiff_on_sorted_keys() -> None:
     for a, b in cases:
         a, b = a.astype(np.int64), b.astype(np.int64)
         assert np.array_equal(solid._missing(a, b), np.setdiff1d(a, b, assume_unique=True)), (len(a), len(b))
+
+
+def _holed_sphere() -> trimesh.Trimesh:
+    m = trimesh.creation.icosphere(3)
+    return trimesh.Trimesh(m.vertices, np.delete(m.faces, [0, 200], axis=0), process=False)
+
+
+def _parts(case: str) -> list[tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
+    """A file's parts as the parsers give them (vertices, faces, the file's normals or None)."""
+    sphere, box = _holed_sphere(), trimesh.creation.box()
+    bare = (np.asarray(sphere.vertices), np.asarray(sphere.faces), None)
+    moved = (np.asarray(box.vertices) + np.array([3.0, 0.0, 0.0]), np.asarray(box.faces))
+    return {
+        "holed": [bare],
+        "two-bare": [bare, (*moved, None)],  # one crease block of two parts
+        "own-and-bare": [(*moved, np.asarray(box.vertex_normals)), bare],  # a block of each
+    }[case]
+
+
+@pytest.mark.parametrize("case", ["holed", "two-bare", "own-and-bare", "spot-obj", "holed-stl"])
+def test_load_mesh_finds_the_solid_that_find_finds_on_its_arrays(case: str) -> None:
+    """load_mesh hands find the crease normals' weld when they made the whole mesh (normals.
+    crease_normals_welded): the solid is the one find makes welding the mesh itself, whichever blocks it has."""
+    if case == "spot-obj":
+        g = load_mesh(project_mesh("spot.obj").read_bytes(), "spot.obj")
+    elif case == "holed-stl":
+        g = load_mesh(_holed_sphere().export(file_type="stl"), "holed.stl")
+    else:
+        g = mesh_module._build(_parts(case), "smooth", 30.0, "id", case)
+    a, b = g.solid_hint, solid.find(g.vertices, g.faces)
+    assert a is not None and (a.winding, a.faces) == (b.winding, b.faces)
+    for k in ("bounds", "vertex_piece", "caps", "cap_piece"):
+        assert np.array_equal(getattr(a, k), getattr(b, k)), k
+    if case != "spot-obj":
+        assert a.winding == 1 and a.capped
