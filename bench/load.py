@@ -40,14 +40,22 @@ def _percentile(xs: list[float], q: float) -> float:
 
 
 def run_cell(
-    url: str, clients: int, seconds: float, cached: bool, mesh: bytes, server: ServerProcess | None = None
+    url: str,
+    clients: int,
+    seconds: float,
+    cached: bool,
+    mesh: bytes,
+    server: ServerProcess | None = None,
+    view: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """``clients`` threads rendering for ``seconds``; with ``server``, also the CPU each render cost the
-    server process and its workers (the renders/s a machine can give is its cores over their sum)."""
+    """``clients`` threads rendering ``view`` (VIEW unless given) for ``seconds``; with ``server``, also the CPU
+    each render cost the server process and its workers (the renders/s a machine can give is its cores over
+    their sum)."""
+    view = VIEW if view is None else view
     mesh_id = None
     if cached:
         mesh_id = httpx.post(url + "/v1/meshes", files={"mesh": ("bunny.obj", mesh)}, timeout=120).json()["mesh_id"]
-        httpx.post(url + "/v1/render", data={"params": json.dumps({**VIEW, "mesh_id": mesh_id})}, timeout=120)
+        httpx.post(url + "/v1/render", data={"params": json.dumps({**view, "mesh_id": mesh_id})}, timeout=120)
     latencies: list[float] = []
     statuses: dict[int, int] = {}
     lock = threading.Lock()
@@ -58,10 +66,10 @@ def run_cell(
             while time.monotonic() < end:
                 t0 = time.perf_counter()
                 if cached:
-                    r = http.post("/v1/render/ao.png", data={"params": json.dumps({**VIEW, "mesh_id": mesh_id})})
+                    r = http.post("/v1/render/ao.png", data={"params": json.dumps({**view, "mesh_id": mesh_id})})
                 else:
                     r = http.post(
-                        "/v1/render/ao.png", data={"params": json.dumps(VIEW)}, files={"mesh": ("bunny.obj", mesh)}
+                        "/v1/render/ao.png", data={"params": json.dumps(view)}, files={"mesh": ("bunny.obj", mesh)}
                     )
                 dt = time.perf_counter() - t0
                 with lock:
@@ -95,6 +103,29 @@ def run_cell(
         "p99_ms": _percentile(latencies, 99) * 1000,
         "statuses": statuses,
     }
+
+
+# The methods by name beside the default (what a request naming none gets): the targets of issue 12 were set
+# when the default was the hemisphere; the chart has since made it rtao (docs/accuracy.md).
+BY_METHOD = ("default", "hemisphere", "hbao", "gtao", "ssrt", "rtao")
+
+
+def by_method(url: str, mesh: bytes, server: ServerProcess, seconds: float) -> list[dict[str, Any]]:
+    """Each of BY_METHOD on the cached bunny view: one client's latency and 8 clients' renders/s (with the CPU
+    a render cost), in turn on one server; ``used``: the method, samples and resolution the service chose."""
+    rows = []
+    for name in BY_METHOD:
+        view = VIEW if name == "default" else {**VIEW, "method": name}
+        r = httpx.post(url + "/v1/render/ao.png", data={"params": json.dumps(view)}, files={"mesh": ("b.obj", mesh)})
+        r.raise_for_status()
+        meta = json.loads(r.headers["x-ssao-meta"])
+        half = " at half resolution" if meta.get("ao_resolution") == "half" else ""
+        used = f"{r.headers['x-ssao-method']} ({r.headers['x-ssao-samples']}){half}"
+        one = run_cell(url, 1, seconds, True, mesh, view=view)
+        eight = run_cell(url, 8, seconds, True, mesh, server, view=view)
+        rows.append({"method": name, "used": used, "single": one, "saturated": eight})
+        print(f"{name} ({used}): 1 client {one['p50_ms']:.0f} ms, 8 clients {eight['renders_per_s']:.1f}/s", flush=True)
+    return rows
 
 
 def orbit_ratio(url: str, mesh: bytes, n: int = 24) -> dict[str, float]:
@@ -299,6 +330,7 @@ def main() -> None:
                 print("orbit:", results["orbit"], flush=True)
                 results["request_split"] = request_split(s.url, mesh)
                 print("request split:", results["request_split"], flush=True)
+                results["by_method"] = by_method(s.url, mesh, s, seconds)
     with ServerProcess(workers=default_workers, queue_size=2) as s:
         results["saturation"] = saturation(s.url, mesh)
         print("saturation:", results["saturation"], flush=True)
@@ -383,6 +415,15 @@ def targets(r: dict[str, Any], lim: dict[str, Any] | None) -> str:
         )
     if one is not None:
         out.append(f"| a single cached 512² view, p50 end to end | {one['p50_ms']:.0f} ms | <= 30 ms |")
+    rows = {m["method"]: m for m in r.get("by_method", [])}
+    if "hemisphere" in rows and "default" in rows:
+        h, d = rows["hemisphere"], rows["default"]
+        out.append(
+            "| the same two, by method (the table above): the hemisphere, the default when the targets were set, "
+            f"and today's default, {d['used']} | hemisphere {h['saturated']['renders_per_s']:.1f} renders/s, "
+            f"{h['single']['p50_ms']:.0f} ms; default {d['saturated']['renders_per_s']:.1f} renders/s, "
+            f"{d['single']['p50_ms']:.0f} ms | >= 40, <= 30 ms |"
+        )
     return "\n".join(out)
 
 
@@ -428,6 +469,20 @@ def tables(r: dict[str, Any], lim: dict[str, Any] | None = None) -> str:
             f"| 24 requests each carrying the file, every one re-parsed | {o['reparsed_ms_per_view']:.0f} | "
             f"{o['ratio_reparsed']:.2f} |",
         ]
+    if "by_method" in r:
+        out += [
+            "\n## By method (cached mesh, the default pool, one after another)\n",
+            "| method | what the service ran | 1 client: p50 ms | 8 clients: renders/s | p50 ms | CPU ms a render: "
+            "server + workers |",
+            "|---|---|---|---|---|---|",
+        ]
+        for m in r["by_method"]:
+            one, sat = m["single"], m["saturated"]
+            cpu = f"{sat['cpu_ms_server']:.1f} + {sat['cpu_ms_workers']:.1f}" if "cpu_ms_workers" in sat else "-"
+            out.append(
+                f"| {m['method']} | {m['used']} | {one['p50_ms']:.0f} | {sat['renders_per_s']:.1f} | "
+                f"{sat['p50_ms']:.0f} | {cpu} |"
+            )
     s = r["saturation"]
     out += [
         "\n## A saturated pool\n",
