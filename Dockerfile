@@ -17,9 +17,10 @@ WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY service/ service/
 COPY shaders/ shaders/
+COPY packages/constraints.txt packages/
 # A regular (not editable) install: the shaders travel inside the package as service.shaders. pip leaves
 # the .pyc files in place, so a read-only container starts without compiling anything.
-RUN pip install --no-cache-dir . \
+RUN pip install --no-cache-dir -c packages/constraints.txt . \
  && python -c "import service.cli, service.api.app, moderngl, trimesh, embreex"
 
 # ---- base: Mesa EGL (llvmpipe), a non-root user, the venv ---------------------------------------------------

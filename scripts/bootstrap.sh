@@ -31,14 +31,15 @@ fi
 extras=""
 [ $want_test = 1 ] && extras="[test]"
 stamp=".venv/.installed${extras}"
-digest=$(sha256sum pyproject.toml | cut -c1-16)
+digest=$(cat pyproject.toml packages/constraints.txt | sha256sum | cut -c1-16)
 if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$digest" ]; then
   echo "bootstrap: installing ssao-service${extras} into .venv" >&2
   .venv/bin/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
-  .venv/bin/python -m pip install -q -e ".${extras}" 2>&1 | grep -vE '^WARNING: (Location|Skipping)' || true
+  # Within the tested versions (packages/constraints.txt says why and how to update them).
+  .venv/bin/python -m pip install -q -c packages/constraints.txt -e ".${extras}" 2>&1 | grep -vE '^WARNING: (Location|Skipping)' || true
   .venv/bin/python -c 'import service, moderngl, trimesh, embreex' # fail here, not in the first request
   echo "$digest" > "$stamp"
 fi

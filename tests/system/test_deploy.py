@@ -225,6 +225,7 @@ def installed_wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
         if stage == "build" and instr == "COPY":
             *sources, _ = shlex.split(args)
             for s in sources:
+                (src / s).parent.mkdir(parents=True, exist_ok=True)
                 (shutil.copytree if (ROOT / s).is_dir() else shutil.copy2)(ROOT / s, src / s.rstrip("/"))
     wheels, site = tmp_path / "wheels", tmp_path / "site"
     pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]

@@ -53,7 +53,9 @@ def _meshes() -> list[tuple[np.ndarray, np.ndarray]]:
 def test_corner_angles_and_mean_normals_are_their_twins(case: int) -> None:
     v, f = _meshes()[case]
     angles = kernels.corner_angles(v, f)
-    assert angles.tobytes() == kernels.corner_angles_numpy(v, f).tobytes()
+    # Within an ulp, not bit for bit: the kernel's atan2 is libm's, NumPy's (2.4: vectorised) may round the
+    # other way (116 of 3840 corners, 2.2e-16 at most).
+    np.testing.assert_array_max_ulp(angles, kernels.corner_angles_numpy(v, f), maxulp=1)
     src = source_from_arrays(v, f, normals="smooth")
     welded, count = bk.weld_ids(src.vertices)
     corner = welded[src.faces.reshape(-1)]
