@@ -33,7 +33,8 @@ from service.scene.camera import Camera, pixel_rays_world
 
 
 class TracerCache:
-    """Embree scenes by mesh id, least recently used first out."""
+    """Embree scenes by mesh id, least recently used first out; built without Embree's robust mode (10-15%
+    more rays a second; what it answers otherwise: service/render/embree_native.py)."""
 
     def __init__(self, size: int) -> None:
         self.size = max(int(size), 1)
@@ -52,7 +53,7 @@ class TracerCache:
             return
         if self._builder is None:
             self._builder = ThreadPoolExecutor(1, thread_name_prefix="bvh")
-        self._pending[mesh.mesh_id] = self._builder.submit(Tracer, mesh.vertices, mesh.faces)
+        self._pending[mesh.mesh_id] = self._builder.submit(Tracer, mesh.vertices, mesh.faces, False)
         while len(self._pending) > self.size:  # a frame that failed before its trace left one behind
             self._pending.popitem(last=False)
 
@@ -62,7 +63,7 @@ class TracerCache:
             self._tracers.move_to_end(mesh.mesh_id)
             return tracer
         pending = self._pending.pop(mesh.mesh_id, None)
-        tracer = pending.result() if pending is not None else Tracer(mesh.vertices, mesh.faces)
+        tracer = pending.result() if pending is not None else Tracer(mesh.vertices, mesh.faces, False)
         self._tracers[mesh.mesh_id] = tracer
         while len(self._tracers) > self.size:
             self._tracers.popitem(last=False)

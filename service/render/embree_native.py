@@ -9,10 +9,17 @@ and :func:`occlusion_ao` makes a point's rays (``ray_kernels.occlusion_rays``, b
 batch, traces them eight at a time (``rtcOccluded8``: neighbouring points' rays; 15-25% over one ray a call
 on the bunny's 2.3 M rays) and keeps only the open fraction.
 
-Same flags as embreex (``RTC_SCENE_FLAG_ROBUST``, the default build quality), the same vertex layout (16-byte
-stride), ``tnear`` 0, so an occlusion query answers what embreex's does; the tests hold the two equal ray for
-ray. Closest hits (the tracer's primary rays) are service/render/embree_hits.py's, on the same scene; ``run``
-with ``query='INTERSECT'`` or ``output`` still goes to an embreex scene, built on first use.
+With ``robust`` (embreex's own flag, ``RTC_SCENE_FLAG_ROBUST``), the default build quality, the same vertex
+layout (16-byte stride) and ``tnear`` 0, an occlusion query answers what embreex's does; the tests hold the two
+equal ray for ray. Without it (the render worker's scenes: cpu_methods.TracerCache), Embree's faster
+intersection: the 493k AO rays of the default's 512² bunny frame 23.1-23.5 -> 27.1-27.5 M rays/s on two
+threads (two interleaved runs). It answers otherwise only for rays that start on a surface (robust mode sees
+that surface at t = 0; the service lifts every origin off it), and for a rare ray that slips between two
+triangles at their shared edge, towards open: the 54 bench views at 256² (rtao, 256 rays) differ in 9 pixels
+by one ray each, and not at all with the default's 16 (tests/unit/test_embree_native.py).
+
+Closest hits (the tracer's primary rays) are service/render/embree_hits.py's, on the same scene; ``run`` with
+``query='INTERSECT'`` or ``output`` still goes to an embreex scene, built on first use.
 
 :func:`available` is false (and the tracer keeps to embreex) where the library cannot be found or is not
 Embree 4; ``SSAO_EMBREE_NATIVE=false`` (service.settings) turns this module off.
@@ -149,11 +156,12 @@ class NativeScene:
     """One committed Embree triangle scene. ``run`` answers ``query='OCCLUDED'`` itself (embreex's convention:
     int32 0 = hit, -1 = miss) and hands anything else to an embreex scene of the same mesh, built once."""
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, robust: bool = True) -> None:
         lib = _library()
         if lib is None:
             raise RuntimeError(f"native Embree unavailable: {_WHY}")
         self.lib = lib
+        self.robust = robust
         self.mesh = (vertices, faces)  # as Embree was given them (float32, int32)
         self._embreex: Any = None
         self._embreex_lock = threading.Lock()
@@ -162,7 +170,7 @@ class NativeScene:
         if not scene:
             raise MemoryError("rtcNewScene failed")
         self.handle = int(scene)
-        lib.scene_flags(scene, _ROBUST)
+        lib.scene_flags(scene, _ROBUST if robust else 0)
         geom = lib.new_geometry(lib.device, _TRIANGLE)
         nv, nf = len(vertices), len(faces)
         vbuf = lib.new_buffer(geom, _VERTEX, 0, _FLOAT3, 16, nv)

@@ -160,7 +160,9 @@ class Tracer:
     """One triangle mesh in an Embree scene, built once; queries are thread-safe (Embree's committed scenes
     are read-only during traversal)."""
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, robust: bool = True) -> None:
+        """``robust``: Embree's watertight intersection (embree_native's module note: what the fast mode
+        answers otherwise, and what it saves); the references keep it, the render worker's rtao does not."""
         v = np.asarray(vertices)
         f = np.asarray(faces)
         if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
@@ -181,7 +183,7 @@ class Tracer:
         if len(self.faces):
             if embree_native.available():
                 # Embree's own buffers and a compiled ray loop (embree_native: the bunny's scene 130 -> 25 ms)
-                self._scene = embree_native.NativeScene(self.vertices, self.faces)
+                self._scene = embree_native.NativeScene(self.vertices, self.faces, robust)
             else:
                 self._scene = rtcore_scene.EmbreeScene()
                 mesh_construction.TriangleMesh(self._scene, self.vertices, self.faces)

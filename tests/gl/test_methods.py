@@ -145,9 +145,10 @@ def test_a_traced_frame_builds_its_scene_beside_the_raster_passes(pipeline, monk
     built: list[str] = []
     real = cpu_methods.Tracer
 
-    def tracer(vertices, faces):
+    def tracer(vertices, faces, robust=True):
         built.append(threading.current_thread().name)
-        return real(vertices, faces)
+        assert not robust  # the fast mode (embree_native)
+        return real(vertices, faces, robust)
 
     monkeypatch.setattr(cpu_methods, "Tracer", tracer)
     for name, method in (("prefetch-screen", "hemisphere"), ("prefetch-traced", "rtao")):

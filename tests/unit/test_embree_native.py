@@ -163,6 +163,39 @@ def test_ambient_occlusion_is_embreex_s_bit_for_bit(monkeypatch: pytest.MonkeyPa
         assert tracer.occlusion(prepared, 0.7, rays, part=part, index=pick).tobytes() == alone.tobytes()
 
 
+def test_the_fast_mode_answers_otherwise_only_from_a_surface() -> None:
+    """Without robust mode (the render worker's scenes) an occlusion ray answers as the robust scene's, but
+    for rays that start on a surface (robust mode sees it at t = 0) or have no length; AO from lifted points
+    as the service traces them: the same but for a rare ray slipping through an edge, towards open."""
+    v, f = _scene()
+    v32, f32 = v.astype(np.float32), f.astype(np.int32)
+    fast, robust = embree_native.NativeScene(v32, f32, robust=False), embree_native.NativeScene(v32, f32)
+    assert not fast.robust and robust.robust
+    n = 20000
+    o, d, t = _rays(np.random.default_rng(11), n)
+    differ = np.flatnonzero(fast.run(o, d, dists=t, query="OCCLUDED") != robust.run(o, d, dists=t, query="OCCLUDED"))
+    on_face = (differ >= n // 4) & (differ < n // 4 + 64)
+    assert len(differ) and (on_face | (t[differ] <= 1e-30)).all(), differ[~on_face]
+    mesh = trimesh.Trimesh(v, f, process=False)
+    p, fi = trimesh.sample.sample_surface(mesh, 4000, seed=5)
+    nrm = mesh.face_normals[fi]
+    a_fast, a_robust = (
+        rt.Tracer(v, f, robust=r).ambient_occlusion(p + 1e-4 * nrm, nrm, 0.7, 64, seed=2) for r in (False, True)
+    )
+    assert 0.3 < a_robust.mean() < 0.99
+    assert (a_fast >= a_robust).all() and np.count_nonzero(a_fast != a_robust) <= 2
+
+
+def test_the_render_worker_traces_in_the_fast_mode() -> None:
+    from service.render.job import MeshData
+
+    v, f = _scene()
+    mesh = MeshData("fast", v.astype(np.float32), np.zeros_like(v, dtype=np.float32), f.astype(np.uint32))
+    scene = cpu_methods.TracerCache(2).get(mesh).native
+    assert scene is not None and not scene.robust
+    assert rt.Tracer(v, f).native.robust  # the references' (bench/reference_cache.py) and the bakes'
+
+
 @pytest.fixture
 def fresh_settings() -> Iterator[None]:
     get_settings.cache_clear()
