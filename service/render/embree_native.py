@@ -12,11 +12,12 @@ on the bunny's 2.3 M rays) and keeps only the open fraction.
 With ``robust`` (embreex's own flag, ``RTC_SCENE_FLAG_ROBUST``), the default build quality, the same vertex
 layout (16-byte stride) and ``tnear`` 0, an occlusion query answers what embreex's does; the tests hold the two
 equal ray for ray. Without it (the render worker's scenes: cpu_methods.TracerCache), Embree's faster
-intersection: the 493k AO rays of the default's 512² bunny frame 23.1-23.5 -> 27.1-27.5 M rays/s on two
-threads (two interleaved runs). It answers otherwise only for rays that start on a surface (robust mode sees
-that surface at t = 0; the service lifts every origin off it), and for a rare ray that slips between two
-triangles at their shared edge, towards open: the 54 bench views at 256² (rtao, 256 rays) differ in 9 pixels
-by one ray each, and not at all with the default's 16 (tests/unit/test_embree_native.py).
+intersection: the 493k AO rays of the default's 512² frame of the bunny on a floor (bench view
+stanford-bunny/front) 23.1-23.5 -> 27.1-27.5 M rays/s on two threads (two interleaved runs). It answers
+otherwise only for rays that start on a surface (robust mode sees that surface at t = 0; the service lifts
+every origin off it), and for a rare ray that slips between two triangles at their shared edge, towards
+open: the 54 bench views at 256² (rtao, 256 rays) differ in 9 pixels by one ray each, and not at all with
+the default's 16 (tests/unit/test_embree_native.py).
 
 Closest hits (the tracer's primary rays) are service/render/embree_hits.py's, on the same scene; ``run`` with
 ``query='INTERSECT'`` or ``output`` still goes to an embreex scene, built on first use.
