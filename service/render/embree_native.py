@@ -17,7 +17,10 @@ stanford-bunny/front) 23.1-23.5 -> 27.1-27.5 M rays/s on two threads (two interl
 otherwise only for rays that start on a surface (robust mode sees that surface at t = 0; the service lifts
 every origin off it), and for a rare ray that slips between two triangles at their shared edge, towards
 open: the 54 bench views at 256² (rtao, 256 rays) differ in 9 pixels by one ray each, and not at all with
-the default's 16 (tests/unit/test_embree_native.py).
+the default's 16 (tests/unit/test_embree_native.py). The bakes keep robust mode: their points sit on the
+mesh's vertices, whose rays leave along the faces that meet there, and per-vertex bakes of the six shared
+meshes (256 rays, on a ground) came out the same but for one Suzanne vertex 17 rays more open (0.066), for
+15-20% less time.
 
 Closest hits (the tracer's primary rays) are service/render/embree_hits.py's, on the same scene; ``run`` with
 ``query='INTERSECT'`` or ``output`` still goes to an embreex scene, built on first use.
