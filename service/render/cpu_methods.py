@@ -33,8 +33,8 @@ from service.scene.camera import Camera, pixel_rays_world
 
 
 class TracerCache:
-    """Embree scenes by mesh id, least recently used first out; built without Embree's robust mode (10-15%
-    more rays a second; what it answers otherwise: service/render/embree_native.py)."""
+    """Embree scenes by mesh id, least recently used first out; built without Embree's robust mode (the
+    default's bunny frame 17% more rays a second; what it answers otherwise: service/render/embree_native.py)."""
 
     def __init__(self, size: int) -> None:
         self.size = max(int(size), 1)
