@@ -33,11 +33,13 @@ from service.scene.camera import Camera, pixel_rays_world
 
 
 class TracerCache:
-    """Embree scenes by mesh id, least recently used first out; built without Embree's robust mode (the
-    default's bunny frame 17% more rays a second; what it answers otherwise: service/render/embree_native.py)."""
+    """Embree scenes by mesh id, least recently used first out. rtao's are built without Embree's robust mode
+    (the default's bunny frame 17% more rays a second; what it answers otherwise:
+    service/render/embree_native.py); the reference method's keep it, the truth the benchmarks hold."""
 
-    def __init__(self, size: int) -> None:
+    def __init__(self, size: int, robust: bool = False) -> None:
         self.size = max(int(size), 1)
+        self.robust = robust
         self._tracers: OrderedDict[str, Tracer] = OrderedDict()
         self._pending: OrderedDict[str, Future[Tracer]] = OrderedDict()
         self._builder: ThreadPoolExecutor | None = None
@@ -53,7 +55,7 @@ class TracerCache:
             return
         if self._builder is None:
             self._builder = ThreadPoolExecutor(1, thread_name_prefix="bvh")
-        self._pending[mesh.mesh_id] = self._builder.submit(Tracer, mesh.vertices, mesh.faces, False)
+        self._pending[mesh.mesh_id] = self._builder.submit(Tracer, mesh.vertices, mesh.faces, self.robust)
         while len(self._pending) > self.size:  # a frame that failed before its trace left one behind
             self._pending.popitem(last=False)
 
@@ -63,7 +65,7 @@ class TracerCache:
             self._tracers.move_to_end(mesh.mesh_id)
             return tracer
         pending = self._pending.pop(mesh.mesh_id, None)
-        tracer = pending.result() if pending is not None else Tracer(mesh.vertices, mesh.faces, False)
+        tracer = pending.result() if pending is not None else Tracer(mesh.vertices, mesh.faces, self.robust)
         self._tracers[mesh.mesh_id] = tracer
         while len(self._tracers) > self.size:
             self._tracers.popitem(last=False)
@@ -434,12 +436,13 @@ def register_cpu_methods(pipeline: Any) -> None:
     ray_kernels.warm_up()  # compile or load the kernels now, not in the first rtao request
     embree_native.warm_up()
     embree_hits.warm_up()
-    tracers = TracerCache(getattr(pipeline, "mesh_cache_size", 8))
-    pipeline.prefetch_tracer = tracers.prefetch
+    size = getattr(pipeline, "mesh_cache_size", 8)
+    tracers, truth = TracerCache(size), TracerCache(size, robust=True)
+    pipeline.prefetch_tracer = lambda job, mesh: (truth if job.method == "reference" else tracers).prefetch(job, mesh)
     pipeline.cpu_methods["rtao"] = lambda job, gbuf, mesh, surface=None, level=0: rtao(
         tracers, job, gbuf, mesh, surface, level
     )
     # (the reference always rasterises the full mesh: plan.py draws it no level)
     pipeline.cpu_methods["reference"] = lambda job, gbuf, mesh, surface=None, level=0: reference(
-        tracers, job, gbuf, mesh, surface
+        truth, job, gbuf, mesh, surface
     )

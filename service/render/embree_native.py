@@ -11,7 +11,7 @@ on the bunny's 2.3 M rays) and keeps only the open fraction.
 
 With ``robust`` (embreex's own flag, ``RTC_SCENE_FLAG_ROBUST``), the default build quality, the same vertex
 layout (16-byte stride) and ``tnear`` 0, an occlusion query answers what embreex's does; the tests hold the two
-equal ray for ray. Without it (the render worker's scenes: cpu_methods.TracerCache), Embree's faster
+equal ray for ray. Without it (rtao's scenes in the render worker: cpu_methods.TracerCache), Embree's faster
 intersection: the 493k AO rays of the default's 512² frame of the bunny on a floor (bench view
 stanford-bunny/front) 23.1-23.5 -> 27.1-27.5 M rays/s on two threads (two interleaved runs). It answers
 otherwise only for rays that start on a surface (robust mode sees that surface at t = 0; the service lifts

@@ -143,22 +143,25 @@ def test_a_traced_frame_builds_its_scene_beside_the_raster_passes(pipeline, monk
     from service.render import cpu_methods
 
     built: list[str] = []
+    robust: list[bool] = []
     real = cpu_methods.Tracer
 
-    def tracer(vertices, faces, robust=True):
+    def tracer(vertices, faces, watertight=True):
         built.append(threading.current_thread().name)
-        assert not robust  # the fast mode (embree_native)
-        return real(vertices, faces, robust)
+        robust.append(watertight)
+        return real(vertices, faces, watertight)
 
     monkeypatch.setattr(cpu_methods, "Tracer", tracer)
-    for name, method in (("prefetch-screen", "hemisphere"), ("prefetch-traced", "rtao")):
+    for name, method in (("prefetch-screen", "hemisphere"), ("prefetch-traced", "rtao"), ("prefetch-ref", "reference")):
         g = combine([box((1, 1, 1), (0, 0, 0)), box((4, 0.1, 4), (0, -0.55, 0))], name)
         camera = make_camera(g, eye=(1.5, 1.2, 2.0), target=(0, 0, 0), width=48, height=32)
         before = len(built)
         render(pipeline, g, camera, method=method, radius=0.5)
         render(pipeline, g, camera, method=method, radius=0.5)  # the cached scene: no second build
-        assert len(built) - before == (1 if method == "rtao" else 0), (method, built)
-    assert built[-1].startswith("bvh")  # built by the prefetch's thread, not by the trace
+        assert len(built) - before == (0 if method == "hemisphere" else 1), (method, built)
+        assert all(b.startswith("bvh") for b in built)  # built by the prefetch's thread, not by the trace
+    # rtao's scene without Embree's robust mode, the reference's with it (embree_native)
+    assert robust == [False, True]
     # a job whose worker holds no mesh data (it resends it) starts nothing
     g = combine([box((1, 1, 1), (0, 0, 0))], "prefetch-job")
     camera = make_camera(g, (1.5, 1.2, 2.0), (0, 0, 0))

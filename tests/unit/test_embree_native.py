@@ -164,7 +164,7 @@ def test_ambient_occlusion_is_embreex_s_bit_for_bit(monkeypatch: pytest.MonkeyPa
 
 
 def test_the_fast_mode_answers_otherwise_only_from_a_surface() -> None:
-    """Without robust mode (the render worker's scenes) an occlusion ray answers as the robust scene's, but
+    """Without robust mode (rtao's scenes in the render worker) an occlusion ray answers as the robust scene's, but
     for rays that start on a surface (robust mode sees it at t = 0) or have no length; AO from lifted points
     as the service traces them: the same but for a rare ray slipping through an edge, towards open."""
     v, f = _scene()
@@ -193,7 +193,8 @@ def test_the_render_worker_traces_in_the_fast_mode() -> None:
     mesh = MeshData("fast", v.astype(np.float32), np.zeros_like(v, dtype=np.float32), f.astype(np.uint32))
     scene = cpu_methods.TracerCache(2).get(mesh).native
     assert scene is not None and not scene.robust
-    assert rt.Tracer(v, f).native.robust  # the references' (bench/reference_cache.py) and the bakes'
+    assert cpu_methods.TracerCache(2, robust=True).get(mesh).native.robust  # the reference method's
+    assert rt.Tracer(v, f).native.robust  # the benchmarks' references (bench/reference_cache.py), the bakes'
 
 
 @pytest.fixture
