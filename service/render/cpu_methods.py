@@ -437,12 +437,18 @@ def register_cpu_methods(pipeline: Any) -> None:
     embree_native.warm_up()
     embree_hits.warm_up()
     size = getattr(pipeline, "mesh_cache_size", 8)
-    tracers, truth = TracerCache(size), TracerCache(size, robust=True)
-    pipeline.prefetch_tracer = lambda job, mesh: (truth if job.method == "reference" else tracers).prefetch(job, mesh)
+    # Each CPU method's scenes, in the mode it traces in (TracerCache): the reference keeps robust mode.
+    caches = {"rtao": TracerCache(size), "reference": TracerCache(size, robust=True)}
+
+    def prefetch(job: RenderJob, mesh: MeshData | None) -> None:
+        if job.method in caches:
+            caches[job.method].prefetch(job, mesh)
+
+    pipeline.prefetch_tracer = prefetch
     pipeline.cpu_methods["rtao"] = lambda job, gbuf, mesh, surface=None, level=0: rtao(
-        tracers, job, gbuf, mesh, surface, level
+        caches["rtao"], job, gbuf, mesh, surface, level
     )
     # (the reference always rasterises the full mesh: plan.py draws it no level)
     pipeline.cpu_methods["reference"] = lambda job, gbuf, mesh, surface=None, level=0: reference(
-        truth, job, gbuf, mesh, surface
+        caches["reference"], job, gbuf, mesh, surface
     )
