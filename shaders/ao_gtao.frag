@@ -18,6 +18,13 @@
 // surfaces) fade out sooner. Steps along a slice are distributed as s^power (power > 1 crowds them near
 // the centre, where the horizon matters most).
 //
+// Refinement (REFINE), as hbao's (shaders/ao_hbao.frag says why): per side, the interval where a surface
+// above the tangent plane first left the falloff's range is bisected after the march. Measured (54 bench
+// views at 256², 16 samples, pooled PSNR training / held-out): 24.12 / 24.00 -> 24.17 / 24.78 dB with 2
+// fetches a side (1 fetch: 24.24 / 24.58, 3: 24.16 / 24.83), the AO pass 1.23-1.24x the time (512², bunny
+// front and cornell), where 32 samples without it (two slices, about 2x) gave 24.50 / 24.41. The tuned
+// parameters searched again with it (bench/tune.py) did not generalise better and stay.
+//
 // Split of u_samples (= depth fetches): pairs = samples / 2 (one fetch on each side per step);
 // steps = min(pairs, 8), slices = pairs / steps: 8 -> 1 slice x 4 steps, 16 -> 1x8, 32 -> 2x8, 64 -> 4x8.
 #include "packing.glsl"
@@ -49,6 +56,9 @@ const int MAX_STEPS = 8;
 // Floor of the projected normal's length when a sample's elevation is measured in its own plane:
 // 8-bit normals are off by up to ~0.004, which a plane grazing the surface would amplify by 1/|n_q|.
 const float MIN_PROJECTED_NORMAL = 0.1;
+#ifndef REFINE
+#define REFINE 2  // bisection fetches a side (the header's refinement)
+#endif
 
 // Bent normal of a slice (NumPy twin: service/render/bent.py, gtao_slice_bent): ∫_0^h w(theta)
 // cos(theta - gamma) |sin theta| dtheta with w = cos(theta) v + sin(theta) o (o: the slice's unit direction
@@ -61,6 +71,35 @@ vec2 slice_bent(float h, float cos_g, float sin_g) {
     float sh3 = sh * sh * sh;
     float ch3 = ch * ch * ch;
     return vec2(cos_g * (1.0 - ch3) + sin_g * sh3, cos_g * sh3 + sin_g * (2.0 - 3.0 * ch + ch3)) / 3.0;
+}
+
+// What one sample at texel q tells side `side`'s horizon: the horizon cosine it implies, faded towards the
+// side's lowest (`low`) by the distance falloff; `low` where it is background or below the tangent plane.
+// reach: 0 inside the falloff's range, 1 past it above the tangent plane (a surface left the range), 2 past it
+// below the plane, -1 background.
+float sample_horizon(ivec2 q, vec3 p, vec3 n, vec3 v, float gamma, int side, float low, float falloff_mul,
+                     float falloff_add, vec2 size, out float reach) {
+    vec4 ts = texelFetch(u_gbuffer, q, 0);
+    reach = -1.0;
+    if (is_background(ts)) return low;
+    vec3 delta = texel_position(q, ts, size, u_ndc_scale, u_ndc_offset, u_far) - p;
+    float fb = length(vec3(delta.xy, delta.z * (1.0 + u_thickness)));
+    float w = clamp(fb * falloff_mul + falloff_add, 0.0, 1.0);
+    reach = w > 0.0 ? 0.0 : 1.0;
+    if (dot(n, delta) <= 0.0) { reach *= 2.0; return low; }  // below the tangent plane nothing occludes
+    float dist = length(delta);
+    // The texel centre lies up to half a texel off the slice plane; where the slice is oblique to the
+    // surface, its angle to v can put a sample lying on the surface above the slice's tangent line (planes
+    // and convex shapes would darken). So the sample's elevation e above the tangent line is measured in its
+    // own plane (eye, pixel, sample), sin e = n·d / (|d| |n_q|) with n_q the normal projected into that
+    // plane, and carried into the slice: horizon angle = tangent angle (gamma ± pi/2) -/+ e. |n_q| is floored
+    // (MIN_PROJECTED_NORMAL) so that the 8-bit normal's error is not amplified without bound.
+    vec3 a = cross(delta, v);
+    float a2 = max(dot(a, a), 1e-30);
+    float nq_len = sqrt(max(1.0 - dot(n, a) * dot(n, a) / a2, 0.0));
+    float e = asin(clamp(dot(n, delta) / (max(nq_len, MIN_PROJECTED_NORMAL) * dist), 0.0, 1.0));
+    float shc = side == 0 ? cos(max(gamma + HALF_PI - e, 0.0)) : cos(min(gamma - HALF_PI + e, 0.0));
+    return mix(low, shc, w);
 }
 
 void main() {
@@ -110,6 +149,7 @@ void main() {
         float hc0 = low0;
         float hc1 = low1;
         float min_s = 1.3 / max(length(omega), 1e-6);  // keep off the centre texel
+        vec2 lo = vec2(0.0), hi = vec2(-1.0);  // per side: the last step in range, the first out of it
         for (int j = 0; j < steps; ++j) {
             float s = (float(j) + fract(step_noise + float(i + j * slices) * 0.618034)) / float(steps);
             s = pow(s, u_power) + min_s;
@@ -117,30 +157,36 @@ void main() {
             for (int side = 0; side < 2; ++side) {
                 ivec2 q = ivec2(floor(vec2(px) + 0.5 + (side == 0 ? off : -off)));
                 if (q == px || any(lessThan(q, ivec2(0))) || any(greaterThanEqual(q, isize))) continue;
-                vec4 ts = texelFetch(u_gbuffer, q, 0);
-                if (is_background(ts)) continue;
-                vec3 delta = texel_position(q, ts, size, u_ndc_scale, u_ndc_offset, u_far) - p;
-                float dist = length(delta);
-                if (dot(n, delta) <= 0.0) continue;  // below the tangent plane nothing occludes
-                // The texel centre lies up to half a texel off the slice plane; where the slice is
-                // oblique to the surface, its angle to v can put a sample lying on the surface above the
-                // slice's tangent line (planes and convex shapes would darken). So the sample's elevation
-                // e above the tangent line is measured in its own plane (eye, pixel, sample),
-                // sin e = n·d / (|d| |n_q|) with n_q the normal projected into that plane, and carried
-                // into the slice: horizon angle = tangent angle (gamma ± pi/2) -/+ e. |n_q| is floored
-                // (MIN_PROJECTED_NORMAL) so that the 8-bit normal's error is not amplified without bound.
-                vec3 a = cross(delta, v);
-                float a2 = max(dot(a, a), 1e-30);
-                float nq_len = sqrt(max(1.0 - dot(n, a) * dot(n, a) / a2, 0.0));
-                float e = asin(clamp(dot(n, delta) / (max(nq_len, MIN_PROJECTED_NORMAL) * dist), 0.0, 1.0));
-                float shc = side == 0 ? cos(max(gamma + HALF_PI - e, 0.0))
-                                      : cos(min(gamma - HALF_PI + e, 0.0));
-                float fb = length(vec3(delta.xy, delta.z * (1.0 + u_thickness)));
-                float w = clamp(fb * falloff_mul + falloff_add, 0.0, 1.0);
-                if (side == 0) hc0 = max(hc0, mix(low0, shc, w));
-                else hc1 = max(hc1, mix(low1, shc, w));
+                float reach;
+                float hc = sample_horizon(q, p, n, v, gamma, side, side == 0 ? low0 : low1, falloff_mul,
+                                          falloff_add, size, reach);
+                if (side == 0) hc0 = max(hc0, hc);
+                else hc1 = max(hc1, hc);
+                if (reach == 0.0) lo[side] = hi[side] < 0.0 ? s : lo[side];
+                else if (reach == 1.0 && hi[side] < 0.0) hi[side] = s;
             }
         }
+#if REFINE > 0
+        // A surface above the tangent plane left the range between the last step in it and the next: the
+        // highest horizon in range lies between them, where uniform screen steps are sparse (a wall receding
+        // in depth packs all of R into a few texels). Bisected after the march, the same fetches in every
+        // pixel (a branch inside the march cost twice the pass on llvmpipe).
+        for (int side = 0; side < 2; ++side) {
+            if (hi[side] < 0.0) continue;
+            for (int k = 0; k < REFINE; ++k) {
+                float mid = 0.5 * (lo[side] + hi[side]);
+                ivec2 q = ivec2(floor(vec2(px) + 0.5 + (side == 0 ? mid : -mid) * omega));
+                q = clamp(q, ivec2(0), isize - 1);
+                float reach;
+                float hc = sample_horizon(q, p, n, v, gamma, side, side == 0 ? low0 : low1, falloff_mul,
+                                          falloff_add, size, reach);
+                if (side == 0) hc0 = max(hc0, hc);
+                else hc1 = max(hc1, hc);
+                if (reach == 0.0) lo[side] = mid;
+                else hi[side] = mid;
+            }
+        }
+#endif
         float h0 = -acos(clamp(hc1, -1.0, 1.0));
         float h1 = acos(clamp(hc0, -1.0, 1.0));
         h0 = gamma + max(h0 - gamma, -HALF_PI);

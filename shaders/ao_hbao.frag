@@ -22,6 +22,17 @@
 // slices): a plane that grazes the surface holds little of the cosine lobe, and its in-plane elevation,
 // measured against a nearly vanishing n_p, is ill-conditioned.
 //
+// Refinement (REFINE): uniform screen-space steps are sparse exactly where the horizon is made when an
+// occluder recedes in depth (a wall seen at a grazing angle packs all of R into a few texels beyond a crease),
+// and a horizon taken from the steps that happen to land there comes out low: too open, and noisy, since which
+// steps land there follows the jitter. So each direction remembers where a surface above the tangent plane
+// first left R (between the last step inside R and that one) and bisects that interval after its march for
+// the highest point still inside R. Measured (54 bench views at 256², 16 samples, pooled PSNR training /
+// held-out): 23.56 / 23.11 -> 23.82 / 23.43 dB with 2 fetches a direction, 23.84 / 23.45 with 3; the AO pass
+// 1.20-1.22x the time (512², bunny front and cornell), where 24 samples (1.5x) gave 23.90 / 23.44. Inside the
+// march the same bisection cost 1.9-2.4x (divergent branches); after it, every pixel fetches alike. The tuned
+// parameters searched again with it (bench/tune.py) did not generalise better and stay.
+//
 // Split of u_samples: D = max(2, samples / 8) directions (opposite pairs), steps = samples / D: 8 -> 2x4,
 // 16 -> 2x8, 32 -> 4x8, 64 -> 8x8 (as for GTAO, a finer march beats more directions once the 4x4
 // rotation and the blur spread the directions over the noise tile).
@@ -46,7 +57,23 @@ layout(location = 1) out vec4 f_bent;
 // without it (no bent_normal asked for) the default path pays nothing for them.
 
 const float PI = 3.14159265358979;
-const float MIN_PROJECTED_NORMAL = 0.1;  // see the elevation below
+const float MIN_PROJECTED_NORMAL = 0.1;  // see sample_sine
+#ifndef REFINE
+#define REFINE 2  // bisection fetches a direction (the header's refinement)
+#endif
+
+// The sine of the elevation of the point h (from the pixel, |h| = dist) above the tangent plane, measured in
+// the sample's own plane (eye, pixel, sample): texel centres lie up to half a texel off the march's plane,
+// which would tilt the elevation badly where that plane grazes the surface. In it, sin h = n·H / (|H| |n_q|),
+// n_q the normal projected into it; |n_q| is floored so that the 8-bit normal's error (~0.004) is not
+// amplified without bound where the plane grazes. Less the tangent bias, rescaled to [0, 1].
+float sample_sine(vec3 h, float dist, vec3 n, vec3 v, float inv_range) {
+    vec3 a = cross(h, v);
+    float a2 = max(dot(a, a), 1e-30);
+    float nq_len = sqrt(max(1.0 - dot(n, a) * dot(n, a) / a2, 0.0));
+    float sin_h = dot(n, h) / (max(nq_len, MIN_PROJECTED_NORMAL) * dist);
+    return clamp((sin_h - u_bias) * inv_range, 0.0, 1.0);
+}
 
 void main() {
     ivec2 px = ivec2(gl_FragCoord.xy);
@@ -92,6 +119,10 @@ void main() {
         weight += pn_len;
         float sin_max = 0.0;
         float occ = 0.0;
+        // the refinement's interval: the last step inside R, the first step where a surface above the
+        // tangent plane was past it (< 0: none)
+        float lo = 0.0;
+        float hi = -1.0;
         for (int j = 0; j < steps; ++j) {
             float s = pow((float(j) + fract(jitter + 0.618034 * float(j))) / float(steps), u_power);
             vec2 off = s * step_px + normalize(step_px);  // at least one texel away
@@ -101,22 +132,38 @@ void main() {
             if (is_background(ts)) continue;
             vec3 h = texel_position(q, ts, size, u_ndc_scale, u_ndc_offset, u_far) - p;
             float dist = length(h);
-            if (dist >= radius || dot(n, h) <= 0.0) continue;  // below the tangent plane nothing occludes
-            // The sample's own plane (eye, pixel, sample): texel centres lie up to half a texel off the
-            // march's plane, which would tilt the elevation badly where that plane grazes the surface.
-            // In it, sin h = n·H / (|H| |n_q|), n_q the normal projected into it; |n_q| is floored so that
-            // the 8-bit normal's error (~0.004) is not amplified without bound where the plane grazes.
-            vec3 a = cross(h, v);
-            float a2 = max(dot(a, a), 1e-30);
-            float nq_len = sqrt(max(1.0 - dot(n, a) * dot(n, a) / a2, 0.0));
-            float sin_h = dot(n, h) / (max(nq_len, MIN_PROJECTED_NORMAL) * dist);
-            sin_h = clamp((sin_h - u_bias) * inv_range, 0.0, 1.0);
+            bool above = dot(n, h) > 0.0;  // below the tangent plane nothing occludes
+            if (dist >= radius) {
+                if (above && hi < 0.0) hi = s;
+                continue;
+            }
+            if (hi < 0.0) lo = s;
+            if (!above) continue;
+            float sin_h = sample_sine(h, dist, n, v, inv_range);
             if (sin_h > sin_max) {
                 float w = clamp((1.0 - dist / radius) * inv_falloff, 0.0, 1.0);
                 occ += w * (sin_h * sin_h - sin_max * sin_max);
                 sin_max = sin_h;
             }
         }
+#if REFINE > 0
+        for (int k = 0; k < REFINE && hi >= 0.0; ++k) {
+            float mid = 0.5 * (lo + hi);
+            ivec2 q = clamp(ivec2(floor(vec2(px) + 0.5 + mid * step_px + normalize(step_px))), ivec2(0), isize - 1);
+            vec4 ts = texelFetch(u_gbuffer, q, 0);
+            vec3 h = texel_position(q, ts, size, u_ndc_scale, u_ndc_offset, u_far) - p;
+            float dist = length(h);
+            if (is_background(ts) || dist >= radius) { hi = mid; continue; }
+            lo = mid;
+            if (dot(n, h) <= 0.0) continue;  // still the surface below the tangent plane
+            float sin_h = sample_sine(h, dist, n, v, inv_range);
+            if (sin_h > sin_max) {
+                float w = clamp((1.0 - dist / radius) * inv_falloff, 0.0, 1.0);
+                occ += w * (sin_h * sin_h - sin_max * sin_max);
+                sin_max = sin_h;
+            }
+        }
+#endif
         occlusion += pn_len * occ;
 #ifdef BENT
         // Bent normal, per direction in closed form. In the march's half-plane, theta from the projected

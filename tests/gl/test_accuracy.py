@@ -37,19 +37,19 @@ MEASURED = {
         "spot/three-quarter": 0.0313,
         "stanford-bunny/front": 0.0605,
     },
-    "hbao": {
-        "crease/front": 0.0373,
-        "sphere-floor/low": 0.1169,
-        "cornell/front": 0.119,
-        "spot/three-quarter": 0.0493,
-        "stanford-bunny/front": 0.0694,
+    "hbao": {  # re-measured with the horizon refinement (tests/gl/test_horizon_refinement.py)
+        "crease/front": 0.0357,
+        "sphere-floor/low": 0.1153,
+        "cornell/front": 0.1166,
+        "spot/three-quarter": 0.0492,
+        "stanford-bunny/front": 0.0685,
     },
-    "gtao": {
-        "crease/front": 0.028,
-        "sphere-floor/low": 0.1043,
-        "cornell/front": 0.1117,
-        "spot/three-quarter": 0.0415,
-        "stanford-bunny/front": 0.0525,
+    "gtao": {  # likewise
+        "crease/front": 0.0222,
+        "sphere-floor/low": 0.0999,
+        "cornell/front": 0.1011,
+        "spot/three-quarter": 0.039,
+        "stanford-bunny/front": 0.0506,
     },
     "ssrt": {
         "crease/front": 0.0116,
