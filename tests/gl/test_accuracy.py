@@ -37,12 +37,12 @@ MEASURED = {
         "spot/three-quarter": 0.0313,
         "stanford-bunny/front": 0.0605,
     },
-    "hbao": {  # re-measured with the horizon refinement (tests/gl/test_horizon_refinement.py)
-        "crease/front": 0.0357,
-        "sphere-floor/low": 0.1153,
-        "cornell/front": 0.1166,
-        "spot/three-quarter": 0.0492,
-        "stanford-bunny/front": 0.0685,
+    "hbao": {  # re-measured with the horizon refinement and the slice measure (shaders/ao_hbao.frag)
+        "crease/front": 0.0316,
+        "sphere-floor/low": 0.1112,
+        "cornell/front": 0.1173,
+        "spot/three-quarter": 0.044,
+        "stanford-bunny/front": 0.0611,
     },
     "gtao": {  # likewise
         "crease/front": 0.0222,
