@@ -14,21 +14,18 @@
 // below the horizon elevation h is taken as occluded (height-field assumption), so the visible part is
 // theta < pi/2 - h, and
 //   ∫_0^{pi/2-h} cos sin dtheta = cos²(h)/2,   against   ∫_0^{pi/2} cos sin dtheta = 1/2:
-// the cosine-weighted occluded fraction of the half-plane is sin²h (not HBAO's sin h, the uniformly weighted
-// obscurance). With distance falloff W the occlusion is accumulated as HBAO's per-sample attenuation does:
-// each time the horizon rises from s0 to s1 (sines), add W(r) (s1² - s0²); W = 1 within R gives exactly
-// sin² of the horizon within R.
-// But the march's plane holds v, not n: it is a slice about the view vector, and where v and n differ its
-// cut through an occluder is tilted from the azimuth's, so treating it as one biased every perspective view
-// towards open (the cornell back wall beside its side wall, 12 degrees off axis: +0.055 with exact horizons,
-// by a NumPy model of this estimator; orthographic, exact). So the falloff-weighted horizon sin²h is
-// carried into the slice's own measure, as gtao integrates it: with gamma the projected normal's angle from
-// v and the tangent line at gamma + pi/2, the half-slice's visible arc runs to gamma + pi/2 - h, and
-// AO = sum |n_p| a(gamma + pi/2 - h) / sum |n_p| a(gamma + pi/2), a(x) = ∫_0^x cos(theta - gamma) |sin theta|
-// dtheta (half_slice). Measured (54 bench views at 256², 16 samples, pooled PSNR training / held-out, with
-// the refinement below): 23.82 / 23.43 -> 24.11 / 23.77 dB, the AO pass 1.06-1.07x; the falloff's rises
-// each weighed in the slice's measure instead (an asin and a cos a rise) gave 24.13 / 23.99 for 1.22x, as
-// much as gtao's pass, and is not done.
+// the cosine-weighted visible fraction of the slice is cos²h = 1 - sin²h (not HBAO's 1 - sin h, which is
+// the uniformly weighted obscurance), and AO = mean over azimuths of 1 - sin²h. With distance falloff W the
+// occlusion is accumulated as HBAO's per-sample attenuation does: each time the horizon rises from s0 to s1
+// (sines), add W(r) (s1² - s0²); W = 1 within R gives exactly sin² of the horizon within R.
+// Treating the march's plane as an azimuth about n is exact only where v = n: the plane holds v, and where v
+// and n differ its cut through an occluder is tilted from the azimuth's, so the horizon comes out low (a
+// NumPy model with exact horizons: +0.02 to +0.07 too open on the cornell back wall beside its side wall, 12
+// degrees off axis). Carrying the horizon into the measure of the slice about v instead (gtao's arc
+// integral) was exact there and measured 23.82 / 23.43 -> 24.11 / 23.77 dB pooled at 256² (training /
+// held-out) for 1.06x the pass, but the heightfield's own bias then showed where the old one had offset it:
+// docs/stability.md's thin fence 0.0859 -> 0.0911 (too dark behind the slats) and fov 170 0.0393 -> 0.0438,
+// worse than issue 11's baseline; not kept.
 // Directions are weighed by |n_p|, the length of the normal projected into their plane (as GTAO weighs its
 // slices): a plane that grazes the surface holds little of the cosine lobe, and its in-plane elevation,
 // measured against a nearly vanishing n_p, is ill-conditioned.
@@ -68,7 +65,6 @@ layout(location = 1) out vec4 f_bent;
 // without it (no bent_normal asked for) the default path pays nothing for them.
 
 const float PI = 3.14159265358979;
-const float HALF_PI = 1.57079632679490;
 const float MIN_PROJECTED_NORMAL = 0.1;  // see sample_sine
 #ifndef REFINE
 #define REFINE 2  // bisection fetches a direction (the header's refinement)
@@ -85,12 +81,6 @@ float sample_sine(vec3 h, float dist, vec3 n, vec3 v, float inv_range) {
     float nq_len = sqrt(max(1.0 - dot(n, a) * dot(n, a) / a2, 0.0));
     float sin_h = dot(n, h) / (max(nq_len, MIN_PROJECTED_NORMAL) * dist);
     return clamp((sin_h - u_bias) * inv_range, 0.0, 1.0);
-}
-
-// The cosine-weighted measure of the slice plane's arc from v to the angle h (towards the march's side),
-// the projected normal at gamma: ∫_0^h cos(theta - gamma) |sin theta| dtheta (gtao's a(h)).
-float half_slice(float h, float cos_n, float gamma, float sin_g) {
-    return (cos_n + 2.0 * h * sin_g - cos(2.0 * h - gamma)) * 0.25;
 }
 
 void main() {
@@ -121,10 +111,7 @@ void main() {
     float inv_range = 1.0 / max(1.0 - u_bias, 1e-4);
 
     float occlusion = 0.0;
-    float weight = 0.0;  // the open arcs' sum (the AO's denominator)
-#ifdef BENT
-    float bent_weight = 0.0;  // the bent normal's directions weigh |n_p| alone
-#endif
+    float weight = 0.0;
 #ifdef BENT
     vec3 deficit = vec3(0.0);
 #endif
@@ -135,20 +122,9 @@ void main() {
         // The march lies in the plane through the eye, v and dir; elevations are measured inside such a
         // plane from its cut through the tangent plane (the classic HBAO's h - t).
         vec3 axis = normalize(cross(dir, v));
-        vec3 pn = n - axis * dot(n, axis);
-        float pn_len = length(pn);  // |n_p|
+        float pn_len = length(n - axis * dot(n, axis));  // |n_p|
         if (pn_len < 1e-4) continue;                 // the plane grazes the surface: nothing to see
-        // The march's half-slice in the slice plane's own measure (as gtao's): gamma, the projected
-        // normal's angle from v towards the march's side
-        vec3 ortho = dir - dot(dir, v) * v;
-        float cos_n = clamp(dot(pn, v) / pn_len, 0.0, 1.0);
-        float gamma = sign(dot(ortho, pn)) * acos(cos_n);
-        float sin_g = sin(gamma);
-        float open_arc = half_slice(gamma + HALF_PI, cos_n, gamma, sin_g);
-        weight += pn_len * open_arc;
-#ifdef BENT
-        bent_weight += pn_len;
-#endif
+        weight += pn_len;
         float sin_max = 0.0;
         float occ = 0.0;
         // the refinement's interval: the last step inside R, the first step where a surface above the
@@ -196,9 +172,7 @@ void main() {
             }
         }
 #endif
-        // the falloff-weighted horizon, as the elevation above the tangent line it amounts to
-        float elevation = asin(sqrt(clamp(occ, 0.0, 1.0)));
-        occlusion += pn_len * (open_arc - half_slice(max(gamma + HALF_PI - elevation, 0.0), cos_n, gamma, sin_g));
+        occlusion += pn_len * occ;
 #ifdef BENT
         // Bent normal, per direction in closed form. In the march's half-plane, theta from the projected
         // normal n_p towards the tangent t on the march's side, the occluded arc is theta > pi/2 - h
@@ -216,6 +190,6 @@ void main() {
     }
     f_ao = guided_ao(weight > 0.0 ? clamp(1.0 - occlusion / weight, 0.0, 1.0) : 1.0, t);
 #ifdef BENT
-    f_bent = vec4(bent_from_deficit(n, bent_weight > 0.0 ? deficit / bent_weight : vec3(0.0)), 0.0);
+    f_bent = vec4(bent_from_deficit(n, weight > 0.0 ? deficit / weight : vec3(0.0)), 0.0);
 #endif
 }

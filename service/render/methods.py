@@ -97,9 +97,9 @@ HBAO = Method(
     presets={"low": 8, "medium": 16, "high": 32, "ultra": 64},
     default_preset="medium",
     params={"bias": 0.0, "radius_scale": 1.0, "falloff": 0.2375, "power": 0.75},
-    description="horizon-based AO (Bavoil & Sainz 2008), cosine-weighted: each direction's falloff-weighted "
-    "horizon (its interval leaving R bisected) in the measure of its slice about the view vector; directions "
-    "x steps = 2x4, 2x8, 4x8, 8x8 for 8/16/32/64 samples",
+    description="horizon-based AO (Bavoil & Sainz 2008), cosine-weighted: 1 - sin² of the horizon per "
+    "direction (the step where an occluder leaves R bisected); directions x steps = 2x4, 2x8, 4x8, 8x8 for "
+    "8/16/32/64 samples",
 )
 
 GTAO = Method(
@@ -109,9 +109,9 @@ GTAO = Method(
     default_preset="medium",
     params={"radius_scale": 1.1875, "falloff": 0.05, "thickness": 0.5, "power": 1.125},
     denoiser="wide",  # its AO pass costs more: the blur's 9 taps fit a third of it (denoise.WIDE)
-    description="ground-truth-based AO (Jimenez et al. 2016, after XeGTAO): slices x 2 horizons (each side's "
-    "interval leaving R bisected), analytic cosine-weighted arc integral; slices x steps a side = 1x4, 1x8, "
-    "2x8, 4x8 for 8/16/32/64 samples",
+    description="ground-truth-based AO (Jimenez et al. 2016, after XeGTAO): slices x 2 horizons (the step "
+    "where an occluder leaves R bisected), analytic cosine-weighted arc integral; slices x steps a side = "
+    "1x4, 1x8, 2x8, 4x8 for 8/16/32/64 samples",
 )
 
 SSRT = Method(

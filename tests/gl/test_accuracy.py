@@ -37,12 +37,12 @@ MEASURED = {
         "spot/three-quarter": 0.0313,
         "stanford-bunny/front": 0.0605,
     },
-    "hbao": {  # re-measured with the horizon refinement and the slice measure (shaders/ao_hbao.frag)
-        "crease/front": 0.0316,
-        "sphere-floor/low": 0.1112,
-        "cornell/front": 0.1173,
-        "spot/three-quarter": 0.044,
-        "stanford-bunny/front": 0.0611,
+    "hbao": {  # re-measured with the horizon refinement (tests/gl/test_horizon_refinement.py)
+        "crease/front": 0.0357,
+        "sphere-floor/low": 0.1153,
+        "cornell/front": 0.1166,
+        "spot/three-quarter": 0.0492,
+        "stanford-bunny/front": 0.0685,
     },
     "gtao": {  # likewise
         "crease/front": 0.0222,
@@ -178,14 +178,15 @@ def test_gtao_beats_hemisphere_on_held_out_views_at_comparable_time(pipeline, vi
     # Comparable time: the same fetch count a pixel; measured frame times (method_table.json): 1.25x, then
     # 1.34x once the projection was compiled in (the hemisphere's pass gained 14%, gtao's 4%), 1.17x in a
     # later run and 1.41x on a slow host (the old code measured 1.29-1.31x beside it, in turn: the ratio
-    # moves with the host, gtao's ALU-heavier pass more than the hemisphere's), hence 1.5.
+    # moves with the host, gtao's ALU-heavier pass more than the hemisphere's), hence 1.5 then; with the
+    # horizon refinement (two more fetches a side, the AO pass 1.23x) 1.48x, hence 1.75.
     entries = auto.load_table()["classes"][auto.SOFTWARE]["entries"]
     ms = {
         e["method"]: e["ms"]
         for e in entries
         if e["blur"] and e["preset"] == METHODS[e["method"]].default_preset and e["method"] in rmse
     }
-    assert ms["gtao"] <= 1.5 * ms["hemisphere"], ms
+    assert ms["gtao"] <= 1.75 * ms["hemisphere"], ms
 
 
 def test_rtao_converges_to_the_reference_with_rays(pipeline) -> None:

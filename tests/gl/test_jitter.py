@@ -80,11 +80,9 @@ def test_no_streaks_on_the_cornell_box_side_walls(pipeline, method: str, monkeyp
 # here), in thousandths, mean of the two walls: the grain, the RMS of the high-pass (the 256-ray reference's
 # own is about 5 of it), and the streaks, the RMS of its mean over 16 rows. Measured, 5 taps / as shipped:
 # grain hemisphere 8.44 / 7.66, hbao 8.29 / 7.21, gtao 12.08 / 7.56; streaks 6.69 / 6.37, 6.09 / 5.63, 7.99 /
-# 6.05. With the horizon refinement (hbao, gtao) and hbao's slice measure (shaders/ao_hbao.frag): hbao grain
-# 8.67 / 7.50, streaks 6.48 / 5.97 (its side walls' error: the falloff's bias towards open, which the old
-# measure's bias towards dark had partly hidden), gtao 11.76 / 7.49, 7.88 / 6.02.
-GRAIN_BOUND = {"hemisphere": 8.0, "hbao": 8.0, "gtao": 8.6}
-STREAKS_BOUND = {"hemisphere": 6.55, "hbao": 6.25, "gtao": 6.8}
+# 6.05.
+GRAIN_BOUND = {"hemisphere": 8.0, "hbao": 7.7, "gtao": 8.6}
+STREAKS_BOUND = {"hemisphere": 6.55, "hbao": 5.9, "gtao": 6.8}
 
 
 @pytest.mark.parametrize("method", sorted(GRAIN_BOUND))
