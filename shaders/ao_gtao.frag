@@ -149,7 +149,9 @@ void main() {
         float hc0 = low0;
         float hc1 = low1;
         float min_s = 1.3 / max(length(omega), 1e-6);  // keep off the centre texel
-        vec2 lo = vec2(0.0), hi = vec2(-1.0);  // per side: the last step in range, the first out of it
+        // per side, the refinement's interval: the last step in range, the first where a surface above the
+        // tangent plane was past it (< 0: none)
+        vec2 lo = vec2(0.0), hi = vec2(-1.0);
         for (int j = 0; j < steps; ++j) {
             float s = (float(j) + fract(step_noise + float(i + j * slices) * 0.618034)) / float(steps);
             s = pow(s, u_power) + min_s;
@@ -162,8 +164,10 @@ void main() {
                                           falloff_add, size, reach);
                 if (side == 0) hc0 = max(hc0, hc);
                 else hc1 = max(hc1, hc);
-                if (reach == 0.0) lo[side] = hi[side] < 0.0 ? s : lo[side];
-                else if (reach == 1.0 && hi[side] < 0.0) hi[side] = s;
+                if (hi[side] < 0.0) {  // before the first exit: track the interval to bisect
+                    if (reach == 0.0) lo[side] = s;
+                    else if (reach == 1.0) hi[side] = s;
+                }
             }
         }
 #if REFINE > 0
