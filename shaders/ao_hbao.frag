@@ -83,6 +83,15 @@ float sample_sine(vec3 h, float dist, vec3 n, vec3 v, float inv_range) {
     return clamp((sin_h - u_bias) * inv_range, 0.0, 1.0);
 }
 
+// A sample whose sine sin_h rises above the horizon so far (sin_max) adds its rise to the occlusion, weighed
+// by the falloff at its distance (HBAO's per-sample attenuation, in sin² for the cosine weighting).
+void raise_horizon(float sin_h, float dist, float radius, float inv_falloff, inout float sin_max, inout float occ) {
+    if (sin_h <= sin_max) return;
+    float w = clamp((1.0 - dist / radius) * inv_falloff, 0.0, 1.0);
+    occ += w * (sin_h * sin_h - sin_max * sin_max);
+    sin_max = sin_h;
+}
+
 void main() {
     ivec2 px = ivec2(gl_FragCoord.xy);
     vec2 size = vec2(textureSize(u_gbuffer, 0));
@@ -147,12 +156,7 @@ void main() {
             }
             if (hi < 0.0) lo = s;
             if (!above) continue;
-            float sin_h = sample_sine(h, dist, n, v, inv_range);
-            if (sin_h > sin_max) {
-                float w = clamp((1.0 - dist / radius) * inv_falloff, 0.0, 1.0);
-                occ += w * (sin_h * sin_h - sin_max * sin_max);
-                sin_max = sin_h;
-            }
+            raise_horizon(sample_sine(h, dist, n, v, inv_range), dist, radius, inv_falloff, sin_max, occ);
         }
 #if REFINE > 0
         for (int k = 0; k < REFINE && hi >= 0.0; ++k) {
@@ -164,12 +168,7 @@ void main() {
             if (is_background(ts) || dist >= radius) { hi = mid; continue; }
             lo = mid;
             if (dot(n, h) <= 0.0) continue;  // still the surface below the tangent plane
-            float sin_h = sample_sine(h, dist, n, v, inv_range);
-            if (sin_h > sin_max) {
-                float w = clamp((1.0 - dist / radius) * inv_falloff, 0.0, 1.0);
-                occ += w * (sin_h * sin_h - sin_max * sin_max);
-                sin_max = sin_h;
-            }
+            raise_horizon(sample_sine(h, dist, n, v, inv_range), dist, radius, inv_falloff, sin_max, occ);
         }
 #endif
         occlusion += pn_len * occ;
