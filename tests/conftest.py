@@ -38,6 +38,14 @@ def shared_mesh(name: str) -> Path:
     return path
 
 
+def same_solid(a, b) -> bool:
+    """Two service.scene.solid.Solid answers are the same: winding, faces and every per-piece array."""
+    fields = ("bounds", "vertex_piece", "caps", "cap_piece")
+    return (a.winding, a.faces) == (b.winding, b.faces) and all(
+        np.array_equal(getattr(a, k), getattr(b, k)) for k in fields
+    )
+
+
 def torus_obj(offset: tuple[float, float, float] = (0.0, 0.0, 0.0), sections: int = 48) -> bytes:
     """A generated mesh as OBJ bytes: a torus (major radius 1, minor 0.35, lying in the xz plane) moved by
     ``offset``; 2 * sections^2 triangles."""

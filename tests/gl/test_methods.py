@@ -143,13 +143,13 @@ def test_a_traced_frame_builds_its_scene_beside_the_raster_passes(pipeline, monk
     from service.render import cpu_methods
 
     built: list[str] = []
-    robust: list[bool] = []
+    modes: list[bool] = []
     real = cpu_methods.Tracer
 
-    def tracer(vertices, faces, watertight=True):
+    def tracer(vertices, faces, robust=True):
         built.append(threading.current_thread().name)
-        robust.append(watertight)
-        return real(vertices, faces, watertight)
+        modes.append(robust)
+        return real(vertices, faces, robust)
 
     monkeypatch.setattr(cpu_methods, "Tracer", tracer)
     for name, method in (("prefetch-screen", "hemisphere"), ("prefetch-traced", "rtao"), ("prefetch-ref", "reference")):
@@ -161,7 +161,7 @@ def test_a_traced_frame_builds_its_scene_beside_the_raster_passes(pipeline, monk
         assert len(built) - before == (0 if method == "hemisphere" else 1), (method, built)
         assert all(b.startswith("bvh") for b in built)  # built by the prefetch's thread, not by the trace
     # rtao's scene without Embree's robust mode, the reference's with it (embree_native)
-    assert robust == [False, True]
+    assert modes == [False, True]
     # a job whose worker holds no mesh data (it resends it) starts nothing
     g = combine([box((1, 1, 1), (0, 0, 0))], "prefetch-job")
     camera = make_camera(g, (1.5, 1.2, 2.0), (0, 0, 0))

@@ -10,7 +10,7 @@ import trimesh
 
 from service.scene import normals, solid
 from service.scene.normals import crease_normals, crease_normals_numpy, crease_normals_welded, weld
-from tests.conftest import shared_mesh
+from tests.conftest import same_solid, shared_mesh
 
 MESHES = Path(__file__).resolve().parents[2] / "meshes"
 
@@ -71,13 +71,6 @@ def test_compiled_crease_normals_are_the_twins(name: str, crease: float) -> None
     np.testing.assert_allclose(normals, normals_ref, rtol=0, atol=1e-12)
 
 
-def _same_solid(a: solid.Solid, b: solid.Solid) -> bool:
-    fields = ("bounds", "vertex_piece", "caps", "cap_piece")
-    return (a.winding, a.faces) == (b.winding, b.faces) and all(
-        np.array_equal(getattr(a, k), getattr(b, k)) for k in fields
-    )
-
-
 @pytest.mark.parametrize("name", [*_cases(), "spot-unused-and-degenerate", "sphere-holed", "bunny"])
 def test_the_weld_crease_normals_keep_is_the_one_weld_makes_of_their_result(name: str) -> None:
     """load_mesh hands solid.find the crease normals' weld rather than welding their result again: it must be
@@ -102,7 +95,7 @@ def test_the_weld_crease_normals_keep_is_the_one_weld_makes_of_their_result(name
     assert np.array_equal(welded[0], again[0]) and np.array_equal(welded[1], again[1])
     out_v, out_f = pos.astype(np.float32), faces.astype(np.uint32)
     found = solid.find(out_v, out_f, welded)
-    assert _same_solid(found, solid.find(out_v, out_f))
+    assert same_solid(found, solid.find(out_v, out_f))
     if name in ("sphere-holed", "bunny"):
         assert found.winding == 1 and found.capped
 

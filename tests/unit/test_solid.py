@@ -12,7 +12,7 @@ from service.render.job import MeshData
 from service.scene import ground, solid
 from service.scene import mesh as mesh_module
 from service.scene.mesh import geometry_from_arrays, load_mesh
-from tests.conftest import project_mesh, shared_mesh
+from tests.conftest import project_mesh, same_solid, shared_mesh
 
 
 def _find(m: trimesh.Trimesh) -> solid.Solid:
@@ -234,9 +234,7 @@ def test_load_mesh_finds_the_solid_that_find_finds_on_its_arrays(case: str) -> N
         g = load_mesh(_holed_sphere().export(file_type="stl"), "holed.stl")
     else:
         g = mesh_module._build(_parts(case), "smooth", 30.0, "id", case)
-    a, b = g.solid_hint, solid.find(g.vertices, g.faces)
-    assert a is not None and (a.winding, a.faces) == (b.winding, b.faces)
-    for k in ("bounds", "vertex_piece", "caps", "cap_piece"):
-        assert np.array_equal(getattr(a, k), getattr(b, k)), k
+    a = g.solid_hint
+    assert a is not None and same_solid(a, solid.find(g.vertices, g.faces))
     if case != "spot-obj":
         assert a.winding == 1 and a.capped
