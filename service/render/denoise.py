@@ -11,9 +11,10 @@ its distance to the centre's tangent plane (in units of ``plane`` x R), normal s
   kernel is the mean of two such windows, so on a plane (where R spans more than a few pixels) it removes the
   tile's pattern exactly (the Gaussian it replaces left a regular dither). Where R spans 32 texels and more
   at a pixel, its kernel fades to 7 taps (1, 1, 1, 2, 1, 1, 1: the tile cancelled as well, and twice the
-  pixels against the grain 16 samples leave near contacts); ``wide`` (gtao's, whose AO pass costs more) to 9
-  (1/2, 1, ..., 1, 1/2: four times the pixels). ``BLUR`` says what they buy and cost. The GL passes read
-  them blocked, two or four pixels a fragment (shaders/blur.frag).
+  pixels against the grain 16 samples leave near contacts); ``BLUR`` says what they buy and cost. ``wide``
+  (gtao's, whose AO pass costs more) runs an iteration of 5 taps 4 pixels apart before it, fading in the
+  same way, against the blotches its noise leaves there (``WIDE``). The GL passes read the step-1 iteration
+  blocked, two or four pixels a fragment (shaders/blur.frag).
 - ``atrous`` (``rtao``): an edge-aware a-trous wavelet filter (Dammertz et al. 2010, as real-time ray
   tracers denoise): 3 iterations of the 5-tap B3 spline at spacings 1, 2, 4 (a 29-pixel footprint; at half
   resolution 2 iterations, 1 and 2, with a wider extent: ``half_steps``, measured where it is set). Its
@@ -79,12 +80,21 @@ class Filter:
     # ATROUS). For 1 sample a pixel with extent_per_sample (shrinking as samples^-1/2, as the noise does);
     # None: the mean.
     slope_ridge: float | None = None
+    # Iterations before ``steps`` that run only where R spans many texels (``wide_filter``): each of their
+    # passes fades in from the centre tap alone (no change) where R spans up to fade_texels[0] texels to
+    # ``wide_kernel`` (taps -k .. k) from fade_texels[1], its result a straight-line fit with ``wide_ridge``;
+    # where no pixel of a frame reaches the fade they are not run (for_reach).
+    wide_steps: tuple[int, ...] = ()
+    wide_kernel: tuple[float, ...] = (1.0,)
+    wide_ridge: float | None = None
 
     def __post_init__(self) -> None:
         if len(self.kernel) != max(abs(k) for k in self.offsets) + 1:
             raise ValueError(f"filter {self.name}: a kernel weight for each |offset| 0 .. {max(self.offsets)}")
         if self.narrow and (len(self.narrow) > len(self.kernel) or not 0 <= self.fade_texels[0] < self.fade_texels[1]):
             raise ValueError(f"filter {self.name}: a narrow kernel no longer than its kernel, and a fade range")
+        if self.wide_steps and (not self.narrow or self.super_tile):
+            raise ValueError(f"filter {self.name}: wide steps fade in over a narrow kernel's range, no super-tile")
 
     def kernels(self) -> tuple[np.ndarray, np.ndarray | None]:
         """The weights of |k| as the passes read them: the kernel, and the narrow one padded to its length
@@ -123,7 +133,7 @@ class Filter:
         itself, or its coarse schedule without the normal weight where step >= COARSE_STEP_OVER_R x R."""
         if not self.coarse_steps or step < COARSE_STEP_OVER_R * radius:
             return self
-        coarse = dataclasses.replace(self, steps=self.coarse_steps, normal_floor=1.0)
+        coarse = dataclasses.replace(self, steps=self.coarse_steps, normal_floor=1.0, wide_steps=())
         return coarse.narrow_only()  # (the coarse schedule was measured with the narrow kernel)
 
     def for_reach(self, texels: float) -> Filter:
@@ -137,11 +147,29 @@ class Filter:
         if not self.narrow:
             return self
         k = len(self.narrow) - 1
-        return dataclasses.replace(self, kernel=self.narrow, offsets=tuple(range(-k, k + 1)), narrow=())
+        return dataclasses.replace(self, kernel=self.narrow, offsets=tuple(range(-k, k + 1)), narrow=(), wide_steps=())
 
-    def passes(self) -> list[tuple[tuple[int, int], int]]:
-        """(direction, step) of each pass, in order; direction (1, 0) runs along rows."""
-        return [(d, s) for s in self.steps for d in ((1, 0), (0, 1))]
+    def wide_filter(self) -> Filter:
+        """The wide iterations as a filter of their own: their kernel, fading in from the centre tap alone."""
+        k = len(self.wide_kernel) - 1
+        return dataclasses.replace(
+            self,
+            steps=self.wide_steps,
+            kernel=self.wide_kernel,
+            offsets=tuple(range(-k, k + 1)),
+            narrow=(1.0,),
+            slope_ridge=self.wide_ridge,
+            wide_steps=(),
+        )
+
+    def without_wide(self) -> Filter:
+        return dataclasses.replace(self, wide_steps=())
+
+    def passes(self) -> list[tuple[tuple[int, int], int, Filter]]:
+        """(direction, step, the pass's filter) of each pass, in order (the wide iterations first); direction
+        (1, 0) runs along rows."""
+        stages = [self.wide_filter(), self.without_wide()] if self.wide_steps else [self]
+        return [(d, s, f) for f in stages for s in f.steps for d in ((1, 0), (0, 1))]
 
 
 # The blur's 3-D extent (0.5 R) matters where R spans few pixels: the stability suite's small depth
@@ -157,21 +185,21 @@ NARROW = Filter(
     extent=0.5,
     coarse_steps=(1, 2),
 )
-# Where R spans many texels, one 5-tap pass leaves a fine grain of the 16 samples a pixel near contacts
-# (the cornell-box sample's side walls at 512², R 61-97 texels). A wider kernel that still cancels the 4x4
-# tile averages more pixels: 7 taps weighed 1, 1, 1, 2, 1, 1, 1 (the mean of the two 4-wide windows that end
-# at the centre) or 9 taps weighed 1/2, 1, ..., 1, 1/2 (of two 8-wide windows), and so does any mix of a wide
-# kernel and the 5 taps. It fades in from R over 32 texels to 64 (a pixel's own R, packing.glsl:
-# radius_share), since below that it blurs detail away: at 256² (54 views, R 11-163 texels) 9 taps everywhere
-# cost 0.09-0.11 dB held-out, the fade nothing. Each method takes the widest that keeps its blur within a
-# third of its AO pass (issue 12): blocked like the 5 taps, 7 cost 1.2-1.3x theirs and 9 1.5-1.7x (512²,
-# bunny front and cornell-box, interleaved): the hemisphere and hbao (blur / ao 0.19-0.23 with 5 taps) take
-# 7, gtao (0.12-0.16) 9. Measured (four samples at 512² against a 4096-ray truth; grain, the RMS of the
-# error's 9x9 high-pass where the truth is flat, in thousandths; cornell-box): the hemisphere 7.9 -> 6.5 (9
-# taps: 5.7), hbao 7.3 -> 5.2 (4.1), gtao 11.6 -> 5.9, PSNR within 0.06 dB. Pooled PSNR, training /
-# held-out: 256² hemisphere 23.540 / 23.978 -> 23.547 / 23.979, hbao 23.548 / 23.116 -> 23.561 / 23.112,
-# gtao 24.095 / 23.996 -> 24.120 / 24.003; 512² 23.405 / 23.877 -> 23.412 / 23.877, 23.430 / 23.028 ->
-# 23.445 / 23.024, 23.933 / 23.800 -> 23.981 / 23.810.
+# Where R spans many texels, one 5-tap pass leaves a fine grain of the 16 samples a pixel near contacts (the
+# cornell-box sample's side walls at 512², R 61-97 texels). A wider kernel that still cancels the 4x4 tile
+# averages more pixels: 7 taps weighed 1, 1, 1, 2, 1, 1, 1 (the mean of the two 4-wide windows that end at the
+# centre) or 9 taps weighed 1/2, 1, ..., 1, 1/2 (of two 8-wide windows), and so does any mix of a wide kernel
+# and the 5 taps. It fades in from R over 32 texels to 64 (a pixel's own R, packing.glsl: radius_share), since
+# below that it blurs detail away: at 256² (54 views, R 11-163 texels) 9 taps everywhere cost 0.09-0.11 dB
+# held-out, the fade nothing. Each method takes the widest that keeps its blur within a third of its AO pass
+# (issue 12): blocked like the 5 taps, 7 cost 1.2-1.3x theirs and 9 1.5-1.7x (512², bunny front and
+# cornell-box, interleaved): the hemisphere and hbao (blur / ao 0.19-0.23 with 5 taps) take 7, gtao
+# (0.12-0.16) took 9 and now takes 7 after a wide iteration (WIDE). Measured (four samples at 512² against a
+# 4096-ray truth; grain, the RMS of the error's 9x9 high-pass where the truth is flat, in thousandths;
+# cornell-box): the hemisphere 7.9 -> 6.5 (9 taps: 5.7), hbao 7.3 -> 5.2 (4.1), gtao 11.6 -> 5.9, PSNR within
+# 0.06 dB. Pooled PSNR, training / held-out: 256² hemisphere 23.540 / 23.978 -> 23.547 / 23.979, hbao 23.548 /
+# 23.116 -> 23.561 / 23.112, gtao 24.095 / 23.996 -> 24.120 / 24.003; 512² 23.405 / 23.877 -> 23.412 / 23.877,
+# 23.430 / 23.028 -> 23.445 / 23.024, 23.933 / 23.800 -> 23.981 / 23.810.
 BLUR = dataclasses.replace(
     NARROW,
     kernel=(2.0, 1.0, 1.0, 1.0),
@@ -179,7 +207,24 @@ BLUR = dataclasses.replace(
     narrow=NARROW.kernel,
     fade_texels=(packing.SUPER_TILE_FROM, packing.SUPER_TILE_FULL),  # the same 32 to 64 as ssrt's super-tile
 )
-WIDE = dataclasses.replace(BLUR, name="wide", kernel=(1.0, 1.0, 1.0, 1.0, 0.5), offsets=tuple(range(-4, 5)))
+# gtao's (its AO pass costs more, so its denoiser may too): where R spans many texels its noise is blotches
+# larger than the blur (one slice a pixel, and the step jitter that differs from tile to tile: side walls
+# near an occluder, dotted creases), which a wider kernel at step 1 does not reach. First one iteration of
+# 5 taps 4 pixels apart (a 17-pixel footprint, on top of the 7 taps' 8-pixel box), fading in over the
+# same 32 to 64 texels from no change; a straight-line fit's value at the centre, not the mean (the mean
+# smeared the crease open: crease sample 35.0 -> 33.7 dB). Measured at 512² on the four samples against a
+# 4096-ray truth, the noise as one frame less the mean of 8 with the noise tile shifted (RMS, thousandths;
+# cornell-box / stairs / still-life / crease): 9 taps alone (before) 7.0 / 6.7 / 3.5 / 2.1, the worst
+# 33-pixel window's blotch on the cornell-box 9.9 (ssrt's 5.7); this 4.8 / 6.6 / 3.2 / 1.8, 6.1; PSNR 21.27 /
+# 31.07 / 26.85 / 35.00 -> 21.27 / 31.05 / 26.94 / 35.43 dB (9 taps then the wide iteration: 4.2 / 6.1 /
+# 2.7 / 1.6, 5.7, but 21.25 / 30.94 / 26.92 / 35.24 dB; gtao at 32 samples, 2x its AO pass: 4.9 on the
+# cornell-box, its blotch 9.7). Pooled PSNR, training / held-out: 256² 24.173 / 24.779 -> 24.158 / 24.787
+# dB, 512² 24.049 / 24.585 -> 24.044 / 24.592; ridge 0.1 against 0.2, 0.4 and 1.0 on the samples: the best
+# PSNR for about the same noise. Cost (512², 8 interleaved frames): blur 10.4 -> 20.0 ms on the cornell-box,
+# 8.6 -> 16.8 on the bunny's front view, blur / ao 0.17-0.20 -> 0.33-0.38, about the third issue 12 allows;
+# the hemisphere and hbao (0.23-0.31 now) would go to 0.48-0.67 for as much less noise (hbao 6.1 -> 3.4,
+# the hemisphere 4.9 -> 2.5 on the cornell-box) and keep theirs.
+WIDE = dataclasses.replace(BLUR, name="wide", wide_steps=(4,), wide_kernel=(1.0, 1.0, 0.5), wide_ridge=0.1)
 ATROUS = Filter(
     "atrous",
     kernel=(3 / 8, 1 / 4, 1 / 16),
@@ -419,8 +464,8 @@ def denoise(
     if f.super_tile:
         out = _code16(super_tile_pass(out, positions, normals, surface, f, radius, samples, far, scale))
     passes = f.passes()
-    for k, (direction, step) in enumerate(passes):
-        out = filter_pass(out, positions, normals, surface, direction, step, f, radius, samples, far, scale)
+    for k, (direction, step, pass_filter) in enumerate(passes):
+        out = filter_pass(out, positions, normals, surface, direction, step, pass_filter, radius, samples, far, scale)
         if k < len(passes) - 1:
             out = _code16(out)
     return np.clip(np.floor(out * 255 + 0.5), 0, 255) / 255

@@ -166,17 +166,27 @@ def denoise(
         "u_ao": 0,
         "u_bent_in": 2,
         "u_radius": job.radius,
-        "u_plane": f.plane,
-        "u_depth_steps": f.depth_steps,
-        "u_normal_floor": f.normal_floor,
-        "u_extent": f.extent_for(meth.rays(job.samples)),
-        "u_slope_ridge": f.ridge_for(meth.rays(job.samples)),
+        **filter_uniforms(f, meth.rays(job.samples)),
         "u_far": cam.far,
         "u_ndc_scale": cam.scale,
         "u_ndc_offset": cam.offset,
     }
     spans = screen_box.on_grid(frame.spans, (w, h))
-    run = _Passes(pl, job, f, uniforms, frame, spans)
+    if f.wide_steps:  # first, into guided texels; the filter's own iteration then runs as it does alone
+        wide = f.wide_filter()
+        wide_uniforms = {**uniforms, **filter_uniforms(wide, meth.rays(job.samples))}
+        ao_tex, bent_tex = _run(_Passes(pl, job, wide, wide_uniforms, frame, spans), ao_tex, bent_tex, False, True)
+        f = f.without_wide()
+    return _run(_Passes(pl, job, f, uniforms, frame, spans), ao_tex, bent_tex, blocks, guided)
+
+
+def _run(
+    run: _Passes, ao_tex: moderngl.Texture, bent_tex: moderngl.Texture | None, blocks: bool, guided: bool
+) -> tuple[moderngl.Texture, moderngl.Texture | None]:
+    """One filter's passes (:func:`denoise`), blocked, as stored pairs or a pixel a fragment."""
+    pl, job, f, uniforms, frame, spans = run.parts
+    cam = job.camera
+    w, h = ao_tex.size
     if f.super_tile:
         ao_tex = _super_tile(run, ao_tex)
     if blocks and not guided and blocked(f, bent_tex is not None):
@@ -185,7 +195,7 @@ def denoise(
         return _denoise_stored_pairs(run, ao_tex, guided), None
     src, bsrc = ao_tex, bent_tex
     passes = f.passes()
-    for k, (direction, step) in enumerate(passes):
+    for k, (direction, step, _) in enumerate(passes):
         last = k == len(passes) - 1 and not guided  # (``guided``: the last one keeps the guided texel too)
         prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, bent_tex is not None, not last)
         write_kernel(prog, f)
@@ -202,6 +212,17 @@ def denoise(
         screen_box.draw(pl.ctx, pl._quad_vaos[id(prog)], spans)
         src, bsrc = dst, bdst
     return src, bsrc
+
+
+def filter_uniforms(f: filters.Filter, rays: int) -> dict[str, Any]:
+    """What a pass of ``f`` reads of its filter beside the kernel, at ``rays`` a pixel."""
+    return {
+        "u_plane": f.plane,
+        "u_depth_steps": f.depth_steps,
+        "u_normal_floor": f.normal_floor,
+        "u_extent": f.extent_for(rays),
+        "u_slope_ridge": f.ridge_for(rays),
+    }
 
 
 def _reach(job: RenderJob, frame: Any, size: tuple[int, int]) -> float:
@@ -245,7 +266,7 @@ def _denoise_stored_pairs(run: _Passes, ao_tex: moderngl.Texture, guided: bool) 
     w, h = ao_tex.size
     src = ao_tex
     passes = f.passes()
-    for k, (direction, step) in enumerate(passes):
+    for k, (direction, step, _) in enumerate(passes):
         last = k == len(passes) - 1 and not guided
         comps, dtype, background = _pass_target(job, ao_tex, last)
         fmt = IMAGE_FORMATS[dtype, comps]

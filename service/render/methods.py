@@ -108,7 +108,7 @@ GTAO = Method(
     presets={"low": 8, "medium": 16, "high": 32, "ultra": 64},
     default_preset="medium",
     params={"radius_scale": 1.1875, "falloff": 0.05, "thickness": 0.5, "power": 1.125},
-    denoiser="wide",  # its AO pass costs more: the blur's 9 taps fit a third of it (denoise.WIDE)
+    denoiser="wide",  # its AO pass costs more: a wide iteration before the blur fits a third of it (denoise.WIDE)
     description="ground-truth-based AO (Jimenez et al. 2016, after XeGTAO): slices x 2 horizons (the step "
     "where an occluder leaves R bisected), analytic cosine-weighted arc integral; slices x steps a side = "
     "1x4, 1x8, 2x8, 4x8 for 8/16/32/64 samples",

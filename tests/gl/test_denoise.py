@@ -219,6 +219,42 @@ def test_the_wide_kernel_fades_in_where_r_spans_many_texels_and_keeps_the_noise_
     assert spread["wide"] < grain_ratio * narrow_spread, (spread, narrow_spread)
 
 
+def test_gtaos_wide_iteration_runs_first_fading_in_from_no_change_and_only_where_r_spans_many_texels() -> None:
+    """denoise.WIDE: 5 taps 4 pixels apart before the 7 at step 1, each pixel's kernel from the centre tap
+    alone (where R spans up to 32 texels) to the wide one (from 64); skipped where no pixel reaches the fade,
+    and by the coarse schedule."""
+    f = denoise.WIDE
+    passes = f.passes()
+    assert [(d, s) for d, s, _ in passes] == [((1, 0), 4), ((0, 1), 4), ((1, 0), 1), ((0, 1), 1)]
+    wide, own = passes[0][2], passes[2][2]
+    assert wide.offsets == (-2, -1, 0, 1, 2) and wide.slope_ridge == f.wide_ridge and not wide.wide_steps
+    assert own.offsets == denoise.BLUR.offsets and own.kernel == denoise.BLUR.kernel and own.slope_ridge is None
+    kernel, narrow = wide.kernels()
+    assert kernel.tolist() == [0.25, 0.25, 0.125]  # 1/2, 1, 1, 1, 1/2 at unit sum
+    assert narrow is not None and narrow.tolist() == [1.0, 0.0, 0.0]  # no change at share 0
+    assert f.for_reach(packing.SUPER_TILE_FROM * 0.99).wide_steps == ()
+    assert f.for_reach(packing.SUPER_TILE_FROM * 1.01).wide_steps == (4,)
+    coarse = f.for_depth_step(1.0, 1.0)  # the 16-bit depth step as large as R
+    assert coarse.wide_steps == () and [s for _, s, _ in coarse.passes()] == [1, 1, 2, 2]
+    # on a plane half-way into the fade: a pixel out of it is left as it was by the wide passes, one in it
+    # is not (grain about the flat value the tile averages to)
+    gbuf, far, scale, offset = _plane_gbuffer(30.0, size=64)
+    ao = np.clip(0.6 + np.random.default_rng(3).normal(0.0, 0.05, (64, 64)), 0.0, 1.0)
+    pos = packing.reconstruct_positions(gbuf, far, scale, offset)
+    nrm = packing.unpack_normal(gbuf)
+    surface = packing.unpack_mask(gbuf)
+    radius = 48.0 / denoise.reach_texels(gbuf, far, scale, 1.0)
+    share = packing.radius_share(pos, scale, (64, 64), radius, f.fade_texels)
+    assert share.min() == 0.0 and share.max() > 0.4
+    out = denoise.filter_pass(ao, pos, nrm, surface, (1, 0), 4, wide, radius, 16, far, scale)
+    assert np.allclose(out[share == 0.0], ao[share == 0.0], atol=1e-9)
+    # and where every pixel is past the fade, the wide kernel's fit keeps less of the grain
+    radius = 65.0 / (denoise.reach_texels(gbuf, far, scale, 1.0) * pos[..., 2].max() / pos[..., 2].min())
+    assert packing.radius_share(pos, scale, (64, 64), radius, f.fade_texels).min() == 1.0
+    out = denoise.filter_pass(ao, pos, nrm, surface, (1, 0), 4, wide, radius, 16, far, scale)
+    assert np.std(out[8:-8, 8:-8]) < 0.6 * np.std(ao[8:-8, 8:-8])  # measured 0.47 (one pass, along rows)
+
+
 def test_convex_edge_neighbours_get_little_weight() -> None:
     """Two faces of a box edge, 90 degrees apart: a neighbour across the edge is off the centre's tangent
     plane and its normal is orthogonal, so it gets < 1% of its kernel weight."""
@@ -395,6 +431,7 @@ def _stored_and_one_pixel(pipeline, job: RenderJob) -> tuple[np.ndarray, np.ndar
         ("hemisphere", (97, 61), {"ao_scale": 0.5, "blur": False}),  # the upsample's stored quads alone
         ("rtao", (45, 31), {"formats": {"ao": "float32"}}),  # RGBA32F guided texels, an R32F result
         ("rtao", (96, 80), {"normal_encoding": "view"}),
+        ("gtao", (96, 80), {"radius": 2.0}),  # its wide iteration at step 4 as pairs, then the blocked blur
     ],
 )
 def test_stored_pairs_give_the_one_pixel_passes_bit_for_bit(pipeline, method: str, size, changes: dict) -> None:

@@ -1,6 +1,7 @@
 """The step jitter of the hemisphere, hbao and gtao (service/render/methods.py: step_jitter, noise_tile): the
 tile's properties, and what it is for, no streaks on the cornell-box sample's grazing side walls; and the
-blur's wide kernels there (service/render/denoise.py: BLUR, WIDE), less grain."""
+blur's wide kernels there (service/render/denoise.py: BLUR, WIDE), less grain, and gtao's wide iteration,
+fewer blotches."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.ndimage import uniform_filter1d
+from scipy.ndimage import binary_erosion, uniform_filter, uniform_filter1d
 
 from bench import reference_cache
 from bench.harness import ao_of
@@ -97,3 +98,45 @@ def test_the_side_walls_show_little_grain_and_no_streaks(pipeline, method: str) 
         streaks.append(1000 * np.sqrt(np.mean(along_y[inner] ** 2)))
     assert np.mean(grain) < GRAIN_BOUND[method], grain
     assert np.mean(streaks) < STREAKS_BOUND[method], streaks
+
+
+def _noise_of(pipeline, method: str, shifts: int = 8) -> tuple[float, float]:
+    """What of a method's AO on the cornell-box sample at 512² is its noise pattern's: one frame less the mean
+    of ``shifts`` frames with the noise tile rolled (the rotations and the step jitter together), in
+    thousandths over the surface 16 pixels in from its edges: the RMS, and the worst 33-pixel window's RMS of
+    the noise's 9-33 pixel band (blotches)."""
+    job = sample_job("cornell-box", 512, method)
+    tile = methods.noise_tile()
+    rng = np.random.default_rng(7)
+    frames = []
+    try:
+        for k in range(shifts):
+            dy, dx = (0, 0) if k == 0 else rng.integers(0, methods.JITTER_TILE, 2)
+            with pipeline.ctx:
+                pipeline._noise.write(np.ascontiguousarray(np.roll(tile, (dy, dx), (0, 1))).tobytes())
+            res = pipeline.render(job)
+            frames.append(ao_of(res))
+    finally:
+        with pipeline.ctx:
+            pipeline._noise.write(tile.tobytes())
+    surface = packing.unpack_mask(res.gbuffer)
+    inner = binary_erosion(surface, iterations=16)
+    noise = np.where(surface, frames[0] - np.mean(frames, axis=0), 0.0)
+    band = uniform_filter(noise, 9) - uniform_filter(noise, 33)
+    share = np.maximum(uniform_filter(inner * 1.0, 33), 1e-9)
+    local = np.sqrt(np.maximum(uniform_filter(np.where(inner, band**2, 0.0), 33), 0.0) / share)
+    windows = binary_erosion(inner, iterations=16)
+    return 1000 * float(np.sqrt(np.mean(noise[inner] ** 2))), 1000 * float(np.percentile(local[windows], 99))
+
+
+# gtao's noise on the cornell-box sample (R 61-97 texels): one slice a pixel and a jitter that differs from
+# tile to tile left blotches on the side walls and dotted creases, which the wide iteration before its blur
+# (denoise.WIDE) takes out. Measured, its 9 taps alone (before) / as shipped: RMS 6.7 / 5.0, the worst window's
+# blotches 9.3 / 5.4 (for scale: ssrt 6.5 and 6.3, hbao 6.0 and 6.7, the hemisphere 4.8 and 5.1).
+MOTTLE_BOUND = {"gtao": (5.8, 7.4)}
+
+
+@pytest.mark.parametrize("method", sorted(MOTTLE_BOUND))
+def test_little_mottle_is_left_on_the_cornell_box(pipeline, method: str) -> None:
+    rms, blotch = _noise_of(pipeline, method)
+    assert rms < MOTTLE_BOUND[method][0] and blotch < MOTTLE_BOUND[method][1], (rms, blotch)
