@@ -81,20 +81,21 @@ class Filter:
     # None: the mean.
     slope_ridge: float | None = None
     # Iterations before ``steps`` that run only where R spans many texels (``wide_filter``): each of their
-    # passes fades in from the centre tap alone (no change) where R spans up to fade_texels[0] texels to
-    # ``wide_kernel`` (taps -k .. k) from fade_texels[1], its result a straight-line fit with ``wide_ridge``;
+    # passes fades in from the centre tap alone (no change) where R spans up to wide_fade[0] texels to
+    # ``wide_kernel`` (taps -k .. k) from wide_fade[1], its result a straight-line fit with ``wide_ridge``;
     # where no pixel of a frame reaches the fade they are not run (for_reach).
     wide_steps: tuple[int, ...] = ()
     wide_kernel: tuple[float, ...] = (1.0,)
     wide_ridge: float | None = None
+    wide_fade: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         if len(self.kernel) != max(abs(k) for k in self.offsets) + 1:
             raise ValueError(f"filter {self.name}: a kernel weight for each |offset| 0 .. {max(self.offsets)}")
         if self.narrow and (len(self.narrow) > len(self.kernel) or not 0 <= self.fade_texels[0] < self.fade_texels[1]):
             raise ValueError(f"filter {self.name}: a narrow kernel no longer than its kernel, and a fade range")
-        if self.wide_steps and (not self.narrow or self.super_tile):
-            raise ValueError(f"filter {self.name}: wide steps fade in over a narrow kernel's range, no super-tile")
+        if self.wide_steps and (not 0 <= self.wide_fade[0] < self.wide_fade[1] or self.super_tile):
+            raise ValueError(f"filter {self.name}: wide steps fade in over a range of texels, without a super-tile")
 
     def kernels(self) -> tuple[np.ndarray, np.ndarray | None]:
         """The weights of |k| as the passes read them: the kernel, and the narrow one padded to its length
@@ -138,16 +139,17 @@ class Filter:
 
     def for_reach(self, texels: float) -> Filter:
         """The filter as run where R spans at most ``texels`` texels (at the frame's nearest surface): its
-        narrow kernel alone where no pixel reaches the fade, the same result for less (blur.frag's fade is 0
-        there; a margin keeps float rounding out of it)."""
-        return self.narrow_only() if self.narrow and texels < self.fade_texels[0] * (1 - 1e-3) else self
+        narrow kernel alone where no pixel reaches the fade, and no wide iterations where none reaches theirs:
+        the same result for less (blur.frag's fade is 0 there; a margin keeps float rounding out of it)."""
+        f = self.without_wide() if self.wide_steps and texels < self.wide_fade[0] * (1 - 1e-3) else self
+        return f.narrow_only() if f.narrow and texels < f.fade_texels[0] * (1 - 1e-3) else f
 
     def narrow_only(self) -> Filter:
         """The filter with its narrow kernel alone (itself without one)."""
         if not self.narrow:
             return self
         k = len(self.narrow) - 1
-        return dataclasses.replace(self, kernel=self.narrow, offsets=tuple(range(-k, k + 1)), narrow=(), wide_steps=())
+        return dataclasses.replace(self, kernel=self.narrow, offsets=tuple(range(-k, k + 1)), narrow=())
 
     def wide_filter(self) -> Filter:
         """The wide iterations as a filter of their own: their kernel, fading in from the centre tap alone."""
@@ -158,6 +160,7 @@ class Filter:
             kernel=self.wide_kernel,
             offsets=tuple(range(-k, k + 1)),
             narrow=(1.0,),
+            fade_texels=self.wide_fade,
             slope_ridge=self.wide_ridge,
             wide_steps=(),
         )
@@ -224,7 +227,14 @@ BLUR = dataclasses.replace(
 # 8.6 -> 16.8 on the bunny's front view, blur / ao 0.17-0.20 -> 0.33-0.38, about the third issue 12 allows;
 # the hemisphere and hbao (0.23-0.31 now) would go to 0.48-0.67 for as much less noise (hbao 6.1 -> 3.4,
 # the hemisphere 4.9 -> 2.5 on the cornell-box) and keep theirs.
-WIDE = dataclasses.replace(BLUR, name="wide", wide_steps=(4,), wide_kernel=(1.0, 1.0, 0.5), wide_ridge=0.1)
+WIDE = dataclasses.replace(
+    BLUR,
+    name="wide",
+    wide_steps=(4,),
+    wide_kernel=(1.0, 1.0, 0.5),
+    wide_ridge=0.1,
+    wide_fade=(packing.SUPER_TILE_FROM, packing.SUPER_TILE_FULL),
+)
 ATROUS = Filter(
     "atrous",
     kernel=(3 / 8, 1 / 4, 1 / 16),

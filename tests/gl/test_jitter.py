@@ -129,11 +129,11 @@ def _noise_of(pipeline, method: str, shifts: int = 8) -> tuple[float, float]:
     return 1000 * float(np.sqrt(np.mean(noise[inner] ** 2))), 1000 * float(np.percentile(local[windows], 99))
 
 
-# gtao's noise on the cornell-box sample (R 61-97 texels): one slice a pixel and a jitter that differs from
-# tile to tile left blotches on the side walls and dotted creases, which the wide iteration before its blur
-# (denoise.WIDE) takes out. Measured, its 9 taps alone (before) / as shipped: RMS 6.7 / 5.0, the worst window's
-# blotches 9.3 / 5.4 (for scale: ssrt 6.5 and 6.3, hbao 6.0 and 6.7, the hemisphere 4.8 and 5.1).
-MOTTLE_BOUND = {"gtao": (5.8, 7.4)}
+# The noise on the cornell-box sample (R 61-97 texels): gtao's one slice a pixel and a jitter that differs
+# from tile to tile left blotches on the side walls and dotted creases, which the wide iteration before its
+# blur (denoise.WIDE) takes out. Measured (RMS, the worst window's blotches): gtao with its 9 taps alone
+# (before) 6.7, 9.3, as shipped 5.0, 5.4; ssrt 6.5, 6.3; hbao 6.0, 6.7; the hemisphere 4.8, 5.1.
+MOTTLE_BOUND = {"gtao": (5.8, 7.4), "ssrt": (7.5, 7.3), "hbao": (6.9, 7.7), "hemisphere": (5.5, 5.9)}
 
 
 @pytest.mark.parametrize("method", sorted(MOTTLE_BOUND))
