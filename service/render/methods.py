@@ -179,8 +179,18 @@ def noise_texture(size: int = 4, seed: int = 1234) -> np.ndarray:
 # 23.55 / 23.12 dB, gtao 24.18 / 23.98 -> 24.10 / 24.00, the hemisphere 23.57 / 24.00 -> 23.54 / 23.98; a
 # Bayer base with the jitter shifted up to 1/16 or 1/4 of a step kept the streaks (and the hemisphere's
 # lengths turned by at most one stratum, 1/samples, its striations); void-and-cluster blue noise left as much
-# grain as this.
+# grain as this. Within each 8x8 super-tile the four 4x4 blocks now hold one block's values shifted by 0, 1/4,
+# 2/4 and 3/4 (in an order drawn per super-tile), so the four pixels that share a rotation there take four
+# stratified jitters, which the blur's 8-pixel box and gtao's wide iteration average (step_jitter). The noise,
+# one frame less the mean of 8 with the tile rolled (the four samples at 512², cornell-box / stairs /
+# still-life / crease, RMS of its 9-33 pixel band in the worst 33-pixel window, thousandths): the hemisphere
+# 5.1 / 3.7 / 3.8 / 3.7 -> 3.7 / 3.6 / 3.3 / 3.1, hbao 6.7 / 4.9 / 4.7 / 2.6 -> 6.0 / 4.5 / 3.8 / 2.3, gtao
+# 5.4 / 5.8 / 3.1 / 2.2 -> 5.0 / 5.1 / 3.9 / 2.2 (the noise's RMS 1-8% lower but gtao's stairs, +1%);
+# two other draws of the order: within 0.4 of these but hbao's cornell-box (5.9, 7.1). Pooled PSNR at 256²
+# (54 views, training / held-out): the hemisphere 23.547 / 23.979 -> 23.542 / 23.977 dB, hbao 23.817 / 23.431
+# -> 23.828 / 23.429, gtao 24.158 / 24.787 -> 24.182 / 24.768.
 JITTER_TILE = 64
+SUPER_TILE = 8  # the stratified jitter's super-tile: two 4x4 blocks a side
 _R2_A2 = 0.5698402909980532  # the plastic constant's R2 sequence, second coordinate (Roberts 2018)
 
 
@@ -202,12 +212,23 @@ def _hilbert_index(x: np.ndarray, y: np.ndarray, n: int) -> np.ndarray:
     return d
 
 
-def step_jitter(size: int = JITTER_TILE) -> np.ndarray:
-    """(size, size) step jitter in [0, 1) for pixel [y % size, x % size]: the R2 sequence along a Hilbert
-    curve (as XeGTAO draws its noise), so that neighbouring pixels, consecutive on the curve, take well-spread
-    values and no two tiles of 4x4 repeat."""
+def step_jitter(size: int = JITTER_TILE, seed: int = 1234) -> np.ndarray:
+    """(size, size) step jitter in [0, 1) for pixel [y % size, x % size]: in each 8x8 super-tile's first 4x4
+    block the R2 sequence along a Hilbert curve (as XeGTAO draws its noise), so that neighbouring pixels,
+    consecutive on the curve, take well-spread values; its other three blocks the same values shifted by
+    1/4, 2/4 and 3/4, in an order drawn per super-tile (fixed by ``seed``), so that the four pixels of a
+    rotation there take four stratified values, and no two blocks repeat."""
     y, x = np.mgrid[0:size, 0:size]
-    return np.mod(0.5 + _hilbert_index(x, y, size) * _R2_A2, 1.0)
+    r2 = np.mod(0.5 + _hilbert_index(x, y, size) * _R2_A2, 1.0)
+    rng = np.random.default_rng(seed)
+    half = SUPER_TILE // 2
+    out = np.empty_like(r2)
+    for sy in range(0, size, SUPER_TILE):
+        for sx in range(0, size, SUPER_TILE):
+            block = r2[sy : sy + half, sx : sx + half]
+            for (dy, dx), k in zip(((0, 0), (0, half), (half, 0), (half, half)), rng.permutation(4), strict=True):
+                out[sy + dy : sy + dy + half, sx + dx : sx + dx + half] = np.mod(block + k / 4, 1.0)
+    return out
 
 
 def noise_tile() -> np.ndarray:

@@ -35,6 +35,11 @@ def test_the_jitter_tile_spreads_every_4x4_block_and_never_repeats_one() -> None
     assert gaps.max() < 0.135, gaps.max()
     # and no two blocks hold the same jitters: a 4x4 tile of jitter marched every rotation with one ladder
     assert len({tuple(np.round(b, 6)) for b in blocks}) == len(blocks)
+    # in each 8x8 super-tile the four pixels of a rotation (4 apart) hold four stratified jitters, u + k/4
+    n = methods.SUPER_TILE
+    copies = j.reshape(64 // n, 2, n // 2, 64 // n, 2, n // 2).transpose(0, 3, 2, 5, 1, 4).reshape(-1, 4)
+    strata = np.sort(np.floor(np.mod(copies - copies[:, :1], 1.0) * 4 + 1e-9), axis=1)
+    assert np.array_equal(strata, np.tile(np.arange(4.0), (len(copies), 1)))
     assert np.array_equal(tile[..., 2], np.clip(np.floor(j * 255 + 0.5), 0, 255).astype(np.uint8))
 
 
@@ -131,9 +136,11 @@ def _noise_of(pipeline, method: str, shifts: int = 8) -> tuple[float, float]:
 
 # The noise on the cornell-box sample (R 61-97 texels): gtao's one slice a pixel and a jitter that differs
 # from tile to tile left blotches on the side walls and dotted creases, which the wide iteration before its
-# blur (denoise.WIDE) takes out. Measured (RMS, the worst window's blotches): gtao with its 9 taps alone
-# (before) 6.7, 9.3, as shipped 5.0, 5.4; ssrt 6.5, 6.3; hbao 6.0, 6.7; the hemisphere 4.8, 5.1.
-MOTTLE_BOUND = {"gtao": (5.8, 7.4), "ssrt": (7.5, 7.3), "hbao": (6.9, 7.7), "hemisphere": (5.5, 5.9)}
+# blur (denoise.WIDE) takes out; the jitter stratified in 8x8 super-tiles (methods.step_jitter) takes some
+# more from the others. Measured (RMS, the worst window's blotches): gtao with its 9 taps alone 6.7, 9.3, with
+# the wide iteration 5.0, 5.4, and the stratified jitter (as shipped) 4.7, 5.0; hbao 6.0, 6.7 -> 5.7, 6.0; the
+# hemisphere 4.8, 5.1 -> 4.4, 3.7; ssrt (its own super-tile) 6.5, 6.3.
+MOTTLE_BOUND = {"gtao": (5.4, 6.2), "ssrt": (7.5, 7.3), "hbao": (6.3, 6.4), "hemisphere": (5.0, 4.4)}
 
 
 @pytest.mark.parametrize("method", sorted(MOTTLE_BOUND))
