@@ -10,11 +10,11 @@ its distance to the centre's tangent plane (in units of ``plane`` x R), normal s
   4 consecutive pixels of the 4x4-tiled rotation noise hold each of its 4 columns (rows) once, and this
   kernel is the mean of two such windows, so on a plane (where R spans more than a few pixels) it removes the
   tile's pattern exactly (the Gaussian it replaces left a regular dither). Where R spans 32 texels and more
-  at a pixel, its kernel fades to 7 taps (1, 1, 1, 2, 1, 1, 1: the tile cancelled as well, and twice the
-  pixels against the grain 16 samples leave near contacts); ``BLUR`` says what they buy and cost. ``wide``
-  (gtao's, whose AO pass costs more) runs an iteration of 5 taps 4 pixels apart before it, fading in the
-  same way, against the blotches its noise leaves there (``WIDE``). The GL passes read the step-1 iteration
-  blocked, two or four pixels a fragment (shaders/blur.frag).
+  at a pixel, its kernel fades to 9 taps (1/2, 1, ..., 1, 1/2: the tile cancelled as well, and four times
+  the pixels against the grain 16 samples leave near contacts); ``BLUR`` says what they buy and cost.
+  ``wide`` (gtao's, whose AO pass costs more) runs an iteration of 5 taps 4 pixels apart before 7 taps (1, 1,
+  1, 2, 1, 1, 1), fading in the same way, against the blotches its noise leaves there (``WIDE``). The GL
+  passes read the step-1 iteration blocked, two or four pixels a fragment (shaders/blur.frag).
 - ``atrous`` (``rtao``): an edge-aware a-trous wavelet filter (Dammertz et al. 2010, as real-time ray
   tracers denoise): 3 iterations of the 5-tap B3 spline at spacings 1, 2, 4 (a 29-pixel footprint; at half
   resolution 2 iterations, 1 and 2, with a wider extent: ``half_steps``, measured where it is set). Its
@@ -196,17 +196,25 @@ NARROW = Filter(
 # below that it blurs detail away: at 256² (54 views, R 11-163 texels) 9 taps everywhere cost 0.09-0.11 dB
 # held-out, the fade nothing. Each method takes the widest that keeps its blur within a third of its AO pass
 # (issue 12): blocked like the 5 taps, 7 cost 1.2-1.3x theirs and 9 1.5-1.7x (512², bunny front and
-# cornell-box, interleaved): the hemisphere and hbao (blur / ao 0.19-0.23 with 5 taps) take 7, gtao
-# (0.12-0.16) took 9 and now takes 7 after a wide iteration (WIDE). Measured (four samples at 512² against a
+# cornell-box, interleaved): the hemisphere and hbao (blur / ao 0.19-0.23 with 5 taps) took 7 (9 since, below),
+# gtao (0.12-0.16) took 9 and now takes 7 after a wide iteration (WIDE). Measured (four samples at 512² against a
 # 4096-ray truth; grain, the RMS of the error's 9x9 high-pass where the truth is flat, in thousandths;
 # cornell-box): the hemisphere 7.9 -> 6.5 (9 taps: 5.7), hbao 7.3 -> 5.2 (4.1), gtao 11.6 -> 5.9, PSNR within
 # 0.06 dB. Pooled PSNR, training / held-out: 256² hemisphere 23.540 / 23.978 -> 23.547 / 23.979, hbao 23.548 /
 # 23.116 -> 23.561 / 23.112, gtao 24.095 / 23.996 -> 24.120 / 24.003; 512² 23.405 / 23.877 -> 23.412 / 23.877,
-# 23.430 / 23.028 -> 23.445 / 23.024, 23.933 / 23.800 -> 23.981 / 23.810.
+# 23.430 / 23.028 -> 23.445 / 23.024, 23.933 / 23.800 -> 23.981 / 23.810. Measured again on a faster host
+# (two sessions later, 512², 16 interleaved frames): 9 taps cost 1.16-1.25x the 7 taps' blur for the
+# hemisphere and hbao, blur / ao 0.17-0.25 -> 0.20-0.29, within the third; they take 9 now. The noise (one
+# frame less the mean of 8 with the noise tile rolled, RMS in thousandths, cornell-box / stairs / still-life
+# / crease): hbao 5.6 / 5.0 / 2.6 / 1.7 -> 4.2 / 4.6 / 2.2 / 1.4, the hemisphere 4.4 / 4.2 / 2.5 / 2.0 -> 3.2 /
+# 3.6 / 1.9 / 1.5, PSNR -0.01 to -0.06 dB; pooled, training / held-out, hbao 23.828 / 23.429 -> 23.830 /
+# 23.422 dB at 256² and 23.715 / 23.335 -> 23.718 / 23.324 at 512², the hemisphere 23.542 / 23.977 -> 23.544
+# / 23.974 and 23.412 / 23.879 -> 23.415 / 23.871.
+SEVEN_TAPS = (2.0, 1.0, 1.0, 1.0)  # weights of |k| = 0 .. 3: 1, 1, 1, 2, 1, 1, 1
 BLUR = dataclasses.replace(
     NARROW,
-    kernel=(2.0, 1.0, 1.0, 1.0),
-    offsets=tuple(range(-3, 4)),
+    kernel=(1.0, 1.0, 1.0, 1.0, 0.5),
+    offsets=tuple(range(-4, 5)),
     narrow=NARROW.kernel,
     fade_texels=(packing.SUPER_TILE_FROM, packing.SUPER_TILE_FULL),  # the same 32 to 64 as ssrt's super-tile
 )
@@ -230,6 +238,8 @@ BLUR = dataclasses.replace(
 WIDE = dataclasses.replace(
     BLUR,
     name="wide",
+    kernel=SEVEN_TAPS,
+    offsets=tuple(range(-3, 4)),
     wide_steps=(4,),
     wide_kernel=(1.0, 1.0, 0.5),
     wide_ridge=0.1,

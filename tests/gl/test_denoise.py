@@ -184,15 +184,15 @@ def test_super_tile_pass_removes_the_8x8_pattern_on_a_plane() -> None:
 
 # The grain a wide kernel leaves of the narrow one's, white noise on a plane: by the kernels alone 0.71x for
 # 7 taps (6.4 against 4.57 pixels' worth an axis) and 0.47x for 9 (9.8); measured with the surface weights
-# 0.76x and 0.60x.
-@pytest.mark.parametrize(("f", "grain_ratio"), [(denoise.BLUR, 0.82), (denoise.WIDE, 0.66)], ids=["blur", "wide"])
+# 0.76x and 0.60x; gtao's (``wide``: its wide iteration, then 7 taps) 0.30x.
+@pytest.mark.parametrize(("f", "grain_ratio"), [(denoise.BLUR, 0.66), (denoise.WIDE, 0.4)], ids=["blur", "wide"])
 def test_the_wide_kernel_fades_in_where_r_spans_many_texels_and_keeps_the_noise_cancelled(
     f: denoise.Filter, grain_ratio: float
 ) -> None:
-    """The screen-space blur's kernel is the 5 taps where R spans up to 32 texels, the 7 (``blur``) or 9
-    (``wide``) from 64, a mix between (per pixel, packing.radius_share): each cancels the 4x4 tile on a
-    plane, and so does the mix; where no pixel reaches the fade the narrow filter runs alone (for_reach) with
-    the same result."""
+    """The screen-space blur's kernel is the 5 taps where R spans up to 32 texels, the 9 (``blur``) or 7
+    after the wide iteration (``wide``) from 64, a mix between (per pixel, packing.radius_share): each cancels
+    the 4x4 tile on a plane, and so does the mix; where no pixel reaches the fade the narrow filter runs alone
+    (for_reach) with the same result."""
     gbuf, far, scale, offset = _plane_gbuffer(30.0, size=64)
     tile = np.random.default_rng(7).uniform(0.3, 0.9, (4, 4))
     ao = np.tile(tile, (16, 16)) + np.random.default_rng(8).normal(0.0, 0.05, (64, 64))  # the tile and grain
@@ -228,7 +228,7 @@ def test_gtaos_wide_iteration_runs_first_fading_in_from_no_change_and_only_where
     assert [(d, s) for d, s, _ in passes] == [((1, 0), 4), ((0, 1), 4), ((1, 0), 1), ((0, 1), 1)]
     wide, own = passes[0][2], passes[2][2]
     assert wide.offsets == (-2, -1, 0, 1, 2) and wide.slope_ridge == f.wide_ridge and not wide.wide_steps
-    assert own.offsets == denoise.BLUR.offsets and own.kernel == denoise.BLUR.kernel and own.slope_ridge is None
+    assert own.offsets == tuple(range(-3, 4)) and own.kernel == denoise.SEVEN_TAPS and own.slope_ridge is None
     kernel, narrow = wide.kernels()
     assert kernel.tolist() == [0.25, 0.25, 0.125]  # 1/2, 1, 1, 1, 1/2 at unit sum
     assert narrow is not None and narrow.tolist() == [1.0, 0.0, 0.0]  # no change at share 0
