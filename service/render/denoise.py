@@ -232,9 +232,9 @@ BLUR = dataclasses.replace(
 # cornell-box, its blotch 9.7). Pooled PSNR, training / held-out: 256² 24.173 / 24.779 -> 24.158 / 24.787
 # dB, 512² 24.049 / 24.585 -> 24.044 / 24.592; ridge 0.1 against 0.2, 0.4 and 1.0 on the samples: the best
 # PSNR for about the same noise. Cost (512², 8 interleaved frames): blur 10.4 -> 20.0 ms on the cornell-box,
-# 8.6 -> 16.8 on the bunny's front view, blur / ao 0.17-0.20 -> 0.33-0.38, about the third issue 12 allows;
-# the hemisphere and hbao (0.23-0.31 now) would go to 0.48-0.67 for as much less noise (hbao 6.1 -> 3.4,
-# the hemisphere 4.9 -> 2.5 on the cornell-box) and keep theirs.
+# 8.6 -> 16.8 on the bunny's front view, blur / ao 0.17-0.20 -> 0.33-0.38 (0.24-0.28 on a faster host later),
+# about the third issue 12 allows; the hemisphere and hbao would go to 0.37-0.67 for as much less noise (hbao
+# 6.1 -> 3.4, the hemisphere 4.9 -> 2.5 on the cornell-box) and take the 9 taps instead (BLUR, above).
 WIDE = dataclasses.replace(
     BLUR,
     name="wide",

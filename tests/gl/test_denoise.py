@@ -236,8 +236,7 @@ def test_gtaos_wide_iteration_runs_first_fading_in_from_no_change_and_only_where
     assert f.for_reach(packing.SUPER_TILE_FROM * 1.01).wide_steps == (4,)
     coarse = f.for_depth_step(1.0, 1.0)  # the 16-bit depth step as large as R
     assert coarse.wide_steps == () and [s for _, s, _ in coarse.passes()] == [1, 1, 2, 2]
-    # on a plane half-way into the fade: a pixel out of it is left as it was by the wide passes, one in it
-    # is not (grain about the flat value the tile averages to)
+    # on a plane half-way into the fade: a pixel out of it is left as it was by the wide passes
     gbuf, far, scale, offset = _plane_gbuffer(30.0, size=64)
     ao = np.clip(0.6 + np.random.default_rng(3).normal(0.0, 0.05, (64, 64)), 0.0, 1.0)
     pos = packing.reconstruct_positions(gbuf, far, scale, offset)
