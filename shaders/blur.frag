@@ -57,7 +57,8 @@
 //
 // The pipeline compiles one program per filter, normal encoding, bent-normal need and pass kind,
 // prepending
-//   #define TAP_COUNT n, TAP_OFFSETS int[n](...), NORMAL_SQUARINGS n, USE_EXTENT 0|1, LOCAL_LINEAR 0|1, GUIDE_OUT 0|1,
+//   #define TAP_COUNT n, TAP_OFFSETS int[n](...), NORMAL_SQUARINGS n, USE_EXTENT 0|1, LOCAL_LINEAR 0|1,
+//   PHASE_BALANCE 0|1 (the tile's phases capped at the median phase's weight: pass_result), GUIDE_OUT 0|1,
 //   BLOCKS 0|1|2|3 (3: OUT_FORMAT and #version 420), ORTHOGRAPHIC 0|1, VIEW_ENCODING 0|1 (and BENT)
 // because llvmpipe runs both sides of a branch on a uniform; the tap loops are unrolled over constant
 // offsets, the neighbour's position is its depth times the centre's ray plus k ray steps, the power is
@@ -85,6 +86,9 @@
 #endif
 #ifndef LOCAL_LINEAR
 #define LOCAL_LINEAR 0
+#endif
+#ifndef PHASE_BALANCE
+#define PHASE_BALANCE 0
 #endif
 // The blocked passes' taps (BLOCKS 1-3): the offsets -HALF_TAPS .. HALF_TAPS, contiguous (gl_passes.blocked),
 // and the SPAN texels two neighbouring pixels read between them.
@@ -211,10 +215,21 @@ float tap_weight(Centre c, int i, vec4 tq, ivec2 q, vec2 size, bool inside) {
 // open by the slope across that side (denoise.py: slope_ridge, with what it buys).
 struct Sums {
     float w, wa, wx, wxx, wxa;
+    vec4 pw, pwa;  // PHASE_BALANCE: sum w and sum w a of the taps in each phase of the 4x4 tile (x mod 4)
 };
 
 float pass_result(Sums s) {
     float mean = s.wa / s.w;
+#if PHASE_BALANCE
+    // Each phase's weight capped at the median of the four (the mean of the middle two), then the phases'
+    // means weighed by that: on a plane every phase weighs the same and this is the mean; where the surface
+    // weights keep one side alone (a crease) the phase nearest the centre weighed more and the tile showed.
+    float tau = (s.pw.x + s.pw.y + s.pw.z + s.pw.w - max(max(s.pw.x, s.pw.y), max(s.pw.z, s.pw.w))
+                 - min(min(s.pw.x, s.pw.y), min(s.pw.z, s.pw.w))) * 0.5;
+    vec4 scale = min(vec4(1.0), tau / max(s.pw, vec4(1e-30)));
+    float wb = dot(s.pw, scale);
+    if (wb > 1e-6 * s.w) mean = dot(s.pwa, scale) / wb;
+#endif
 #if LOCAL_LINEAR
     float xm = s.wx / s.w;
     float slope = (s.wxa / s.w - xm * mean) / (s.wxx / s.w - xm * xm + u_slope_ridge);
@@ -227,6 +242,11 @@ float pass_result(Sums s) {
 void add_tap(inout Sums s, float w, float x, float a) {
     s.w += w;
     s.wa += w * a;
+#if PHASE_BALANCE
+    vec4 at = vec4(equal(ivec4(int(x) & 3), ivec4(0, 1, 2, 3)));  // the tap's phase (step-1 passes)
+    s.pw += w * at;
+    s.pwa += w * a * at;
+#endif
 #if LOCAL_LINEAR
     s.wx += w * x;
     s.wxx += w * x * x;
@@ -244,7 +264,7 @@ float blur_run(ivec2 px, vec2 size, ivec2 dir, vec4 T[SPAN], bool ok[SPAN], int 
     if (t.g >= 1.0) return 1.0;
     Centre c = centre_of(px, t, size, dir);
     float w0 = kernel_weight(c, 0);
-    Sums s = Sums(w0, t.r * w0, 0.0, 0.0, 0.0);
+    Sums s = Sums(w0, t.r * w0, 0.0, 0.0, 0.0, vec4(w0, 0.0, 0.0, 0.0), vec4(t.r * w0, 0.0, 0.0, 0.0));
     for (int j = 0; j < TAP_COUNT; ++j) {
         int i = j < HALF_TAPS ? j - HALF_TAPS : j - HALF_TAPS + 1;  // -HALF_TAPS .. -1, 1 .. HALF_TAPS
         vec4 tq = T[first + HALF_TAPS + i];
@@ -394,7 +414,7 @@ void main() {
     Centre c = centre_of(px, t, size, u_direction * u_step);
     // The centre tap lies on its own plane with its own normal: its weight is the kernel's alone.
     float w0 = kernel_weight(c, 0);
-    Sums s = Sums(w0, t.r * w0, 0.0, 0.0, 0.0);
+    Sums s = Sums(w0, t.r * w0, 0.0, 0.0, 0.0, vec4(w0, 0.0, 0.0, 0.0), vec4(t.r * w0, 0.0, 0.0, 0.0));
 #ifdef BENT
     bent = texelFetch(u_bent_in, px, 0).xyz * w0;
 #endif

@@ -88,12 +88,17 @@ class Filter:
     wide_kernel: tuple[float, ...] = (1.0,)
     wide_ridge: float | None = None
     wide_fade: tuple[float, float] = (0.0, 0.0)
+    # Step-1 passes: each phase of the 4x4 tile (the tap's offset mod 4) weighs at most the median phase's
+    # weight (blur.frag: pass_result), so the tile cancels where the surface weights keep one side alone.
+    phase_balance: bool = False
 
     def __post_init__(self) -> None:
         if len(self.kernel) != max(abs(k) for k in self.offsets) + 1:
             raise ValueError(f"filter {self.name}: a kernel weight for each |offset| 0 .. {max(self.offsets)}")
         if self.narrow and (len(self.narrow) > len(self.kernel) or not 0 <= self.fade_texels[0] < self.fade_texels[1]):
             raise ValueError(f"filter {self.name}: a narrow kernel no longer than its kernel, and a fade range")
+        if self.phase_balance and (self.steps != (1,) or self.slope_ridge is not None):
+            raise ValueError(f"filter {self.name}: the phases balance in step-1 passes that take the mean")
         if self.wide_steps and (not 0 <= self.wide_fade[0] < self.wide_fade[1] or self.super_tile):
             raise ValueError(f"filter {self.name}: wide steps fade in over a range of texels, without a super-tile")
 
@@ -134,7 +139,9 @@ class Filter:
         itself, or its coarse schedule without the normal weight where step >= COARSE_STEP_OVER_R x R."""
         if not self.coarse_steps or step < COARSE_STEP_OVER_R * radius:
             return self
-        coarse = dataclasses.replace(self, steps=self.coarse_steps, normal_floor=1.0, wide_steps=())
+        coarse = dataclasses.replace(
+            self, steps=self.coarse_steps, normal_floor=1.0, wide_steps=(), phase_balance=False
+        )
         return coarse.narrow_only()  # (the coarse schedule was measured with the narrow kernel)
 
     def for_reach(self, texels: float) -> Filter:
@@ -163,6 +170,7 @@ class Filter:
             fade_texels=self.wide_fade,
             slope_ridge=self.wide_ridge,
             wide_steps=(),
+            phase_balance=False,
         )
 
     def without_wide(self) -> Filter:
@@ -210,6 +218,14 @@ NARROW = Filter(
 # 3.6 / 1.9 / 1.5, PSNR -0.01 to -0.06 dB; pooled, training / held-out, hbao 23.828 / 23.429 -> 23.830 /
 # 23.422 dB at 256² and 23.715 / 23.335 -> 23.718 / 23.324 at 512², the hemisphere 23.542 / 23.977 -> 23.544
 # / 23.974 and 23.412 / 23.879 -> 23.415 / 23.871.
+# The phases balanced (phase_balance): beside a crease the surface weights keep one face, so a pass's taps
+# no longer hold the 4x4 tile's phases alike and the tile showed as dotted lines along the cornell-box
+# sample's creases at 512²; each phase's weight is now capped at the median phase's (the same on a plane).
+# On a crease of two planes, the tile's RMS in the crease's 8 columns 0.0071-0.0076 -> 0.0045-0.0049
+# (tests/gl/test_denoise.py); the noise on the cornell-box (RMS, thousandths): gtao 4.7 -> 3.8, hbao 4.3 ->
+# 4.0, the hemisphere 3.2 -> 3.3; the samples' PSNR within 0.02 dB but gtao's crease (-0.09); pooled at 256²,
+# training / held-out, the hemisphere 23.544 / 23.974 -> 23.539 / 23.955 dB, hbao 23.830 / 23.422 -> 23.829 /
+# 23.412, gtao 24.182 / 24.768 -> 24.183 / 24.761; the blur 1.01-1.08x (512², 12 interleaved frames).
 SEVEN_TAPS = (2.0, 1.0, 1.0, 1.0)  # weights of |k| = 0 .. 3: 1, 1, 1, 2, 1, 1, 1
 BLUR = dataclasses.replace(
     NARROW,
@@ -217,6 +233,7 @@ BLUR = dataclasses.replace(
     offsets=tuple(range(-4, 5)),
     narrow=NARROW.kernel,
     fade_texels=(packing.SUPER_TILE_FROM, packing.SUPER_TILE_FULL),  # the same 32 to 64 as ssrt's super-tile
+    phase_balance=True,
 )
 # gtao's (its AO pass costs more, so its denoiser may too): where R spans many texels its noise is blotches
 # larger than the blur (one slice a pixel, and the step jitter that differs from tile to tile: side walls
@@ -385,6 +402,7 @@ def filter_pass(
     (the projection's x and y scale) places each pixel in the fade of a narrow kernel."""
     a = np.asarray(ao, dtype=np.float64)
     sums = np.zeros((5, *a.shape))  # sum w, w a, w x, w x², w x a (blur.frag: Sums)
+    phases = np.zeros((2, 4, *a.shape))  # sum w, w a in each phase of the tile (phase_balance)
     kernel, narrow = f.kernels()
     if narrow is not None:
         share = packing.radius_share(positions, scale, (a.shape[1], a.shape[0]), radius, f.fade_texels)
@@ -396,7 +414,21 @@ def filter_pass(
         sums[:2] += (w, w * aq)
         if f.slope_ridge is not None:
             sums[2:] += (w * i, w * i * i, w * i * aq)
-    return np.where(surface, pass_result(sums, f.ridge_for(samples)), 1.0)
+        if f.phase_balance:
+            phases[:, i % 4] += (w, w * aq)
+    out = balanced_mean(sums, phases) if f.phase_balance else pass_result(sums, f.ridge_for(samples))
+    return np.where(surface, out, 1.0)
+
+
+def balanced_mean(sums: np.ndarray, phases: np.ndarray) -> np.ndarray:
+    """blur.frag's pass_result with PHASE_BALANCE: each phase's weight (phases[0], (4, ...)) capped at the
+    median of the four, the phases' means weighed by that; the plain mean where the capped weights vanish."""
+    pw, pwa = phases
+    tau = (pw.sum(0) - pw.max(0) - pw.min(0)) * 0.5
+    scale = np.minimum(1.0, tau / np.maximum(pw, 1e-30))
+    wb = (pw * scale).sum(0)
+    mean = sums[1] / np.maximum(sums[0], 1e-30)
+    return np.where(wb > 1e-6 * sums[0], (pwa * scale).sum(0) / np.maximum(wb, 1e-30), mean)
 
 
 def pass_result(sums: np.ndarray, slope_ridge: float | None) -> np.ndarray:

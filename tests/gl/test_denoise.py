@@ -206,7 +206,8 @@ def test_the_wide_kernel_fades_in_where_r_spans_many_texels_and_keeps_the_noise_
         share = packing.radius_share(pos, scale, (64, 64), radius, f.fade_texels)
         assert {"narrow": share.max() == 0, "half": abs(share.max() - 0.5) < 1e-6, "wide": share.min() == 1}[case]
         out = denoise.denoise(ao, gbuf, far, scale, offset, f, radius=radius, samples=16)
-        narrow = denoise.denoise(ao, gbuf, far, scale, offset, denoise.NARROW, radius=radius, samples=16)
+        five = dataclasses.replace(denoise.NARROW, phase_balance=f.phase_balance)
+        narrow = denoise.denoise(ao, gbuf, far, scale, offset, five, radius=radius, samples=16)
         inner, inner_narrow = out[8:-8, 8:-8], narrow[8:-8, 8:-8]
         assert np.array_equal(out, narrow) == (case == "narrow")  # out of the fade: the 5 taps alone
         # the grain: what is left of it about the flat value the tile averages to, less with the wider kernel
@@ -252,6 +253,44 @@ def test_gtaos_wide_iteration_runs_first_fading_in_from_no_change_and_only_where
     assert packing.radius_share(pos, scale, (64, 64), radius, f.fade_texels).min() == 1.0
     out = denoise.filter_pass(ao, pos, nrm, surface, (1, 0), 4, wide, radius, 16, far, scale)
     assert np.std(out[8:-8, 8:-8]) < 0.6 * np.std(ao[8:-8, 8:-8])  # measured 0.47 (one pass, along rows)
+
+
+def _crease_gbuffer(tilt_deg: float, size: int = 64) -> tuple[np.ndarray, float, tuple, tuple]:
+    """A packed G-buffer of a concave crease along the view's y axis through (0, 0, -3): two planes whose
+    normals lean +-``tilt_deg`` from the view axis towards each other, receding to the crease."""
+    far = 10.0
+    scale, offset = (1.0, 1.0), (0.0, 0.0)
+    rays = packing.view_rays(size, size, scale, offset)
+    t = np.radians(tilt_deg)
+    p0 = np.array([0.0, 0.0, -3.0])
+    depth, normals = np.zeros((size, size)), np.zeros((size, size, 3))
+    for side in (1.0, -1.0):  # the left face (x < 0), its normal towards +x; the right one
+        n = np.array([side * np.sin(t), 0.0, np.cos(t)])
+        d = (p0 @ n) / (rays @ n)
+        on = (rays[..., 0] * d < 0) == (side > 0)
+        depth[on], normals[on] = d[on], n
+    return packing.pack(normals, depth, far), far, scale, offset
+
+
+@pytest.mark.parametrize("tilt", [30.0, 45.0])
+def test_the_tile_cancels_better_beside_a_crease_where_the_taps_keep_one_side(tilt: float) -> None:
+    """Beside a concave crease the surface weights keep one face, so a pass's taps no longer hold the 4x4
+    tile's phases alike and the plain mean showed the tile there (dotted lines along the cornell-box sample's
+    creases at 512²); with each phase capped at the median phase's weight (phase_balance) less of it shows,
+    and on the faces away from the crease nothing changes. R spans 67 texels at the nearest pixel."""
+    gbuf, far, scale, offset = _crease_gbuffer(tilt)
+    tile = np.random.default_rng(7).uniform(0.3, 0.9, (4, 4))
+    ao = np.tile(tile, (16, 16))
+    assert packing.unpack_mask(gbuf).all()
+    for f in (denoise.BLUR, denoise.WIDE):
+        assert f.phase_balance
+        rms = {}
+        for case, filt in (("balanced", f), ("plain", dataclasses.replace(f, phase_balance=False))):
+            dev = (denoise.denoise(ao, gbuf, far, scale, offset, filt, radius=4.0, samples=16) - tile.mean())[8:-8]
+            rms[case] = [float(np.sqrt(np.mean(dev[:, cols] ** 2))) for cols in (slice(28, 36), slice(8, 20))]
+        # measured, the crease's 8 columns: 0.0045-0.0049 against 0.0071-0.0076 (0.59-0.65x)
+        assert rms["balanced"][0] < 0.72 * rms["plain"][0], (f.name, rms)
+        assert abs(rms["balanced"][1] - rms["plain"][1]) < 1e-4 and rms["plain"][1] < 0.0015, (f.name, rms)
 
 
 def test_convex_edge_neighbours_get_little_weight() -> None:

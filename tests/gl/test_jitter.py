@@ -139,10 +139,10 @@ def _noise_of(pipeline, method: str, shifts: int = 8) -> tuple[float, float]:
 # from tile to tile left blotches on the side walls and dotted creases, which the wide iteration before its
 # blur (denoise.WIDE) takes out; the jitter stratified in 8x8 super-tiles (methods.step_jitter) takes some
 # more from the others. Measured (RMS, the worst window's blotches): gtao with its 9 taps alone 6.7, 9.3, with
-# the wide iteration 5.0, 5.4, and the stratified jitter (as shipped) 4.7, 5.0; hbao 6.0, 6.7 -> 5.7, 6.0
-# (the jitter) -> 4.3, 5.4 (9 taps, not 7); the hemisphere 4.8, 5.1 -> 4.4, 3.7 -> 3.2, 3.4; ssrt (its own
-# super-tile) 6.5, 6.3.
-MOTTLE_BOUND = {"gtao": (5.4, 6.2), "ssrt": (7.5, 7.3), "hbao": (5.0, 6.2), "hemisphere": (3.9, 4.0)}
+# the wide iteration 5.0, 5.4, the stratified jitter 4.7, 5.0 and the phases balanced (as shipped) 3.8, 4.9;
+# hbao 6.0, 6.7 -> 5.7, 6.0 (the jitter) -> 4.3, 5.4 (9 taps, not 7) -> 4.0, 5.4; the hemisphere 4.8, 5.1 ->
+# 4.4, 3.7 -> 3.2, 3.4 -> 3.3, 3.4; ssrt (its own super-tile) 6.5, 6.3.
+MOTTLE_BOUND = {"gtao": (4.5, 6.0), "ssrt": (7.5, 7.3), "hbao": (4.8, 6.2), "hemisphere": (3.9, 4.0)}
 
 
 @pytest.mark.parametrize("method", sorted(MOTTLE_BOUND))
