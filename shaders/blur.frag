@@ -90,6 +90,7 @@
 #ifndef PHASE_BALANCE
 #define PHASE_BALANCE 0
 #endif
+const float PHASE_FLOOR = 0.5;  // denoise.py: PHASE_FLOOR
 // The blocked passes' taps (BLOCKS 1-3): the offsets -HALF_TAPS .. HALF_TAPS, contiguous (gl_passes.blocked),
 // and the SPAN texels two neighbouring pixels read between them.
 #define HALF_TAPS (TAP_COUNT / 2)
@@ -224,8 +225,11 @@ float pass_result(Sums s) {
     // Each phase's weight capped at the median of the four (the mean of the middle two), then the phases'
     // means weighed by that: on a plane every phase weighs the same and this is the mean; where the surface
     // weights keep one side alone (a crease) the phase nearest the centre weighed more and the tile showed.
-    float tau = (s.pw.x + s.pw.y + s.pw.z + s.pw.w - max(max(s.pw.x, s.pw.y), max(s.pw.z, s.pw.w))
-                 - min(min(s.pw.x, s.pw.y), min(s.pw.z, s.pw.w))) * 0.5;
+    // Never below half the heaviest phase's: where the surface keeps a few taps of a phase alone (a small
+    // object's edge), a median of near-zero weights would give them the centre's say.
+    float top = max(max(s.pw.x, s.pw.y), max(s.pw.z, s.pw.w));
+    float tau = (s.pw.x + s.pw.y + s.pw.z + s.pw.w - top - min(min(s.pw.x, s.pw.y), min(s.pw.z, s.pw.w))) * 0.5;
+    tau = max(tau, PHASE_FLOOR * top);
     vec4 scale = min(vec4(1.0), tau / max(s.pw, vec4(1e-30)));
     float wb = dot(s.pw, scale);
     if (wb > 1e-6 * s.w) mean = dot(s.pwa, scale) / wb;

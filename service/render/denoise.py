@@ -224,8 +224,9 @@ NARROW = Filter(
 # On a crease of two planes, the tile's RMS in the crease's 8 columns 0.0071-0.0076 -> 0.0045-0.0049
 # (tests/gl/test_denoise.py); the noise on the cornell-box (RMS, thousandths): gtao 4.7 -> 3.8, hbao 4.3 ->
 # 4.0, the hemisphere 3.2 -> 3.3; the samples' PSNR within 0.02 dB but gtao's crease (-0.09); pooled at 256²,
-# training / held-out, the hemisphere 23.544 / 23.974 -> 23.539 / 23.955 dB, hbao 23.830 / 23.422 -> 23.829 /
-# 23.412, gtao 24.182 / 24.768 -> 24.183 / 24.761; the blur 1.01-1.08x (512², 12 interleaved frames).
+# training / held-out, the hemisphere 23.544 / 23.974 -> 23.540 / 23.962 dB, hbao 23.830 / 23.422 -> 23.829 /
+# 23.417, gtao 24.182 / 24.768 -> 24.183 / 24.764; the blur 1.01-1.08x (512², 12 interleaved frames). The cap
+# is never below half the heaviest phase's (PHASE_FLOOR).
 SEVEN_TAPS = (2.0, 1.0, 1.0, 1.0)  # weights of |k| = 0 .. 3: 1, 1, 1, 2, 1, 1, 1
 BLUR = dataclasses.replace(
     NARROW,
@@ -420,11 +421,18 @@ def filter_pass(
     return np.where(surface, out, 1.0)
 
 
+# The cap never below this part of the heaviest phase's weight: where a small object's edge keeps a few taps
+# of some phases alone, a median of near-zero weights gave them the centre's say (the stability suite's depth
+# clusters: the hemisphere at 100 units 0.0749 -> 0.0845 RMSE without the floor).
+PHASE_FLOOR = 0.5
+
+
 def balanced_mean(sums: np.ndarray, phases: np.ndarray) -> np.ndarray:
     """blur.frag's pass_result with PHASE_BALANCE: each phase's weight (phases[0], (4, ...)) capped at the
-    median of the four, the phases' means weighed by that; the plain mean where the capped weights vanish."""
+    median of the four (at least PHASE_FLOOR of the heaviest), the phases' means weighed by that; the plain
+    mean where the capped weights vanish."""
     pw, pwa = phases
-    tau = (pw.sum(0) - pw.max(0) - pw.min(0)) * 0.5
+    tau = np.maximum((pw.sum(0) - pw.max(0) - pw.min(0)) * 0.5, PHASE_FLOOR * pw.max(0))
     scale = np.minimum(1.0, tau / np.maximum(pw, 1e-30))
     wb = (pw * scale).sum(0)
     mean = sums[1] / np.maximum(sums[0], 1e-30)
