@@ -10,8 +10,9 @@ its distance to the centre's tangent plane (in units of ``plane`` x R), normal s
   4 consecutive pixels of the 4x4-tiled rotation noise hold each of its 4 columns (rows) once, and this
   kernel is the mean of two such windows, so on a plane (where R spans more than a few pixels) it removes the
   tile's pattern exactly (the Gaussian it replaces left a regular dither). Where R spans 32 texels and more
-  at a pixel, its kernel fades to 9 taps (1/2, 1, ..., 1, 1/2: the tile cancelled as well, and four times
-  the pixels against the grain 16 samples leave near contacts); ``BLUR`` says what they buy and cost.
+  at a pixel, its kernel fades to 7 taps (1, 1, 1, 2, 1, 1, 1: the tile cancelled as well, and twice the
+  pixels against the grain 16 samples leave near contacts), ``nine`` (hbao's) to 9 (1/2, 1, ..., 1, 1/2: four
+  times the pixels); ``BLUR`` says what they buy and cost.
   ``wide`` (gtao's, whose AO pass costs more) runs an iteration of 5 taps 4 pixels apart before 7 taps (1, 1,
   1, 2, 1, 1, 1), fading in the same way, against the blotches its noise leaves there (``WIDE``). The GL
   passes read the step-1 iteration blocked, two or four pixels a fragment (shaders/blur.frag).
@@ -212,7 +213,7 @@ NARROW = Filter(
 # 23.116 -> 23.561 / 23.112, gtao 24.095 / 23.996 -> 24.120 / 24.003; 512² 23.405 / 23.877 -> 23.412 / 23.877,
 # 23.430 / 23.028 -> 23.445 / 23.024, 23.933 / 23.800 -> 23.981 / 23.810. Measured again on a faster host
 # (two sessions later, 512², 16 interleaved frames): 9 taps cost 1.16-1.25x the 7 taps' blur for the
-# hemisphere and hbao, blur / ao 0.17-0.25 -> 0.20-0.29, within the third; they take 9 now. The noise (one
+# hemisphere and hbao, blur / ao 0.17-0.25 -> 0.20-0.29, within the third; hbao takes 9 now (NINE). The noise (one
 # frame less the mean of 8 with the noise tile rolled, RMS in thousandths, cornell-box / stairs / still-life
 # / crease): hbao 5.6 / 5.0 / 2.6 / 1.7 -> 4.2 / 4.6 / 2.2 / 1.4, the hemisphere 4.4 / 4.2 / 2.5 / 2.0 -> 3.2 /
 # 3.6 / 1.9 / 1.5, PSNR -0.01 to -0.06 dB; pooled, training / held-out, hbao 23.828 / 23.429 -> 23.830 /
@@ -230,12 +231,16 @@ NARROW = Filter(
 SEVEN_TAPS = (2.0, 1.0, 1.0, 1.0)  # weights of |k| = 0 .. 3: 1, 1, 1, 2, 1, 1, 1
 BLUR = dataclasses.replace(
     NARROW,
-    kernel=(1.0, 1.0, 1.0, 1.0, 0.5),
-    offsets=tuple(range(-4, 5)),
+    kernel=SEVEN_TAPS,
+    offsets=tuple(range(-3, 4)),
     narrow=NARROW.kernel,
     fade_texels=(packing.SUPER_TILE_FROM, packing.SUPER_TILE_FULL),  # the same 32 to 64 as ssrt's super-tile
     phase_balance=True,
 )
+# hbao's: the 9 taps (above). The hemisphere keeps the 7: its frame is what the default's budget is measured
+# against (service/render/auto.py), and with 9 taps and the phases balanced it cost 1.13x in the chart's run
+# (13.5 ms against 11.9), enough to let rtao's 32-ray entry at half resolution in as the default (1.31x).
+NINE = dataclasses.replace(BLUR, name="nine", kernel=(1.0, 1.0, 1.0, 1.0, 0.5), offsets=tuple(range(-4, 5)))
 # gtao's (its AO pass costs more, so its denoiser may too): where R spans many texels its noise is blotches
 # larger than the blur (one slice a pixel, and the step jitter that differs from tile to tile: side walls
 # near an occluder, dotted creases), which a wider kernel at step 1 does not reach. First one iteration of
@@ -252,12 +257,10 @@ BLUR = dataclasses.replace(
 # PSNR for about the same noise. Cost (512², 8 interleaved frames): blur 10.4 -> 20.0 ms on the cornell-box,
 # 8.6 -> 16.8 on the bunny's front view, blur / ao 0.17-0.20 -> 0.33-0.38 (0.24-0.28 on a faster host later),
 # about the third issue 12 allows; the hemisphere and hbao would go to 0.37-0.67 for as much less noise (hbao
-# 6.1 -> 3.4, the hemisphere 4.9 -> 2.5 on the cornell-box) and take the 9 taps instead (BLUR, above).
+# 6.1 -> 3.4, the hemisphere 4.9 -> 2.5 on the cornell-box); hbao takes the 9 taps instead (NINE, above).
 WIDE = dataclasses.replace(
     BLUR,
     name="wide",
-    kernel=SEVEN_TAPS,
-    offsets=tuple(range(-3, 4)),
     wide_steps=(4,),
     wide_kernel=(1.0, 1.0, 0.5),
     wide_ridge=0.1,
@@ -312,7 +315,7 @@ ATROUS = Filter(
 # first, then the blur.
 # Its super-tile pass and the 5 taps already average an 8x8 box.
 TILED = dataclasses.replace(NARROW, name="tiled", super_tile=True)
-FILTERS: dict[str, Filter] = {f.name: f for f in (BLUR, WIDE, ATROUS, TILED)}
+FILTERS: dict[str, Filter] = {f.name: f for f in (BLUR, NINE, WIDE, ATROUS, TILED)}
 # The super-tile pass's taps (+-2, +-2: one in each phase) and its centre's weight (blur.frag: DIAG_CENTRE)
 DIAGONAL_TAPS = ((-2, -2), (2, -2), (-2, 2), (2, 2))
 DIAGONAL_CENTRE = 1.0 / 16.0

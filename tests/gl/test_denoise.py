@@ -185,14 +185,18 @@ def test_super_tile_pass_removes_the_8x8_pattern_on_a_plane() -> None:
 # The grain a wide kernel leaves of the narrow one's, white noise on a plane: by the kernels alone 0.71x for
 # 7 taps (6.4 against 4.57 pixels' worth an axis) and 0.47x for 9 (9.8); measured with the surface weights
 # 0.76x and 0.60x; gtao's (``wide``: its wide iteration, then 7 taps) 0.30x.
-@pytest.mark.parametrize(("f", "grain_ratio"), [(denoise.BLUR, 0.66), (denoise.WIDE, 0.4)], ids=["blur", "wide"])
+@pytest.mark.parametrize(
+    ("f", "grain_ratio"),
+    [(denoise.BLUR, 0.82), (denoise.NINE, 0.66), (denoise.WIDE, 0.4)],
+    ids=["blur", "nine", "wide"],
+)
 def test_the_wide_kernel_fades_in_where_r_spans_many_texels_and_keeps_the_noise_cancelled(
     f: denoise.Filter, grain_ratio: float
 ) -> None:
-    """The screen-space blur's kernel is the 5 taps where R spans up to 32 texels, the 9 (``blur``) or 7
-    after the wide iteration (``wide``) from 64, a mix between (per pixel, packing.radius_share): each cancels
-    the 4x4 tile on a plane, and so does the mix; where no pixel reaches the fade the narrow filter runs alone
-    (for_reach) with the same result."""
+    """The screen-space blur's kernel is the 5 taps where R spans up to 32 texels, the 7 (``blur``), 9
+    (``nine``) or 7 after the wide iteration (``wide``) from 64, a mix between (per pixel,
+    packing.radius_share): each cancels the 4x4 tile on a plane, and so does the mix; where no pixel reaches
+    the fade the narrow filter runs alone (for_reach) with the same result."""
     gbuf, far, scale, offset = _plane_gbuffer(30.0, size=64)
     tile = np.random.default_rng(7).uniform(0.3, 0.9, (4, 4))
     ao = np.tile(tile, (16, 16)) + np.random.default_rng(8).normal(0.0, 0.05, (64, 64))  # the tile and grain
@@ -282,7 +286,7 @@ def test_the_tile_cancels_better_beside_a_crease_where_the_taps_keep_one_side(ti
     tile = np.random.default_rng(7).uniform(0.3, 0.9, (4, 4))
     ao = np.tile(tile, (16, 16))
     assert packing.unpack_mask(gbuf).all()
-    for f in (denoise.BLUR, denoise.WIDE):
+    for f in (denoise.BLUR, denoise.NINE, denoise.WIDE):
         assert f.phase_balance
         rms = {}
         for case, filt in (("balanced", f), ("plain", dataclasses.replace(f, phase_balance=False))):

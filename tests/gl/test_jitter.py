@@ -70,7 +70,7 @@ STREAK_BOUND = {"hemisphere": 0.62, "hbao": 0.52, "gtao": 0.45}
 
 @pytest.mark.parametrize("method", sorted(STREAK_BOUND))
 def test_no_streaks_on_the_cornell_box_side_walls(pipeline, method: str, monkeypatch) -> None:
-    for name in ("blur", "wide"):
+    for name in ("blur", "nine", "wide"):
         monkeypatch.setitem(denoise.FILTERS, name, denoise.NARROW)
     high, walls = _side_walls(pipeline, method)
     lag = 8
@@ -82,12 +82,12 @@ def test_no_streaks_on_the_cornell_box_side_walls(pipeline, method: str, monkeyp
     assert np.mean(corr) < STREAK_BOUND[method], corr
 
 
-# The blur as shipped (its kernel fades to 9 taps, gtao's to 7 after its wide iteration, where R spans 32
+# The blur as shipped (its kernel fades to 7 taps, hbao's to 9, gtao's to 7 after its wide iteration, where R spans 32
 # texels and more: R 61-97 here), in thousandths, mean of the two walls: the grain, the RMS of the high-pass
 # (the 256-ray reference's own is about 5 of it), and the streaks, the RMS of its mean over 16 rows.
-# Measured, 5 taps / the wide kernels then (7 taps, gtao's 9) / as shipped (and the stratified jitter):
-# grain hemisphere 8.44 / 7.66 / 7.41, hbao 8.29 / 7.21 / 6.81, gtao 12.08 / 7.56 / 6.70; streaks 6.69 /
-# 6.37 / 6.27, 6.09 / 5.63 / 5.53, 7.99 / 6.05 / 5.49.
+# Measured, 5 taps / the wide kernels then (7 taps, gtao's 9) / as shipped (and the stratified jitter, the
+# phases balanced): grain hemisphere 8.44 / 7.66 / 7.74, hbao 8.29 / 7.21 / 6.82, gtao 12.08 / 7.56 / 6.70;
+# streaks 6.69 / 6.37 / 6.44, 6.09 / 5.63 / 5.55, 7.99 / 6.05 / 5.49.
 GRAIN_BOUND = {"hemisphere": 7.8, "hbao": 7.2, "gtao": 7.2}
 STREAKS_BOUND = {"hemisphere": 6.55, "hbao": 5.8, "gtao": 5.9}
 
@@ -140,9 +140,9 @@ def _noise_of(pipeline, method: str, shifts: int = 8) -> tuple[float, float]:
 # blur (denoise.WIDE) takes out; the jitter stratified in 8x8 super-tiles (methods.step_jitter) takes some
 # more from the others. Measured (RMS, the worst window's blotches): gtao with its 9 taps alone 6.7, 9.3, with
 # the wide iteration 5.0, 5.4, the stratified jitter 4.7, 5.0 and the phases balanced (as shipped) 3.8, 4.9;
-# hbao 6.0, 6.7 -> 5.7, 6.0 (the jitter) -> 4.3, 5.4 (9 taps, not 7) -> 4.0, 5.4; the hemisphere 4.8, 5.1 ->
-# 4.4, 3.7 -> 3.2, 3.4 -> 3.3, 3.4; ssrt (its own super-tile) 6.5, 6.3.
-MOTTLE_BOUND = {"gtao": (4.5, 6.0), "ssrt": (7.5, 7.3), "hbao": (4.8, 6.2), "hemisphere": (3.9, 4.0)}
+# hbao 6.0, 6.7 -> 5.7, 6.0 (the jitter) -> 4.3, 5.4 (9 taps, not 7) -> 4.0, 5.4; the hemisphere (7 taps)
+# 4.8, 5.1 -> 4.4, 3.7 -> 4.4, 3.8; ssrt (its own super-tile) 6.5, 6.3.
+MOTTLE_BOUND = {"gtao": (4.5, 6.0), "ssrt": (7.5, 7.3), "hbao": (4.8, 6.2), "hemisphere": (5.0, 4.4)}
 
 
 @pytest.mark.parametrize("method", sorted(MOTTLE_BOUND))
