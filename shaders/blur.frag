@@ -10,7 +10,7 @@
 //     neighbours differ a lot in depth on such a wall and got no weight);
 //   - normal similarity, max(u_normal_floor, n0.nq)^(2^NORMAL_SQUARINGS): keeps convex edges, where the
 //     other face passes near the tangent plane (a floor of 1 turns it off: where the 16-bit depth step is
-//     a sizeable part of R, service/render/denoise.py's coarse schedule);
+//     a sizeable part of R, service/render/filters.py's coarse schedule);
 //   - with USE_EXTENT, its 3-D distance r, in units of u_extent * R: AO varies over about R, so the
 //     filter's world footprint stays a fraction of R whatever R's size in pixels.
 // weight = kernel[|k|] * exp(-h^2 - r^2) * similarity; the pass's result their weighted mean or, with
@@ -105,11 +105,11 @@ uniform int u_step;            // pixels between taps
 uniform ivec2 u_size;          // the image's size in pixels (BLOCKS 2 reads half-width textures)
 uniform float u_kernel[KERNEL_SIZE];  // weight of tap |k|, k = 0 .. KERNEL_SIZE - 1
 #if KERNEL_FADE
-uniform float u_kernel_narrow[KERNEL_SIZE];  // where R spans up to u_fade_texels.x texels (denoise.py: narrow)
+uniform float u_kernel_narrow[KERNEL_SIZE];  // where R spans up to u_fade_texels.x texels (filters.py: narrow)
 uniform vec2 u_fade_texels;                  // u_kernel from .y texels, a mix between
 #endif
 #if LOCAL_LINEAR
-uniform float u_slope_ridge;   // the local-linear fit's ridge, in taps² (denoise.py: slope_ridge)
+uniform float u_slope_ridge;   // the local-linear fit's ridge, in taps² (filters.py: slope_ridge)
 #endif
 uniform float u_radius;        // AO radius R, world units
 uniform float u_plane;         // tangent-plane distance scale, fraction of R
@@ -213,7 +213,7 @@ float tap_weight(Centre c, int i, vec4 tq, ivec2 q, vec2 size, bool inside) {
 // with LOCAL_LINEAR, sum w x, sum w x², sum w x a. The plain weighted mean; or the local-linear fit's value at
 // the centre, the mean less the fitted slope times the taps' mean offset (0 where they lie evenly about the
 // centre): where the surface weights keep one side alone (a concave crease, AO's minimum) the mean was biased
-// open by the slope across that side (denoise.py: slope_ridge, with what it buys).
+// open by the slope across that side (filters.py: slope_ridge, with what it buys).
 struct Sums {
     float w, wa, wx, wxx, wxa;
     vec4 pw, pwa;  // PHASE_BALANCE: sum w and sum w a of the taps in each phase of the 4x4 tile (x mod 4)

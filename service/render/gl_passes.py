@@ -1,5 +1,5 @@
 """The passes the pipeline adds around its AO pass, on its programs and frame: the surface-aware denoiser
-(shaders/blur.frag; its filters and NumPy twin: service/render/denoise.py), the back layer
+(shaders/blur.frag; its filters: service/render/filters.py, their NumPy twin: denoise.py), the back layer
 (shaders/gbuffer_back.frag, for ssrt) and half-resolution AO (shaders/downsample.frag, upsample.frag; twin:
 service/render/upsample.py). Kept apart from pipeline.py for its size; GL only."""
 
@@ -13,9 +13,9 @@ from typing import Any
 import moderngl
 import numpy as np
 
-from service.render import denoise as filters
+from service.render import filters, screen_box, upsample
 from service.render import methods as m
-from service.render import screen_box, upsample
+from service.render.denoise import reach_texels
 from service.render.gpu_mesh import GpuMesh
 from service.render.job import RenderJob
 from service.render.packing import DEPTH_LEVELS
@@ -150,7 +150,7 @@ def denoise(
     blocks: bool = False,
     guided: bool = False,
 ) -> tuple[moderngl.Texture, moderngl.Texture | None]:
-    """The method's denoiser (service/render/denoise.py): its passes of blur.frag on the AO pass's guided
+    """The method's denoiser (service/render/filters.py): its passes of blur.frag on the AO pass's guided
     texels (AO beside the G-buffer's depth and normal, one fetch a tap); bent normals, when there are,
     averaged in the same passes with the same weights. Between passes the guided texel again (RGBA16, or
     RGBA32F for float AO); the last pass writes AO alone, 8-bit or float32, or with ``guided`` the guided
@@ -226,13 +226,13 @@ def filter_uniforms(f: filters.Filter, rays: int) -> dict[str, Any]:
 
 
 def _reach(job: RenderJob, frame: Any, size: tuple[int, int]) -> float:
-    """The most texels R spans on the AO's grid of ``size`` (denoise.reach_texels), from the G-buffer read
+    """The most texels R spans on the AO's grid of ``size`` (denoise.py: reach_texels), from the G-buffer read
     back; infinite for any other than the packed one (the fade then decides everywhere)."""
     g = frame.gbuffer
     if g is None or g.dtype != np.uint8 or g.ndim != 3 or g.shape[2] != 4:
         return math.inf
     cam = job.camera
-    return filters.reach_texels(g, cam.far, cam.scale, job.radius, cam.orthographic, size)
+    return reach_texels(g, cam.far, cam.scale, job.radius, cam.orthographic, size)
 
 
 def _pass_target(job: RenderJob, ao_tex: moderngl.Texture, last: bool) -> tuple[int, str, tuple[float, ...]]:

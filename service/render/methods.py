@@ -1,7 +1,7 @@
 """The AO methods: what each needs from the pipeline, its quality presets and tuned defaults.
 
 Every method estimates the same quantity (cosine-weighted obscurance within a radius R, 1 = open), reads
-the same packed G-buffer, and is followed by a surface-aware denoiser (service/render/denoise.py).
+the same packed G-buffer, and is followed by a surface-aware denoiser (service/render/filters.py).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ class Method:
     max_samples: int = 256
     description: str = ""
     blurred: bool = True  # False: the denoiser is skipped whatever the request says (the reference)
-    denoiser: str = "blur"  # service/render/denoise.py: FILTERS
+    denoiser: str = "blur"  # service/render/filters.py: FILTERS
     # a CPU method that traces from the rasterised surface: the G-buffer pass also writes the float view depth
     # and the triangles' own normals (job.RasterSurface)
     raster_surface: bool = False
