@@ -16,8 +16,7 @@
 // Open shells (one-sided walls, a car body) have no back face of their own: the back layer holds some
 // other surface or nothing; the solid behind a front surface is taken at most u_max_thickness * R deep.
 //
-// Split of u_samples (= points a pixel, and at most one more a ray, halfway back from the first point past a
-// solid; each reads the front layer, the back one when the front passes):
+// Split of u_samples (= points a pixel; each reads the front layer, the back one when the front passes):
 // steps = min(samples, 8), rays = samples / steps: the presets 16, 24, 32, 64 -> 2, 3, 4, 8 rays of 8 steps
 // (denoised, steps buy more than rays: NumPy prototype, 4x8 against 8x4 on five bench views, +3 to +7 dB).
 #include "packing.glsl"
@@ -109,52 +108,23 @@ void main() {
     float thick01 = u_max_thickness * u_radius / u_far;
     // and at least u_min_thickness step lengths (R / steps) deep along the view axis: a solid seen head-on
     // thinner than a step is otherwise stepped over by most rays (tuned: 1 step, +0.7 dB pooled over the
-    // training views against none). Walls crossed obliquely are still stepped over: the march tests the
-    // point halfway back from the first one it finds past a solid (below).
+    // training views against none). Walls crossed obliquely can still be stepped over (the cornell-box
+    // sample's 5 cm walls, R / 8): testing the segment between steps against the texel's plane as well
+    // changed its 512² picture by 0.05 dB and the quick accuracy run not at all, so it is not done. Its
+    // bands along the room's edges came from the kernel frame (packing.glsl's noise_frame).
     float thin01 = u_min_thickness * u_radius / (float(steps) * u_far);
     // Half a texel's footprint (per unit depth, perspective) times the steepest trusted slope.
     float slack = PLANE_MAX_SLOPE / min(size.x * u_ndc_scale.x, size.y * u_ndc_scale.y);
-    // Where in its stratum of the radial coordinate each ray lies (u = (i + radial) / rays, methods.py:
-    // radial_shift, paired with the pixel's rotation; a quarter of its spacing more a super-tile phase, as
-    // the rotation turns). The kernel's own rays sit at the strata's centres, (i + 0.5) / rays: every pixel
-    // then marched the same 3 elevations (at 24 samples), and whatever the denoiser averaged, the AO was a
-    // 3-point quadrature in elevation, bands in the error parallel to a room's edges (the cornell-box sample
-    // at 512², their RMS across the back wall 5.3 -> 3.8 thousandths with the shift, before retuning).
-    float radial = fract(texelFetch(u_noise, px % 4, 0).a + share * tile_phase(px) / 64.0);
     float open = 0.0;
 #ifdef BENT
     vec3 deficit = vec3(0.0);  // sum of the blocked rays' directions: the bent normal's missing part
 #endif
     for (int i = 0; i < rays; ++i) {
-        vec3 kd = normalize(u_kernel[i]);  // Malley: the radial coordinate r² = u, z = sqrt(1 - u)
-        float kr2 = dot(kd.xy, kd.xy);
-        float ku = kr2 + (radial - 0.5) / float(rays);
-        vec3 w = tbn * vec3(kd.xy * sqrt(ku / max(kr2, 1e-12)), sqrt(max(0.0, 1.0 - ku)));
+        vec3 w = tbn * normalize(u_kernel[i]);
         float nw = dot(n, w);
         bool blocked = false;
-        // The first point found past a solid (behind its back face along the texel's ray) may have jumped
-        // it: the room's 10 cm walls at R 1.05 (room-corner-wide, steps of R / 8) read too open. The loop then
-        // takes one more turn for the point halfway back to the step before. Once a ray: a ray passing
-        // behind an object finds every later point past it. Pooled at 256² (training / held-out), 24
-        // samples, with the radial shift, before retuning: 34.49 / 35.33 -> 34.61 / 35.46 dB, room-corner-wide
-        // 35.97 -> 39.89; the pass 5-10% slower (llvmpipe; a second copy of the test instead of the extra
-        // turn: 2x).
-        int k = 0;
-        float t_last = 0.0, t_before = 0.0;
-        bool past = false, retried = false;
-        for (int it = 0; it <= MAX_STEPS && !blocked; ++it) {
-            bool mid = past && !retried;  // the last point lay past a solid: halfway back to the one before
-            if (!mid && k >= steps) break;
-            float t;
-            if (mid) {
-                t = 0.5 * (t_before + t_last);
-                retried = true;
-            } else {
-                t_before = t_last;
-                t_last = t = lens[k++];
-            }
-            past = false;
-            vec3 s = origin + w * t;
+        for (int k = 0; k < steps && !blocked; ++k) {
+            vec3 s = origin + w * lens[k];
             if (s.z >= 0.0) break;  // behind the eye: nothing there is on screen
             vec2 tc = project_to_texel(s, size, u_ndc_scale, u_ndc_offset);
             // Off screen, a point is tested against the nearest edge texel: what continues beyond the edge
@@ -188,7 +158,7 @@ void main() {
                 } else {  // seen edge-on, the plane is ill-conditioned: heights at the centre ray
                     float nr = dot(nq, vec2(q)) + nc;       // dot(n, ray part of texel_point(q, .))
                     float nb = dot(na, vec2(q)) + na0 - np;  // and of its base, less dot(n, p)
-                    if (front01 * nr + nb <= h0 + t * nw) continue;  // vs dot(n, s - p)
+                    if (front01 * nr + nb <= h0 + lens[k] * nw) continue;  // vs dot(n, s - p)
                     behind = 0.0;
                 }
             }
@@ -215,7 +185,6 @@ void main() {
                 blocked = next01 < 1.0 && sd > next01 * u_far && sd < (next01 + depth01) * u_far;
             }
 #endif
-            past = !blocked;
         }
         open += blocked ? 0.0 : 1.0;
 #ifdef BENT

@@ -121,7 +121,7 @@ SSRT = Method(
     presets={"low": 16, "medium": 24, "high": 32, "ultra": 64},
     default_preset="medium",
     denoiser="tiled",  # its jitter and rotation follow the 8x8 super-tile (denoise.TILED)
-    params={"bias": 0.0085, "max_thickness": 1000.0, "min_thickness": 1.0, "power": 0.6875},
+    params={"bias": 0.0, "max_thickness": 1000.0, "min_thickness": 1.0, "power": 0.875},
     max_samples=512,
     back_layer=True,
     second_peel=True,
@@ -160,31 +160,12 @@ REFERENCE = Method(
 METHODS: dict[str, Method] = {m.name: m for m in (HEMISPHERE, HBAO, GTAO, SSRT, RTAO, REFERENCE)}
 
 
-def _rotation_order(size: int, seed: int) -> tuple[np.ndarray, float]:
-    """The 4x4 noise's rotation index (0..size²-1) per pixel, row-major, and the turn of all of them."""
-    rng = np.random.default_rng(seed)
-    return rng.permutation(size * size), float(rng.uniform(0, 0.1))
-
-
 def noise_texture(size: int = 4, seed: int = 1234) -> np.ndarray:
     """(size, size, 2) uint8 rotation vectors in the tangent plane, fixed so images are deterministic."""
-    order, turn = _rotation_order(size, seed)
-    angles = order / (size * size) * 2 * np.pi + turn
+    rng = np.random.default_rng(seed)
+    angles = rng.permutation(size * size) / (size * size) * 2 * np.pi + rng.uniform(0, 0.1)
     v = np.stack([np.cos(angles), np.sin(angles)], axis=1).reshape(size, size, 2)
     return np.clip(np.floor((v * 0.5 + 0.5) * 255 + 0.5), 0, 255).astype(np.uint8)
-
-
-def radial_shift(size: int = 4, seed: int = 1234) -> np.ndarray:
-    """(size, size) in [0, 1): ssrt's shift of its rays' radial coordinate within their strata (u = (i +
-    shift) / rays), paired with the pixel's rotation as the second coordinate of a Hammersley set on it (the
-    base-2 radical inverse of its rotation index), so that the tile's rays together are one stratified set in
-    azimuth and elevation both. Without it every pixel's rays kept the same few elevations (3 at 24
-    samples), and whatever the denoiser averaged, the AO was a 3-point quadrature in elevation: bands along
-    a room's edges where R spans many texels (see shaders/ao_ssrt.frag)."""
-    order, _ = _rotation_order(size, seed)
-    bits = int(np.log2(size * size))
-    rev = np.array([int(format(int(k), f"0{bits}b")[::-1], 2) for k in order])
-    return ((rev + 0.5) / (size * size)).reshape(size, size)
 
 
 # The step jitter of hbao and gtao, and the turn of the hemisphere's kernel lengths, tile 64x64 (the rotation
@@ -253,10 +234,9 @@ def step_jitter(size: int = JITTER_TILE, seed: int = 1234) -> np.ndarray:
 
 def noise_tile() -> np.ndarray:
     """(JITTER_TILE, JITTER_TILE, 4) uint8, the AO passes' u_noise: the 4x4 rotations (:func:`noise_texture`)
-    tiled in RG, hbao's and gtao's step jitter (:func:`step_jitter`) in B, ssrt's radial shift
-    (:func:`radial_shift`) tiled with the rotations in A."""
+    tiled in RG, hbao's and gtao's step jitter (:func:`step_jitter`) in B."""
     tile = np.zeros((JITTER_TILE, JITTER_TILE, 4), np.uint8)
     tile[..., :2] = np.tile(noise_texture(), (JITTER_TILE // 4, JITTER_TILE // 4, 1))
     tile[..., 2] = np.clip(np.floor(step_jitter() * 255 + 0.5), 0, 255)
-    tile[..., 3] = np.tile(np.clip(np.floor(radial_shift() * 255 + 0.5), 0, 255), (JITTER_TILE // 4, JITTER_TILE // 4))
+    tile[..., 3] = 255
     return tile

@@ -51,12 +51,12 @@ MEASURED = {
         "spot/three-quarter": 0.039,
         "stanford-bunny/front": 0.0506,
     },
-    "ssrt": {  # re-measured with its rays' radial shift and the point halfway back (shaders/ao_ssrt.frag)
-        "crease/front": 0.0119,
-        "sphere-floor/low": 0.0108,
-        "cornell/front": 0.0321,
-        "spot/three-quarter": 0.0155,
-        "stanford-bunny/front": 0.0301,
+    "ssrt": {
+        "crease/front": 0.0116,
+        "sphere-floor/low": 0.0129,
+        "cornell/front": 0.0282,
+        "spot/three-quarter": 0.0158,
+        "stanford-bunny/front": 0.03,
     },
     "rtao": {
         "crease/front": 0.0085,
