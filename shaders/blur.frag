@@ -90,7 +90,7 @@
 #ifndef PHASE_BALANCE
 #define PHASE_BALANCE 0
 #endif
-const float PHASE_FLOOR = 0.5;  // denoise.py: PHASE_FLOOR
+const float PHASE_FLOOR = 0.5;  // filters.py: PHASE_FLOOR
 // The blocked passes' taps (BLOCKS 1-3): the offsets -HALF_TAPS .. HALF_TAPS, contiguous (gl_passes.blocked),
 // and the SPAN texels two neighbouring pixels read between them.
 #define HALF_TAPS (TAP_COUNT / 2)

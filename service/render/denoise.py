@@ -26,6 +26,7 @@ from service.render.filters import (
     NARROW,
     NINE,
     NORMAL_FLOOR,
+    PHASE_FLOOR,
     SEVEN_TAPS,
     TILED,
     WIDE,
@@ -42,6 +43,7 @@ __all__ = [
     "NARROW",
     "NINE",
     "NORMAL_FLOOR",
+    "PHASE_FLOOR",
     "SEVEN_TAPS",
     "TILED",
     "WIDE",
@@ -157,12 +159,6 @@ def filter_pass(
             phases[:, i % 4] += (w, w * aq)
     out = balanced_mean(sums, phases) if f.phase_balance else pass_result(sums, f.ridge_for(samples))
     return np.where(surface, out, 1.0)
-
-
-# The cap never below this part of the heaviest phase's weight: where a small object's edge keeps a few taps
-# of some phases alone, a median of near-zero weights gave them the centre's say (the stability suite's depth
-# clusters: the hemisphere at 100 units 0.0749 -> 0.0845 RMSE without the floor).
-PHASE_FLOOR = 0.5
 
 
 def balanced_mean(sums: np.ndarray, phases: np.ndarray) -> np.ndarray:

@@ -174,11 +174,14 @@ class Filter:
     def without_wide(self) -> Filter:
         return dataclasses.replace(self, wide_steps=())
 
+    def stages(self) -> list[Filter]:
+        """The filters run in turn: the wide iterations first, as a filter of their own, then the rest."""
+        return [self.wide_filter(), self.without_wide()] if self.wide_steps else [self]
+
     def passes(self) -> list[tuple[tuple[int, int], int, Filter]]:
-        """(direction, step, the pass's filter) of each pass, in order (the wide iterations first); direction
-        (1, 0) runs along rows."""
-        stages = [self.wide_filter(), self.without_wide()] if self.wide_steps else [self]
-        return [(d, s, f) for f in stages for s in f.steps for d in ((1, 0), (0, 1))]
+        """(direction, step, the pass's filter) of each pass, in order (the stages'); direction (1, 0) runs
+        along rows."""
+        return [(d, s, f) for f in self.stages() for s in f.steps for d in ((1, 0), (0, 1))]
 
 
 # The blur's 3-D extent (0.5 R) matters where R spans few pixels: the stability suite's small depth
@@ -225,6 +228,10 @@ NARROW = Filter(
 # pooled at 256², training / held-out, the hemisphere 23.544 / 23.974 -> 23.540 / 23.962 dB, hbao 23.830 /
 # 23.422 -> 23.829 / 23.417, gtao 24.182 / 24.768 -> 24.183 / 24.764; the blur 1.01-1.08x (512², 12 interleaved
 # frames). The cap is never below half the heaviest phase's (PHASE_FLOOR).
+# The cap never below this part of the heaviest phase's weight: where a small object's edge keeps a few taps
+# of some phases alone, a median of near-zero weights gave them the centre's say (the stability suite's depth
+# clusters: the hemisphere at 100 units 0.0749 -> 0.0845 RMSE without the floor). blur.frag holds it as well.
+PHASE_FLOOR = 0.5
 SEVEN_TAPS = (2.0, 1.0, 1.0, 1.0)  # weights of |k| = 0 .. 3: 1, 1, 1, 2, 1, 1, 1
 BLUR = dataclasses.replace(
     NARROW,

@@ -162,22 +162,21 @@ def denoise(
     f = filters.FILTERS[meth.denoiser].for_resolution(job.ao_scale).for_depth_step(cam.far / DEPTH_LEVELS, job.radius)
     if f.narrow:  # (the G-buffer's nearest depth: 0.2 ms at 512², for the filters that fade alone)
         f = f.for_reach(_reach(job, frame, (w, h)))
-    uniforms = {
+    shared = {
         "u_ao": 0,
         "u_bent_in": 2,
         "u_radius": job.radius,
-        **filter_uniforms(f, meth.rays(job.samples)),
         "u_far": cam.far,
         "u_ndc_scale": cam.scale,
         "u_ndc_offset": cam.offset,
     }
     spans = screen_box.on_grid(frame.spans, (w, h))
-    if f.wide_steps:  # first, into guided texels; the filter's own iteration then runs as it does alone
-        wide = f.wide_filter()
-        wide_uniforms = {**uniforms, **filter_uniforms(wide, meth.rays(job.samples))}
-        ao_tex, bent_tex = _run(_Passes(pl, job, wide, wide_uniforms, frame, spans), ao_tex, bent_tex, False, True)
-        f = f.without_wide()
-    return _run(_Passes(pl, job, f, uniforms, frame, spans), ao_tex, bent_tex, blocks, guided)
+    *first, last = f.stages()
+    for stage in first:  # into guided texels; the next stage then runs as it does alone
+        uniforms = {**shared, **filter_uniforms(stage, meth.rays(job.samples))}
+        ao_tex, bent_tex = _run(_Passes(pl, job, stage, uniforms, frame, spans), ao_tex, bent_tex, False, True)
+    uniforms = {**shared, **filter_uniforms(last, meth.rays(job.samples))}
+    return _run(_Passes(pl, job, last, uniforms, frame, spans), ao_tex, bent_tex, blocks, guided)
 
 
 def _run(

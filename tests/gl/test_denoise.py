@@ -5,6 +5,7 @@ along one axis there), the 4x4 rotation noise removed exactly on a plane, convex
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -286,6 +287,8 @@ def test_the_tile_cancels_better_beside_a_crease_where_the_taps_keep_one_side(ti
     tile = np.random.default_rng(7).uniform(0.3, 0.9, (4, 4))
     ao = np.tile(tile, (16, 16))
     assert packing.unpack_mask(gbuf).all()
+    glsl = (Path(__file__).parents[2] / "shaders" / "blur.frag").read_text()
+    assert f"const float PHASE_FLOOR = {denoise.PHASE_FLOOR};" in glsl  # the twin caps as the shader does
     for f in (denoise.BLUR, denoise.NINE, denoise.WIDE):
         assert f.phase_balance
         rms = {}

@@ -108,7 +108,8 @@ def test_the_side_walls_show_little_grain_and_no_streaks(pipeline, method: str) 
 
 def _noise_of(pipeline, method: str, shifts: int = 8) -> tuple[float, float]:
     """What of a method's AO on the cornell-box sample at 512² is its noise pattern's: one frame less the mean
-    of ``shifts`` frames with the noise tile rolled (the rotations and the step jitter together), in
+    of ``shifts`` frames with the noise tile rolled (the rotations and the step jitter together; ssrt's
+    jitter follows the pixel, packing.glsl's tile_jitter, so for ssrt the rotations alone), in
     thousandths over the surface 16 pixels in from its edges: the RMS, and the worst 33-pixel window's RMS of
     the noise's 9-33 pixel band (blotches)."""
     job = sample_job("cornell-box", 512, method)
