@@ -58,7 +58,8 @@
 // The pipeline compiles one program per filter, normal encoding, bent-normal need and pass kind,
 // prepending
 //   #define TAP_COUNT n, TAP_OFFSETS int[n](...), NORMAL_SQUARINGS n, USE_EXTENT 0|1, LOCAL_LINEAR 0|1,
-//   PHASE_BALANCE 0|1 (the tile's phases capped at the median phase's weight: pass_result), GUIDE_OUT 0|1,
+//   PHASE_BALANCE 0|1 (the tile's phases capped at the median phase's weight: pass_result), SYMMETRIC 0|1
+//   (pair_weight), GUIDE_OUT 0|1,
 //   BLOCKS 0|1|2|3 (3: OUT_FORMAT and #version 420), ORTHOGRAPHIC 0|1, VIEW_ENCODING 0|1 (and BENT)
 // because llvmpipe runs both sides of a branch on a uniform; the tap loops are unrolled over constant
 // offsets, the neighbour's position is its depth times the centre's ray plus k ray steps, the power is
@@ -89,6 +90,9 @@
 #endif
 #ifndef PHASE_BALANCE
 #define PHASE_BALANCE 0
+#endif
+#ifndef SYMMETRIC
+#define SYMMETRIC 0
 #endif
 const float PHASE_FLOOR = 0.5;  // filters.py: PHASE_FLOOR
 // The blocked passes' taps (BLOCKS 1-3): the offsets -HALF_TAPS .. HALF_TAPS, contiguous (gl_passes.blocked),
@@ -258,6 +262,17 @@ void add_tap(inout Sums s, float w, float x, float a) {
 #endif
 }
 
+// With SYMMETRIC, taps k and -k both weigh the less of their two weights (the offsets run symmetric, -k
+// first): where the surface weights keep one side alone (a crease) the pair goes, and the taps left lie evenly
+// about the centre, so their mean is a straight-line fit's value there with nothing extrapolated.
+float pair_weight(float wt[TAP_COUNT], int j) {
+#if SYMMETRIC
+    return min(wt[j], wt[TAP_COUNT - 1 - j]);
+#else
+    return wt[j];
+#endif
+}
+
 #if BLOCKS
 // The blocked blur: AO at pixel px from the guided texels T[first .. first + TAP_COUNT] (T[first + HALF_TAPS]
 // its own) along dir, ok[k]: T[k] inside the image. The centre lies on its own plane with its own normal: its
@@ -269,10 +284,14 @@ float blur_run(ivec2 px, vec2 size, ivec2 dir, vec4 T[SPAN], bool ok[SPAN], int 
     Centre c = centre_of(px, t, size, dir);
     float w0 = kernel_weight(c, 0);
     Sums s = Sums(w0, t.r * w0, 0.0, 0.0, 0.0, vec4(w0, 0.0, 0.0, 0.0), vec4(t.r * w0, 0.0, 0.0, 0.0));
+    float wt[TAP_COUNT];
     for (int j = 0; j < TAP_COUNT; ++j) {
         int i = j < HALF_TAPS ? j - HALF_TAPS : j - HALF_TAPS + 1;  // -HALF_TAPS .. -1, 1 .. HALF_TAPS
-        vec4 tq = T[first + HALF_TAPS + i];
-        add_tap(s, tap_weight(c, i, tq, px + dir * i, size, ok[first + HALF_TAPS + i]), float(i), tq.r);
+        wt[j] = tap_weight(c, i, T[first + HALF_TAPS + i], px + dir * i, size, ok[first + HALF_TAPS + i]);
+    }
+    for (int j = 0; j < TAP_COUNT; ++j) {
+        int i = j < HALF_TAPS ? j - HALF_TAPS : j - HALF_TAPS + 1;
+        add_tap(s, pair_weight(wt, j), float(i), T[first + HALF_TAPS + i].r);
     }
     return pass_result(s);
 }
@@ -422,16 +441,24 @@ void main() {
 #ifdef BENT
     bent = texelFetch(u_bent_in, px, 0).xyz * w0;
 #endif
+    float wt[TAP_COUNT];
+    float at[TAP_COUNT];
+    ivec2 qs[TAP_COUNT];
     for (int j = 0; j < TAP_COUNT; ++j) {
         int i = OFFSETS[j];
         ivec2 q = px + u_direction * (i * u_step);
         bool inside = all(greaterThanEqual(q, ivec2(0))) && all(lessThan(q, isize));
         q = clamp(q, ivec2(0), isize - 1);
         vec4 tq = texelFetch(u_ao, q, 0);
-        float w = tap_weight(c, i, tq, q, size, inside);
-        add_tap(s, w, float(i), tq.r);
+        wt[j] = tap_weight(c, i, tq, q, size, inside);
+        at[j] = tq.r;
+        qs[j] = q;
+    }
+    for (int j = 0; j < TAP_COUNT; ++j) {
+        float w = pair_weight(wt, j);
+        add_tap(s, w, float(OFFSETS[j]), at[j]);
 #ifdef BENT
-        bent += texelFetch(u_bent_in, q, 0).xyz * w;
+        bent += texelFetch(u_bent_in, qs[j], 0).xyz * w;
 #endif
     }
     // kernel[0] > 0, so s.w > 0. (Bent normals take the plain mean.)

@@ -15,7 +15,8 @@ its distance to the centre's tangent plane (in units of ``plane`` x R), normal s
   pixels against the grain 16 samples leave near contacts), ``nine`` (hbao's) to 9 (1/2, 1, ..., 1, 1/2: four
   times the pixels); ``BLUR`` says what they buy and cost.
   ``wide`` (gtao's, whose AO pass costs more) runs an iteration of 5 taps 4 pixels apart before 7 taps (1, 1,
-  1, 2, 1, 1, 1), fading in the same way, against the blotches its noise leaves there (``WIDE``). The GL
+  1, 2, 1, 1, 1), fading in the same way, against the blotches its noise leaves there (``WIDE``); ``tiled``
+  (ssrt's) its super-tile pass, then 3 taps 4 pixels apart whose pairs weigh alike, then 5 taps. The GL
   passes read the step-1 iteration blocked, two or four pixels a fragment (shaders/blur.frag).
 - ``atrous`` (``rtao``): an edge-aware a-trous wavelet filter (Dammertz et al. 2010, as real-time ray
   tracers denoise): 3 iterations of the 5-tap B3 spline at spacings 1, 2, 4 (a 29-pixel footprint; at half
@@ -89,6 +90,10 @@ class Filter:
     # Step-1 passes: each phase of the 4x4 tile (the tap's offset mod 4) weighs at most the median phase's
     # weight (blur.frag: pass_result), so the tile cancels where the surface weights keep one side alone.
     phase_balance: bool = False
+    # Taps k and -k weigh the less of their two weights (blur.frag: pair_weight); wide_symmetric: so do the
+    # wide iterations' (the straight-line fit then needs no ridge: its taps lie evenly about the centre).
+    symmetric: bool = False
+    wide_symmetric: bool = False
 
     def __post_init__(self) -> None:
         if len(self.kernel) != max(abs(k) for k in self.offsets) + 1:
@@ -97,8 +102,10 @@ class Filter:
             raise ValueError(f"filter {self.name}: a narrow kernel no longer than its kernel, and a fade range")
         if self.phase_balance and (self.steps != (1,) or self.slope_ridge is not None):
             raise ValueError(f"filter {self.name}: the phases balance in step-1 passes that take the mean")
-        if self.wide_steps and (not 0 <= self.wide_fade[0] < self.wide_fade[1] or self.super_tile):
-            raise ValueError(f"filter {self.name}: wide steps fade in over a range of texels, without a super-tile")
+        if self.wide_steps and not 0 <= self.wide_fade[0] < self.wide_fade[1]:
+            raise ValueError(f"filter {self.name}: wide steps fade in over a range of texels")
+        if self.symmetric and sorted(self.offsets) != sorted(-k for k in self.offsets):
+            raise ValueError(f"filter {self.name}: symmetric pairs need offsets symmetric about 0")
 
     def kernels(self) -> tuple[np.ndarray, np.ndarray | None]:
         """The weights of |k| as the passes read them: the kernel, and the narrow one padded to its length
@@ -169,6 +176,7 @@ class Filter:
             slope_ridge=self.wide_ridge,
             wide_steps=(),
             phase_balance=False,
+            symmetric=self.wide_symmetric,
         )
 
     def without_wide(self) -> Filter:
@@ -176,7 +184,10 @@ class Filter:
 
     def stages(self) -> list[Filter]:
         """The filters run in turn: the wide iterations first, as a filter of their own, then the rest."""
-        return [self.wide_filter(), self.without_wide()] if self.wide_steps else [self]
+        if not self.wide_steps:
+            return [self]
+        # (the super-tile pass, when there is one, runs first, as the wide stage's: once)
+        return [self.wide_filter(), dataclasses.replace(self.without_wide(), super_tile=False)]
 
     def passes(self) -> list[tuple[tuple[int, int], int, Filter]]:
         """(direction, step, the pass's filter) of each pass, in order (the stages'); direction (1, 0) runs
@@ -317,8 +328,29 @@ ATROUS = Filter(
 # ssrt's blur: its step jitter and rotation follow the 8x8 super-tile where R spans 32 texels or more
 # (shaders/packing.glsl: super_tile_share, tile_phase, with what it buys and costs): the super-tile pass
 # first, then the blur.
-# Its super-tile pass and the 5 taps already average an 8x8 box.
-TILED = dataclasses.replace(NARROW, name="tiled", super_tile=True)
+# Its super-tile pass and the 5 taps already average an 8x8 box. Where R spans many texels its 3 rays a pixel
+# still left blotches larger than that box (still-life's floor by the wall, the cornell-box's back wall), so
+# between the two, as gtao's does, a wide iteration: 3 taps 4 pixels apart (1/2, 1, 1/2) fading in over the
+# same 32 to 64 texels. Its taps +-4 weigh the less of their two weights (symmetric): beside a crease the
+# surface keeps one side alone and the pair goes, where a weighted mean came out open and a straight-line fit
+# (gtao's, ridge 0.1) extrapolated a concave profile open too (cornell-box 512² 36.48 -> 35.60 dB; symmetric
+# 36.10 with 5 taps, 36.64 with these 3). Measured, ssrt/medium against the 5 taps alone: the four samples
+# at 512² cornell-box / stairs / still-life / crease 36.48 / 37.82 / 40.58 / 43.63 -> 36.64 / 38.74 / 41.09 /
+# 44.41 dB (5 symmetric taps 8 apart: 36.10 / 39.21 / 40.78 / 44.10); pooled PSNR at 256², training /
+# held-out, 34.70 / 35.26 -> 34.90 / 35.35 dB; the cornell-box's noise (tests/gl/test_jitter.py: _noise_of;
+# RMS / blotches) 6.49 / 6.32 -> 5.50 / 5.17 (5 taps: 5.00 / 4.45), its back wall's bands 5.25 / 4.06 ->
+# 4.11 / 2.72. Against 7 or 9 taps at step 1 instead (the screen-space blur's fade): 5.76 / 5.96 and
+# 4.96 / 5.45, the cornell-box 36.42 and 36.06 dB. Its blur costs 2x (512², TIMING_VIEWS, 3 interleaved
+# rounds: 9.7 -> 20.1 ms, blur / AO 0.19 -> 0.34), as gtao's; where no pixel reaches 32 texels it is not run.
+TILED = dataclasses.replace(
+    NARROW,
+    name="tiled",
+    super_tile=True,
+    wide_steps=(4,),
+    wide_kernel=(1.0, 0.5),
+    wide_fade=(packing.SUPER_TILE_FROM, packing.SUPER_TILE_FULL),
+    wide_symmetric=True,
+)
 FILTERS: dict[str, Filter] = {f.name: f for f in (BLUR, NINE, WIDE, ATROUS, TILED)}
 # The super-tile pass's taps (+-2, +-2: one in each phase) and its centre's weight (blur.frag: DIAG_CENTRE)
 DIAGONAL_TAPS = ((-2, -2), (2, -2), (-2, 2), (2, 2))

@@ -340,7 +340,8 @@ def blur_defines(f: filters.Filter, orthographic: bool, encoding: str) -> str:
         f"#define KERNEL_SIZE {len(f.kernel)}\n#define KERNEL_FADE {int(bool(f.narrow))}\n"
         f"#define NORMAL_SQUARINGS {int(f.normal_squarings)}\n"
         f"#define USE_EXTENT {1 if f.extent > 0 else 0}\n#define LOCAL_LINEAR {int(f.slope_ridge is not None)}\n"
-        f"#define PHASE_BALANCE {int(f.phase_balance)}\n" + variant_defines(orthographic, encoding)
+        f"#define PHASE_BALANCE {int(f.phase_balance)}\n#define SYMMETRIC {int(f.symmetric)}\n"
+        + variant_defines(orthographic, encoding)
     )
 
 

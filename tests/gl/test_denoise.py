@@ -172,8 +172,9 @@ def test_super_tile_pass_removes_the_8x8_pattern_on_a_plane() -> None:
     phase_shift = np.kron(np.array([[0.0, 0.15], [-0.1, 0.05]]), np.ones((4, 4)))
     ao = np.tile(tile + phase_shift, (8, 8))
     # R 20: 160-380 texels here (share 1); its 3-D extent (0.5 R) leaves the kernels as they are
-    tiled = denoise.denoise(ao, gbuf, far, scale, offset, denoise.TILED, radius=20.0, samples=16)[6:-6, 6:-6]
-    blur = denoise.denoise(ao, gbuf, far, scale, offset, denoise.NARROW, radius=20.0, samples=16)[6:-6, 6:-6]
+    # (8 pixels in from the edges: the super-tile pass's 2, the wide iteration's 4 and the blur's 2)
+    tiled = denoise.denoise(ao, gbuf, far, scale, offset, denoise.TILED, radius=20.0, samples=16)[8:-8, 8:-8]
+    blur = denoise.denoise(ao, gbuf, far, scale, offset, denoise.NARROW, radius=20.0, samples=16)[8:-8, 8:-8]
     # measured: 1 code apart (DIAG_CENTRE's 1.6% off balance, the roundings); the 5-tap blur alone 48 codes
     assert tiled.max() - tiled.min() <= 2 / 255, (tiled.min(), tiled.max())
     assert blur.max() - blur.min() >= 30 / 255, (blur.min(), blur.max())
@@ -353,6 +354,35 @@ def test_atrous_fit_keeps_the_crease_value_where_its_taps_keep_one_face() -> Non
         assert np.abs(e[faces]).max() <= 1 / 255, np.abs(e[faces]).max()
 
 
+def test_ssrts_wide_pairs_leave_a_crease_as_it_is_where_the_mean_opened_it() -> None:
+    """ssrt's wide iteration (denoise.TILED: taps 4 pixels apart, each pair weighing the less of its two
+    weights): within 4 pixels of a concave crease the tap across it is on the other face, so the pair goes
+    and the pixel keeps its AO, where the weighted mean opened it and a straight-line fit extrapolated the
+    concave profile open; away from the crease all three are the same."""
+    gbuf, far, scale, offset, columns = _valley_gbuffer()
+    ao = 0.3 + 0.3 * (1.0 - np.exp(-columns / 8.0))  # AO rising from the crease, concave, as it does
+    pos = packing.reconstruct_positions(gbuf, far, scale, offset)
+    nrm, surface = packing.unpack_normal(gbuf), packing.unpack_mask(gbuf)
+    wide = denoise.TILED.wide_filter()
+    assert wide.symmetric and wide.steps == (4,) and wide.offsets == (-1, 0, 1) and wide.slope_ridge is None
+    assert packing.radius_share(pos, scale, (64, 64), 10.0, wide.fade_texels).min() == 1.0  # the wide kernel
+    out = {}
+    for case, f in (
+        ("pairs", wide),
+        ("mean", dataclasses.replace(wide, symmetric=False)),
+        ("fit", dataclasses.replace(wide, symmetric=False, slope_ridge=0.1)),
+    ):
+        out[case] = (denoise.filter_pass(ao, pos, nrm, surface, (1, 0), 4, f, 10.0, 24, far, scale) - ao)[12:-12]
+    c = columns[12:-12]
+    near, away = c < 3.5, (c > 4.5) & (c < 14)
+    # measured within 4 columns of the crease: the pairs 0.0000, the mean +0.025..+0.037, the fit +0.008..+0.011
+    assert np.abs(out["pairs"][near]).max() < 1e-4, np.abs(out["pairs"][near]).max()
+    assert out["mean"][near].min() > 0.02 and out["fit"][near].min() > 0.005
+    assert np.allclose(out["pairs"][away], out["mean"][away], atol=1e-3)
+    with pytest.raises(ValueError, match="symmetric"):
+        dataclasses.replace(denoise.NARROW, offsets=(-2, -1, 0, 1), kernel=(1.0, 1.0, 0.5), symmetric=True)
+
+
 def test_atrous_extent_shrinks_with_rays_and_limits_the_world_footprint() -> None:
     f = denoise.ATROUS
     assert f.extent_for(2) > f.extent_for(4) > f.extent_for(8) > 0
@@ -477,6 +507,7 @@ def _stored_and_one_pixel(pipeline, job: RenderJob) -> tuple[np.ndarray, np.ndar
         ("rtao", (45, 31), {"formats": {"ao": "float32"}}),  # RGBA32F guided texels, an R32F result
         ("rtao", (96, 80), {"normal_encoding": "view"}),
         ("gtao", (96, 80), {"radius": 2.0}),  # its wide iteration at step 4 as pairs, then the blocked blur
+        ("ssrt", (96, 80), {"radius": 2.0}),  # the super-tile pass, its symmetric wide iteration, the blur
     ],
 )
 def test_stored_pairs_give_the_one_pixel_passes_bit_for_bit(pipeline, method: str, size, changes: dict) -> None:
