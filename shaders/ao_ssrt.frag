@@ -72,7 +72,7 @@ void main() {
 
     vec2 r = texelFetch(u_noise, px % 4, 0).rg * 2.0 - 1.0;
     // The rotation and the step jitter follow the 8x8 super-tile where R spans many texels (packing.glsl:
-    // tile_phase; the denoiser's super-tile pass averages its phases)
+    // tile_phase; the denoiser's wide iteration weighs its phases alike: service/render/filters.py, TILED)
     float share = super_tile_share(p, size, u_ndc_scale, u_radius);
     float turn = share * tile_phase(px) * (2.0 * 3.14159265358979 / 64.0);
     r = vec2(cos(turn) * r.x - sin(turn) * r.y, sin(turn) * r.x + cos(turn) * r.y);

@@ -76,9 +76,6 @@
 #ifndef BLOCKS
 #define BLOCKS 0
 #endif
-#ifndef DIAGONAL
-#define DIAGONAL 0
-#endif
 #ifndef KERNEL_SIZE
 #define KERNEL_SIZE 3
 #endif
@@ -130,7 +127,7 @@ layout(location = 0) out vec4 f_ao;   // guided texel of pixel (2x, y)
 layout(location = 1) out vec4 f_odd;  // and of (2x + 1, y)
 #elif BLOCKS == 2
 layout(location = 0) out vec4 f_ao;   // AO of pixels (2x, 2y), (2x + 1, 2y), (2x, 2y + 1), (2x + 1, 2y + 1)
-#elif GUIDE_OUT || DIAGONAL
+#elif GUIDE_OUT
 layout(location = 0) out vec4 f_ao;  // the guided texel again, for the next pass
 #else
 layout(location = 0) out float f_ao;
@@ -297,47 +294,7 @@ float blur_run(ivec2 px, vec2 size, ivec2 dir, vec4 T[SPAN], bool ok[SPAN], int 
 }
 #endif
 
-#if DIAGONAL
-// The super-tile pass (packing.glsl: tile_phase), before the blur: the four taps at (+-2, +-2) lie in the
-// four phases of the 2x2 super-tile whatever the pixel's place in it, so their mean cancels the phases'
-// shifts on a plane; the blur's 4-wide box then cancels the 4x4 tile, and the two together average an 8x8
-// box. The centre keeps a small weight (DIAG_CENTRE: 1.6% off balance) for where no tap lies on its surface,
-// and 4 more as the share falls (super_tile_share: the AO pass shifted its phases by as much): at 0 the pass
-// passes the texel through. Straight-line code, no loop or early return (llvmpipe runs a pixel block's
-// branches both ways): 10.6 ms at 512² against 12.0 (bunny front, one run each, a quiet AMD EPYC); the four
-// fetches alone, unweighted, 8.2 ms.
-const float DIAG_CENTRE = 1.0 / 16.0;
-// The weight of the tap (dx, dy) texels away from the centre (guided texel tq), its point rebuilt from the
-// centre's ray and the rays' steps along x (c) and y (ys, yr), as blur_run's taps are.
-float diagonal_weight(Centre c, vec3 ys, vec3 yr, vec2 o, vec4 tq, ivec2 q, vec2 size, ivec2 isize) {
-    vec3 d = c.base0 + o.x * c.base_step + o.y * ys + (c.ray0 + o.x * c.ray_step + o.y * yr) * tq.g - c.p0;
-    bool ok = all(greaterThanEqual(q, ivec2(0))) && all(lessThan(q, isize)) && tq.g < 1.0;
-    return ok ? surface_weight(c, d, tq, q, size) : 0.0;
-}
-
-void main() {
-    ivec2 px = ivec2(gl_FragCoord.xy);
-    ivec2 isize = textureSize(u_ao, 0);
-    vec2 size = vec2(isize);
-    vec4 t = texelFetch(u_ao, px, 0);
-    Centre c = centre_of(px, t, size, ivec2(1, 0));
-    vec3 ys = texel_point(vec2(px + ivec2(0, 1)), size, 0.0) - c.base0;
-    vec3 yr = texel_point(vec2(px + ivec2(0, 1)), size, 1.0) - ys - c.base0 - c.ray0;
-    float share = super_tile_share(c.p0, size, u_ndc_scale, u_radius);
-    ivec2 q0 = px + ivec2(-2, -2), q1 = px + ivec2(2, -2), q2 = px + ivec2(-2, 2), q3 = px + ivec2(2, 2);
-    vec4 t0 = texelFetch(u_ao, clamp(q0, ivec2(0), isize - 1), 0);
-    vec4 t1 = texelFetch(u_ao, clamp(q1, ivec2(0), isize - 1), 0);
-    vec4 t2 = texelFetch(u_ao, clamp(q2, ivec2(0), isize - 1), 0);
-    vec4 t3 = texelFetch(u_ao, clamp(q3, ivec2(0), isize - 1), 0);
-    vec4 w = share * vec4(diagonal_weight(c, ys, yr, vec2(-2.0, -2.0), t0, q0, size, isize),
-                          diagonal_weight(c, ys, yr, vec2(2.0, -2.0), t1, q1, size, isize),
-                          diagonal_weight(c, ys, yr, vec2(-2.0, 2.0), t2, q2, size, isize),
-                          diagonal_weight(c, ys, yr, vec2(2.0, 2.0), t3, q3, size, isize));
-    float wc = DIAG_CENTRE + 4.0 * (1.0 - share);
-    float ao = (t.r * wc + dot(w, vec4(t0.r, t1.r, t2.r, t3.r))) / (wc + w.x + w.y + w.z + w.w);
-    f_ao = t.g >= 1.0 ? vec4(1.0, t.gba) : vec4(ao, t.gba);
-}
-#elif BLOCKS == 3
+#if BLOCKS == 3
 // Either pass at any step s, two pixels a fragment: x0 and x0 + s along the pass's axis from the SPAN texels
 // x0 - HALF_TAPS s .. x0 + (HALF_TAPS + 1) s, each stored where it lies (imageStore, GL 4.2), so the result
 // keeps the usual layout for the next pass, the upsample or the readback. Fragment a of the axis:

@@ -110,7 +110,8 @@ float bayer4(ivec2 q) {
 // staircase with the distance to the occluder: bands along a room's edges, streaks on a grazing wall (the
 // cornell-box sample at 512², R 61-97 texels, 8 steps). ssrt shifts its jitter by a quarter and its
 // rotation by a quarter of the noise's spacing per phase (64 rotations, each with 4 ladders, per 8x8), and
-// its denoiser's super-tile pass (blur.frag: DIAGONAL) averages the four phases exactly on a plane: pooled
+// its denoiser's super-tile pass (4 diagonal taps, since replaced by its wide iteration, which weighs the
+// four phases alike on a plane: service/render/filters.py, TILED) averaged the four phases: pooled
 // PSNR at 256² (54 views; train / held-out) 33.87 / 34.37 -> 34.34 / 34.63 dB, the cornell-box sample at
 // 512² 32.1 -> 33.2 dB, its bands gone. The same on hbao, gtao and the hemisphere took their bands and
 // striations away too at no accuracy cost (within 0.05 dB), but the pass is a full-screen pass of 4 taps:

@@ -20,8 +20,6 @@ from service.render.filters import (
     ATROUS,
     BLUR,
     COARSE_STEP_OVER_R,
-    DIAGONAL_CENTRE,
-    DIAGONAL_TAPS,
     FILTERS,
     NARROW,
     NINE,
@@ -37,8 +35,6 @@ __all__ = [
     "ATROUS",
     "BLUR",
     "COARSE_STEP_OVER_R",
-    "DIAGONAL_CENTRE",
-    "DIAGONAL_TAPS",
     "FILTERS",
     "NARROW",
     "NINE",
@@ -53,7 +49,6 @@ __all__ = [
     "filter_pass",
     "pass_result",
     "reach_texels",
-    "super_tile_pass",
     "tap_weight",
 ]
 
@@ -190,30 +185,6 @@ def pass_result(sums: np.ndarray, slope_ridge: float | None) -> np.ndarray:
     return np.clip(mean - slope * xm, 0.0, 1.0)
 
 
-def super_tile_pass(
-    ao: np.ndarray,
-    positions: np.ndarray,
-    normals: np.ndarray,
-    surface: np.ndarray,
-    f: Filter,
-    radius: float,
-    samples: int,
-    far: float,
-    scale: tuple[float, float],
-) -> np.ndarray:
-    """blur.frag's DIAGONAL pass over (H, W) ``ao``: the centre at DIAGONAL_CENTRE + 4 (1 - share) and the
-    four taps at (+-2, +-2), each at share x its surface term. Background pixels come out 1."""
-    a = np.asarray(ao, dtype=np.float64)
-    share = packing.super_tile_share(positions, scale, (a.shape[1], a.shape[0]), radius)
-    wsum = DIAGONAL_CENTRE + 4.0 * (1.0 - share)
-    total = a * wsum
-    for dx, dy in DIAGONAL_TAPS:
-        w = share * _neighbour_weight(positions, normals, surface, dx, dy, 1.0, f, radius, samples, far)
-        total += w * _shifted(a, dy, dx, 0.0)
-        wsum = wsum + w
-    return np.where(surface, total / wsum, 1.0)
-
-
 def reach_texels(
     gbuffer: np.ndarray,
     far: float,
@@ -260,8 +231,6 @@ def denoise(
     if f.narrow:
         f = f.for_reach(reach_texels(gbuffer, far, scale, radius))
     out = np.asarray(ao, dtype=np.float64)
-    if f.super_tile:
-        out = _code16(super_tile_pass(out, positions, normals, surface, f, radius, samples, far, scale))
     passes = f.passes()
     for k, (direction, step, pass_filter) in enumerate(passes):
         out = filter_pass(out, positions, normals, surface, direction, step, pass_filter, radius, samples, far, scale)

@@ -16,7 +16,7 @@ its distance to the centre's tangent plane (in units of ``plane`` x R), normal s
   times the pixels); ``BLUR`` says what they buy and cost.
   ``wide`` (gtao's, whose AO pass costs more) runs an iteration of 5 taps 4 pixels apart before 7 taps (1, 1,
   1, 2, 1, 1, 1), fading in the same way, against the blotches its noise leaves there (``WIDE``); ``tiled``
-  (ssrt's) its super-tile pass, then 3 taps 4 pixels apart whose pairs weigh alike, then 5 taps. The GL
+  (ssrt's) 5 taps 4 pixels apart whose pairs weigh alike, then 5 taps (``TILED``). The GL
   passes read the step-1 iteration blocked, two or four pixels a fragment (shaders/blur.frag).
 - ``atrous`` (``rtao``): an edge-aware a-trous wavelet filter (Dammertz et al. 2010, as real-time ray
   tracers denoise): 3 iterations of the 5-tap B3 spline at spacings 1, 2, 4 (a 29-pixel footprint; at half
@@ -65,7 +65,6 @@ class Filter:
     coarse_steps: tuple[int, ...] = ()  # the schedule where the depth step is coarse (COARSE_STEP_OVER_R); () none
     normal_floor: float = NORMAL_FLOOR
     offsets: tuple[int, ...] = (-2, -1, 0, 1, 2)  # the taps, in steps (shaders/blur.frag: TAP_OFFSETS)
-    super_tile: bool = False  # a first pass averaging the 2x2 super-tile's phases (blur.frag: DIAGONAL)
     half_steps: tuple[int, ...] = ()  # the schedule at half resolution (ao_resolution "half"); () the same
     half_extent: float = 0.0  # and its 3-D extent there; 0 the same
     # With a narrow kernel (weights of |k| = 0, 1, ..., zero past its taps) a pixel's kernel fades from it,
@@ -184,10 +183,7 @@ class Filter:
 
     def stages(self) -> list[Filter]:
         """The filters run in turn: the wide iterations first, as a filter of their own, then the rest."""
-        if not self.wide_steps:
-            return [self]
-        # (the super-tile pass, when there is one, runs first, as the wide stage's: once)
-        return [self.wide_filter(), dataclasses.replace(self.without_wide(), super_tile=False)]
+        return [self.wide_filter(), self.without_wide()] if self.wide_steps else [self]
 
     def passes(self) -> list[tuple[tuple[int, int], int, Filter]]:
         """(direction, step, the pass's filter) of each pass, in order (the stages'); direction (1, 0) runs
@@ -326,32 +322,30 @@ ATROUS = Filter(
     slope_ridge=0.4,
 )
 # ssrt's blur: its step jitter and rotation follow the 8x8 super-tile where R spans 32 texels or more
-# (shaders/packing.glsl: super_tile_share, tile_phase, with what it buys and costs): the super-tile pass
-# first, then the blur.
-# Its super-tile pass and the 5 taps already average an 8x8 box. Where R spans many texels its 3 rays a pixel
-# still left blotches larger than that box (still-life's floor by the wall, the cornell-box's back wall), so
-# between the two, as gtao's does, a wide iteration: 3 taps 4 pixels apart (1/2, 1, 1/2) fading in over the
-# same 32 to 64 texels. Its taps +-4 weigh the less of their two weights (symmetric): beside a crease the
-# surface keeps one side alone and the pair goes, where a weighted mean came out open and a straight-line fit
-# (gtao's, ridge 0.1) extrapolated a concave profile open too (cornell-box 512² 36.48 -> 35.60 dB; symmetric
-# 36.10 with 5 taps, 36.64 with these 3). Measured, ssrt/medium against the 5 taps alone: the four samples
-# at 512² cornell-box / stairs / still-life / crease 36.48 / 37.82 / 40.58 / 43.63 -> 36.64 / 38.74 / 41.09 /
-# 44.41 dB (5 symmetric taps 8 apart: 36.10 / 39.21 / 40.78 / 44.10); pooled PSNR at 256², training /
-# held-out, 34.70 / 35.26 -> 34.90 / 35.35 dB; the cornell-box's noise (tests/gl/test_jitter.py: _noise_of;
-# RMS / blotches) 6.49 / 6.32 -> 5.50 / 5.17 (5 taps: 5.00 / 4.45), its back wall's bands 5.25 / 4.06 ->
-# 4.11 / 2.72. Against 7 or 9 taps at step 1 instead (the screen-space blur's fade): 5.76 / 5.96 and
-# 4.96 / 5.45, the cornell-box 36.42 and 36.06 dB. Its blur costs 2x (512², TIMING_VIEWS, 3 interleaved
-# rounds: 9.7 -> 20.1 ms, blur / AO 0.19 -> 0.34), as gtao's; where no pixel reaches 32 texels it is not run.
+# (shaders/packing.glsl: super_tile_share, tile_phase, with what it buys and costs), and its 3 rays a pixel
+# (medium) left blotches larger than an 8x8 box there (still-life's floor by the wall, the cornell-box's back
+# wall). So, as gtao's, a wide iteration before the 5 taps: 5 taps 4 pixels apart (1/2, 1, 1, 1, 1/2) fading
+# in over the same 32 to 64 texels. Separable over x and y it weighs the super-tile's four phases alike on a
+# plane (a quarter each), which a super-tile pass of 4 diagonal taps at (+-2, +-2) did before it. Its taps
+# +-k weigh the less of their two weights (symmetric): beside a crease the surface keeps one side alone and
+# the pair goes, where the weighted mean came out open and gtao's straight-line fit (ridge 0.1) extrapolated
+# the concave profile open too (cornell-box 512², after the super-tile pass: 36.48 -> 35.60 dB with the fit,
+# 36.10 with the pairs). Measured, ssrt/medium, against the super-tile pass and 5 taps: the four samples at
+# 512² cornell-box / stairs / still-life / crease 36.48 / 37.82 / 40.58 / 43.63 -> 37.20 / 38.71 / 41.19 /
+# 43.93 dB; pooled PSNR at 256², training / held-out, 34.70 / 35.26 -> 34.93 / 35.39 dB; the cornell-box's
+# noise (tests/gl/test_jitter.py: _noise_of; RMS / blotches) 6.49 / 6.32 -> 5.79 / 5.82, its back wall's
+# bands 5.25 / 4.06 -> 3.39 / 1.92; the blur 1.46x (512², TIMING_VIEWS, 3 interleaved rounds: 12.3 -> 18.0
+# ms). Also measured: the super-tile pass kept before 3 such taps (1/2, 1, 1/2): 36.64 / 38.74 / 41.09 /
+# 44.41 dB, 34.90 / 35.35, noise 5.50 / 5.17, but its blur 2.0x; its pairs symmetric too: blotches 9.86
+# (where a pair goes, its phases no longer balance); 7 or 9 taps at step 1 (the blur's own fade) left
+# blotches 5.96 and 5.45 for 36.42 and 36.06 dB on the cornell-box; the 5 taps' own pairs symmetric (the
+# 4x4 tile no longer cancelled beside creases): pooled 33.90 / 33.88 dB.
 TILED = dataclasses.replace(
     NARROW,
     name="tiled",
-    super_tile=True,
     wide_steps=(4,),
-    wide_kernel=(1.0, 0.5),
+    wide_kernel=(1.0, 1.0, 0.5),
     wide_fade=(packing.SUPER_TILE_FROM, packing.SUPER_TILE_FULL),
     wide_symmetric=True,
 )
 FILTERS: dict[str, Filter] = {f.name: f for f in (BLUR, NINE, WIDE, ATROUS, TILED)}
-# The super-tile pass's taps (+-2, +-2: one in each phase) and its centre's weight (blur.frag: DIAG_CENTRE)
-DIAGONAL_TAPS = ((-2, -2), (2, -2), (-2, 2), (2, 2))
-DIAGONAL_CENTRE = 1.0 / 16.0

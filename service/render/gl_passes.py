@@ -46,11 +46,9 @@ def blur_program(
     bent: bool,
     guide_out: bool,
     blocks: int = 0,
-    diagonal: bool = False,
     out_format: str = "",
 ) -> moderngl.Program:
     defines = blur_defines(f, orthographic, encoding) + f"#define GUIDE_OUT {int(guide_out)}\n#define BLOCKS {blocks}\n"
-    defines += f"#define DIAGONAL {int(diagonal)}\n"
     if blocks == STORED_PAIRS:  # image stores: GLSL 4.20, and the image's format
         defines += f"#define OUT_FORMAT {out_format}\n"
         return pl._cached("fullscreen.vert", "blur.frag", bent, defines, "#version 420 core")
@@ -186,8 +184,6 @@ def _run(
     pl, job, f, uniforms, frame, spans = run.parts
     cam = job.camera
     w, h = ao_tex.size
-    if f.super_tile:
-        ao_tex = _super_tile(run, ao_tex)
     if blocks and not guided and blocked(f, bent_tex is not None):
         return _denoise_blocked(run, ao_tex), None
     if bent_tex is None and pl.image_stores and contiguous(f):
@@ -286,19 +282,6 @@ def _denoise_stored_pairs(run: _Passes, ao_tex: moderngl.Texture, guided: bool) 
         pl.ctx.memory_barrier()  # the stores reach what the next pass, the upsample or the readback reads
         src = dst
     return src
-
-
-def _super_tile(run: _Passes, ao_tex: moderngl.Texture) -> moderngl.Texture:
-    """blur.frag's DIAGONAL pass: the super-tile's four phases averaged, into guided texels for the blur."""
-    pl, job, f, uniforms, frame, spans = run.parts
-    prog = blur_program(pl, f, job.camera.orthographic, job.normal_encoding, False, True, diagonal=True)
-    set_uniforms(prog, uniforms)
-    dst = frame.texture(ao_tex.size, 4, ao_tex.dtype)
-    screen_box.fill(frame, spans, (dst, GUIDED_BACKGROUND))
-    frame.own(pl.ctx.framebuffer([dst])).use()
-    ao_tex.use(0)
-    screen_box.draw(pl.ctx, pl._quad_vaos[id(prog)], spans)
-    return dst
 
 
 def _denoise_blocked(run: _Passes, ao_tex: moderngl.Texture) -> moderngl.Texture:

@@ -53,7 +53,7 @@ MEASURED = {
     },
     "ssrt": {
         "crease/front": 0.0116,
-        "sphere-floor/low": 0.0121,
+        "sphere-floor/low": 0.0129,
         "cornell/front": 0.0282,
         "spot/three-quarter": 0.0158,
         "stanford-bunny/front": 0.03,

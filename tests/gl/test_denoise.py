@@ -60,7 +60,7 @@ def test_gl_denoiser_matches_its_numpy_twin(
     pipeline, method: str, encoding: str, size: tuple[int, int], radius: float
 ) -> None:
     """rtao's a-trous runs a pixel a fragment, the screen-space blur blocked (gl_passes.blocked), ssrt's after
-    the super-tile pass: all the twin's maths."""
+    its wide iteration: all the twin's maths."""
     job = _room_job(method, size, blur=False, normal_encoding=encoding, radius=radius)
     camera = job.camera
     raw = pipeline.render(job)
@@ -70,7 +70,7 @@ def test_gl_denoiser_matches_its_numpy_twin(
         pos = packing.reconstruct_positions(raw.gbuffer, camera.far, camera.scale, camera.offset)
         share = packing.super_tile_share(pos, camera.scale, size, radius)[packing.unpack_mask(raw.gbuffer)]
         assert 0.1 < share.mean() < 0.95 and share.max() > 0.5, (share.mean(), share.max())
-        assert f.super_tile or f.fade_texels == (packing.SUPER_TILE_FROM, packing.SUPER_TILE_FULL)
+        assert (packing.SUPER_TILE_FROM, packing.SUPER_TILE_FULL) in (f.fade_texels, f.wide_fade)
     twin = denoise.denoise(
         ao_float(raw), raw.gbuffer, camera.far, camera.scale, camera.offset, f, job.radius, job.samples, encoding
     )
@@ -161,21 +161,21 @@ def test_tent_box_kernel_removes_the_4x4_noise_on_a_plane() -> None:
     assert abs(inner.mean() - tile.mean()) <= 1 / 255
 
 
-def test_super_tile_pass_removes_the_8x8_pattern_on_a_plane() -> None:
+def test_ssrts_wide_iteration_removes_the_super_tiles_8x8_pattern_on_a_plane() -> None:
     """ssrt's noise on a plane: a 4x4 tile whose four super-tile phases (2x2 tiles) are shifted
-    apart (shaders/packing.glsl: tile_phase). Where R spans many texels the tiled filter (super-tile pass,
-    then the blur) leaves it flat; the blur alone leaves the phases' 4-texel blocks; where R spans few
-    texels (share 0) the tiled filter is the blur."""
+    apart (shaders/packing.glsl: tile_phase). Where R spans many texels the tiled filter (its wide iteration,
+    taps 4 pixels apart over x then y, then the blur) leaves it flat; the blur alone leaves the phases'
+    4-texel blocks; where R spans few texels (share 0) the tiled filter is the blur."""
     gbuf, far, scale, offset = _plane_gbuffer(30.0, size=64)
     rng = np.random.default_rng(5)
     tile = np.tile(rng.uniform(0.3, 0.7, (4, 4)), (2, 2))
     phase_shift = np.kron(np.array([[0.0, 0.15], [-0.1, 0.05]]), np.ones((4, 4)))
     ao = np.tile(tile + phase_shift, (8, 8))
     # R 20: 160-380 texels here (share 1); its 3-D extent (0.5 R) leaves the kernels as they are
-    # (8 pixels in from the edges: the super-tile pass's 2, the wide iteration's 4 and the blur's 2)
-    tiled = denoise.denoise(ao, gbuf, far, scale, offset, denoise.TILED, radius=20.0, samples=16)[8:-8, 8:-8]
-    blur = denoise.denoise(ao, gbuf, far, scale, offset, denoise.NARROW, radius=20.0, samples=16)[8:-8, 8:-8]
-    # measured: 1 code apart (DIAG_CENTRE's 1.6% off balance, the roundings); the 5-tap blur alone 48 codes
+    # (12 pixels in from the edges: the wide iteration's 8 and the blur's 2, and 2 more)
+    tiled = denoise.denoise(ao, gbuf, far, scale, offset, denoise.TILED, radius=20.0, samples=16)[12:-12, 12:-12]
+    blur = denoise.denoise(ao, gbuf, far, scale, offset, denoise.NARROW, radius=20.0, samples=16)[12:-12, 12:-12]
+    # measured: 1 code apart (the roundings); the 5-tap blur alone 48 codes
     assert tiled.max() - tiled.min() <= 2 / 255, (tiled.min(), tiled.max())
     assert blur.max() - blur.min() >= 30 / 255, (blur.min(), blur.max())
     assert abs(tiled.mean() - ao.mean()) <= 1 / 255
@@ -356,7 +356,7 @@ def test_atrous_fit_keeps_the_crease_value_where_its_taps_keep_one_face() -> Non
 
 def test_ssrts_wide_pairs_leave_a_crease_as_it_is_where_the_mean_opened_it() -> None:
     """ssrt's wide iteration (denoise.TILED: taps 4 pixels apart, each pair weighing the less of its two
-    weights): within 4 pixels of a concave crease the tap across it is on the other face, so the pair goes
+    weights): within 4 pixels of a concave crease the taps across it are on the other face, so the pairs go
     and the pixel keeps its AO, where the weighted mean opened it and a straight-line fit extrapolated the
     concave profile open; away from the crease all three are the same."""
     gbuf, far, scale, offset, columns = _valley_gbuffer()
@@ -364,7 +364,7 @@ def test_ssrts_wide_pairs_leave_a_crease_as_it_is_where_the_mean_opened_it() -> 
     pos = packing.reconstruct_positions(gbuf, far, scale, offset)
     nrm, surface = packing.unpack_normal(gbuf), packing.unpack_mask(gbuf)
     wide = denoise.TILED.wide_filter()
-    assert wide.symmetric and wide.steps == (4,) and wide.offsets == (-1, 0, 1) and wide.slope_ridge is None
+    assert wide.symmetric and wide.steps == (4,) and wide.offsets == (-2, -1, 0, 1, 2) and wide.slope_ridge is None
     assert packing.radius_share(pos, scale, (64, 64), 10.0, wide.fade_texels).min() == 1.0  # the wide kernel
     out = {}
     for case, f in (
@@ -374,10 +374,10 @@ def test_ssrts_wide_pairs_leave_a_crease_as_it_is_where_the_mean_opened_it() -> 
     ):
         out[case] = (denoise.filter_pass(ao, pos, nrm, surface, (1, 0), 4, f, 10.0, 24, far, scale) - ao)[12:-12]
     c = columns[12:-12]
-    near, away = c < 3.5, (c > 4.5) & (c < 14)
-    # measured within 4 columns of the crease: the pairs 0.0000, the mean +0.025..+0.037, the fit +0.008..+0.011
+    near, away = c < 3.5, (c > 8.5) & (c < 14)  # (away: both taps of each pair on the centre's face)
+    # measured within 4 columns of the crease: the pairs 0.0000, the mean +0.055..+0.079, the fit +0.012..+0.017
     assert np.abs(out["pairs"][near]).max() < 1e-4, np.abs(out["pairs"][near]).max()
-    assert out["mean"][near].min() > 0.02 and out["fit"][near].min() > 0.005
+    assert out["mean"][near].min() > 0.04 and out["fit"][near].min() > 0.008
     assert np.allclose(out["pairs"][away], out["mean"][away], atol=1e-3)
     with pytest.raises(ValueError, match="symmetric"):
         dataclasses.replace(denoise.NARROW, offsets=(-2, -1, 0, 1), kernel=(1.0, 1.0, 0.5), symmetric=True)
@@ -502,12 +502,12 @@ def _stored_and_one_pixel(pipeline, job: RenderJob) -> tuple[np.ndarray, np.ndar
         ("rtao", (45, 31), {}),  # odd: runs of pairs cut by the image's last column and row
         ("rtao", (97, 61), {"ao_scale": 0.5}),  # half resolution: the last pass keeps the guided texel
         ("hemisphere", (96, 80), {"ao_scale": 0.5}),
-        ("ssrt", (96, 80), {"radius": 2.0, "ao_scale": 0.5}),  # after the super-tile pass
+        ("ssrt", (96, 80), {"radius": 2.0, "ao_scale": 0.5}),  # its wide iteration at half resolution
         ("hemisphere", (97, 61), {"ao_scale": 0.5, "blur": False}),  # the upsample's stored quads alone
         ("rtao", (45, 31), {"formats": {"ao": "float32"}}),  # RGBA32F guided texels, an R32F result
         ("rtao", (96, 80), {"normal_encoding": "view"}),
         ("gtao", (96, 80), {"radius": 2.0}),  # its wide iteration at step 4 as pairs, then the blocked blur
-        ("ssrt", (96, 80), {"radius": 2.0}),  # the super-tile pass, its symmetric wide iteration, the blur
+        ("ssrt", (96, 80), {"radius": 2.0}),  # its symmetric wide iteration, then the blocked blur
     ],
 )
 def test_stored_pairs_give_the_one_pixel_passes_bit_for_bit(pipeline, method: str, size, changes: dict) -> None:
