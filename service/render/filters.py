@@ -332,7 +332,8 @@ ATROUS = Filter(
 # the concave profile open too (cornell-box 512², after the super-tile pass: 36.48 -> 35.60 dB with the fit,
 # 36.10 with the pairs). Measured, ssrt/medium, against the super-tile pass and 5 taps: the four samples at
 # 512² cornell-box / stairs / still-life / crease 36.48 / 37.82 / 40.58 / 43.63 -> 37.20 / 38.71 / 41.19 /
-# 43.93 dB; pooled PSNR at 256², training / held-out, 34.70 / 35.26 -> 34.93 / 35.39 dB; the cornell-box's
+# 43.93 dB; pooled PSNR, training / held-out, 34.70 / 35.26 -> 34.93 / 35.39 dB at 256², 35.47 / 34.19 ->
+# 35.93 / 34.46 at 512² (3 taps, 1/2, 1, 1/2: 35.83 / 34.46, but blotches 6.29); the cornell-box's
 # noise (tests/gl/test_jitter.py: _noise_of; RMS / blotches) 6.49 / 6.32 -> 5.79 / 5.82, its back wall's
 # bands 5.25 / 4.06 -> 3.39 / 1.92; the blur 1.46x (512², TIMING_VIEWS, 3 interleaved rounds: 12.3 -> 18.0
 # ms). Also measured: the super-tile pass kept before 3 such taps (1/2, 1, 1/2): 36.64 / 38.74 / 41.09 /
