@@ -271,6 +271,11 @@ float pair_weight(float wt[TAP_COUNT], int j) {
 }
 
 #if BLOCKS
+// The offset of a blocked pass's tap j: -HALF_TAPS .. -1, 1 .. HALF_TAPS.
+int run_offset(int j) {
+    return j < HALF_TAPS ? j - HALF_TAPS : j - HALF_TAPS + 1;
+}
+
 // The blocked blur: AO at pixel px from the guided texels T[first .. first + TAP_COUNT] (T[first + HALF_TAPS]
 // its own) along dir, ok[k]: T[k] inside the image. The centre lies on its own plane with its own normal: its
 // weight is the kernel's alone. Constant bounds: unrolled, and the texels the pixels of a block share are
@@ -283,11 +288,11 @@ float blur_run(ivec2 px, vec2 size, ivec2 dir, vec4 T[SPAN], bool ok[SPAN], int 
     Sums s = Sums(w0, t.r * w0, 0.0, 0.0, 0.0, vec4(w0, 0.0, 0.0, 0.0), vec4(t.r * w0, 0.0, 0.0, 0.0));
     float wt[TAP_COUNT];
     for (int j = 0; j < TAP_COUNT; ++j) {
-        int i = j < HALF_TAPS ? j - HALF_TAPS : j - HALF_TAPS + 1;  // -HALF_TAPS .. -1, 1 .. HALF_TAPS
+        int i = run_offset(j);
         wt[j] = tap_weight(c, i, T[first + HALF_TAPS + i], px + dir * i, size, ok[first + HALF_TAPS + i]);
     }
     for (int j = 0; j < TAP_COUNT; ++j) {
-        int i = j < HALF_TAPS ? j - HALF_TAPS : j - HALF_TAPS + 1;
+        int i = run_offset(j);
         add_tap(s, pair_weight(wt, j), float(i), T[first + HALF_TAPS + i].r);
     }
     return pass_result(s);

@@ -142,16 +142,15 @@ def filter_pass(
     kernel, narrow = f.kernels()
     if narrow is not None:
         share = packing.radius_share(positions, scale, (a.shape[1], a.shape[0]), radius, f.fade_texels)
-    weights = {}
+    taps = {}  # offset -> (its weight, its AO)
     for i in f.offsets:
         dx, dy = direction[0] * i * step, -direction[1] * i * step
         k = kernel[abs(i)] if narrow is None else narrow[abs(i)] + (kernel[abs(i)] - narrow[abs(i)]) * share
-        weights[i] = _neighbour_weight(positions, normals, surface, dx, dy, k, f, radius, samples, far)
-    for i in f.offsets:
-        # symmetric: taps i and -i weigh the less of the two (blur.frag: pair_weight; the centre is its own pair)
-        w = np.minimum(weights[i], weights[-i]) if f.symmetric else weights[i]
-        dx, dy = direction[0] * i * step, -direction[1] * i * step
-        aq = _shifted(a, dy, dx, 0.0)
+        w = _neighbour_weight(positions, normals, surface, dx, dy, k, f, radius, samples, far)
+        taps[i] = w, _shifted(a, dy, dx, 0.0)
+    for i, (w, aq) in taps.items():
+        if f.symmetric:  # taps i and -i weigh the less of the two (blur.frag: pair_weight; the centre its own pair)
+            w = np.minimum(w, taps[-i][0])
         sums[:2] += (w, w * aq)
         if f.slope_ridge is not None:
             sums[2:] += (w * i, w * i * i, w * i * aq)
