@@ -1,7 +1,7 @@
 #version 330 core
 // One pass of the surface-aware denoiser (NumPy twin: service/render/denoise.py): taps along one axis at
 // the filter's offsets (TAP_OFFSETS), u_step pixels apart (1 for the blur, 1 and 2 in its coarse schedule;
-// 1, 2, 4 for the a-trous), or with CROSS along both diagonals at once (ssrt's diagonal pass), each weighed by the kernel and by how well the neighbour lies on the centre
+// 1, 2, 4 for the a-trous), each weighed by the kernel and by how well the neighbour lies on the centre
 // pixel's surface:
 //   - its distance h to the centre's tangent plane, in units of u_plane * R and u_depth_steps steps of the
 //     16-bit depth added in quadrature (the step, far/65535, can exceed R for near objects, and a flat
@@ -59,8 +59,7 @@
 // prepending
 //   #define TAP_COUNT n, TAP_OFFSETS int[n](...), NORMAL_SQUARINGS n, USE_EXTENT 0|1, LOCAL_LINEAR 0|1,
 //   PHASE_BALANCE 0|1 (the tile's phases capped at the median phase's weight: pass_result), SYMMETRIC 0|1
-//   (pair_weight), CROSS 0|1 (the taps along u_direction and along it mirrored, one pixel a fragment),
-//   GUIDE_OUT 0|1,
+//   (pair_weight), GUIDE_OUT 0|1,
 //   BLOCKS 0|1|2|3 (3: OUT_FORMAT and #version 420), ORTHOGRAPHIC 0|1, VIEW_ENCODING 0|1 (and BENT)
 // because llvmpipe runs both sides of a branch on a uniform; the tap loops are unrolled over constant
 // offsets, the neighbour's position is its depth times the centre's ray plus k ray steps, the power is
@@ -91,9 +90,6 @@
 #endif
 #ifndef SYMMETRIC
 #define SYMMETRIC 0
-#endif
-#ifndef CROSS
-#define CROSS 0
 #endif
 const float PHASE_FLOOR = 0.5;  // filters.py: PHASE_FLOOR
 // The blocked passes' taps (BLOCKS 1-3): the offsets -HALF_TAPS .. HALF_TAPS, contiguous (gl_passes.blocked),
@@ -407,31 +403,25 @@ void main() {
 #ifdef BENT
     bent = texelFetch(u_bent_in, px, 0).xyz * w0;
 #endif
-    // With CROSS the taps along the direction mirrored too, (x, -y): an X of taps, each line's pairs weighed
-    // on their own (filters.py: diagonal_filter).
-    for (int line = 0; line < 1 + CROSS; ++line) {
-        ivec2 dir = line == 0 ? u_direction : ivec2(u_direction.x, -u_direction.y);
-        if (line > 0) c = centre_of(px, t, size, dir * u_step);
-        float wt[TAP_COUNT];
-        float at[TAP_COUNT];
-        ivec2 qs[TAP_COUNT];
-        for (int j = 0; j < TAP_COUNT; ++j) {
-            int i = OFFSETS[j];
-            ivec2 q = px + dir * (i * u_step);
-            bool inside = all(greaterThanEqual(q, ivec2(0))) && all(lessThan(q, isize));
-            q = clamp(q, ivec2(0), isize - 1);
-            vec4 tq = texelFetch(u_ao, q, 0);
-            wt[j] = tap_weight(c, i, tq, q, size, inside);
-            at[j] = tq.r;
-            qs[j] = q;
-        }
-        for (int j = 0; j < TAP_COUNT; ++j) {
-            float w = pair_weight(wt, j);
-            add_tap(s, w, float(OFFSETS[j]), at[j]);
+    float wt[TAP_COUNT];
+    float at[TAP_COUNT];
+    ivec2 qs[TAP_COUNT];
+    for (int j = 0; j < TAP_COUNT; ++j) {
+        int i = OFFSETS[j];
+        ivec2 q = px + u_direction * (i * u_step);
+        bool inside = all(greaterThanEqual(q, ivec2(0))) && all(lessThan(q, isize));
+        q = clamp(q, ivec2(0), isize - 1);
+        vec4 tq = texelFetch(u_ao, q, 0);
+        wt[j] = tap_weight(c, i, tq, q, size, inside);
+        at[j] = tq.r;
+        qs[j] = q;
+    }
+    for (int j = 0; j < TAP_COUNT; ++j) {
+        float w = pair_weight(wt, j);
+        add_tap(s, w, float(OFFSETS[j]), at[j]);
 #ifdef BENT
-            bent += texelFetch(u_bent_in, qs[j], 0).xyz * w;
+        bent += texelFetch(u_bent_in, qs[j], 0).xyz * w;
 #endif
-        }
     }
     // kernel[0] > 0, so s.w > 0. (Bent normals take the plain mean.)
     write_ao(pass_result(s), t);

@@ -142,25 +142,20 @@ def filter_pass(
     kernel, narrow = f.kernels()
     if narrow is not None:
         share = packing.radius_share(positions, scale, (a.shape[1], a.shape[0]), radius, f.fade_texels)
-    # With f.cross the taps along the direction mirrored too, (x, -y), the centre once.
-    lines = [direction, (direction[0], -direction[1])] if f.cross else [direction]
-    for line, (ux, uy) in enumerate(lines):
-        taps = {}  # offset -> (its weight, its AO)
-        for i in f.offsets:
-            if i == 0 and line > 0:
-                continue
-            dx, dy = ux * i * step, -uy * i * step
-            k = kernel[abs(i)] if narrow is None else narrow[abs(i)] + (kernel[abs(i)] - narrow[abs(i)]) * share
-            w = _neighbour_weight(positions, normals, surface, dx, dy, k, f, radius, samples, far)
-            taps[i] = w, _shifted(a, dy, dx, 0.0)
-        for i, (w, aq) in taps.items():
-            if f.symmetric and i != 0:  # taps i and -i weigh the less of the two (blur.frag: pair_weight)
-                w = np.minimum(w, taps[-i][0])
-            sums[:2] += (w, w * aq)
-            if f.slope_ridge is not None:
-                sums[2:] += (w * i, w * i * i, w * i * aq)
-            if f.phase_balance:
-                phases[:, i % 4] += (w, w * aq)
+    taps = {}  # offset -> (its weight, its AO)
+    for i in f.offsets:
+        dx, dy = direction[0] * i * step, -direction[1] * i * step
+        k = kernel[abs(i)] if narrow is None else narrow[abs(i)] + (kernel[abs(i)] - narrow[abs(i)]) * share
+        w = _neighbour_weight(positions, normals, surface, dx, dy, k, f, radius, samples, far)
+        taps[i] = w, _shifted(a, dy, dx, 0.0)
+    for i, (w, aq) in taps.items():
+        if f.symmetric:  # taps i and -i weigh the less of the two (blur.frag: pair_weight; the centre its own pair)
+            w = np.minimum(w, taps[-i][0])
+        sums[:2] += (w, w * aq)
+        if f.slope_ridge is not None:
+            sums[2:] += (w * i, w * i * i, w * i * aq)
+        if f.phase_balance:
+            phases[:, i % 4] += (w, w * aq)
     out = balanced_mean(sums, phases) if f.phase_balance else pass_result(sums, f.ridge_for(samples))
     return np.where(surface, out, 1.0)
 

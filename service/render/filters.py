@@ -16,9 +16,8 @@ its distance to the centre's tangent plane (in units of ``plane`` x R), normal s
   times the pixels); ``BLUR`` says what they buy and cost.
   ``wide`` (gtao's, whose AO pass costs more) runs an iteration of 5 taps 4 pixels apart before 7 taps (1, 1,
   1, 2, 1, 1, 1), fading in the same way, against the blotches its noise leaves there (``WIDE``); ``tiled``
-  (ssrt's) 5 taps 4 pixels apart whose pairs weigh alike, then 5 taps, then one pass of 5 taps along both
-  diagonals at once whose pairs weigh alike (``TILED``). The GL passes read the step-1 iteration blocked,
-  two or four pixels a fragment, where it is the last (shaders/blur.frag).
+  (ssrt's) 5 taps 4 pixels apart whose pairs weigh alike, then 5 taps (``TILED``). The GL
+  passes read the step-1 iteration blocked, two or four pixels a fragment (shaders/blur.frag).
 - ``atrous`` (``rtao``): an edge-aware a-trous wavelet filter (Dammertz et al. 2010, as real-time ray
   tracers denoise): 3 iterations of the 5-tap B3 spline at spacings 1, 2, 4 (a 29-pixel footprint; at half
   resolution 2 iterations, 1 and 2, with a wider extent: ``half_steps``, measured where it is set). Its
@@ -41,8 +40,6 @@ import numpy as np
 
 from service.render import packing
 
-AXES = ((1, 0), (0, 1))  # a stage's passes: along rows, then along columns
-DIAGONAL = (1, 1)  # a cross stage's one pass: along (1, 1) and (1, -1) at once
 NORMAL_FLOOR = 1e-4  # the floor of n0.nq before the power (u_normal_floor; 1 turns the normal weight off)
 # Where the 16-bit depth step (far/65535) is this large a part of R, the AO pass cannot resolve the surface
 # (its positions are off by a sizeable part of R) and its error is quantisation noise in patches larger than
@@ -96,10 +93,6 @@ class Filter:
     # wide iterations' (the straight-line fit then needs no ridge: its taps lie evenly about the centre).
     symmetric: bool = False
     wide_symmetric: bool = False
-    # After the rest, one more pass of the step-1 kernel along both diagonals at once, its pairs symmetric
-    # (``diagonal_filter``: a stage with ``cross``, whose one pass takes an X of taps).
-    diagonal: bool = False
-    cross: bool = False
 
     def __post_init__(self) -> None:
         if len(self.kernel) != max(abs(k) for k in self.offsets) + 1:
@@ -110,8 +103,6 @@ class Filter:
             raise ValueError(f"filter {self.name}: the phases balance in step-1 passes that take the mean")
         if self.wide_steps and not 0 <= self.wide_fade[0] < self.wide_fade[1]:
             raise ValueError(f"filter {self.name}: wide steps fade in over a range of texels")
-        if self.cross and (self.phase_balance or self.wide_steps or self.diagonal):
-            raise ValueError(f"filter {self.name}: a cross stage is one pass of its own kernel")
         if self.symmetric and sorted(self.offsets) != sorted(-k for k in self.offsets):
             raise ValueError(f"filter {self.name}: symmetric pairs need offsets symmetric about 0")
 
@@ -153,7 +144,7 @@ class Filter:
         if not self.coarse_steps or step < COARSE_STEP_OVER_R * radius:
             return self
         coarse = dataclasses.replace(
-            self, steps=self.coarse_steps, normal_floor=1.0, wide_steps=(), phase_balance=False, diagonal=False
+            self, steps=self.coarse_steps, normal_floor=1.0, wide_steps=(), phase_balance=False
         )
         return coarse.narrow_only()  # (the coarse schedule was measured with the narrow kernel)
 
@@ -185,30 +176,19 @@ class Filter:
             wide_steps=(),
             phase_balance=False,
             symmetric=self.wide_symmetric,
-            diagonal=False,
-        )
-
-    def diagonal_filter(self) -> Filter:
-        """The diagonal iteration as a filter of its own: the step-1 kernel along (1, 1) and (1, -1), taps k
-        and -k weighing alike."""
-        return dataclasses.replace(
-            self, steps=(1,), cross=True, symmetric=True, wide_steps=(), diagonal=False, phase_balance=False
         )
 
     def without_wide(self) -> Filter:
         return dataclasses.replace(self, wide_steps=())
 
     def stages(self) -> list[Filter]:
-        """The filters run in turn: the wide iterations first, as a filter of their own, then the rest, then the
-        diagonal iteration."""
-        first = [self.wide_filter()] if self.wide_steps else []
-        last = [self.diagonal_filter()] if self.diagonal else []
-        return [*first, dataclasses.replace(self, wide_steps=(), diagonal=False), *last]
+        """The filters run in turn: the wide iterations first, as a filter of their own, then the rest."""
+        return [self.wide_filter(), self.without_wide()] if self.wide_steps else [self]
 
     def passes(self) -> list[tuple[tuple[int, int], int, Filter]]:
         """(direction, step, the pass's filter) of each pass, in order (the stages'); direction (1, 0) runs
-        along rows, (1, 1) (a cross stage's) up and to the right, with (1, -1)."""
-        return [(d, s, f) for f in self.stages() for s in f.steps for d in ((DIAGONAL,) if f.cross else AXES)]
+        along rows."""
+        return [(d, s, f) for f in self.stages() for s in f.steps for d in ((1, 0), (0, 1))]
 
 
 # The blur's 3-D extent (0.5 R) matters where R spans few pixels: the stability suite's small depth
@@ -368,6 +348,5 @@ TILED = dataclasses.replace(
     wide_kernel=(1.0, 1.0, 0.5),
     wide_fade=(packing.SUPER_TILE_FROM, packing.SUPER_TILE_FULL),
     wide_symmetric=True,
-    diagonal=True,
 )
 FILTERS: dict[str, Filter] = {f.name: f for f in (BLUR, NINE, WIDE, ATROUS, TILED)}

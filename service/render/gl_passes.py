@@ -62,10 +62,9 @@ IMAGE_FORMATS = {("nu2", 4): "rgba16", ("f4", 4): "rgba32f", ("f1", 1): "r8", ("
 
 
 def contiguous(f: filters.Filter) -> bool:
-    """Whether the filter's taps are a run -k .. k along an axis, what blur.frag's blocked passes and stored
-    pairs read."""
+    """Whether the filter's taps are a run -k .. k, what blur.frag's blocked passes and stored pairs read."""
     k = len(f.offsets) // 2
-    return f.offsets == tuple(range(-k, k + 1)) and not f.cross
+    return f.offsets == tuple(range(-k, k + 1))
 
 
 def blocked(f: filters.Filter, bent: bool) -> bool:
@@ -325,7 +324,7 @@ def blur_defines(f: filters.Filter, orthographic: bool, encoding: str) -> str:
         f"#define NORMAL_SQUARINGS {int(f.normal_squarings)}\n"
         f"#define USE_EXTENT {1 if f.extent > 0 else 0}\n#define LOCAL_LINEAR {int(f.slope_ridge is not None)}\n"
         f"#define PHASE_BALANCE {int(f.phase_balance)}\n#define SYMMETRIC {int(f.symmetric)}\n"
-        f"#define CROSS {int(f.cross)}\n" + variant_defines(orthographic, encoding)
+        + variant_defines(orthographic, encoding)
     )
 
 

@@ -165,7 +165,7 @@ def test_ssrts_wide_iteration_removes_the_super_tiles_8x8_pattern_on_a_plane() -
     """ssrt's noise on a plane: a 4x4 tile whose four super-tile phases (2x2 tiles) are shifted
     apart (shaders/packing.glsl: tile_phase). Where R spans many texels the tiled filter (its wide iteration,
     taps 4 pixels apart over x then y, then the blur) leaves it flat; the blur alone leaves the phases'
-    4-texel blocks; where R spans few texels (share 0) the tiled filter is the blur and its diagonal pass."""
+    4-texel blocks; where R spans few texels (share 0) the tiled filter is the blur."""
     gbuf, far, scale, offset = _plane_gbuffer(30.0, size=64)
     rng = np.random.default_rng(5)
     tile = np.tile(rng.uniform(0.3, 0.7, (4, 4)), (2, 2))
@@ -181,8 +181,7 @@ def test_ssrts_wide_iteration_removes_the_super_tiles_8x8_pattern_on_a_plane() -
     assert abs(tiled.mean() - ao.mean()) <= 1 / 255
     # R 0.05: under 2 texels, share 0
     small = denoise.denoise(ao, gbuf, far, scale, offset, denoise.TILED, radius=0.05, samples=16)
-    no_wide = dataclasses.replace(denoise.TILED, wide_steps=())
-    assert np.array_equal(small, denoise.denoise(ao, gbuf, far, scale, offset, no_wide, radius=0.05, samples=16))
+    assert np.array_equal(small, denoise.denoise(ao, gbuf, far, scale, offset, denoise.NARROW, radius=0.05, samples=16))
 
 
 # The grain a wide kernel leaves of the narrow one's, white noise on a plane: by the kernels alone 0.71x for
@@ -382,48 +381,6 @@ def test_ssrts_wide_pairs_leave_a_crease_as_it_is_where_the_mean_opened_it() -> 
     assert np.allclose(out["pairs"][away], out["mean"][away], atol=1e-3)
     with pytest.raises(ValueError, match="symmetric"):
         dataclasses.replace(denoise.NARROW, offsets=(-2, -1, 0, 1), kernel=(1.0, 1.0, 0.5), symmetric=True)
-
-
-def _diagonal_valley_gbuffer(size: int = 64) -> tuple[np.ndarray, float, tuple, tuple, np.ndarray]:
-    """_valley_gbuffer turned 45 degrees about the view axis: the crease runs along the image's diagonal,
-    column == row; and each pixel's distance in pixels to it."""
-    far = 10.0
-    scale, offset = (1.0, 1.0), (0.0, 0.0)
-    rays = packing.view_rays(size, size, scale, offset)
-    p0 = np.array([0.0, 0.0, -3.0])
-    normals = [np.array([s * 0.5, s * 0.5, np.sqrt(0.5)]) for s in (1.0, -1.0)]
-    hits = [(p0 @ n) / (rays @ n) for n in normals]  # the nearer plane is the one seen: a valley
-    n = np.where((hits[1] < hits[0])[..., None], normals[1], normals[0])
-    rows, cols = np.mgrid[0:size, 0:size]
-    return packing.pack(n, np.minimum(*hits), far), far, scale, offset, np.abs(cols - rows) / np.sqrt(2.0)
-
-
-def test_ssrts_diagonal_pass_takes_the_tiles_dots_off_a_diagonal_crease() -> None:
-    """Along a crease at 45 degrees every pass over rows or columns keeps one face, so the 4x4 tile's phases
-    no longer weigh alike there and its pattern showed as a dotted line (the cornell-box sample's room edges
-    at 512²). ssrt's diagonal pass (denoise.TILED: diagonal, an X of taps whose pairs weigh alike) averages
-    along the crease, its 5 taps there holding each phase alike, while the pair across it goes; the crease
-    keeps its AO. Both where the wide iteration does not run (R 0.5) and where it does (R 4)."""
-    gbuf, far, scale, offset, dist = _diagonal_valley_gbuffer()
-    profile = 0.3 + 0.3 * (1.0 - np.exp(-dist / 8.0))  # AO rising from the crease, concave
-    ao = profile + np.tile(np.random.default_rng(7).uniform(-0.1, 0.1, (4, 4)), (16, 16))
-    stage = denoise.TILED.stages()[-1]
-    assert stage.cross and stage.symmetric and stage.steps == (1,) and stage.offsets == (-2, -1, 0, 1, 2)
-    i = np.arange(12, 52)
-    for radius in (0.5, 4.0):
-        spread, bias = {}, {}
-        for case, f in (("diagonal", denoise.TILED), ("axes", dataclasses.replace(denoise.TILED, diagonal=False))):
-            err = denoise.denoise(ao, gbuf, far, scale, offset, f, radius=radius, samples=24) - profile
-            for line in (0, 1):  # the crease's pixels, and the next diagonal on one face
-                v = err[i, i + line]
-                phases = [v[i % 4 == k].mean() for k in range(4)]
-                spread[case, line], bias[case, line] = np.ptp(phases), np.mean(phases)
-        # measured (phase means' standard deviation, thousandths): 1.0-1.7 against 7.0-12.1 at R 0.5,
-        # 0.0 against 3.3-7.3 at R 4
-        for line in (0, 1):
-            assert spread["axes", line] > 0.006, (radius, spread)
-            assert spread["diagonal", line] < 0.35 * spread["axes", line], (radius, spread)
-            assert abs(bias["diagonal", line] - bias["axes", line]) < 0.002, (radius, bias)
 
 
 def test_atrous_extent_shrinks_with_rays_and_limits_the_world_footprint() -> None:
