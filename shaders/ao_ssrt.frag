@@ -17,7 +17,7 @@
 // other surface or nothing; the solid behind a front surface is taken at most u_max_thickness * R deep.
 //
 // Split of u_samples (= points a pixel; each reads the front layer, the back one when the front passes):
-// steps = min(samples, 8), rays = samples / steps: the presets 16, 24, 32, 64 -> 2, 3, 4, 8 rays of 8 steps
+// steps = min(samples, 8), rays = samples / steps: the presets 16, 32, 48, 64 -> 2, 4, 6, 8 rays of 8 steps
 // (denoised, steps buy more than rays: NumPy prototype, 4x8 against 8x4 on five bench views, +3 to +7 dB).
 #include "packing.glsl"
 const int MAX_RAYS = 64;

@@ -118,7 +118,12 @@ GTAO = Method(
 SSRT = Method(
     name="ssrt",
     shader="ao_ssrt.frag",
-    presets={"low": 16, "medium": 24, "high": 32, "ultra": 64},
+    # An even number of rays a preset (Hammersley's set then holds each ray's opposite in azimuth). Medium was
+    # 3 rays (24 samples): 0.97x the frame of 4 and 0.64 dB below it held-out (256², one interleaved run: 33.5
+    # against 34.5 ms, 35.39 against 36.03 dB), and its estimate on a crease's pixels changed with the 4x4
+    # rotation more than the blur could take off there: dotted lines along the cornell-box sample's 45-degree
+    # room edges (the per-phase means of the error along them spread +-25 thousandths, +-3 with 4 rays).
+    presets={"low": 16, "medium": 32, "high": 48, "ultra": 64},
     default_preset="medium",
     denoiser="tiled",  # its jitter and rotation follow the 8x8 super-tile (denoise.TILED)
     params={"bias": 0.0, "max_thickness": 1000.0, "min_thickness": 1.0, "power": 0.875},
@@ -130,7 +135,7 @@ SSRT = Method(
     steps_per_ray=8,
     description="screen-space ray-traced AO: cosine rays marched against the G-buffer and a back-face depth "
     "layer (one more raster pass), a ray blocked where a point lies inside a solid, about the triangles' own "
-    "normals; rays x steps = 2x8, 3x8, 4x8, 8x8 for 16/24/32/64 samples",
+    "normals; rays x steps = 2x8, 4x8, 6x8, 8x8 for 16/32/48/64 samples",
 )
 
 RTAO = Method(

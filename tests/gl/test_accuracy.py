@@ -51,12 +51,12 @@ MEASURED = {
         "spot/three-quarter": 0.039,
         "stanford-bunny/front": 0.0506,
     },
-    "ssrt": {
-        "crease/front": 0.0116,
-        "sphere-floor/low": 0.0129,
-        "cornell/front": 0.0282,
-        "spot/three-quarter": 0.0158,
-        "stanford-bunny/front": 0.03,
+    "ssrt": {  # medium at 4 rays (3 before: 0.0116, 0.0129, 0.0282, 0.0158, 0.03)
+        "crease/front": 0.0098,
+        "sphere-floor/low": 0.0101,
+        "cornell/front": 0.0245,
+        "spot/three-quarter": 0.0139,
+        "stanford-bunny/front": 0.0278,
     },
     "rtao": {
         "crease/front": 0.0085,

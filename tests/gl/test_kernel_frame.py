@@ -64,12 +64,12 @@ def test_gl_hemisphere_pass_matches_its_twin_on_slanted_walls(pipeline) -> None:
 
 
 def test_ssrt_on_the_cornell_box_sample_has_no_bands(pipeline) -> None:
-    """ssrt (3 rays of 8 steps) on the cornell-box sample at 256², denoised, against the truth: with the
+    """ssrt (its medium preset) on the cornell-box sample at 256², denoised, against the truth: with the
     degenerate frame its few rays kept one orientation along the walls and drew bands along the room's edges
-    (24.9 dB, bias +0.020); measured now 31.6 dB, bias +0.010."""
+    (24.9 dB, bias +0.020, at 3 rays of 8 steps); measured now, at 4 rays, 36.0 dB, bias +0.0003."""
     s = get_sample("cornell-box")
     job = sample_job("cornell-box", 256, "ssrt")
     ref = reference_cache.reference(s.geometry, job.camera, s.radius, REFERENCE_RAYS)
     res = pipeline.render(job)
     m = metrics(ao_of(res), ref["ao"], eval_mask(res.gbuffer, ref, job.camera))
-    assert m["psnr"] > 30.0 and m["bias"] < 0.014, m
+    assert m["psnr"] > 34.0 and abs(m["bias"]) < 0.005, m

@@ -332,8 +332,8 @@ def test_default_in_planning_and_through_the_api(client) -> None:
         assert r.status_code == 200 and r.json()["meta"]["method"] == name, (name, r.text)
 
 
-# Held-out views for the live check of `auto`: procedural ones always (measured 20.3 and 32.1 dB for the
-# targets 20 and 30), and a set with two real scans of ../shared/meshes when they are there (19.6 and 30.2 dB).
+# Held-out views for the live check of `auto`: procedural ones always (measured 22.5 and 33.3 dB for the
+# targets 20 and 30), and a set with two real scans of ../shared/meshes when they are there (22.2 and 31.7 dB).
 AUTO_VIEWS = {
     "procedural": ("cornell/front", "stairs/side", "room-corner/corner", "floating-box/front"),
     "with-scans": ("cornell/front", "stanford-bunny/front", "stairs/side", "teapot/side"),
@@ -343,8 +343,8 @@ AUTO_VIEWS = {
 @pytest.mark.parametrize("views", list(AUTO_VIEWS))
 def test_auto_pick_meets_its_target_when_measured(pipeline, views: str) -> None:
     """The table's promise, checked live: the pick for a target reaches it on held-out views at 128x128
-    (within 2 dB: the table is measured at 256x256, where the same radius covers more pixels; ssrt medium,
-    the pick for 30 dB, measured 28.4 dB on the scans' four views at 128x128)."""
+    (within 2 dB: the table is measured at 256x256, where the same radius covers more pixels; the picks, in
+    the table of this writing, hemisphere/low and rtao/low)."""
     from tests.gl.test_accuracy import _scored
 
     for target in (20.0, 30.0):
