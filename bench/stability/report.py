@@ -28,6 +28,7 @@ from bench.stability.screen_edge import case_screen_edge
 from bench.stability.sections import Section, f4, sgn, table
 from bench.stability.temporal import case_temporal, case_temporal_check
 from bench.stability.thin import case_thin
+from service.render.methods import METHODS
 
 DOC = _package.__doc__
 
@@ -45,6 +46,12 @@ CASES: dict[str, Callable[[Runner, Path | None], Section]] = {
     "cameras": case_cameras,
     "temporal": case_temporal,
 }
+
+
+def _presets() -> str:
+    """The methods' default sample counts, as the header names them: "hemisphere 16 samples, ..., rtao 8 rays"."""
+    shown = [m for m in METHODS.values() if m.name != "reference"]
+    return ", ".join(f"{m.name} {m.default_samples} {'rays' if m.shader is None else 'samples'}" for m in shown)
 
 
 def summary_lines(sections: list[Section]) -> list[str]:
@@ -191,7 +198,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     add(
         f"- Every case renders {size}x{size} pixels unless its shot names a size; methods at their default "
-        "preset (hemisphere, hbao, gtao 16 samples, ssrt 24, rtao 8 rays) with their denoiser on; `default`: "
+        f"preset ({_presets()}) with their denoiser on; `default`: "
         "what a request that names no method gets for the shot (service/render/auto.py: default_choice; here "
         "rtao/high, 16 rays, at half resolution)."
     )
