@@ -322,24 +322,25 @@ ATROUS = Filter(
     slope_ridge=0.4,
 )
 # ssrt's blur: its step jitter and rotation follow the 8x8 super-tile where R spans 32 texels or more
-# (shaders/packing.glsl: super_tile_share, tile_phase, with what it buys and costs), and its 3 rays a pixel (medium
-# then; 4 since) left blotches larger than an 8x8 box there (still-life's floor by the wall, the cornell-box's back
-# wall). So, as gtao's, a wide iteration before the 5 taps: 5 taps 4 pixels apart (1/2, 1, 1, 1, 1/2) fading in over the
-# same 32 to 64 texels. Separable over x and y it weighs the super-tile's four phases alike on a plane (a quarter each),
-# which a super-tile pass of 4 diagonal taps at (+-2, +-2) did before it. Its taps +-k weigh the less of their two
-# weights (symmetric): beside a crease the surface keeps one side alone and the pair goes, where the weighted mean came
-# out open and gtao's straight-line fit (ridge 0.1) extrapolated the concave profile open too (cornell-box 512², after
-# the super-tile pass: 36.48 -> 35.60 dB with the fit, 36.10 with the pairs). Measured, ssrt/medium, against the
-# super-tile pass and 5 taps: the four samples at 512² cornell-box / stairs / still-life / crease 36.48 / 37.82 / 40.58
-# / 43.63 -> 37.20 / 38.71 / 41.19 / 43.93 dB; pooled PSNR, training / held-out, 34.70 / 35.26 -> 34.93 / 35.39 dB at
-# 256², 35.47 / 34.19 -> 35.93 / 34.46 at 512² (3 taps, 1/2, 1, 1/2: 35.83 / 34.46, but blotches 6.29); the
-# cornell-box's noise (tests/gl/test_jitter.py: _noise_of; RMS / blotches) 6.49 / 6.32 -> 5.79 / 5.82, its back wall's
-# bands 5.25 / 4.06 -> 3.39 / 1.92; the blur 1.46x (512², TIMING_VIEWS, 3 interleaved rounds: 12.3 -> 18.0 ms). Also
-# measured: the super-tile pass kept before 3 such taps (1/2, 1, 1/2): 36.64 / 38.74 / 41.09 / 44.41 dB, 34.90 / 35.35,
-# noise 5.50 / 5.17, but its blur 2.0x; its pairs symmetric too: blotches 9.86 (where a pair goes, its phases no longer
-# balance); 7 or 9 taps at step 1 (the blur's own fade) left blotches 5.96 and 5.45 for 36.42 and 36.06 dB on the
-# cornell-box; the 5 taps' own pairs symmetric (the 4x4 tile no longer cancelled beside creases): pooled 33.90 / 33.88
-# dB.
+# (shaders/packing.glsl: super_tile_share, tile_phase, with what it buys and costs), and its 3 rays a pixel
+# (medium then; 4 since) left blotches larger than an 8x8 box there (still-life's floor by the wall, the
+# cornell-box's back wall). So, as gtao's, a wide iteration before the 5 taps: 5 taps 4 pixels apart (1/2, 1, 1,
+# 1, 1/2) fading in over the same 32 to 64 texels. Separable over x and y it weighs the super-tile's four phases
+# alike on a plane (a quarter each), which a super-tile pass of 4 diagonal taps at (+-2, +-2) did before it. Its
+# taps +-k weigh the less of their two weights (symmetric): beside a crease the surface keeps one side alone and
+# the pair goes, where the weighted mean came out open and gtao's straight-line fit (ridge 0.1) extrapolated the
+# concave profile open too (cornell-box 512², after the super-tile pass: 36.48 -> 35.60 dB with the fit, 36.10
+# with the pairs). Measured, ssrt/medium, against the super-tile pass and 5 taps: the four samples at 512²
+# cornell-box / stairs / still-life / crease 36.48 / 37.82 / 40.58 / 43.63 -> 37.20 / 38.71 / 41.19 / 43.93 dB;
+# pooled PSNR, training / held-out, 34.70 / 35.26 -> 34.93 / 35.39 dB at 256², 35.47 / 34.19 -> 35.93 / 34.46 at
+# 512² (3 taps, 1/2, 1, 1/2: 35.83 / 34.46, but blotches 6.29); the cornell-box's noise
+# (tests/gl/test_jitter.py: _noise_of; RMS / blotches) 6.49 / 6.32 -> 5.79 / 5.82, its back wall's bands 5.25 /
+# 4.06 -> 3.39 / 1.92; the blur 1.46x (512², TIMING_VIEWS, 3 interleaved rounds: 12.3 -> 18.0 ms). Also
+# measured: the super-tile pass kept before 3 such taps (1/2, 1, 1/2): 36.64 / 38.74 / 41.09 / 44.41 dB, 34.90 /
+# 35.35, noise 5.50 / 5.17, but its blur 2.0x; its pairs symmetric too: blotches 9.86 (where a pair goes, its
+# phases no longer balance); 7 or 9 taps at step 1 (the blur's own fade) left blotches 5.96 and 5.45 for 36.42
+# and 36.06 dB on the cornell-box; the 5 taps' own pairs symmetric (the 4x4 tile no longer cancelled beside
+# creases): pooled 33.90 / 33.88 dB.
 TILED = dataclasses.replace(
     NARROW,
     name="tiled",

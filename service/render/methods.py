@@ -174,26 +174,26 @@ def noise_texture(size: int = 4, seed: int = 1234) -> np.ndarray:
 
 
 # The step jitter of hbao and gtao, and the turn of the hemisphere's kernel lengths, tile 64x64 (the rotation
-# keeps its 4x4 tile, which the blur's 4-wide box cancels). With a 4x4 jitter tile too, each of the 16
-# rotations marched with one fixed ladder of steps, so where a march meets an occluder the tile's average
-# changed in a staircase with the distance to it: streaks on the cornell-box sample's grazing side walls, double bands
-# along its back wall, hatching in its ceiling corners (512², R 61-97 texels). Jitter that differs from tile to tile
-# breaks the ladders up; what the blur leaves is a fine grain where a march crosses an occluder, not a pattern. An 8x8
-# super-tile with a pass averaging its phases (ssrt's until its wide iteration, shaders/packing.glsl: tile_phase)
-# removes both, but that pass costs 9-12 ms at 512² on llvmpipe. Measured at 256² (54 views; training / held-out
-# pooled PSNR), hbao 23.48 / 23.12 -> 23.55 / 23.12 dB, gtao 24.18 / 23.98 -> 24.10 / 24.00, the hemisphere 23.57 /
-# 24.00 -> 23.54 / 23.98; a Bayer base with the jitter shifted up to 1/16 or 1/4 of a step kept the streaks (and the
-# hemisphere's lengths turned by at most one stratum, 1/samples, its striations); void-and-cluster blue noise left as
-# much grain as this. Within each 8x8 super-tile the four 4x4 blocks now hold one block's values shifted by 0, 1/4,
-# 2/4 and 3/4 (in an order drawn per super-tile), so the four pixels that share a rotation there take four stratified
-# jitters, which the blur's 8-pixel box and gtao's wide iteration average (step_jitter). The noise,
-# one frame less the mean of 8 with the tile rolled (the four samples at 512², cornell-box / stairs /
-# still-life / crease, RMS of its 9-33 pixel band in the worst 33-pixel window, thousandths): the hemisphere
-# 5.1 / 3.7 / 3.8 / 3.7 -> 3.7 / 3.6 / 3.3 / 3.1, hbao 6.7 / 4.9 / 4.7 / 2.6 -> 6.0 / 4.5 / 3.8 / 2.3, gtao
-# 5.4 / 5.8 / 3.1 / 2.2 -> 5.0 / 5.1 / 3.9 / 2.2 (the noise's RMS 1-8% lower but gtao's stairs, +1%);
-# two other draws of the order: within 0.4 of these but hbao's cornell-box (5.9, 7.1). Pooled PSNR at 256²
-# (54 views, training / held-out): the hemisphere 23.547 / 23.979 -> 23.542 / 23.977 dB, hbao 23.817 / 23.431
-# -> 23.828 / 23.429, gtao 24.158 / 24.787 -> 24.182 / 24.768.
+# keeps its 4x4 tile, which the blur's 4-wide box cancels). With a 4x4 jitter tile too, each of the 16 rotations
+# marched with one fixed ladder of steps, so where a march meets an occluder the tile's average changed in a
+# staircase with the distance to it: streaks on the cornell-box sample's grazing side walls, double bands along
+# its back wall, hatching in its ceiling corners (512², R 61-97 texels). Jitter that differs from tile to tile
+# breaks the ladders up; what the blur leaves is a fine grain where a march crosses an occluder, not a pattern.
+# An 8x8 super-tile with a pass averaging its phases (ssrt's until its wide iteration, shaders/packing.glsl:
+# tile_phase) removes both, but that pass costs 9-12 ms at 512² on llvmpipe. Measured at 256² (54 views;
+# training / held-out pooled PSNR), hbao 23.48 / 23.12 -> 23.55 / 23.12 dB, gtao 24.18 / 23.98 -> 24.10 / 24.00,
+# the hemisphere 23.57 / 24.00 -> 23.54 / 23.98; a Bayer base with the jitter shifted up to 1/16 or 1/4 of a
+# step kept the streaks (and the hemisphere's lengths turned by at most one stratum, 1/samples, its striations);
+# void-and-cluster blue noise left as much grain as this. Within each 8x8 super-tile the four 4x4 blocks now
+# hold one block's values shifted by 0, 1/4, 2/4 and 3/4 (in an order drawn per super-tile), so the four pixels
+# that share a rotation there take four stratified jitters, which the blur's 8-pixel box and gtao's wide
+# iteration average (step_jitter). The noise, one frame less the mean of 8 with the tile rolled (the four
+# samples at 512², cornell-box / stairs / still-life / crease, RMS of its 9-33 pixel band in the worst 33-pixel
+# window, thousandths): the hemisphere 5.1 / 3.7 / 3.8 / 3.7 -> 3.7 / 3.6 / 3.3 / 3.1, hbao 6.7 / 4.9 / 4.7 /
+# 2.6 -> 6.0 / 4.5 / 3.8 / 2.3, gtao 5.4 / 5.8 / 3.1 / 2.2 -> 5.0 / 5.1 / 3.9 / 2.2 (the noise's RMS 1-8% lower
+# but gtao's stairs, +1%); two other draws of the order: within 0.4 of these but hbao's cornell-box (5.9, 7.1).
+# Pooled PSNR at 256² (54 views, training / held-out): the hemisphere 23.547 / 23.979 -> 23.542 / 23.977 dB,
+# hbao 23.817 / 23.431 -> 23.828 / 23.429, gtao 24.158 / 24.787 -> 24.182 / 24.768.
 JITTER_TILE = 64
 SUPER_TILE = 8  # the stratified jitter's super-tile: two 4x4 blocks a side
 _R2_A2 = 0.5698402909980532  # the plastic constant's R2 sequence, second coordinate (Roberts 2018)
