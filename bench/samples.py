@@ -23,7 +23,7 @@ from PIL import Image, ImageDraw
 
 from bench import reference_cache
 from bench.harness import REFERENCE_RAYS, Bench, ao_of, eval_mask, metrics
-from bench.stability.pictures import error_rgb
+from bench.stability.pictures import LABEL_RGB, error_rgb, save_indexed
 from service.render import auto
 from service.render.job import MeshData, RenderJob
 from service.render.methods import METHODS
@@ -75,15 +75,14 @@ def picture(path: Path, rows: list[tuple[str, np.ndarray, np.ndarray, np.ndarray
         row = Image.new("RGB", (3 * w + 8, h + 4), (255, 255, 255))
         for i, cell in enumerate((_grey(ref), _grey(ao), error_rgb(ao, ref, surface, scale=0.25))):
             row.paste(Image.fromarray(cell), (i * (w + 4), 2))
-        ImageDraw.Draw(row).text((w + 10, 6), label, fill=(220, 0, 120))
+        ImageDraw.Draw(row).text((w + 10, 6), label, fill=LABEL_RGB)
         tiles.append(row)
     out = Image.new("RGB", (tiles[0].width, sum(t.height for t in tiles)), (255, 255, 255))
     y = 0
     for t in tiles:
         out.paste(t, (0, y))
         y += t.height
-    path.parent.mkdir(parents=True, exist_ok=True)
-    out.quantize(colors=256, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE).save(path, optimize=True)
+    save_indexed(out, path)
 
 
 def main(argv: list[str] | None = None) -> None:
