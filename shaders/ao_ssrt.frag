@@ -108,10 +108,10 @@ void main() {
     float thick01 = u_max_thickness * u_radius / u_far;
     // and at least u_min_thickness step lengths (R / steps) deep along the view axis: a solid seen head-on
     // thinner than a step is otherwise stepped over by most rays (tuned: 1 step, +0.7 dB pooled over the
-    // training views against none). Walls crossed obliquely can still be stepped over (the cornell-box
-    // sample's 5 cm walls, R / 8): testing the segment between steps against the texel's plane as well
-    // changed its 512² picture by 0.05 dB and the quick accuracy run not at all, so it is not done. Its
-    // bands along the room's edges came from the kernel frame (packing.glsl's noise_frame).
+    // training views against none). Walls crossed obliquely can still be stepped over: testing the segment
+    // between steps (docs/accuracy_notes.md) cost the pass 1.6-1.8x on llvmpipe, so it is not done. Slabs that
+    // meet only along a room's inner edge leave a sliver of solid there, shorter than any step: the
+    // cornell-box sample's three-wall corners read +0.07 too open so until its walls were joined (+0.025).
     float thin01 = u_min_thickness * u_radius / (float(steps) * u_far);
     // Half a texel's footprint (per unit depth, perspective) times the steepest trusted slope.
     float slack = PLANE_MAX_SLOPE / min(size.x * u_ndc_scale.x, size.y * u_ndc_scale.y);

@@ -73,13 +73,17 @@ def _still_life() -> SampleScene:
 
 
 def _cornell_box() -> SampleScene:
-    s = 2.0
+    s, t = 2.0, 0.05
+    # Walls 5 cm thick that overlap at the room's edges, as a room's walls are joined. Slabs that met only
+    # along the inner edge lines left a notch outside all 12 edges, and rays aimed near an edge crossed only a
+    # sliver of solid there, which ssrt's steps (R / 8) could not see: its three-wall corners read +0.07 too
+    # open (6x6 pixels, 512²) against +0.025 with the walls joined; the inside, and so the truth, is the same.
     parts = [
-        box((s, 0.05, s), (0, -0.025, 0)),
-        box((s, 0.05, s), (0, s + 0.025, 0)),
-        box((0.05, s, s), (-s / 2 - 0.025, s / 2, 0)),
-        box((0.05, s, s), (s / 2 + 0.025, s / 2, 0)),
-        box((s, s, 0.05), (0, s / 2, -s / 2 - 0.025)),
+        box((s + 2 * t, t, s + t), (0, -t / 2, -t / 2)),
+        box((s + 2 * t, t, s + t), (0, s + t / 2, -t / 2)),
+        box((t, s, s + t), (-s / 2 - t / 2, s / 2, -t / 2)),
+        box((t, s, s + t), (s / 2 + t / 2, s / 2, -t / 2)),
+        box((s, s, t), (0, s / 2, -s / 2 - t / 2)),
     ]
     tall = box((0.6, 1.2, 0.6), (0, 0, 0))
     tall.apply_transform(trimesh.transformations.rotation_matrix(np.radians(18), (0, 1, 0)))

@@ -143,7 +143,8 @@ def _noise_of(pipeline, method: str, shifts: int = 8) -> tuple[float, float]:
 # the wide iteration 5.0, 5.4, the stratified jitter 4.7, 5.0 and the phases balanced (as shipped) 3.8, 4.9;
 # hbao 6.0, 6.7 -> 5.7, 6.0 (the jitter) -> 4.3, 5.4 (9 taps, not 7) -> 4.0, 5.4; the hemisphere (7 taps)
 # 4.8, 5.1 -> 4.4, 3.7 -> 4.4, 3.8; ssrt (its own super-tile) 6.5, 6.3, with its wide iteration in place of
-# the super-tile pass (denoise.TILED) 5.8, 5.8, at 4 rays (its medium preset since, 3 before) 4.3, 4.7.
+# the super-tile pass (denoise.TILED) 5.8, 5.8, at 4 rays (its medium preset since, 3 before) 4.3, 4.7, the
+# sample's walls joined at its edges (service/scene/samples.py) 4.2, 4.5.
 MOTTLE_BOUND = {"gtao": (4.5, 6.0), "ssrt": (5.0, 5.4), "hbao": (4.8, 6.2), "hemisphere": (5.0, 4.4)}
 
 

@@ -474,7 +474,7 @@ def test_past_the_screen_reach_the_chart_chooses_among_the_ray_traced_entries() 
 
 
 def test_a_wide_radius_in_planning() -> None:
-    """Planning measures each view's reach: the built-in cornell box with a radius of 3 (0.90 of the view)
+    """Planning measures each view's reach: the built-in cornell box with a radius of 3 (0.89 of the view)
     gets rtao when no method is named (at full resolution, where the default is a screen-space method), and
     a named screen-space method keeps its name with a note."""
     from service.request.plan import plan
@@ -494,8 +494,8 @@ def test_a_wide_radius_in_planning() -> None:
     assert radius_reach(job_for().camera, s.geometry, s.radius) < auto.SCREEN_REACH
     assert job_for().method == auto.default_choice("llvmpipe").method != "rtao"
     wide = job_for(radius=3.0)
-    assert radius_reach(wide.camera, s.geometry, 3.0) == pytest.approx(0.90, abs=0.01)
-    assert wide.method == "rtao" and "spans 0.90 of the view" in wide.note
+    assert radius_reach(wide.camera, s.geometry, 3.0) == pytest.approx(0.89, abs=0.01)
+    assert wide.method == "rtao" and "spans 0.89 of the view" in wide.note
     named = job_for(radius=3.0, method="gtao")
     assert named.method == "gtao" and named.note == auto.reach_note(radius_reach(named.camera, s.geometry, 3.0))
     assert job_for(radius=3.0, method="rtao").note is None
