@@ -10,9 +10,10 @@ one pixel off silhouettes): RMSE and bias (mean signed error, > 0 = too open) pe
 the method's default preset with the blur on. The numbers in the doc are the numbers this command prints.
 tests/gl/test_stability.py renders the same cases smaller and holds the implementation to bounds.
 
-One module per case (creases, thin, discontinuity, grazing, screen_edge, depth, scale, normals, bad_geometry,
-cameras, temporal), the Runner that renders and scores shots (runner), the report's pieces (sections,
-pictures) and the run itself (report). The names below are what tests/gl/test_stability.py holds to bounds.
+One module per case (creases, with the joints case beside it, thin, discontinuity, grazing, screen_edge,
+depth, scale, normals, bad_geometry, cameras, temporal), the Runner that renders and scores shots (runner),
+the report's pieces (sections, pictures) and the run itself (report). The names below are what
+tests/gl/test_stability.py holds to bounds.
 """
 
 from bench.stability.grazing import grazing_regions

@@ -12,7 +12,7 @@ from bench import stability as _package
 from bench.harness import REFERENCE_RAYS
 from bench.stability.bad_geometry import case_bad_geometry
 from bench.stability.cameras import case_cameras
-from bench.stability.creases import case_creases
+from bench.stability.creases import case_creases, case_joints
 from bench.stability.depth import case_depth
 from bench.stability.discontinuity import case_discontinuity
 from bench.stability.grazing import case_grazing
@@ -35,6 +35,7 @@ DOC = _package.__doc__
 
 CASES: dict[str, Callable[[Runner, Path | None], Section]] = {
     "creases": case_creases,
+    "joints": case_joints,
     "thin": case_thin,
     "discontinuity": case_discontinuity,
     "grazing": case_grazing,

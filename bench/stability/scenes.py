@@ -121,6 +121,40 @@ def creases() -> Case:
     )
 
 
+JOINT_OFFSET = 20.0  # the joined copy of the corner stands this far along -x, out of the other's views
+
+
+@cache
+def joints() -> Case:
+    """A room's corner of three 5 cm slabs, twice: meeting only along their inner edges (each pair leaves an
+    empty notch outside the edge, as the cornell-box sample's walls did) and, JOINT_OFFSET along -x, run on to
+    overlap as joined walls do. The inside, and so the truth, is the same; screen-space rays aimed near an
+    edge of the first cross only a sliver of solid."""
+    t = 0.05
+    named = []
+    for name, x0, e in (("notched", 0.0, 0.0), ("joined", -JOINT_OFFSET, t)):
+        named += [
+            (f"{name} floor", box((2 + e, t, 2 + e), (x0 - e / 2, -t / 2, -e / 2))),
+            (f"{name} back wall", box((2, 2, t), (x0, 1, -1 - t / 2))),
+            (f"{name} left wall", box((t, 2, 2 + e), (x0 - 1 - t / 2, 1, -e / 2))),
+        ]
+    g, parts = _assemble(named, "stability-joints")
+    shots = tuple(
+        # the cornell-box sample's view of its lower left corner, the eye a little off the symmetry plane
+        shot(name, (x0 + 0.013, 1.007, 3.6), (x0, 1.0, 0.0), 40.0, width=512, height=512)
+        for name, x0 in (("notched", 0.0), ("joined", -JOINT_OFFSET))
+    )
+    return Case(
+        "joints",
+        "Walls meeting edge to edge (a three-slab corner, notched and joined)",
+        "light leaking along a room's edges where thin walls meet without overlapping: a ray crosses a sliver",
+        g,
+        0.4,
+        shots,
+        parts,
+    )
+
+
 # -- 2. thin occluders --------------------------------------------------------------------------------
 
 

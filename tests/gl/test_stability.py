@@ -25,6 +25,7 @@ from bench import stability as B
 from bench.harness import eval_mask
 from bench.scenes import find_mesh
 from bench.stability import scenes as S
+from bench.stability.creases import corner_window
 from service.render import packing
 from service.render.images import decode_png
 from service.scene import camera as cm
@@ -72,6 +73,39 @@ MEASURED: dict[str, dict[str, float]] = {
         "ssrt": 0.0762,
         "rtao": 0.0124,
         "default": 0.0118,
+    },
+    # the joints case (512² whatever SIZE: the leak along the notched corner's edges is under a texel at 80²)
+    "joints/notched": {
+        "hemisphere": 0.0701,
+        "hbao": 0.0518,
+        "gtao": 0.0396,
+        "ssrt": 0.0099,
+        "rtao": 0.007,
+        "default": 0.0077,
+    },
+    "joints/notched corner": {
+        "hemisphere": 0.2843,
+        "hbao": 0.1898,
+        "gtao": 0.1525,
+        "ssrt": 0.0408,
+        "rtao": 0.0139,
+        "default": 0.0184,
+    },
+    "joints/joined": {
+        "hemisphere": 0.0701,
+        "hbao": 0.0518,
+        "gtao": 0.0396,
+        "ssrt": 0.0098,
+        "rtao": 0.0071,
+        "default": 0.0077,
+    },
+    "joints/joined corner": {
+        "hemisphere": 0.2844,
+        "hbao": 0.1897,
+        "gtao": 0.1525,
+        "ssrt": 0.022,
+        "rtao": 0.0144,
+        "default": 0.019,
     },
     "thin/fence": {
         "hemisphere": 0.0446,
@@ -397,6 +431,17 @@ def measure_creases(r: B.Runner) -> dict[str, dict[str, float]]:
     return out
 
 
+def measure_joints(r: B.Runner) -> dict[str, dict[str, float]]:
+    case = S.joints()
+    out = {}
+    for shot in case.shots:
+        _, pos = r.hits(case, r.camera(case, shot))
+        sc = B.run_methods(r, case, shot, {"corner": corner_window(case, shot, pos)})
+        out[f"joints/{shot.name}"] = _rmse({m: sc.scores[m] for m in B.METHOD_ORDER})
+        out[f"joints/{shot.name} corner"] = _rmse({m: sc.scores[f"{m}/corner"] for m in B.METHOD_ORDER})
+    return out
+
+
 def measure_thin(r: B.Runner) -> dict[str, dict[str, float]]:
     case = S.thin()
     shot = case.shots[0]
@@ -554,6 +599,7 @@ def measure_temporal(r: B.Runner, frames_n: int = 6) -> dict[str, dict[str, floa
 
 MEASURES = (
     measure_creases,
+    measure_joints,
     measure_thin,
     measure_discontinuity,
     measure_grazing,
@@ -598,6 +644,17 @@ def test_creases_and_corners(measured) -> None:
     # the floor strip whose occluder stands behind the camera: only the ray tracer sees it
     strip = measured["creases/wall-behind strip"]
     assert strip["rtao"] < 0.25 * min(strip[m] for m in B.GL_METHODS)
+
+
+def test_walls_meeting_edge_to_edge(measured) -> None:
+    for key in ("joints/notched", "joints/notched corner", "joints/joined", "joints/joined corner"):
+        _check_rmse(measured, key)
+    # the two corners differ only behind their visible faces: the one-layer methods read the same G-buffer
+    for m in ("hemisphere", "hbao", "gtao"):
+        for where in ("", " corner"):
+            assert measured[f"joints/notched{where}"][m] == pytest.approx(
+                measured[f"joints/joined{where}"][m], abs=2e-3
+            )
 
 
 def test_thin_occluders_and_the_thickness_mitigation(measured) -> None:
