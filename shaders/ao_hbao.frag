@@ -28,7 +28,15 @@
 // worse than issue 11's baseline; not kept.
 // Directions are weighed by |n_p|, the length of the normal projected into their plane (as GTAO weighs its
 // slices): a plane that grazes the surface holds little of the cosine lobe, and its in-plane elevation,
-// measured against a nearly vanishing n_p, is ill-conditioned.
+// measured against a nearly vanishing n_p, is ill-conditioned. The weighted sum is divided by the number of
+// directions times the weight's mean over all of them (a fixed 8-azimuth quadrature, per pixel), not by the
+// pixel's own weights: with 2 directions a pixel (16 samples), an opposite pair of equal weight, those
+// cancelled, so its expectation was the unweighted mean and more directions changed the answer, not the
+// noise (pooled at 256², training / held-out: 16 samples 23.83 / 23.42 -> 24.11 / 23.76 dB, as 32 samples
+// gave 24.14 / 23.79; its 512² image against its own 256-sample one, 9-33 px band, 8.1 -> 3.2 thousandths
+// RMS; the AO pass's time within the run-to-run noise). Exactly open where nothing occludes, as before. The
+// noise from tile to tile rose (tests/gl/test_jitter.py: the cornell-box's blotch 5.4 -> 6.4) and, against
+// the truth, the crease sample's 9-33 px band (5.2 -> 7.7: the floor just below the crease darker).
 //
 // Refinement (REFINE): uniform screen-space steps are sparse exactly where the horizon is made when an
 // occluder recedes in depth (a wall seen at a grazing angle packs all of R into a few texels beyond a crease),
@@ -66,6 +74,7 @@ layout(location = 1) out vec4 f_bent;
 
 const float PI = 3.14159265358979;
 const float MIN_PROJECTED_NORMAL = 0.1;  // see sample_sine
+const int WEIGHT_QUADRATURE = 8;  // azimuths of the expected direction weight (see the header)
 #ifndef REFINE
 #define REFINE 2  // bisection fetches a direction (the header's refinement)
 #endif
@@ -120,7 +129,6 @@ void main() {
     float inv_range = 1.0 / max(1.0 - u_bias, 1e-4);
 
     float occlusion = 0.0;
-    float weight = 0.0;
 #ifdef BENT
     vec3 deficit = vec3(0.0);
 #endif
@@ -133,7 +141,6 @@ void main() {
         vec3 axis = normalize(cross(dir, v));
         float pn_len = length(n - axis * dot(n, axis));  // |n_p|
         if (pn_len < 1e-4) continue;                 // the plane grazes the surface: nothing to see
-        weight += pn_len;
         float sin_max = 0.0;
         float occ = 0.0;
         // the refinement's interval: the last step inside R, the first step where a surface above the
@@ -187,8 +194,16 @@ void main() {
         deficit += pn_len * (2.0 / 3.0) * ((1.0 - ch * ch * ch) * t_hat + s2 * sh * np_hat);
 #endif
     }
-    f_ao = guided_ao(weight > 0.0 ? clamp(1.0 - occlusion / weight, 0.0, 1.0) : 1.0, t);
+    // The expected weight of a direction, by a fixed quadrature over the half circle (|n_p| repeats after pi).
+    float mean_w = 0.0;
+    for (int k = 0; k < WEIGHT_QUADRATURE; ++k) {
+        float a = (float(k) + 0.5) / float(WEIGHT_QUADRATURE) * PI;
+        vec3 axis = normalize(cross(vec3(cos(a), sin(a), 0.0), v));
+        mean_w += length(n - axis * dot(n, axis));
+    }
+    mean_w /= float(WEIGHT_QUADRATURE);
+    f_ao = guided_ao(mean_w > 1e-4 ? clamp(1.0 - occlusion / (float(dirs) * mean_w), 0.0, 1.0) : 1.0, t);
 #ifdef BENT
-    f_bent = vec4(bent_from_deficit(n, weight > 0.0 ? deficit / weight : vec3(0.0)), 0.0);
+    f_bent = vec4(bent_from_deficit(n, mean_w > 1e-4 ? deficit / (float(dirs) * mean_w) : vec3(0.0)), 0.0);
 #endif
 }

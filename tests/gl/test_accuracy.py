@@ -37,19 +37,19 @@ MEASURED = {
         "spot/three-quarter": 0.0313,
         "stanford-bunny/front": 0.0605,
     },
-    "hbao": {  # re-measured with the horizon refinement (tests/gl/test_horizon_refinement.py)
-        "crease/front": 0.0357,
-        "sphere-floor/low": 0.1153,
-        "cornell/front": 0.1166,
-        "spot/three-quarter": 0.0492,
-        "stanford-bunny/front": 0.0685,
+    "hbao": {  # re-measured with the expected-weight normalisation (before: 0.0357, 0.1153, -, 0.0492, 0.0685)
+        "crease/front": 0.0333,
+        "sphere-floor/low": 0.1076,
+        "cornell/front": 0.1166,  # (re-measured 0.1173: the tighter value kept)
+        "spot/three-quarter": 0.0471,
+        "stanford-bunny/front": 0.0642,
     },
-    "gtao": {  # likewise
-        "crease/front": 0.0222,
-        "sphere-floor/low": 0.0999,
-        "cornell/front": 0.1011,
-        "spot/three-quarter": 0.039,
-        "stanford-bunny/front": 0.0506,
+    "gtao": {  # likewise (before: 0.0222, 0.0999, -, 0.039, 0.0506)
+        "crease/front": 0.0185,
+        "sphere-floor/low": 0.0947,
+        "cornell/front": 0.1011,  # (re-measured 0.1019: the tighter value kept)
+        "spot/three-quarter": 0.0387,
+        "stanford-bunny/front": 0.0461,
     },
     "ssrt": {  # medium at 4 rays (3 before: 0.0116, 0.0129, 0.0282, 0.0158, 0.03)
         "crease/front": 0.0098,
@@ -215,3 +215,27 @@ if __name__ == "__main__":  # re-measure: prints MEASURED for this file
     for view in VIEWS:
         print(f"    {view!r}: {round(_scored(p, view, 'rtao', HALF_SIZE, ao_scale=0.5)['rmse'], 4)},")
     print("}")
+
+
+@pytest.mark.parametrize("method", ["hbao", "gtao"])
+def test_a_preset_changes_the_noise_not_the_answer(pipeline, method: str) -> None:
+    """The horizon methods' 16-sample preset (one direction pair / one slice a pixel) has the expectation of
+    their 64-sample one: what a pixel adds is weighed by its direction's share of the integral over the
+    expected weight (shaders/ao_hbao.frag, ao_gtao.frag), not over the pixel's own weights, which cancelled
+    with one pair or slice. On three samples at 256², the 17-pixel low-pass of 16 less 64 samples, in
+    thousandths (RMS / 99th percentile / mean), measured: hbao 2.7 / 10.2 / +0.4 at most, gtao 4.1 / 15.5 /
+    -0.4 (the hemisphere's, whose kernel never had the ratio, 1.8 / 6.2 / +0.05); dividing by the pixel's own
+    weights it was hbao 10.1 / 30.9 / +2.9, gtao 14.8 / 51.5 / +3.4."""
+    from bench.samples import sample_job
+
+    for name in ("cornell-box", "stairs", "still-life"):
+        job = sample_job(name, 256, method)
+        res = pipeline.render(job)
+        diff = ao_of(res) - ao_of(pipeline.render(dataclasses.replace(job, samples=64)))
+        inner = ndimage.binary_erosion(packing.unpack_mask(res.gbuffer), iterations=8)
+        share = np.maximum(ndimage.uniform_filter(inner * 1.0, 17), 1e-9)
+        low = 1000 * ndimage.uniform_filter(np.where(inner, diff, 0.0), 17) / share
+        keep = ndimage.binary_erosion(inner, iterations=8)
+        rms, p99 = float(np.sqrt(np.mean(low[keep] ** 2))), float(np.percentile(np.abs(low[keep]), 99))
+        mean = 1000 * float(diff[inner].mean())
+        assert rms < 5.0 and p99 < 18.0 and abs(mean) < 1.5, (name, rms, p99, mean)

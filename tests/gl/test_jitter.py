@@ -144,8 +144,12 @@ def _noise_of(pipeline, method: str, shifts: int = 8) -> tuple[float, float]:
 # hbao 6.0, 6.7 -> 5.7, 6.0 (the jitter) -> 4.3, 5.4 (9 taps, not 7) -> 4.0, 5.4; the hemisphere (7 taps)
 # 4.8, 5.1 -> 4.4, 3.7 -> 4.4, 3.8; ssrt (its own super-tile) 6.5, 6.3, with its wide iteration in place of
 # the super-tile pass (denoise.TILED) 5.8, 5.8, at 4 rays (its medium preset since, 3 before) 4.3, 4.7, the
-# sample's walls joined at its edges (service/scene/samples.py) 4.2, 4.5.
-MOTTLE_BOUND = {"gtao": (4.5, 6.0), "ssrt": (5.0, 5.4), "hbao": (4.8, 6.2), "hemisphere": (5.0, 4.4)}
+# sample's walls joined at its edges (service/scene/samples.py) 4.2, 4.5. hbao and gtao since weigh what a
+# pixel adds over its directions' expected weight (shaders/ao_hbao.frag, ao_gtao.frag; a preset changes the
+# noise, not the answer: tests/gl/test_accuracy.py): gtao 3.8, 4.9 -> 4.2, 6.1, hbao 4.0, 5.4 -> 4.4, 6.4; the
+# pattern that no longer differs from its 256-sample image (9-33 px band: gtao 9.9 -> 3.5, hbao 8.1 -> 3.2)
+# and, against the truth in that band, gtao's error fell on all four samples.
+MOTTLE_BOUND = {"gtao": (5.0, 7.0), "ssrt": (5.0, 5.4), "hbao": (5.0, 7.3), "hemisphere": (5.0, 4.4)}
 
 
 @pytest.mark.parametrize("method", sorted(MOTTLE_BOUND))
