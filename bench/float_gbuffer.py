@@ -24,12 +24,13 @@ vec4 pack_gbuffer(vec3 n, float depth_over_far) { return vec4(n.xy * 0.5 + 0.5, 
 float unpack_code(vec4 t) { return t.b * DEPTH_LEVELS; }
 bool is_background(vec4 t) { return t.a > 0.5; }
 float unpack_depth01(vec4 t) { return t.b; }
+float depth_step_height(vec3 n, vec3 p, vec3 q, float far) { return 0.0; }  // no rounding to tolerate
 vec3 unpack_normal(vec4 t) {
     vec2 xy = t.rg * 2.0 - 1.0;
     return normalize(vec3(xy, sqrt(max(0.0, 1.0 - dot(xy, xy)))));
 }
 """
-_REPLACED = ("pack_gbuffer", "unpack_code", "is_background", "unpack_depth01", "unpack_normal")
+_REPLACED = ("pack_gbuffer", "unpack_code", "is_background", "unpack_depth01", "depth_step_height", "unpack_normal")
 
 
 def float_packing_source() -> str:

@@ -93,7 +93,8 @@ float sample_horizon(ivec2 q, vec3 p, vec3 n, vec3 v, float gamma, int side, flo
     float fb = length(vec3(delta.xy, delta.z * (1.0 + u_thickness)));
     float w = clamp(fb * falloff_mul + falloff_add, 0.0, 1.0);
     reach = w > 0.0 ? 0.0 : 1.0;
-    if (dot(n, delta) <= 0.0) { reach *= 2.0; return low; }  // below the tangent plane nothing occludes
+    // below the tangent plane (or within the depth's rounding of it) nothing occludes
+    if (dot(n, delta) <= depth_step_height(n, p, p + delta, u_far)) { reach *= 2.0; return low; }
     float dist = length(delta);
     // The texel centre lies up to half a texel off the slice plane; where the slice is oblique to the
     // surface, its angle to v can put a sample lying on the surface above the slice's tangent line (planes

@@ -156,7 +156,8 @@ void main() {
             if (is_background(ts)) continue;
             vec3 h = texel_position(q, ts, size, u_ndc_scale, u_ndc_offset, u_far) - p;
             float dist = length(h);
-            bool above = dot(n, h) > 0.0;  // below the tangent plane nothing occludes
+            // below the tangent plane (or within the depth's rounding of it) nothing occludes
+            bool above = dot(n, h) > depth_step_height(n, p, p + h, u_far);
             if (dist >= radius) {
                 if (above && hi < 0.0) hi = s;
                 continue;
@@ -174,7 +175,7 @@ void main() {
             float dist = length(h);
             if (is_background(ts) || dist >= radius) { hi = mid; continue; }
             lo = mid;
-            if (dot(n, h) <= 0.0) continue;  // still the surface below the tangent plane
+            if (dot(n, h) <= depth_step_height(n, p, p + h, u_far)) continue;  // still the surface below it
             raise_horizon(sample_sine(h, dist, n, v, inv_range), dist, radius, inv_falloff, sin_max, occ);
         }
 #endif

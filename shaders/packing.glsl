@@ -40,6 +40,16 @@ float unpack_depth01(vec4 t) {
     return unpack_code(t) / DEPTH_LEVELS;
 }
 
+// How far above the tangent plane at p (unit normal n) the 16-bit depth's rounding alone can put a point q
+// (both camera space, rebuilt from the G-buffer): each is off by up to half a step along its own view ray.
+// A neighbour no higher than this is the plane itself; counted as an occluder, the quantisation reads as AO
+// where a step is large against R (docs/stability.md: the depth cluster at 0.1, steps about 5 R).
+float depth_step_height(vec3 n, vec3 p, vec3 q, float far) {
+    float half_step = 0.5 * far / DEPTH_LEVELS;
+    if (ORTHOGRAPHIC == 1) return 2.0 * half_step * abs(n.z);
+    return half_step * (abs(dot(n, p)) / max(-p.z, 1e-30) + abs(dot(n, q)) / max(-q.z, 1e-30));
+}
+
 // What an AO pass writes when the denoiser follows (shaders/blur.frag reads one texel a tap, not the AO and
 // the G-buffer apart): AO, depth/far (1 on the background) and the normal bytes of G-buffer texel t, into
 // RGBA16 (exact for the 16-bit code and the bytes) or RGBA32F; an R8 / R32F target keeps the AO alone.

@@ -189,17 +189,17 @@ MEASURED: dict[str, dict[str, float]] = {
         "rtao": 0.0135,
         "default": 0.0145,
     },
-    "depth/0.1": {
+    "depth/0.1": {  # hbao and gtao re-measured with depth_step_height (before: 0.1388, 0.1402)
         "hemisphere": 0.1317,
-        "hbao": 0.1388,
-        "gtao": 0.1402,
+        "hbao": 0.1111,
+        "gtao": 0.1123,
         "ssrt": 0.1838,
         "rtao": 0.0236,
         "default": 0.0386,
     },
-    "depth/0.1 far x10": {"hemisphere": 0.1476, "hbao": 0.1399, "gtao": 0.2775, "ssrt": 0.1894},
+    "depth/0.1 far x10": {"hemisphere": 0.1476, "hbao": 0.112, "gtao": 0.2631, "ssrt": 0.1894},
     "depth/1": {"hemisphere": 0.0496, "hbao": 0.0709, "gtao": 0.069, "ssrt": 0.0792, "rtao": 0.0251, "default": 0.0228},
-    "depth/1 far x10": {"hemisphere": 0.0713, "hbao": 0.0819, "gtao": 0.0859, "ssrt": 0.1589},
+    "depth/1 far x10": {"hemisphere": 0.0713, "hbao": 0.0774, "gtao": 0.0743, "ssrt": 0.1589},
     "depth/10": {"hemisphere": 0.0611, "hbao": 0.0765, "gtao": 0.0767, "ssrt": 0.0337, "rtao": 0.026, "default": 0.055},
     "depth/10 far x10": {"hemisphere": 0.0568, "hbao": 0.0754, "gtao": 0.0747, "ssrt": 0.0554},
     "depth/100": {
@@ -698,6 +698,11 @@ def test_depth_precision(measured, runner) -> None:
     for d, before in ((1.0, {"hemisphere": 0.0509, "gtao": 0.0700}), (0.1, {"hemisphere": 0.1296, "gtao": 0.1389})):
         for m, v in before.items():
             assert measured[f"depth/{d:g}"][m] <= 1.05 * v + 0.001, (d, m, measured[f"depth/{d:g}"][m], v)
+    # hbao and gtao take no neighbour within the 16-bit depth's rounding of the tangent plane as an occluder
+    # (shaders/packing.glsl: depth_step_height): on the nearest cluster, steps about 6 R, they score below the
+    # hemisphere (measured hbao 0.111, gtao 0.112, the hemisphere 0.132; counting them, 0.139 and 0.140).
+    for m in ("hbao", "gtao"):
+        assert measured["depth/0.1"][m] < 0.93 * measured["depth/0.1"]["hemisphere"], measured["depth/0.1"]
     # The fitted near (floored at far/10^4) clips the nearest cluster; an explicit near draws it.
     case = S.depth_precision()
     part = runner.part_mask(case, runner.camera(case, case.shots[0]), "0.1")
