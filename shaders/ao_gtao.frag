@@ -9,16 +9,17 @@
 // the normal projected into the slice and |n_p| its length, n·w = |n_p| cos(theta - gamma), and the visible
 // arc [h0, h1] integrates in closed form:
 //   ∫_0^{h} cos(theta - gamma) |sin theta| dtheta = (cos gamma + 2 h sin gamma - cos(2h - gamma)) / 4
-// and AO = the mean over slices of |n_p| (a(h0) + a(h1)). For the open hemisphere (h = gamma ± pi/2) a
-// slice gives |n_p| (cos gamma + gamma sin gamma), whose mean over phi is exactly 1 (checked numerically
-// for tilts 0-1.5 rad), so AO is estimated as 1 - mean over slices of |n_p| (open - a(h0) - a(h1)): exactly
-// 1 where nothing occludes, and unbiased at any slice count. Dividing the visible sum by the open one (as
-// before) weighed each slice's occluded share by 1 instead of |n_p| open(gamma): with one slice a pixel (16
-// samples) its expectation was not the many-slice one, and more slices changed the answer, not the noise
-// (pooled at 256², training / held-out: 16 samples 24.18 / 24.76 -> 24.36 / 25.10 dB, as 32 samples gave
-// 24.37 / 25.15; its 512² image against its own 256-sample one, 9-33 px band, 9.9 -> 3.5 thousandths RMS).
-// The noise from tile to tile rose (tests/gl/test_jitter.py: the cornell-box's blotch 4.9 -> 6.1), the
-// error in that band against the truth fell on all four samples (cornell-box 19.0 -> 17.1).
+// and AO = the mean over slices of |n_p| (a(h0) + a(h1)). For the open hemisphere (h = gamma ± pi/2) a slice
+// gives |n_p| (cos gamma + gamma sin gamma), whose mean over phi is exactly 1 on the view axis (within 3% 23
+// degrees off it: service/render/horizon_weights.py, its NumPy twin, and its test), so AO is estimated as 1 -
+// mean over slices of |n_p| (open - a(h0) - a(h1)): exactly 1 where nothing occludes, and unbiased at any
+// slice count. Dividing the visible sum by the open one (as before) weighed each slice's occluded share by 1
+// instead of |n_p| open(gamma): with one slice a pixel (16 samples) its expectation was not the many-slice
+// one, and more slices changed the answer, not the noise (pooled at 256², training / held-out: 16 samples
+// 24.18 / 24.76 -> 24.36 / 25.10 dB, as 32 samples gave 24.37 / 25.15; its 512² image against its own
+// 256-sample one, 9-33 px band, 9.9 -> 3.5 thousandths RMS). The noise from tile to tile rose
+// (tests/gl/test_jitter.py: the cornell-box's blotch 4.9 -> 6.1), the error in that band against the truth
+// fell on all four samples (cornell-box 19.0 -> 17.1).
 //
 // Thin-occluder compensation (XeGTAO's heuristic): the falloff distance scales the depth component of the
 // sample offset by (1 + thickness), so samples well in front of or behind the point (thin objects, other

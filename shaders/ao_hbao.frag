@@ -29,14 +29,15 @@
 // Directions are weighed by |n_p|, the length of the normal projected into their plane (as GTAO weighs its
 // slices): a plane that grazes the surface holds little of the cosine lobe, and its in-plane elevation,
 // measured against a nearly vanishing n_p, is ill-conditioned. The weighted sum is divided by the number of
-// directions times the weight's mean over all of them (a fixed 8-azimuth quadrature, per pixel), not by the
-// pixel's own weights: with 2 directions a pixel (16 samples), an opposite pair of equal weight, those
-// cancelled, so its expectation was the unweighted mean and more directions changed the answer, not the
-// noise (pooled at 256², training / held-out: 16 samples 23.83 / 23.42 -> 24.11 / 23.76 dB, as 32 samples
-// gave 24.14 / 23.79; its 512² image against its own 256-sample one, 9-33 px band, 8.1 -> 3.2 thousandths
-// RMS; the AO pass's time within the run-to-run noise). Exactly open where nothing occludes, as before. The
-// noise from tile to tile rose (tests/gl/test_jitter.py: the cornell-box's blotch 5.4 -> 6.4) and, against
-// the truth, the crease sample's 9-33 px band (5.2 -> 7.7: the floor just below the crease darker).
+// directions times the weight's mean over all of them (a fixed 8-azimuth quadrature, per pixel, within 0.2%
+// of the mean: service/render/horizon_weights.py, its NumPy twin, and its test), not by the pixel's own
+// weights: with 2 directions a pixel (16 samples), an opposite pair of equal weight, those cancelled, so its
+// expectation was the unweighted mean and more directions changed the answer, not the noise (pooled at 256²,
+// training / held-out: 16 samples 23.83 / 23.42 -> 24.11 / 23.76 dB, as 32 samples gave 24.14 / 23.79; its
+// 512² image against its own 256-sample one, 9-33 px band, 8.1 -> 3.2 thousandths RMS; the AO pass's time
+// within the run-to-run noise). Exactly open where nothing occludes, as before. The noise from tile to tile
+// rose (tests/gl/test_jitter.py: the cornell-box's blotch 5.4 -> 6.4) and, against the truth, the crease
+// sample's 9-33 px band (5.2 -> 7.7: the floor just below the crease darker).
 //
 // Refinement (REFINE): uniform screen-space steps are sparse exactly where the horizon is made when an
 // occluder recedes in depth (a wall seen at a grazing angle packs all of R into a few texels beyond a crease),

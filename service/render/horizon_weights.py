@@ -1,0 +1,41 @@
+"""NumPy twins of how the horizon methods weigh their directions (shaders/ao_hbao.frag, ao_gtao.frag), for
+tests: a pixel marches one screen direction pair (hbao) or one slice (gtao) at its 16-sample preset, so what
+it adds is divided by the weight a direction has on average, not by its own (which would cancel).
+
+Camera space; ``v`` the unit vector from the point to the eye, ``n`` the unit normal, ``phi`` the screen
+angle of a direction (dir = (cos phi, sin phi, 0)), as the shaders take them."""
+
+from __future__ import annotations
+
+import numpy as np
+
+HBAO_WEIGHT_QUADRATURE = 8  # ao_hbao.frag: WEIGHT_QUADRATURE
+
+
+def projected_normal(n: np.ndarray, v: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(|n_p|, gamma) for each phi: the length of n projected into the plane through v and the screen
+    direction phi, and its signed angle from v in that plane (gtao's slice; hbao's march plane is the same)."""
+    phi = np.asarray(phi, dtype=np.float64)
+    d = np.stack([np.cos(phi), np.sin(phi), np.zeros_like(phi)], axis=-1)
+    ortho = d - (d @ v)[..., None] * v
+    axis = np.cross(ortho, v)
+    axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+    pn = n - (axis @ n)[..., None] * axis
+    length = np.linalg.norm(pn, axis=-1)
+    cos_n = np.clip((pn @ v) / np.maximum(length, 1e-12), 0.0, 1.0)
+    gamma = np.sign((ortho * pn).sum(-1)) * np.arccos(cos_n)
+    return length, gamma
+
+
+def gtao_open_weight(n: np.ndarray, v: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """|n_p| (cos gamma + gamma sin gamma): what a slice adds for the open hemisphere. Its mean over phi is 1,
+    which lets ao_gtao.frag estimate AO as 1 - mean |n_p| (open - visible) at any slice count."""
+    length, gamma = projected_normal(n, v, phi)
+    return length * (np.cos(gamma) + gamma * np.sin(gamma))
+
+
+def hbao_mean_weight(n: np.ndarray, v: np.ndarray, count: int = HBAO_WEIGHT_QUADRATURE) -> float:
+    """The mean of |n_p| over the screen directions by ao_hbao.frag's quadrature: ``count`` azimuths at
+    (k + 0.5) / count x pi (|n_p| repeats after pi)."""
+    phi = (np.arange(count) + 0.5) / count * np.pi
+    return float(projected_normal(n, v, phi)[0].mean())

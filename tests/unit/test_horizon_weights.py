@@ -1,0 +1,55 @@
+"""The weights the horizon methods divide by (service/render/horizon_weights.py, the shaders' twin): gtao's
+open-hemisphere term averages exactly 1 over the slice angle, and hbao's 8-azimuth mean of |n_p| is close to
+the true mean, so that a 16-sample pixel (one pair, one slice) adds its share of the integral."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from service.render.horizon_weights import gtao_open_weight, hbao_mean_weight, projected_normal
+
+FINE = (np.arange(20000) + 0.5) / 20000 * np.pi
+
+
+def _frame(tilt: float, azimuth: float, off_axis: float) -> tuple[np.ndarray, np.ndarray]:
+    """A view vector off the camera axis by ``off_axis`` and a normal tilted from it by ``tilt``."""
+    v = np.array([np.sin(off_axis), 0.0, np.cos(off_axis)])
+    a = np.cross(v, [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(v, a)
+    n = np.cos(tilt) * v + np.sin(tilt) * (np.cos(azimuth) * a + np.sin(azimuth) * b)
+    return n, v
+
+
+@pytest.mark.parametrize("tilt", [0.0, 0.3, 0.8, 1.2, 1.5])
+@pytest.mark.parametrize("off_axis", [0.0, 0.4])
+def test_gtaos_open_term_averages_one_over_the_slice_angle(tilt: float, off_axis: float) -> None:
+    for azimuth in (0.0, 0.7, 2.0):
+        n, v = _frame(tilt, azimuth, off_axis)
+        if off_axis == 0.0:
+            assert gtao_open_weight(n, v, FINE).mean() == pytest.approx(1.0, abs=1e-6)
+        else:  # equal steps of screen angle are not of the slice angle about an off-axis v (GTAO's own
+            # approximation): measured within 2.7% at 23 degrees off axis (6% at 34, a wide view's corner)
+            assert gtao_open_weight(n, v, FINE).mean() == pytest.approx(1.0, abs=0.03)
+
+
+@pytest.mark.parametrize("tilt", [0.0, 0.3, 0.8, 1.2, 1.45])
+def test_hbaos_eight_azimuths_give_the_mean_weight(tilt: float) -> None:
+    for azimuth in (0.0, 0.3, 1.1):
+        n, v = _frame(tilt, azimuth, 0.3)
+        exact = projected_normal(n, v, FINE)[0].mean()
+        # measured: within 1e-5 up to 1.2 rad of tilt, 0.2% at 1.45 (a surface seen nearly edge-on)
+        assert hbao_mean_weight(n, v) == pytest.approx(exact, rel=5e-3)
+
+
+def test_one_pair_or_slice_divided_by_its_own_weight_is_another_estimator() -> None:
+    """Why the shaders divide by the mean weight: where occlusion depends on the direction, the plain mean
+    of a slice's occluded share (what dividing by its own weight leaves at one slice a pixel) differs from the
+    weighted mean the many-slice estimate converges to."""
+    n, v = _frame(1.0, 0.0, 0.0)
+    w = gtao_open_weight(n, v, FINE)
+    phi = FINE
+    share = (np.abs(np.cos(phi)) > np.sqrt(0.5)).astype(float)  # the slices nearer the tilt occluded
+    weighted = (w * share).mean() / w.mean()
+    assert share.mean() == pytest.approx(0.5) and weighted == pytest.approx(0.631, abs=1e-3)
