@@ -1,6 +1,6 @@
 """The step jitter of the hemisphere, hbao and gtao (service/render/methods.py: step_jitter, noise_tile): the
 tile's properties, and what it is for, no streaks on the cornell-box sample's grazing side walls; and the
-blur's wide kernels there (service/render/denoise.py: BLUR, WIDE), less grain, and gtao's wide iteration,
+blur's wide kernels there (service/render/filters.py: BLUR, WIDE), less grain, and gtao's wide iteration,
 fewer blotches."""
 
 from __future__ import annotations
