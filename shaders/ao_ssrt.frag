@@ -111,7 +111,7 @@ void main() {
     // training views against none). Walls crossed obliquely can still be stepped over: testing the segment
     // between steps (docs/accuracy_notes.md) cost the pass 1.6-1.8x on llvmpipe, so it is not done. Slabs that
     // meet only along a room's inner edge leave a sliver of solid there, shorter than any step: the
-    // cornell-box sample's three-wall corners read +0.07 too open so until its walls were joined (+0.025).
+    // cornell-box sample's three-wall corners read +0.07 too open until its walls were joined (+0.025).
     float thin01 = u_min_thickness * u_radius / (float(steps) * u_far);
     // Half a texel's footprint (per unit depth, perspective) times the steepest trusted slope.
     float slack = PLANE_MAX_SLOPE / min(size.x * u_ndc_scale.x, size.y * u_ndc_scale.y);

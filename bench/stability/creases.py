@@ -59,7 +59,7 @@ def corner_window(case: S.Case, shot: S.Shot, pos: np.ndarray) -> np.ndarray:
     """The pixels within R / 4 of all three slabs' inner faces at the corner a shot of the joints case looks
     at, where a ray aimed near an edge is the likeliest to cross it (within R the leak is diluted: ssrt's bias
     there +0.008 notched against +0.005 joined at 256²)."""
-    x0 = 0.0 if shot.name == "notched" else -S.JOINT_OFFSET
+    x0 = S.JOINT_CORNERS[shot.name]
     near = case.radius / 4
     return (pos[..., 0] < x0 - 1.0 + near) & (pos[..., 1] < near) & (pos[..., 2] < -1.0 + near)
 
@@ -78,18 +78,17 @@ def case_joints(r: Runner, pics: Path | None) -> Section:
             corner[(shot.name, m)] = c["rmse"]
         pic += picture_rows(sc, f"{shot.name}: ")
     sec.lines += table(["shot", "method", "RMSE", "bias", "RMSE within R / 4 of all three walls", "bias there"], rows)
-    for m in ("ssrt",):
-        sec.mitigations.append(
-            {
-                "mitigation": "walls joined (overlapping) instead of edge to edge",
-                "where": "joints (within R / 4 of all three walls)",
-                "method": m,
-                "rmse_off": corner[("notched", m)],
-                "rmse_on": corner[("joined", m)],
-                "ms_off": None,
-                "ms_on": None,
-            }
-        )
+    sec.mitigations.append(
+        {
+            "mitigation": "walls joined (overlapping) instead of edge to edge",
+            "where": "joints (within R / 4 of all three walls)",
+            "method": "ssrt",
+            "rmse_off": corner[("notched", "ssrt")],
+            "rmse_on": corner[("joined", "ssrt")],
+            "ms_off": None,
+            "ms_on": None,
+        }
+    )
     if pics:
         strip(pics / "joints.png", pic)
         sec.pictures.append("joints.png")

@@ -121,18 +121,21 @@ def creases() -> Case:
     )
 
 
-JOINT_OFFSET = 20.0  # the joined copy of the corner stands this far along -x, out of the other's views
+# Where each corner of the joints case stands along x (its inner corner at x - 1): the joined copy far enough
+# along -x to be out of the other's views.
+JOINT_CORNERS = {"notched": 0.0, "joined": -20.0}
 
 
 @cache
 def joints() -> Case:
-    """A room's corner of three 5 cm slabs, twice: meeting only along their inner edges (each pair leaves an
-    empty notch outside the edge, as the cornell-box sample's walls did) and, JOINT_OFFSET along -x, run on to
-    overlap as joined walls do. The inside, and so the truth, is the same; screen-space rays aimed near an
+    """A room's corner of three 5 cm slabs, twice (JOINT_CORNERS): meeting only along their inner edges (each
+    pair leaves an empty notch outside the edge, as the cornell-box sample's walls did) and run on to overlap
+    as joined walls do. The inside, and so the truth, is the same; screen-space rays aimed near an
     edge of the first cross only a sliver of solid."""
     t = 0.05
     named = []
-    for name, x0, e in (("notched", 0.0, 0.0), ("joined", -JOINT_OFFSET, t)):
+    for name, x0 in JOINT_CORNERS.items():
+        e = t if name == "joined" else 0.0
         named += [
             (f"{name} floor", box((2 + e, t, 2 + e), (x0 - e / 2, -t / 2, -e / 2))),
             (f"{name} back wall", box((2, 2, t), (x0, 1, -1 - t / 2))),
@@ -142,7 +145,7 @@ def joints() -> Case:
     shots = tuple(
         # the cornell-box sample's view of its lower left corner, the eye a little off the symmetry plane
         shot(name, (x0 + 0.013, 1.007, 3.6), (x0, 1.0, 0.0), 40.0, width=512, height=512)
-        for name, x0 in (("notched", 0.0), ("joined", -JOINT_OFFSET))
+        for name, x0 in JOINT_CORNERS.items()
     )
     return Case(
         "joints",

@@ -17,6 +17,7 @@ from scipy import ndimage
 
 from bench import reference_cache
 from bench.harness import ao_of, eval_mask, job_for, metrics
+from bench.samples import sample_job
 from bench.scenes import HELD_OUT, bench_views, missing_meshes
 from service.render import auto, packing
 from service.render.methods import METHODS
@@ -226,8 +227,6 @@ def test_a_preset_changes_the_noise_not_the_answer(pipeline, method: str) -> Non
     thousandths (RMS / 99th percentile / mean), measured: hbao 2.7 / 10.2 / +0.4 at most, gtao 4.1 / 15.5 /
     -0.4 (the hemisphere's, whose kernel never had the ratio, 1.8 / 6.2 / +0.05); dividing by the pixel's own
     weights it was hbao 10.1 / 30.9 / +2.9, gtao 14.8 / 51.5 / +3.4."""
-    from bench.samples import sample_job
-
     for name in ("cornell-box", "stairs", "still-life"):
         job = sample_job(name, 256, method)
         res = pipeline.render(job)
