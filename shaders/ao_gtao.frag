@@ -26,6 +26,19 @@
 // surfaces) fade out sooner. Steps along a slice are distributed as s^power (power > 1 crowds them near
 // the centre, where the horizon matters most).
 //
+// Thin occluders seen edge-on: the guess above fades a sample by its depth offset, right for a slat seen
+// face-on (the space behind it is free) but wrong for a wall receding from a crease, whose samples lie far in
+// front of p because the wall itself spans that depth: the Cornell box's back wall beside its side walls, a
+// floor beside a stair's riser, read too open. So a sample's share of the thickness falls with the square of
+// |n_s.v_s| (its own normal and view ray) to EDGE_FLOOR where it is seen edge-on, unless p lies behind its
+// plane (n_s.(p - s) <= 0: not a face that p sees). Two samples cannot tell a wall that reaches the crease
+// from a slat's side face that stops short of it (the fence), so the guess keeps a floor: EDGE_FLOOR 0, 0.375,
+// 0.5, 1 (as before) gave docs/stability.md's thin fence 0.0592, 0.0554, 0.0529, 0.0501 (issue 11's
+// baseline: 0.0539) and pooled PSNR at 256² (54 views, training / held-out) 24.31 / 25.70, 24.30 / 25.49,
+// 24.30 / 25.42, 24.36 / 25.10 dB; at 0.5, 52 of the 54 views gained (median +0.24 dB; slats/front -1.0),
+// the samples at 512² cornell-box 21.05 -> 21.45, still-life 26.95 -> 27.08, stairs 32.86 -> 33.36, crease
+// 36.52 -> 37.98 dB, the AO pass within the run-to-run noise (the sample's normal is a few flops a fetch).
+//
 // Refinement (REFINE), as hbao's (shaders/ao_hbao.frag says why): per side, the interval where a surface
 // above the tangent plane first left the falloff's range is bisected after the march. Measured (54 bench
 // views at 256², 16 samples, pooled PSNR training / held-out): 24.12 / 24.00 -> 24.17 / 24.78 dB with 2
@@ -64,6 +77,9 @@ const int MAX_STEPS = 8;
 // Floor of the projected normal's length when a sample's elevation is measured in its own plane:
 // 8-bit normals are off by up to ~0.004, which a plane grazing the surface would amplify by 1/|n_q|.
 const float MIN_PROJECTED_NORMAL = 0.1;
+#ifndef EDGE_FLOOR
+#define EDGE_FLOOR 0.5  // the share of the thin-occluder guess kept for a surface seen edge-on (the header)
+#endif
 #ifndef REFINE
 #define REFINE 2  // bisection fetches a side (the header's refinement)
 #endif
@@ -91,7 +107,12 @@ float sample_horizon(ivec2 q, vec3 p, vec3 n, vec3 v, float gamma, int side, flo
     reach = -1.0;
     if (is_background(ts)) return low;
     vec3 delta = texel_position(q, ts, size, u_ndc_scale, u_ndc_offset, u_far) - p;
-    float fb = length(vec3(delta.xy, delta.z * (1.0 + u_thickness)));
+    // The thin-occluder guess is for what p sees face-on: a surface seen edge-on (a wall receding from a
+    // crease) spans the depth it is seen over, so the guess falls to EDGE_FLOOR of itself with the square of
+    // how edge-on it is seen; one whose plane p lies behind keeps it all (the header).
+    vec3 ns = gbuffer_normal(ts, q, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
+    float facing = dot(ns, delta) < 0.0 ? abs(dot(ns, view_vector(p + delta))) : 1.0;
+    float fb = length(vec3(delta.xy, delta.z * (1.0 + u_thickness * mix(EDGE_FLOOR, 1.0, facing * facing))));
     float w = clamp(fb * falloff_mul + falloff_add, 0.0, 1.0);
     reach = w > 0.0 ? 0.0 : 1.0;
     // below the tangent plane (or within the depth's rounding of it) nothing occludes

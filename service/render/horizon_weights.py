@@ -1,6 +1,7 @@
 """NumPy twins of how the horizon methods weigh their directions (shaders/ao_hbao.frag, ao_gtao.frag), for
 tests: a pixel marches one screen direction pair (hbao) or one slice (gtao) at its 16-sample preset, so what
-it adds is divided by the weight a direction has on average, not by its own (which would cancel).
+it adds is divided by the weight a direction has on average, not by its own (which would cancel); and how
+much of gtao's thin-occluder guess a sample gets (none of it lost where p sees a surface face-on).
 
 Camera space; ``v`` the unit vector from the point to the eye, ``n`` the unit normal, ``phi`` the screen
 angle of a direction (dir = (cos phi, sin phi, 0)), as the shaders take them."""
@@ -39,3 +40,17 @@ def hbao_mean_weight(n: np.ndarray, v: np.ndarray, count: int = HBAO_WEIGHT_QUAD
     (k + 0.5) / count x pi (|n_p| repeats after pi)."""
     phi = (np.arange(count) + 0.5) / count * np.pi
     return float(projected_normal(n, v, phi)[0].mean())
+
+
+GTAO_EDGE_FLOOR = 0.5  # ao_gtao.frag: EDGE_FLOOR
+
+
+def gtao_thickness_share(
+    ns: np.ndarray, delta: np.ndarray, v_s: np.ndarray, floor: float = GTAO_EDGE_FLOOR
+) -> np.ndarray:
+    """The share of gtao's thin-occluder guess (u_thickness) a sample gets: 1 for a surface p sees face-on,
+    falling with the square of |ns.v_s| to ``floor`` for one seen edge-on (a wall receding from a crease
+    spans the depth it is seen over), and 1 wherever p lies behind the sample's plane (ns.delta >= 0, delta the
+    sample less p). ``ns`` the sample's unit normal, ``v_s`` the unit vector from it to the eye (..., 3)."""
+    facing = np.where((ns * delta).sum(-1) < 0.0, np.abs((ns * v_s).sum(-1)), 1.0)
+    return floor + (1.0 - floor) * facing**2

@@ -238,3 +238,27 @@ def test_a_preset_changes_the_noise_not_the_answer(pipeline, method: str) -> Non
         rms, p99 = float(np.sqrt(np.mean(low[keep] ** 2))), float(np.percentile(np.abs(low[keep]), 99))
         mean = 1000 * float(diff[inner].mean())
         assert rms < 5.0 and p99 < 18.0 and abs(mean) < 1.5, (name, rms, p99, mean)
+
+
+def test_gtao_keeps_the_walls_it_sees_edge_on(pipeline, monkeypatch) -> None:
+    """gtao's thin-occluder guess falls to EDGE_FLOOR of itself for a surface seen edge-on that faces the
+    pixel (shaders/ao_gtao.frag; service/render/horizon_weights.py: gtao_thickness_share): a wall receding
+    from a crease is not a slat. Against the guess in full (EDGE_FLOOR 1, as before), measured at 128²
+    (RMSE): crease/front 0.0185 -> 0.0162, crease/grazing 0.0273 -> 0.0217, stairs/side 0.0394 -> 0.0376,
+    cornell/front 0.1019 -> 0.0991, each less too open; what it costs, where a slat's side face is seen
+    edge-on: slats/front 0.1185 -> 0.1335 (1.13x)."""
+    monkeypatch.setitem(
+        METHODS,
+        "gtao-full-guess",
+        dataclasses.replace(METHODS["gtao"], name="gtao-full-guess", defines=(("EDGE_FLOOR", 1),)),
+    )
+    ratios = {}
+    for view in ("crease/front", "crease/grazing", "stairs/side", "cornell/front", "slats/front"):
+        now = _scored(pipeline, view, "gtao")
+        before = _scored(pipeline, view, "gtao-full-guess")
+        ratios[view] = now["rmse"] / before["rmse"]
+        if view != "slats/front":
+            assert now["bias"] < before["bias"], (view, now["bias"], before["bias"])
+    assert ratios["crease/front"] < 0.93 and ratios["crease/grazing"] < 0.88, ratios
+    assert ratios["stairs/side"] < 0.98 and ratios["cornell/front"] < 0.99, ratios
+    assert ratios["slats/front"] < 1.2, ratios

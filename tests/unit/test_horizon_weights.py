@@ -4,10 +4,20 @@ the true mean, so that a 16-sample pixel (one pair, one slice) adds its share of
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from service.render.horizon_weights import gtao_open_weight, hbao_mean_weight, projected_normal
+from service.render.horizon_weights import (
+    GTAO_EDGE_FLOOR,
+    HBAO_WEIGHT_QUADRATURE,
+    gtao_open_weight,
+    gtao_thickness_share,
+    hbao_mean_weight,
+    projected_normal,
+)
 
 FINE = (np.arange(20000) + 0.5) / 20000 * np.pi
 
@@ -53,3 +63,29 @@ def test_one_pair_or_slice_divided_by_its_own_weight_is_another_estimator() -> N
     share = (np.abs(np.cos(phi)) > np.sqrt(0.5)).astype(float)  # the slices nearer the tilt occluded
     weighted = (w * share).mean() / w.mean()
     assert share.mean() == pytest.approx(0.5) and weighted == pytest.approx(0.631, abs=1e-3)
+
+
+def test_gtaos_thin_occluder_guess_is_for_faces_seen_face_on() -> None:
+    v_s = np.array([0.0, 0.0, 1.0])  # the sample's view ray, towards the eye
+    in_front = np.array([0.0, 0.0, 0.3])  # the sample 0.3 nearer the eye than p
+    # a slat's face seen face-on, p behind it: the whole guess
+    assert gtao_thickness_share(np.array([0.0, 0.0, 1.0]), in_front + np.array([0.1, 0.0, 0.0]), v_s) == 1.0
+    # a wall seen edge-on that faces p (p on its front side, as at a crease): the floor
+    wall = np.array([1.0, 0.0, 0.0])
+    assert gtao_thickness_share(wall, np.array([-0.2, 0.0, 0.3]), v_s) == pytest.approx(0.5)
+    # the same wall with p behind its plane: not a face p sees, the whole guess
+    assert gtao_thickness_share(wall, np.array([0.2, 0.0, 0.3]), v_s) == 1.0
+    # between: with the square of |n.v|, monotonic
+    tilts = np.linspace(0.0, np.pi / 2, 7)
+    ns = np.stack([np.sin(tilts), np.zeros_like(tilts), np.cos(tilts)], axis=-1)
+    shares = gtao_thickness_share(ns, np.array([-0.5, 0.0, -0.1]), v_s)  # p on the front of every plane
+    assert np.all(np.diff(shares) < 0) and shares[0] == pytest.approx(1.0) and shares[-1] == pytest.approx(0.5)
+    assert gtao_thickness_share(ns, np.array([-0.5, 0.0, -0.1]), v_s, floor=1.0) == pytest.approx(np.ones(7))
+
+
+def test_the_twins_constants_are_the_shaders() -> None:
+    shaders = Path(__file__).resolve().parents[2] / "shaders"
+    hbao = (shaders / "ao_hbao.frag").read_text()
+    gtao = (shaders / "ao_gtao.frag").read_text()
+    assert re.search(rf"const int WEIGHT_QUADRATURE = {HBAO_WEIGHT_QUADRATURE};", hbao)
+    assert float(re.search(r"#define EDGE_FLOOR ([0-9.]+)", gtao).group(1)) == GTAO_EDGE_FLOOR
