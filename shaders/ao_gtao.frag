@@ -37,7 +37,8 @@
 // baseline: 0.0539) and pooled PSNR at 256² (54 views, training / held-out) 24.31 / 25.70, 24.30 / 25.49,
 // 24.30 / 25.42, 24.36 / 25.10 dB; at 0.5, 52 of the 54 views gained (median +0.24 dB; slats/front -1.0),
 // the samples at 512² cornell-box 21.05 -> 21.45, still-life 26.95 -> 27.08, stairs 32.86 -> 33.36, crease
-// 36.52 -> 37.98 dB, the AO pass within the run-to-run noise (the sample's normal is a few flops a fetch).
+// 36.52 -> 37.98 dB; the AO pass 1.09x, the frame 1.05x (256² chart views and the cornell-box at 512², one
+// interleaved run of 7 rounds).
 //
 // Refinement (REFINE), as hbao's (shaders/ao_hbao.frag says why): per side, the interval where a surface
 // above the tangent plane first left the falloff's range is bisected after the march. Measured (54 bench
@@ -110,9 +111,13 @@ float sample_horizon(ivec2 q, vec3 p, vec3 n, vec3 v, float gamma, int side, flo
     // The thin-occluder guess is for what p sees face-on: a surface seen edge-on (a wall receding from a
     // crease) spans the depth it is seen over, so the guess falls to EDGE_FLOOR of itself with the square of
     // how edge-on it is seen; one whose plane p lies behind keeps it all (the header).
+    // (|n_s.v_s|² without a normalize: (n_s.s)² / s.s, s the sample's camera-space point)
     vec3 ns = gbuffer_normal(ts, q, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
-    float facing = dot(ns, delta) < 0.0 ? abs(dot(ns, view_vector(p + delta))) : 1.0;
-    float fb = length(vec3(delta.xy, delta.z * (1.0 + u_thickness * mix(EDGE_FLOOR, 1.0, facing * facing))));
+    vec3 sp = p + delta;
+    float ns_s = dot(ns, sp);
+    float facing2 = ORTHOGRAPHIC == 1 ? ns.z * ns.z : ns_s * ns_s / max(dot(sp, sp), 1e-30);
+    if (dot(ns, delta) >= 0.0) facing2 = 1.0;
+    float fb = length(vec3(delta.xy, delta.z * (1.0 + u_thickness * mix(EDGE_FLOOR, 1.0, facing2))));
     float w = clamp(fb * falloff_mul + falloff_add, 0.0, 1.0);
     reach = w > 0.0 ? 0.0 : 1.0;
     // below the tangent plane (or within the depth's rounding of it) nothing occludes

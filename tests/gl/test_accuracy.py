@@ -45,12 +45,12 @@ MEASURED = {
         "spot/three-quarter": 0.0471,
         "stanford-bunny/front": 0.0642,
     },
-    "gtao": {  # likewise (before: 0.0222, 0.0999, -, 0.039, 0.0506)
-        "crease/front": 0.0185,
-        "sphere-floor/low": 0.0947,
-        "cornell/front": 0.1011,  # (re-measured 0.1019: the tighter value kept)
-        "spot/three-quarter": 0.0387,
-        "stanford-bunny/front": 0.0461,
+    "gtao": {  # likewise, then its thin-occluder guess halved edge-on (before: 0.0185, 0.0947, 0.1011, 0.0387, 0.0461)
+        "crease/front": 0.0162,
+        "sphere-floor/low": 0.0924,
+        "cornell/front": 0.0991,
+        "spot/three-quarter": 0.0359,
+        "stanford-bunny/front": 0.0453,
     },
     "ssrt": {  # medium at 4 rays (3 before: 0.0116, 0.0129, 0.0282, 0.0158, 0.03)
         "crease/front": 0.0098,

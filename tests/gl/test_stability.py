@@ -49,11 +49,14 @@ HAVE_SUZANNE = find_mesh("suzanne.obj") is not None
 # Re-measured after the kernel frame (packing.glsl noise_frame) and the denoiser's coarse schedule: where a
 # row measured higher than before (the noise patterns moved: the hemisphere by up to 8%, ssrt on zero-normals
 # by 20% at 80x80, better at 256x256 in docs/stability.md), the earlier, tighter value is kept.
+# gtao's rows re-measured with its thin-occluder guess halved for surfaces seen edge-on (shaders/ao_gtao.frag:
+# EDGE_FLOOR): every RMSE lower but the tall 8x2048 frame's (0.0903 before, 0.0902 with it; 0.0899 kept), and
+# the temporal flicker lower than before it (1.473 -> 1.418; 1.26 kept).
 MEASURED: dict[str, dict[str, float]] = {
     "creases/corner": {
         "hemisphere": 0.0463,
         "hbao": 0.0546,
-        "gtao": 0.0395,
+        "gtao": 0.0314,
         "ssrt": 0.0229,
         "rtao": 0.0209,
         "default": 0.0196,
@@ -61,7 +64,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "creases/wall-behind": {
         "hemisphere": 0.0587,
         "hbao": 0.0601,
-        "gtao": 0.052,
+        "gtao": 0.0519,
         "ssrt": 0.0454,
         "rtao": 0.0143,
         "default": 0.0112,
@@ -78,7 +81,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "joints/notched": {
         "hemisphere": 0.0701,
         "hbao": 0.0518,
-        "gtao": 0.0396,
+        "gtao": 0.0341,
         "ssrt": 0.0099,
         "rtao": 0.007,
         "default": 0.0077,
@@ -86,7 +89,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "joints/notched corner": {
         "hemisphere": 0.2843,
         "hbao": 0.1898,
-        "gtao": 0.1525,
+        "gtao": 0.1411,
         "ssrt": 0.0408,
         "rtao": 0.0139,
         "default": 0.0184,
@@ -94,7 +97,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "joints/joined": {
         "hemisphere": 0.0701,
         "hbao": 0.0518,
-        "gtao": 0.0396,
+        "gtao": 0.0341,
         "ssrt": 0.0098,
         "rtao": 0.0071,
         "default": 0.0077,
@@ -102,7 +105,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "joints/joined corner": {
         "hemisphere": 0.2844,
         "hbao": 0.1897,
-        "gtao": 0.1525,
+        "gtao": 0.1412,
         "ssrt": 0.022,
         "rtao": 0.0144,
         "default": 0.019,
@@ -110,16 +113,16 @@ MEASURED: dict[str, dict[str, float]] = {
     "thin/fence": {
         "hemisphere": 0.0446,
         "hbao": 0.0573,
-        "gtao": 0.0463,
+        "gtao": 0.0449,
         "ssrt": 0.0272,
         "rtao": 0.0238,
         "default": 0.0222,
     },
-    "thin/gtao thickness": {"0": 0.1635, "0.5": 0.0463, "2": 0.0668},
+    "thin/gtao thickness": {"0": 0.1635, "0.5": 0.0449, "2": 0.0537},
     "discontinuity": {
         "hemisphere": 0.0405,
         "hbao": 0.0417,
-        "gtao": 0.0357,
+        "gtao": 0.0291,
         "ssrt": 0.0178,
         "rtao": 0.0145,
         "default": 0.0204,
@@ -127,7 +130,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "discontinuity halo": {
         "hemisphere": 0.1379,
         "hbao": 0.1289,
-        "gtao": 0.142,
+        "gtao": 0.1409,
         "ssrt": 0.0333,
         "rtao": 0.0312,
         "default": 0.0832,
@@ -135,7 +138,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "grazing/5deg": {
         "hemisphere": 0.0322,
         "hbao": 0.0255,
-        "gtao": 0.0274,
+        "gtao": 0.0082,
         "ssrt": 0.0092,
         "rtao": 0.0068,
         "default": 0.006,
@@ -151,7 +154,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "grazing/10deg": {
         "hemisphere": 0.0237,
         "hbao": 0.0298,
-        "gtao": 0.0265,
+        "gtao": 0.0201,
         "ssrt": 0.0114,
         "rtao": 0.013,
         "default": 0.0138,
@@ -160,7 +163,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "screen-edge/guard 0": {
         "hemisphere": 0.1231,
         "hbao": 0.1016,
-        "gtao": 0.0987,
+        "gtao": 0.0985,
         "ssrt": 0.0313,
         "rtao": 0.0109,
         "default": 0.01,
@@ -168,7 +171,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "screen-edge/guard 0 border": {
         "hemisphere": 0.1119,
         "hbao": 0.1168,
-        "gtao": 0.0919,
+        "gtao": 0.0886,
         "ssrt": 0.0512,
         "rtao": 0.0148,
         "default": 0.0139,
@@ -176,7 +179,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "screen-edge/guard 0.25": {
         "hemisphere": 0.0427,
         "hbao": 0.0534,
-        "gtao": 0.0354,
+        "gtao": 0.0273,
         "ssrt": 0.0188,
         "rtao": 0.0104,
         "default": 0.0109,
@@ -184,7 +187,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "screen-edge/guard 0.25 border": {
         "hemisphere": 0.0562,
         "hbao": 0.0866,
-        "gtao": 0.0497,
+        "gtao": 0.0413,
         "ssrt": 0.0298,
         "rtao": 0.0135,
         "default": 0.0145,
@@ -198,32 +201,39 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.0386,
     },
     "depth/0.1 far x10": {"hemisphere": 0.1476, "hbao": 0.112, "gtao": 0.2631, "ssrt": 0.1894},
-    "depth/1": {"hemisphere": 0.0496, "hbao": 0.0709, "gtao": 0.069, "ssrt": 0.0792, "rtao": 0.0251, "default": 0.0228},
+    "depth/1": {
+        "hemisphere": 0.0496,
+        "hbao": 0.0709,
+        "gtao": 0.0657,
+        "ssrt": 0.0792,
+        "rtao": 0.0251,
+        "default": 0.0228,
+    },
     "depth/1 far x10": {"hemisphere": 0.0713, "hbao": 0.0774, "gtao": 0.0743, "ssrt": 0.1589},
-    "depth/10": {"hemisphere": 0.0611, "hbao": 0.0765, "gtao": 0.0767, "ssrt": 0.0337, "rtao": 0.026, "default": 0.055},
-    "depth/10 far x10": {"hemisphere": 0.0568, "hbao": 0.0754, "gtao": 0.0747, "ssrt": 0.0554},
+    "depth/10": {"hemisphere": 0.0611, "hbao": 0.0765, "gtao": 0.074, "ssrt": 0.0337, "rtao": 0.026, "default": 0.055},
+    "depth/10 far x10": {"hemisphere": 0.0568, "hbao": 0.0754, "gtao": 0.0731, "ssrt": 0.0554},
     "depth/100": {
         "hemisphere": 0.0731,
         "hbao": 0.1065,
-        "gtao": 0.1135,
+        "gtao": 0.1068,
         "ssrt": 0.0302,
         "rtao": 0.0342,
         "default": 0.0594,
     },
-    "depth/100 far x10": {"hemisphere": 0.0734, "hbao": 0.1063, "gtao": 0.1134, "ssrt": 0.0298},
+    "depth/100 far x10": {"hemisphere": 0.0734, "hbao": 0.1063, "gtao": 0.1071, "ssrt": 0.0298},
     "depth/1000": {
         "hemisphere": 0.0765,
         "hbao": 0.0995,
-        "gtao": 0.0974,
+        "gtao": 0.0952,
         "ssrt": 0.0387,
         "rtao": 0.0309,
         "default": 0.0628,
     },
-    "depth/1000 far x10": {"hemisphere": 0.0765, "hbao": 0.0996, "gtao": 0.0974, "ssrt": 0.0387},
+    "depth/1000 far x10": {"hemisphere": 0.0765, "hbao": 0.0996, "gtao": 0.095, "ssrt": 0.0387},
     "normals/fov90 camera": {
         "hemisphere": 0.0425,
         "hbao": 0.0928,
-        "gtao": 0.0705,
+        "gtao": 0.0607,
         "ssrt": 0.0216,
         "rtao": 0.0176,
         "default": 0.0148,
@@ -232,7 +242,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "normals/fov90 view": {
         "hemisphere": 0.0425,
         "hbao": 0.0927,
-        "gtao": 0.0706,
+        "gtao": 0.0605,
         "ssrt": 0.0231,
         "rtao": 0.0176,
         "default": 0.0148,
@@ -241,7 +251,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "normals/fov120 camera": {
         "hemisphere": 0.0206,
         "hbao": 0.0552,
-        "gtao": 0.0366,
+        "gtao": 0.0317,
         "ssrt": 0.0162,
         "rtao": 0.019,
         "default": 0.0142,
@@ -250,7 +260,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "normals/fov120 view": {
         "hemisphere": 0.0203,
         "hbao": 0.0551,
-        "gtao": 0.0366,
+        "gtao": 0.0318,
         "ssrt": 0.0159,
         "rtao": 0.019,
         "default": 0.0142,
@@ -259,7 +269,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "faceting/suzanne flat": {
         "hemisphere": 0.0759,
         "hbao": 0.0562,
-        "gtao": 0.0488,
+        "gtao": 0.0476,
         "ssrt": 0.039,
         "rtao": 0.0224,
         "default": 0.0335,
@@ -267,7 +277,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "faceting/suzanne smooth": {
         "hemisphere": 0.0842,
         "hbao": 0.0615,
-        "gtao": 0.0554,
+        "gtao": 0.0542,
         "ssrt": 0.0401,
         "rtao": 0.0233,
         "default": 0.0357,
@@ -275,7 +285,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "faceting/icosphere flat": {
         "hemisphere": 0.0545,
         "hbao": 0.1008,
-        "gtao": 0.0966,
+        "gtao": 0.0785,
         "ssrt": 0.012,
         "rtao": 0.0106,
         "default": 0.0081,
@@ -283,7 +293,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "faceting/icosphere smooth": {
         "hemisphere": 0.0544,
         "hbao": 0.1008,
-        "gtao": 0.0967,
+        "gtao": 0.0791,
         "ssrt": 0.0123,
         "rtao": 0.0106,
         "default": 0.008,
@@ -291,7 +301,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "bad/degenerate": {
         "hemisphere": 0.036,
         "hbao": 0.0696,
-        "gtao": 0.0607,
+        "gtao": 0.0519,
         "ssrt": 0.0186,
         "rtao": 0.0195,
         "default": 0.0166,
@@ -299,7 +309,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "bad/duplicated": {
         "hemisphere": 0.0361,
         "hbao": 0.0696,
-        "gtao": 0.0606,
+        "gtao": 0.052,
         "ssrt": 0.0186,
         "rtao": 0.0196,
         "default": 0.0166,
@@ -307,7 +317,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "bad/inverted": {
         "hemisphere": 0.036,
         "hbao": 0.0696,
-        "gtao": 0.0606,
+        "gtao": 0.0519,
         "ssrt": 0.0186,
         "rtao": 0.0195,
         "default": 0.0166,
@@ -315,7 +325,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "bad/mixed-winding": {
         "hemisphere": 0.036,
         "hbao": 0.0697,
-        "gtao": 0.0608,
+        "gtao": 0.0521,
         "ssrt": 0.0186,
         "rtao": 0.0196,
         "default": 0.0166,
@@ -323,7 +333,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "bad/open": {
         "hemisphere": 0.0601,
         "hbao": 0.0748,
-        "gtao": 0.053,
+        "gtao": 0.0432,
         "ssrt": 0.0524,
         "rtao": 0.0236,
         "default": 0.0208,
@@ -331,7 +341,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "bad/non-manifold": {
         "hemisphere": 0.1321,
         "hbao": 0.1292,
-        "gtao": 0.0961,
+        "gtao": 0.0795,
         "ssrt": 0.0781,
         "rtao": 0.0231,
         "default": 0.0221,
@@ -340,7 +350,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "bad/zero-normals": {
         "hemisphere": 0.0363,
         "hbao": 0.0696,
-        "gtao": 0.0606,
+        "gtao": 0.0519,
         "ssrt": 0.0186,
         "rtao": 0.0195,
         "default": 0.0166,
@@ -348,7 +358,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "cameras/inside": {
         "hemisphere": 0.3836,
         "hbao": 0.3345,
-        "gtao": 0.2881,
+        "gtao": 0.2756,
         "ssrt": 0.2416,
         "rtao": 0.0196,
         "default": 0.0205,
@@ -356,7 +366,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "cameras/near-cut": {
         "hemisphere": 0.0395,
         "hbao": 0.049,
-        "gtao": 0.0411,
+        "gtao": 0.036,
         "ssrt": 0.0227,
         "rtao": 0.0234,
         "default": 0.0211,
@@ -364,7 +374,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "cameras/fov1": {
         "hemisphere": 0.0638,
         "hbao": 0.0769,
-        "gtao": 0.0712,
+        "gtao": 0.0663,
         "ssrt": 0.0303,
         "rtao": 0.0272,
         "default": 0.0295,
@@ -372,7 +382,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "cameras/fov170": {
         "hemisphere": 0.0237,
         "hbao": 0.0351,
-        "gtao": 0.1315,
+        "gtao": 0.1276,
         "ssrt": 0.2409,
         "rtao": 0.0091,
         "default": 0.0109,
@@ -380,7 +390,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "cameras/fov170 view": {
         "hemisphere": 0.0877,
         "hbao": 0.0341,
-        "gtao": 0.1314,
+        "gtao": 0.1279,
         "ssrt": 0.2399,
         "rtao": 0.009,
         "default": 0.0111,
