@@ -36,9 +36,9 @@
 // 0.5, 1 (as before) gave docs/stability.md's thin fence 0.0592, 0.0554, 0.0529, 0.0501 (issue 11's
 // baseline: 0.0539) and pooled PSNR at 256² (54 views, training / held-out) 24.31 / 25.70, 24.30 / 25.49,
 // 24.30 / 25.42, 24.36 / 25.10 dB; at 0.5, 52 of the 54 views gained (median +0.24 dB; slats/front -1.0),
-// the samples at 512² cornell-box 21.05 -> 21.45, still-life 26.95 -> 27.08, stairs 32.86 -> 33.36, crease
-// 36.52 -> 37.98 dB; the AO pass 1.09x, the frame 1.05x (256² chart views and the cornell-box at 512², one
-// interleaved run of 7 rounds).
+// the samples at 512² (docs/samples.md: still-life / cornell-box / stairs / crease) 27.6 / 21.3 / 32.9 / 36.7
+// -> 27.7 / 21.7 / 33.4 / 38.2 dB; the AO pass 1.09x, the frame 1.05x (256² chart views and the cornell-box at
+// 512², one interleaved run of 7 rounds).
 //
 // Refinement (REFINE), as hbao's (shaders/ao_hbao.frag says why): per side, the interval where a surface
 // above the tangent plane first left the falloff's range is bisected after the march. Measured (54 bench

@@ -4,6 +4,19 @@
 // jitter tile) is tested against the depth buffer: a point behind the visible surface counts as occluded, if
 // that surface is near enough (range check). Kernel lengths, bias and range were tuned against the ray-traced
 // reference (bench/tune.py).
+//
+// The range check weighs an occluding surface by its 3-D distance from p, so a wall receding from a crease,
+// whose texels in front of a sample lie far towards the eye because the wall itself spans that depth, was
+// dropped as "another object in front": the back wall beside the Cornell box's side walls and both faces of
+// the crease sample read too open. Where the occluder's surface is seen edge-on and faces p, its depth offset
+// now counts EDGE_DEPTH_SHARE of itself, with the square of |n_o.v_o| back to all of it (as gtao's
+// thin-occluder guess, shaders/ao_gtao.frag; the NumPy twin service/render/hemisphere.py). Measured against
+// the check in full, pooled at 256² (54 views, training / held-out): 23.54 / 23.96 -> 23.58 / 24.47 dB with
+// 0.5, 23.40 / 24.50 with 0.25, 23.61 / 24.29 with 0.75; 0.5 was best on every row of docs/stability.md it
+// moved (the thin fence 0.0514 -> 0.0476, 0.0489 at 0.75; the corner crease 0.0445 -> 0.0397); 43 views
+// better, 5 worse (crease-wide/grazing -0.65 dB, darker); the samples at 512² (docs/samples.md: still-life /
+// cornell-box / stairs / crease) 27.7 / 18.7 / 25.5 / 28.1 -> 28.2 / 19.9 / 26.1 / 31.1 dB; the AO pass 1.03x
+// at 256², 1.12x on the cornell-box at 512², the frame 1.06x (one interleaved run).
 #include "packing.glsl"
 const int MAX_SAMPLES = 256;
 
@@ -26,6 +39,9 @@ layout(location = 1) out vec4 f_bent;
 // Compiled twice (service/render/pipeline.py): with BENT defined it also writes the bent normal to f_bent;
 // without it (no bent_normal asked for) the default path pays nothing for them.
 
+#ifndef EDGE_DEPTH_SHARE
+#define EDGE_DEPTH_SHARE 0.5  // the range check's depth offset kept for a surface seen edge-on (the header)
+#endif
 void main() {
     ivec2 px = ivec2(gl_FragCoord.xy);
     vec2 size = vec2(textureSize(u_gbuffer, 0));
@@ -71,7 +87,15 @@ void main() {
         if (dot(n, occluder - p) <= dot(n, s - p)) continue;
         // Range check on the occluding surface itself (rebuilt at the sample's texel), in 3-D: a surface
         // far from the point (another object in front) hides the sample without occluding the point.
-        float occ = smoothstep(0.0, 1.0, u_range * u_radius / max(distance(occluder, p), 1e-12));
+        // ... with the occluder's depth offset halved where its surface is seen edge-on and faces p (a wall
+        // receding from a crease spans the depth it is seen over; as gtao's thin-occluder guess: the header).
+        vec3 no = gbuffer_normal(ts, q, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
+        vec3 dlt = occluder - p;
+        float no_o = dot(no, occluder);  // |n.v|² = (n.o)² / o.o, o the occluder's camera-space point
+        float facing2 = ORTHOGRAPHIC == 1 ? no.z * no.z : no_o * no_o / max(dot(occluder, occluder), 1e-30);
+        if (dot(no, dlt) >= 0.0) facing2 = 1.0;
+        float reach = length(vec3(dlt.xy, dlt.z * mix(EDGE_DEPTH_SHARE, 1.0, facing2)));
+        float occ = smoothstep(0.0, 1.0, u_range * u_radius / max(reach, 1e-12));
         occlusion += occ;
 #ifdef BENT
         deficit += occ * dir;

@@ -1,7 +1,7 @@
 """NumPy twin of shaders/ao_hemisphere.frag (the AO pass before the denoiser), for tests: the same kernel,
 per-pixel kernel frame (packing.noise_frame) and length jitter (methods.step_jitter), depth test at the
-fetched texel's centre and range check, term for term, in float64 (the shader's float32 flips a sample's
-test on a few pixels in a thousand)."""
+fetched texel's centre and range check (its depth offset halved for a surface seen edge-on), term for term,
+in float64 (the shader's float32 flips a sample's test on a few pixels in a thousand)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ import numpy as np
 
 from service.render import packing
 from service.render.methods import JITTER_TILE, hemisphere_kernel, noise_tile
+
+EDGE_DEPTH_SHARE = 0.5  # ao_hemisphere.frag: EDGE_DEPTH_SHARE
 
 
 def _smoothstep(x: np.ndarray) -> np.ndarray:
@@ -55,7 +57,13 @@ def hemisphere_ao(
         ok &= mask[q[:, 1], q[:, 0]]
         occ_p = pos[q[:, 1], q[:, 0]]
         ok &= ((occ_p - p) * n).sum(1) > ((s - p) * n).sum(1)
-        dist = np.maximum(np.linalg.norm(occ_p - p, axis=1), 1e-12)
+        # the range check's depth offset, halved where the occluder's surface is seen edge-on and faces p
+        dlt = occ_p - p
+        n_o = nrm[q[:, 1], q[:, 0]]
+        facing2 = (n_o * occ_p).sum(1) ** 2 / np.maximum((occ_p * occ_p).sum(1), 1e-30)
+        facing2 = np.where((n_o * dlt).sum(1) >= 0.0, 1.0, facing2)
+        dlt[:, 2] *= EDGE_DEPTH_SHARE + (1.0 - EDGE_DEPTH_SHARE) * facing2
+        dist = np.maximum(np.linalg.norm(dlt, axis=1), 1e-12)
         occlusion += np.where(ok, _smoothstep(params["range"] * radius / dist), 0.0)
     out = np.ones((h, w))
     out[ys, xs] = 1 - occlusion / max(samples, 1)

@@ -31,12 +31,12 @@ METHODS_SCORED = ("hemisphere", "hbao", "gtao", "ssrt", "rtao")
 # RMSE measured at 128x128 with the tuned defaults (denoiser on), per method and view; `python -m
 # tests.test_accuracy` re-measures.
 MEASURED = {
-    "hemisphere": {
-        "crease/front": 0.0392,
-        "sphere-floor/low": 0.0452,
-        "cornell/front": 0.1228,
-        "spot/three-quarter": 0.0313,
-        "stanford-bunny/front": 0.0605,
+    "hemisphere": {  # its range check halved edge-on (before: 0.0392, 0.0452, 0.1228, 0.0313, 0.0605)
+        "crease/front": 0.0309,
+        "sphere-floor/low": 0.0449,
+        "cornell/front": 0.1076,
+        "spot/three-quarter": 0.0309,
+        "stanford-bunny/front": 0.0604,
     },
     "hbao": {  # re-measured with the expected-weight normalisation (before: 0.0357, 0.1153, -, 0.0492, 0.0685)
         "crease/front": 0.0333,
@@ -262,3 +262,19 @@ def test_gtao_keeps_the_walls_it_sees_edge_on(pipeline, monkeypatch) -> None:
     assert ratios["crease/front"] < 0.93 and ratios["crease/grazing"] < 0.88, ratios
     assert ratios["stairs/side"] < 0.98 and ratios["cornell/front"] < 0.99, ratios
     assert ratios["slats/front"] < 1.2, ratios
+
+
+def test_the_hemisphere_keeps_the_walls_it_sees_edge_on(pipeline, monkeypatch) -> None:
+    """The hemisphere's range check counts half an occluder's depth offset where its surface is seen edge-on
+    and faces the pixel (shaders/ao_hemisphere.frag: EDGE_DEPTH_SHARE). Against the check in full, measured
+    at 128² (RMSE): crease/front 0.0397 -> 0.0309, crease/grazing 0.0653 -> 0.0547, cornell/front 0.1214 ->
+    0.1076, stairs/side 0.0659 -> 0.0630; what it costs, where a grazing floor meets a wall at the wide radius:
+    crease-wide/grazing 0.1302 -> 0.1372 (1.05x, darker)."""
+    full = dataclasses.replace(METHODS["hemisphere"], name="hemisphere-full-range", defines=(("EDGE_DEPTH_SHARE", 1),))
+    monkeypatch.setitem(METHODS, "hemisphere-full-range", full)
+    ratios = {}
+    for view in ("crease/front", "crease/grazing", "cornell/front", "stairs/side", "crease-wide/grazing"):
+        ratios[view] = _scored(pipeline, view, "hemisphere")["rmse"] / _scored(pipeline, view, full.name)["rmse"]
+    assert ratios["crease/front"] < 0.85 and ratios["crease/grazing"] < 0.9, ratios
+    assert ratios["cornell/front"] < 0.93 and ratios["stairs/side"] < 0.98, ratios
+    assert ratios["crease-wide/grazing"] < 1.1, ratios

@@ -52,9 +52,12 @@ HAVE_SUZANNE = find_mesh("suzanne.obj") is not None
 # gtao's rows re-measured with its thin-occluder guess halved for surfaces seen edge-on (shaders/ao_gtao.frag:
 # EDGE_FLOOR): every RMSE lower but the tall 8x2048 frame's (0.0903 before, 0.0902 with it; 0.0899 kept), and
 # the temporal flicker lower than before it (1.473 -> 1.418; 1.26 kept).
+# The hemisphere's rows likewise with its range check's depth offset halved edge-on (shaders/ao_hemisphere.frag:
+# EDGE_DEPTH_SHARE), lower where lower; against the check in full two rose: cameras/fov170 with the view
+# encoding 0.0875 -> 0.0989 and the temporal flicker 1.027 -> 1.1 (the earlier values kept).
 MEASURED: dict[str, dict[str, float]] = {
     "creases/corner": {
-        "hemisphere": 0.0463,
+        "hemisphere": 0.0436,
         "hbao": 0.0546,
         "gtao": 0.0314,
         "ssrt": 0.0229,
@@ -79,7 +82,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     # the joints case (512² whatever SIZE: the leak along the notched corner's edges is under a texel at 80²)
     "joints/notched": {
-        "hemisphere": 0.0701,
+        "hemisphere": 0.0463,
         "hbao": 0.0518,
         "gtao": 0.0341,
         "ssrt": 0.0099,
@@ -87,7 +90,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.0077,
     },
     "joints/notched corner": {
-        "hemisphere": 0.2843,
+        "hemisphere": 0.1077,
         "hbao": 0.1898,
         "gtao": 0.1411,
         "ssrt": 0.0408,
@@ -95,7 +98,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.0184,
     },
     "joints/joined": {
-        "hemisphere": 0.0701,
+        "hemisphere": 0.0464,
         "hbao": 0.0518,
         "gtao": 0.0341,
         "ssrt": 0.0098,
@@ -103,7 +106,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.0077,
     },
     "joints/joined corner": {
-        "hemisphere": 0.2844,
+        "hemisphere": 0.1078,
         "hbao": 0.1897,
         "gtao": 0.1412,
         "ssrt": 0.022,
@@ -111,7 +114,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.019,
     },
     "thin/fence": {
-        "hemisphere": 0.0446,
+        "hemisphere": 0.0404,
         "hbao": 0.0573,
         "gtao": 0.0449,
         "ssrt": 0.0272,
@@ -120,7 +123,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "thin/gtao thickness": {"0": 0.1635, "0.5": 0.0449, "2": 0.0537},
     "discontinuity": {
-        "hemisphere": 0.0405,
+        "hemisphere": 0.0341,
         "hbao": 0.0417,
         "gtao": 0.0291,
         "ssrt": 0.0178,
@@ -136,7 +139,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.0832,
     },
     "grazing/5deg": {
-        "hemisphere": 0.0322,
+        "hemisphere": 0.0175,
         "hbao": 0.0255,
         "gtao": 0.0082,
         "ssrt": 0.0092,
@@ -152,7 +155,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 1.0,
     },
     "grazing/10deg": {
-        "hemisphere": 0.0237,
+        "hemisphere": 0.0186,
         "hbao": 0.0298,
         "gtao": 0.0201,
         "ssrt": 0.0114,
@@ -169,7 +172,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.01,
     },
     "screen-edge/guard 0 border": {
-        "hemisphere": 0.1119,
+        "hemisphere": 0.1106,
         "hbao": 0.1168,
         "gtao": 0.0886,
         "ssrt": 0.0512,
@@ -185,7 +188,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.0109,
     },
     "screen-edge/guard 0.25 border": {
-        "hemisphere": 0.0562,
+        "hemisphere": 0.0558,
         "hbao": 0.0866,
         "gtao": 0.0413,
         "ssrt": 0.0298,
@@ -193,43 +196,43 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.0145,
     },
     "depth/0.1": {  # hbao and gtao re-measured with depth_step_height (before: 0.1388, 0.1402)
-        "hemisphere": 0.1317,
+        "hemisphere": 0.1272,
         "hbao": 0.1111,
         "gtao": 0.1123,
         "ssrt": 0.1838,
         "rtao": 0.0236,
         "default": 0.0386,
     },
-    "depth/0.1 far x10": {"hemisphere": 0.1476, "hbao": 0.112, "gtao": 0.2631, "ssrt": 0.1894},
+    "depth/0.1 far x10": {"hemisphere": 0.1423, "hbao": 0.112, "gtao": 0.2631, "ssrt": 0.1894},
     "depth/1": {
-        "hemisphere": 0.0496,
+        "hemisphere": 0.0446,
         "hbao": 0.0709,
         "gtao": 0.0657,
         "ssrt": 0.0792,
         "rtao": 0.0251,
         "default": 0.0228,
     },
-    "depth/1 far x10": {"hemisphere": 0.0713, "hbao": 0.0774, "gtao": 0.0743, "ssrt": 0.1589},
-    "depth/10": {"hemisphere": 0.0611, "hbao": 0.0765, "gtao": 0.074, "ssrt": 0.0337, "rtao": 0.026, "default": 0.055},
-    "depth/10 far x10": {"hemisphere": 0.0568, "hbao": 0.0754, "gtao": 0.0731, "ssrt": 0.0554},
+    "depth/1 far x10": {"hemisphere": 0.0702, "hbao": 0.0774, "gtao": 0.0743, "ssrt": 0.1589},
+    "depth/10": {"hemisphere": 0.0525, "hbao": 0.0765, "gtao": 0.074, "ssrt": 0.0337, "rtao": 0.026, "default": 0.055},
+    "depth/10 far x10": {"hemisphere": 0.0515, "hbao": 0.0754, "gtao": 0.0731, "ssrt": 0.0554},
     "depth/100": {
-        "hemisphere": 0.0731,
+        "hemisphere": 0.0624,
         "hbao": 0.1065,
         "gtao": 0.1068,
         "ssrt": 0.0302,
         "rtao": 0.0342,
         "default": 0.0594,
     },
-    "depth/100 far x10": {"hemisphere": 0.0734, "hbao": 0.1063, "gtao": 0.1071, "ssrt": 0.0298},
+    "depth/100 far x10": {"hemisphere": 0.0625, "hbao": 0.1063, "gtao": 0.1071, "ssrt": 0.0298},
     "depth/1000": {
-        "hemisphere": 0.0765,
+        "hemisphere": 0.0701,
         "hbao": 0.0995,
         "gtao": 0.0952,
         "ssrt": 0.0387,
         "rtao": 0.0309,
         "default": 0.0628,
     },
-    "depth/1000 far x10": {"hemisphere": 0.0765, "hbao": 0.0996, "gtao": 0.095, "ssrt": 0.0387},
+    "depth/1000 far x10": {"hemisphere": 0.0701, "hbao": 0.0996, "gtao": 0.095, "ssrt": 0.0387},
     "normals/fov90 camera": {
         "hemisphere": 0.0425,
         "hbao": 0.0928,
@@ -240,7 +243,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "normals/fov90 camera n_z<0": {"percent": 0.18, "max deg": 26.87, "rtao rmse": 0.0398},
     "normals/fov90 view": {
-        "hemisphere": 0.0425,
+        "hemisphere": 0.0423,
         "hbao": 0.0927,
         "gtao": 0.0605,
         "ssrt": 0.0231,
@@ -249,7 +252,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "normals/fov90 view n_z<0": {"percent": 0.18, "max deg": 0.42, "rtao rmse": 0.036},
     "normals/fov120 camera": {
-        "hemisphere": 0.0206,
+        "hemisphere": 0.0204,
         "hbao": 0.0552,
         "gtao": 0.0317,
         "ssrt": 0.0162,
@@ -258,7 +261,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "normals/fov120 camera n_z<0": {"percent": 0.09, "max deg": 6.98, "rtao rmse": 0.0429},
     "normals/fov120 view": {
-        "hemisphere": 0.0203,
+        "hemisphere": 0.0202,
         "hbao": 0.0551,
         "gtao": 0.0318,
         "ssrt": 0.0159,
@@ -283,7 +286,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.0357,
     },
     "faceting/icosphere flat": {
-        "hemisphere": 0.0545,
+        "hemisphere": 0.0485,
         "hbao": 0.1008,
         "gtao": 0.0785,
         "ssrt": 0.012,
@@ -291,7 +294,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.0081,
     },
     "faceting/icosphere smooth": {
-        "hemisphere": 0.0544,
+        "hemisphere": 0.0493,
         "hbao": 0.1008,
         "gtao": 0.0791,
         "ssrt": 0.0123,
@@ -299,7 +302,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.008,
     },
     "bad/degenerate": {
-        "hemisphere": 0.036,
+        "hemisphere": 0.0354,
         "hbao": 0.0696,
         "gtao": 0.0519,
         "ssrt": 0.0186,
@@ -307,7 +310,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.0166,
     },
     "bad/duplicated": {
-        "hemisphere": 0.0361,
+        "hemisphere": 0.0356,
         "hbao": 0.0696,
         "gtao": 0.052,
         "ssrt": 0.0186,
@@ -315,7 +318,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.0166,
     },
     "bad/inverted": {
-        "hemisphere": 0.036,
+        "hemisphere": 0.0354,
         "hbao": 0.0696,
         "gtao": 0.0519,
         "ssrt": 0.0186,
@@ -323,7 +326,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.0166,
     },
     "bad/mixed-winding": {
-        "hemisphere": 0.036,
+        "hemisphere": 0.0355,
         "hbao": 0.0697,
         "gtao": 0.0521,
         "ssrt": 0.0186,
@@ -331,7 +334,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.0166,
     },
     "bad/open": {
-        "hemisphere": 0.0601,
+        "hemisphere": 0.0586,
         "hbao": 0.0748,
         "gtao": 0.0432,
         "ssrt": 0.0524,
@@ -348,7 +351,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     # Re-measured after intake computes all-zero file normals as if absent (crease angle), not patched.
     "bad/zero-normals": {
-        "hemisphere": 0.0363,
+        "hemisphere": 0.0354,
         "hbao": 0.0696,
         "gtao": 0.0519,
         "ssrt": 0.0186,
@@ -356,7 +359,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.0166,
     },
     "cameras/inside": {
-        "hemisphere": 0.3836,
+        "hemisphere": 0.3835,
         "hbao": 0.3345,
         "gtao": 0.2756,
         "ssrt": 0.2416,
@@ -364,7 +367,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.0205,
     },
     "cameras/near-cut": {
-        "hemisphere": 0.0395,
+        "hemisphere": 0.0388,
         "hbao": 0.049,
         "gtao": 0.036,
         "ssrt": 0.0227,
@@ -372,7 +375,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "default": 0.0211,
     },
     "cameras/fov1": {
-        "hemisphere": 0.0638,
+        "hemisphere": 0.0577,
         "hbao": 0.0769,
         "gtao": 0.0663,
         "ssrt": 0.0303,

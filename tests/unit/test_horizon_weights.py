@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from service.render.hemisphere import EDGE_DEPTH_SHARE as HEMI_EDGE_DEPTH_SHARE
 from service.render.horizon_weights import (
     GTAO_EDGE_FLOOR,
     HBAO_WEIGHT_QUADRATURE,
@@ -89,3 +90,5 @@ def test_the_twins_constants_are_the_shaders() -> None:
     gtao = (shaders / "ao_gtao.frag").read_text()
     assert re.search(rf"const int WEIGHT_QUADRATURE = {HBAO_WEIGHT_QUADRATURE};", hbao)
     assert float(re.search(r"#define EDGE_FLOOR ([0-9.]+)", gtao).group(1)) == GTAO_EDGE_FLOOR
+    hemisphere = (shaders / "ao_hemisphere.frag").read_text()
+    assert float(re.search(r"#define EDGE_DEPTH_SHARE ([0-9.]+)", hemisphere).group(1)) == HEMI_EDGE_DEPTH_SHARE
