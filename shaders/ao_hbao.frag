@@ -50,6 +50,18 @@
 // march the same bisection cost 1.9-2.4x (divergent branches); after it, every pixel fetches alike. The tuned
 // parameters searched again with it (bench/tune.py) did not generalise better and stay.
 //
+// The attenuation's distance (weighed_distance): HBAO's W fades a sample by its 3-D distance, so a wall receding
+// from a crease (its samples far in front of p, as the wall itself spans that depth) weighed little, and a slat
+// seen face-on weighed fully: the Cornell box's back wall beside its side walls read too open, docs/
+// stability.md's thin fence too dark (0.0873, bias -0.039). The depth offset now counts EDGE_SHARE of itself
+// where the sample's surface is seen edge-on and faces p, and grows by THIN_GUESS where it is seen face-on.
+// Measured (pooled at 256², 54 views, training / held-out; fence RMSE): before 24.11 / 23.76 dB, 0.0873; the
+// edge-on share alone (0.5) 24.32 / 24.38, 0.0953 (0.875: 24.22 / 24.04, 0.0912; past issue 11's baseline
+// 0.0843 either way); with the guess 0.125 / 0.25 / 0.5: 24.45 / 24.15, 0.0493; 24.37 / 24.00, 0.0622; 24.29 /
+// 23.77, 0.0665 (too open: bias +0.031). At 0.5 / 0.125, 44 views better, 9 worse (at most
+// -0.21 dB, fandisk/above); docs/stability.md 11 hbao rows better, none worse; the AO pass 1.08x at 256², 1.24x
+// on the cornell-box at 512² (one interleaved run).
+//
 // Split of u_samples: D = max(2, samples / 8) directions (opposite pairs), steps = samples / D: 8 -> 2x4,
 // 16 -> 2x8, 32 -> 4x8, 64 -> 8x8 (as for GTAO, a finer march beats more directions once the 4x4
 // rotation and the blur spread the directions over the noise tile).
@@ -76,6 +88,12 @@ layout(location = 1) out vec4 f_bent;
 const float PI = 3.14159265358979;
 const float MIN_PROJECTED_NORMAL = 0.1;  // see sample_sine
 const int WEIGHT_QUADRATURE = 8;  // azimuths of the expected direction weight (see the header)
+#ifndef THIN_GUESS
+#define THIN_GUESS 0.125  // the thin-occluder guess of the attenuation's distance (the header)
+#endif
+#ifndef EDGE_SHARE
+#define EDGE_SHARE 0.5  // its depth offset's share for a surface seen edge-on (the header)
+#endif
 #ifndef REFINE
 #define REFINE 2  // bisection fetches a direction (the header's refinement)
 #endif
@@ -100,6 +118,21 @@ void raise_horizon(float sin_h, float dist, float radius, float inv_falloff, ino
     float w = clamp((1.0 - dist / radius) * inv_falloff, 0.0, 1.0);
     occ += w * (sin_h * sin_h - sin_max * sin_max);
     sin_max = sin_h;
+}
+
+// The distance the attenuation W weighs a sample at (the R limit keeps the true one): its depth offset grown by
+// a thin-occluder guess, THIN_GUESS, as gtao's (a slat seen face-on, whose far side is free, fades sooner), and
+// both scaled down to EDGE_SHARE where the sample's surface is seen edge-on and faces p (a wall receding from a
+// crease spans the depth it is seen over; shaders/ao_gtao.frag, ao_hemisphere.frag). Twin:
+// service/render/horizon_weights.py, hbao_weighed_distance. See the header for what each part measured.
+float weighed_distance(vec3 h, vec3 p, vec4 ts, ivec2 q, vec2 size) {
+    vec3 ns = gbuffer_normal(ts, q, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
+    vec3 sp = p + h;
+    float ns_s = dot(ns, sp);  // |n_s.v_s|² = (n_s.s)² / s.s
+    float facing2 = ORTHOGRAPHIC == 1 ? ns.z * ns.z : ns_s * ns_s / max(dot(sp, sp), 1e-30);
+    if (dot(ns, h) >= 0.0) facing2 = 1.0;
+    float share = mix(EDGE_SHARE, 1.0, facing2);
+    return length(vec3(h.xy, h.z * share * (1.0 + THIN_GUESS * share)));
 }
 
 void main() {
@@ -165,7 +198,7 @@ void main() {
             }
             if (hi < 0.0) lo = s;
             if (!above) continue;
-            raise_horizon(sample_sine(h, dist, n, v, inv_range), dist, radius, inv_falloff, sin_max, occ);
+            raise_horizon(sample_sine(h, dist, n, v, inv_range), weighed_distance(h, p, ts, q, size), radius, inv_falloff, sin_max, occ);
         }
 #if REFINE > 0
         for (int k = 0; k < REFINE && hi >= 0.0; ++k) {
@@ -177,7 +210,7 @@ void main() {
             if (is_background(ts) || dist >= radius) { hi = mid; continue; }
             lo = mid;
             if (dot(n, h) <= depth_step_height(n, p, p + h, u_far)) continue;  // still the surface below it
-            raise_horizon(sample_sine(h, dist, n, v, inv_range), dist, radius, inv_falloff, sin_max, occ);
+            raise_horizon(sample_sine(h, dist, n, v, inv_range), weighed_distance(h, p, ts, q, size), radius, inv_falloff, sin_max, occ);
         }
 #endif
         occlusion += pn_len * occ;

@@ -54,3 +54,21 @@ def gtao_thickness_share(
     sample less p). ``ns`` the sample's unit normal, ``v_s`` the unit vector from it to the eye (..., 3)."""
     facing = np.where((ns * delta).sum(-1) < 0.0, np.abs((ns * v_s).sum(-1)), 1.0)
     return floor + (1.0 - floor) * facing**2
+
+
+HBAO_THIN_GUESS = 0.125  # ao_hbao.frag: THIN_GUESS
+HBAO_EDGE_SHARE = 0.5  # ao_hbao.frag: EDGE_SHARE
+
+
+def hbao_weighed_distance(
+    h: np.ndarray, ns: np.ndarray, s: np.ndarray, guess: float = HBAO_THIN_GUESS, edge: float = HBAO_EDGE_SHARE
+) -> np.ndarray:
+    """The distance hbao's attenuation weighs a sample at (ao_hbao.frag: weighed_distance): ``h`` the sample
+    less p, ``ns`` its unit normal, ``s`` its camera-space point (the eye at the origin, looking down -z). Its
+    depth offset times share x (1 + guess x share), the share falling with |ns.v_s|² from 1 (seen face-on, or
+    p behind its plane) to ``edge`` (seen edge-on)."""
+    facing2 = (ns * s).sum(-1) ** 2 / np.maximum((s * s).sum(-1), 1e-30)
+    facing2 = np.where((ns * h).sum(-1) >= 0.0, 1.0, facing2)
+    share = edge + (1.0 - edge) * facing2
+    scaled = np.concatenate([h[..., :2], (h[..., 2] * share * (1.0 + guess * share))[..., None]], axis=-1)
+    return np.linalg.norm(scaled, axis=-1)

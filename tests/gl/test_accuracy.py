@@ -38,12 +38,12 @@ MEASURED = {
         "spot/three-quarter": 0.0309,
         "stanford-bunny/front": 0.0604,
     },
-    "hbao": {  # re-measured with the expected-weight normalisation (before: 0.0357, 0.1153, -, 0.0492, 0.0685)
-        "crease/front": 0.0333,
-        "sphere-floor/low": 0.1076,
-        "cornell/front": 0.1166,  # (re-measured 0.1173: the tighter value kept)
-        "spot/three-quarter": 0.0471,
-        "stanford-bunny/front": 0.0642,
+    "hbao": {  # then its attenuation's distance (before: 0.0333, 0.1076, 0.1166, 0.0471, 0.0642)
+        "crease/front": 0.0279,
+        "sphere-floor/low": 0.1055,
+        "cornell/front": 0.1066,
+        "spot/three-quarter": 0.0452,
+        "stanford-bunny/front": 0.0638,
     },
     "gtao": {  # likewise, then its thin-occluder guess halved edge-on (before: 0.0185, 0.0947, 0.1011, 0.0387, 0.0461)
         "crease/front": 0.0162,
@@ -278,3 +278,21 @@ def test_the_hemisphere_keeps_the_walls_it_sees_edge_on(pipeline, monkeypatch) -
     assert ratios["crease/front"] < 0.85 and ratios["crease/grazing"] < 0.9, ratios
     assert ratios["cornell/front"] < 0.93 and ratios["stairs/side"] < 0.98, ratios
     assert ratios["crease-wide/grazing"] < 1.1, ratios
+
+
+def test_hbao_weighs_receding_walls_and_fades_slats(pipeline, monkeypatch) -> None:
+    """hbao's attenuation weighs a sample at its distance with the depth offset grown by a thin-occluder guess
+    and shrunk where the sample's surface is seen edge-on and faces the pixel (shaders/ao_hbao.frag:
+    weighed_distance). Against the true distance (THIN_GUESS 0, EDGE_SHARE 1), measured at 128² (RMSE):
+    crease/front 0.0333 -> 0.0279, crease/grazing 0.0366 -> 0.0260, cornell/front 0.1173 -> 0.1066,
+    stairs/side 0.0664 -> 0.0608, and the slats, too dark before (bias -0.030), 0.0837 -> 0.0689; what it
+    costs: boxes/above 0.0774 -> 0.0779."""
+    true = dataclasses.replace(
+        METHODS["hbao"], name="hbao-true-distance", defines=(("THIN_GUESS", 0), ("EDGE_SHARE", 1))
+    )
+    monkeypatch.setitem(METHODS, true.name, true)
+    ratios = {}
+    for view in ("crease/front", "crease/grazing", "cornell/front", "stairs/side", "slats/front", "boxes/above"):
+        ratios[view] = _scored(pipeline, view, "hbao")["rmse"] / _scored(pipeline, view, true.name)["rmse"]
+    assert ratios["crease/front"] < 0.9 and ratios["crease/grazing"] < 0.8 and ratios["cornell/front"] < 0.95, ratios
+    assert ratios["stairs/side"] < 0.95 and ratios["slats/front"] < 0.88 and ratios["boxes/above"] < 1.03, ratios

@@ -55,10 +55,12 @@ HAVE_SUZANNE = find_mesh("suzanne.obj") is not None
 # The hemisphere's rows likewise with its range check's depth offset halved edge-on (shaders/ao_hemisphere.frag:
 # EDGE_DEPTH_SHARE), lower where lower; against the check in full two rose: cameras/fov170 with the view
 # encoding 0.0875 -> 0.0989 and the temporal flicker 1.027 -> 1.1 (the earlier values kept).
+# hbao's rows likewise with its attenuation's distance (shaders/ao_hbao.frag: weighed_distance), lower where
+# lower; the temporal flicker 0.918 -> 0.96 (0.861 kept).
 MEASURED: dict[str, dict[str, float]] = {
     "creases/corner": {
         "hemisphere": 0.0436,
-        "hbao": 0.0546,
+        "hbao": 0.0474,
         "gtao": 0.0314,
         "ssrt": 0.0229,
         "rtao": 0.0209,
@@ -66,7 +68,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "creases/wall-behind": {
         "hemisphere": 0.0587,
-        "hbao": 0.0601,
+        "hbao": 0.0586,
         "gtao": 0.0519,
         "ssrt": 0.0454,
         "rtao": 0.0143,
@@ -83,7 +85,7 @@ MEASURED: dict[str, dict[str, float]] = {
     # the joints case (512² whatever SIZE: the leak along the notched corner's edges is under a texel at 80²)
     "joints/notched": {
         "hemisphere": 0.0463,
-        "hbao": 0.0518,
+        "hbao": 0.0385,
         "gtao": 0.0341,
         "ssrt": 0.0099,
         "rtao": 0.007,
@@ -91,7 +93,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "joints/notched corner": {
         "hemisphere": 0.1077,
-        "hbao": 0.1898,
+        "hbao": 0.1525,
         "gtao": 0.1411,
         "ssrt": 0.0408,
         "rtao": 0.0139,
@@ -99,7 +101,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "joints/joined": {
         "hemisphere": 0.0464,
-        "hbao": 0.0518,
+        "hbao": 0.0385,
         "gtao": 0.0341,
         "ssrt": 0.0098,
         "rtao": 0.0071,
@@ -107,7 +109,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "joints/joined corner": {
         "hemisphere": 0.1078,
-        "hbao": 0.1897,
+        "hbao": 0.1525,
         "gtao": 0.1412,
         "ssrt": 0.022,
         "rtao": 0.0144,
@@ -115,7 +117,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "thin/fence": {
         "hemisphere": 0.0404,
-        "hbao": 0.0573,
+        "hbao": 0.0432,
         "gtao": 0.0449,
         "ssrt": 0.0272,
         "rtao": 0.0238,
@@ -124,7 +126,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "thin/gtao thickness": {"0": 0.1635, "0.5": 0.0449, "2": 0.0537},
     "discontinuity": {
         "hemisphere": 0.0341,
-        "hbao": 0.0417,
+        "hbao": 0.0318,
         "gtao": 0.0291,
         "ssrt": 0.0178,
         "rtao": 0.0145,
@@ -132,7 +134,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "discontinuity halo": {
         "hemisphere": 0.1379,
-        "hbao": 0.1289,
+        "hbao": 0.1226,
         "gtao": 0.1409,
         "ssrt": 0.0333,
         "rtao": 0.0312,
@@ -140,7 +142,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "grazing/5deg": {
         "hemisphere": 0.0175,
-        "hbao": 0.0255,
+        "hbao": 0.0138,
         "gtao": 0.0082,
         "ssrt": 0.0092,
         "rtao": 0.0068,
@@ -156,7 +158,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "grazing/10deg": {
         "hemisphere": 0.0186,
-        "hbao": 0.0298,
+        "hbao": 0.0236,
         "gtao": 0.0201,
         "ssrt": 0.0114,
         "rtao": 0.013,
@@ -165,7 +167,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "grazing/10deg open min": {"hemisphere": 1.0, "hbao": 1.0, "gtao": 1.0, "ssrt": 1.0, "rtao": 1.0, "default": 1.0},
     "screen-edge/guard 0": {
         "hemisphere": 0.1231,
-        "hbao": 0.1016,
+        "hbao": 0.1014,
         "gtao": 0.0985,
         "ssrt": 0.0313,
         "rtao": 0.0109,
@@ -173,7 +175,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "screen-edge/guard 0 border": {
         "hemisphere": 0.1106,
-        "hbao": 0.1168,
+        "hbao": 0.1148,
         "gtao": 0.0886,
         "ssrt": 0.0512,
         "rtao": 0.0148,
@@ -181,7 +183,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "screen-edge/guard 0.25": {
         "hemisphere": 0.0427,
-        "hbao": 0.0534,
+        "hbao": 0.0469,
         "gtao": 0.0273,
         "ssrt": 0.0188,
         "rtao": 0.0104,
@@ -189,7 +191,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "screen-edge/guard 0.25 border": {
         "hemisphere": 0.0558,
-        "hbao": 0.0866,
+        "hbao": 0.0806,
         "gtao": 0.0413,
         "ssrt": 0.0298,
         "rtao": 0.0135,
@@ -206,36 +208,36 @@ MEASURED: dict[str, dict[str, float]] = {
     "depth/0.1 far x10": {"hemisphere": 0.1423, "hbao": 0.112, "gtao": 0.2631, "ssrt": 0.1894},
     "depth/1": {
         "hemisphere": 0.0446,
-        "hbao": 0.0709,
+        "hbao": 0.0682,
         "gtao": 0.0657,
         "ssrt": 0.0792,
         "rtao": 0.0251,
         "default": 0.0228,
     },
     "depth/1 far x10": {"hemisphere": 0.0702, "hbao": 0.0774, "gtao": 0.0743, "ssrt": 0.1589},
-    "depth/10": {"hemisphere": 0.0525, "hbao": 0.0765, "gtao": 0.074, "ssrt": 0.0337, "rtao": 0.026, "default": 0.055},
+    "depth/10": {"hemisphere": 0.0525, "hbao": 0.0754, "gtao": 0.074, "ssrt": 0.0337, "rtao": 0.026, "default": 0.055},
     "depth/10 far x10": {"hemisphere": 0.0515, "hbao": 0.0754, "gtao": 0.0731, "ssrt": 0.0554},
     "depth/100": {
         "hemisphere": 0.0624,
-        "hbao": 0.1065,
+        "hbao": 0.1032,
         "gtao": 0.1068,
         "ssrt": 0.0302,
         "rtao": 0.0342,
         "default": 0.0594,
     },
-    "depth/100 far x10": {"hemisphere": 0.0625, "hbao": 0.1063, "gtao": 0.1071, "ssrt": 0.0298},
+    "depth/100 far x10": {"hemisphere": 0.0625, "hbao": 0.1032, "gtao": 0.1071, "ssrt": 0.0298},
     "depth/1000": {
         "hemisphere": 0.0701,
-        "hbao": 0.0995,
+        "hbao": 0.0993,
         "gtao": 0.0952,
         "ssrt": 0.0387,
         "rtao": 0.0309,
         "default": 0.0628,
     },
-    "depth/1000 far x10": {"hemisphere": 0.0701, "hbao": 0.0996, "gtao": 0.095, "ssrt": 0.0387},
+    "depth/1000 far x10": {"hemisphere": 0.0701, "hbao": 0.0994, "gtao": 0.095, "ssrt": 0.0387},
     "normals/fov90 camera": {
         "hemisphere": 0.0425,
-        "hbao": 0.0928,
+        "hbao": 0.0861,
         "gtao": 0.0607,
         "ssrt": 0.0216,
         "rtao": 0.0176,
@@ -244,7 +246,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "normals/fov90 camera n_z<0": {"percent": 0.18, "max deg": 26.87, "rtao rmse": 0.0398},
     "normals/fov90 view": {
         "hemisphere": 0.0423,
-        "hbao": 0.0927,
+        "hbao": 0.0859,
         "gtao": 0.0605,
         "ssrt": 0.0231,
         "rtao": 0.0176,
@@ -253,7 +255,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "normals/fov90 view n_z<0": {"percent": 0.18, "max deg": 0.42, "rtao rmse": 0.036},
     "normals/fov120 camera": {
         "hemisphere": 0.0204,
-        "hbao": 0.0552,
+        "hbao": 0.049,
         "gtao": 0.0317,
         "ssrt": 0.0162,
         "rtao": 0.019,
@@ -262,7 +264,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "normals/fov120 camera n_z<0": {"percent": 0.09, "max deg": 6.98, "rtao rmse": 0.0429},
     "normals/fov120 view": {
         "hemisphere": 0.0202,
-        "hbao": 0.0551,
+        "hbao": 0.0489,
         "gtao": 0.0318,
         "ssrt": 0.0159,
         "rtao": 0.019,
@@ -279,7 +281,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "faceting/suzanne smooth": {
         "hemisphere": 0.0842,
-        "hbao": 0.0615,
+        "hbao": 0.0602,
         "gtao": 0.0542,
         "ssrt": 0.0401,
         "rtao": 0.0233,
@@ -287,7 +289,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "faceting/icosphere flat": {
         "hemisphere": 0.0485,
-        "hbao": 0.1008,
+        "hbao": 0.0845,
         "gtao": 0.0785,
         "ssrt": 0.012,
         "rtao": 0.0106,
@@ -295,7 +297,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "faceting/icosphere smooth": {
         "hemisphere": 0.0493,
-        "hbao": 0.1008,
+        "hbao": 0.0842,
         "gtao": 0.0791,
         "ssrt": 0.0123,
         "rtao": 0.0106,
@@ -303,7 +305,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "bad/degenerate": {
         "hemisphere": 0.0354,
-        "hbao": 0.0696,
+        "hbao": 0.0646,
         "gtao": 0.0519,
         "ssrt": 0.0186,
         "rtao": 0.0195,
@@ -311,7 +313,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "bad/duplicated": {
         "hemisphere": 0.0356,
-        "hbao": 0.0696,
+        "hbao": 0.0646,
         "gtao": 0.052,
         "ssrt": 0.0186,
         "rtao": 0.0196,
@@ -319,7 +321,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "bad/inverted": {
         "hemisphere": 0.0354,
-        "hbao": 0.0696,
+        "hbao": 0.0646,
         "gtao": 0.0519,
         "ssrt": 0.0186,
         "rtao": 0.0195,
@@ -327,7 +329,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "bad/mixed-winding": {
         "hemisphere": 0.0355,
-        "hbao": 0.0697,
+        "hbao": 0.0647,
         "gtao": 0.0521,
         "ssrt": 0.0186,
         "rtao": 0.0196,
@@ -335,7 +337,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "bad/open": {
         "hemisphere": 0.0586,
-        "hbao": 0.0748,
+        "hbao": 0.0705,
         "gtao": 0.0432,
         "ssrt": 0.0524,
         "rtao": 0.0236,
@@ -343,7 +345,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "bad/non-manifold": {
         "hemisphere": 0.1321,
-        "hbao": 0.1292,
+        "hbao": 0.1231,
         "gtao": 0.0795,
         "ssrt": 0.0781,
         "rtao": 0.0231,
@@ -352,7 +354,7 @@ MEASURED: dict[str, dict[str, float]] = {
     # Re-measured after intake computes all-zero file normals as if absent (crease angle), not patched.
     "bad/zero-normals": {
         "hemisphere": 0.0354,
-        "hbao": 0.0696,
+        "hbao": 0.0646,
         "gtao": 0.0519,
         "ssrt": 0.0186,
         "rtao": 0.0195,
@@ -360,7 +362,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "cameras/inside": {
         "hemisphere": 0.3835,
-        "hbao": 0.3345,
+        "hbao": 0.3295,
         "gtao": 0.2756,
         "ssrt": 0.2416,
         "rtao": 0.0196,
@@ -368,7 +370,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "cameras/near-cut": {
         "hemisphere": 0.0388,
-        "hbao": 0.049,
+        "hbao": 0.0437,
         "gtao": 0.036,
         "ssrt": 0.0227,
         "rtao": 0.0234,
@@ -376,7 +378,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "cameras/fov1": {
         "hemisphere": 0.0577,
-        "hbao": 0.0769,
+        "hbao": 0.072,
         "gtao": 0.0663,
         "ssrt": 0.0303,
         "rtao": 0.0272,
@@ -384,7 +386,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "cameras/fov170": {
         "hemisphere": 0.0237,
-        "hbao": 0.0351,
+        "hbao": 0.034,
         "gtao": 0.1276,
         "ssrt": 0.2409,
         "rtao": 0.0091,
@@ -392,7 +394,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "cameras/fov170 view": {
         "hemisphere": 0.0877,
-        "hbao": 0.0341,
+        "hbao": 0.0332,
         "gtao": 0.1279,
         "ssrt": 0.2399,
         "rtao": 0.009,
@@ -408,7 +410,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "cameras/tall-8x2048": {
         "hemisphere": 0.0976,
-        "hbao": 0.0931,
+        "hbao": 0.0929,
         "gtao": 0.0899,
         "ssrt": 0.0141,
         "rtao": 0.0058,

@@ -13,10 +13,13 @@ import pytest
 from service.render.hemisphere import EDGE_DEPTH_SHARE as HEMI_EDGE_DEPTH_SHARE
 from service.render.horizon_weights import (
     GTAO_EDGE_FLOOR,
+    HBAO_EDGE_SHARE,
+    HBAO_THIN_GUESS,
     HBAO_WEIGHT_QUADRATURE,
     gtao_open_weight,
     gtao_thickness_share,
     hbao_mean_weight,
+    hbao_weighed_distance,
     projected_normal,
 )
 
@@ -90,5 +93,25 @@ def test_the_twins_constants_are_the_shaders() -> None:
     gtao = (shaders / "ao_gtao.frag").read_text()
     assert re.search(rf"const int WEIGHT_QUADRATURE = {HBAO_WEIGHT_QUADRATURE};", hbao)
     assert float(re.search(r"#define EDGE_FLOOR ([0-9.]+)", gtao).group(1)) == GTAO_EDGE_FLOOR
+    assert float(re.search(r"#define THIN_GUESS ([0-9.]+)", hbao).group(1)) == HBAO_THIN_GUESS
+    assert float(re.search(r"#define EDGE_SHARE ([0-9.]+)", hbao).group(1)) == HBAO_EDGE_SHARE
     hemisphere = (shaders / "ao_hemisphere.frag").read_text()
     assert float(re.search(r"#define EDGE_DEPTH_SHARE ([0-9.]+)", hemisphere).group(1)) == HEMI_EDGE_DEPTH_SHARE
+
+
+def test_hbaos_attenuation_distance_grows_for_slats_and_shrinks_for_receding_walls() -> None:
+    p = np.array([0.0, 0.0, -4.0])
+    h = np.array([0.1, 0.0, 0.6])  # a sample 0.6 nearer the eye than p
+    s = p + h
+    true = np.linalg.norm(h)
+    # a slat seen face-on, p behind it: the depth offset grown by the guess
+    face_on = hbao_weighed_distance(h, np.array([0.0, 0.0, 1.0]), s)
+    assert face_on == pytest.approx(np.hypot(0.1, 0.6 * (1 + HBAO_THIN_GUESS)))
+    # a wall seen edge-on that faces p: the depth offset at the edge share (and its guess), nearer than the truth
+    wall = np.array([-1.0, 0.0, 0.0])
+    edge_on = hbao_weighed_distance(h, wall, s)
+    assert edge_on < true < face_on
+    share = HBAO_EDGE_SHARE + (1 - HBAO_EDGE_SHARE) * (wall @ s) ** 2 / (s @ s)
+    assert edge_on == pytest.approx(np.hypot(0.1, 0.6 * share * (1 + HBAO_THIN_GUESS * share)))
+    # nothing guessed, nothing shared: the true distance
+    assert hbao_weighed_distance(h, wall, s, guess=0.0, edge=1.0) == pytest.approx(true)
