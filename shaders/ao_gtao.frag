@@ -108,16 +108,11 @@ float sample_horizon(ivec2 q, vec3 p, vec3 n, vec3 v, float gamma, int side, flo
     reach = -1.0;
     if (is_background(ts)) return low;
     vec3 delta = texel_position(q, ts, size, u_ndc_scale, u_ndc_offset, u_far) - p;
-    // The thin-occluder guess is for what p sees face-on: a surface seen edge-on (a wall receding from a
-    // crease) spans the depth it is seen over, so the guess falls to EDGE_FLOOR of itself with the square of
-    // how edge-on it is seen; one whose plane p lies behind keeps it all (the header).
-    // (|n_s.v_s|² without a normalize: (n_s.s)² / s.s, s the sample's camera-space point)
+    // The thin-occluder guess is for what p sees face-on: it falls to EDGE_FLOOR of itself for a surface seen
+    // edge-on (the header; packing.glsl: edge_on_share).
     vec3 ns = gbuffer_normal(ts, q, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
-    vec3 sp = p + delta;
-    float ns_s = dot(ns, sp);
-    float facing2 = ORTHOGRAPHIC == 1 ? ns.z * ns.z : ns_s * ns_s / max(dot(sp, sp), 1e-30);
-    if (dot(ns, delta) >= 0.0) facing2 = 1.0;
-    float fb = length(vec3(delta.xy, delta.z * (1.0 + u_thickness * mix(EDGE_FLOOR, 1.0, facing2))));
+    float share = edge_on_share(ns, p + delta, delta, EDGE_FLOOR);
+    float fb = length(vec3(delta.xy, delta.z * (1.0 + u_thickness * share)));
     float w = clamp(fb * falloff_mul + falloff_add, 0.0, 1.0);
     reach = w > 0.0 ? 0.0 : 1.0;
     // below the tangent plane (or within the depth's rounding of it) nothing occludes

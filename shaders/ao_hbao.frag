@@ -127,11 +127,7 @@ void raise_horizon(float sin_h, float dist, float radius, float inv_falloff, ino
 // service/render/horizon_weights.py, hbao_weighed_distance. See the header for what each part measured.
 float weighed_distance(vec3 h, vec3 p, vec4 ts, ivec2 q, vec2 size) {
     vec3 ns = gbuffer_normal(ts, q, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
-    vec3 sp = p + h;
-    float ns_s = dot(ns, sp);  // |n_s.v_s|² = (n_s.s)² / s.s
-    float facing2 = ORTHOGRAPHIC == 1 ? ns.z * ns.z : ns_s * ns_s / max(dot(sp, sp), 1e-30);
-    if (dot(ns, h) >= 0.0) facing2 = 1.0;
-    float share = mix(EDGE_SHARE, 1.0, facing2);
+    float share = edge_on_share(ns, p + h, h, EDGE_SHARE);
     return length(vec3(h.xy, h.z * share * (1.0 + THIN_GUESS * share)));
 }
 

@@ -91,10 +91,7 @@ void main() {
         // receding from a crease spans the depth it is seen over; as gtao's thin-occluder guess: the header).
         vec3 no = gbuffer_normal(ts, q, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
         vec3 dlt = occluder - p;
-        float no_o = dot(no, occluder);  // |n.v|² = (n.o)² / o.o, o the occluder's camera-space point
-        float facing2 = ORTHOGRAPHIC == 1 ? no.z * no.z : no_o * no_o / max(dot(occluder, occluder), 1e-30);
-        if (dot(no, dlt) >= 0.0) facing2 = 1.0;
-        float reach = length(vec3(dlt.xy, dlt.z * mix(EDGE_DEPTH_SHARE, 1.0, facing2)));
+        float reach = length(vec3(dlt.xy, dlt.z * edge_on_share(no, occluder, dlt, EDGE_DEPTH_SHARE)));
         float occ = smoothstep(0.0, 1.0, u_range * u_radius / max(reach, 1e-12));
         occlusion += occ;
 #ifdef BENT

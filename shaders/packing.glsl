@@ -50,6 +50,18 @@ float depth_step_height(vec3 n, vec3 p, vec3 q, float far) {
     return half_step * (abs(dot(n, p)) / max(-p.z, 1e-30) + abs(dot(n, q)) / max(-q.z, 1e-30));
 }
 
+// The share of its depth offset a neighbour's distance keeps in the horizon methods' and the hemisphere's
+// thin-occluder heuristics: 1 for a surface seen face-on, falling with |ns.v_s|² to `edge` for one seen
+// edge-on (a wall receding from a crease spans the depth it is seen over; it is not a slat in front), and 1
+// wherever p lies behind the neighbour's plane. ns its unit normal, s its camera-space point, delta = s - p;
+// |ns.v_s|² is (ns.s)² / s.s, without a normalize. NumPy twin: packing.py's edge_on_share.
+float edge_on_share(vec3 ns, vec3 s, vec3 delta, float edge) {
+    if (dot(ns, delta) >= 0.0) return 1.0;
+    float ns_s = dot(ns, s);
+    float facing2 = ORTHOGRAPHIC == 1 ? ns.z * ns.z : ns_s * ns_s / max(dot(s, s), 1e-30);
+    return mix(edge, 1.0, facing2);
+}
+
 // What an AO pass writes when the denoiser follows (shaders/blur.frag reads one texel a tap, not the AO and
 // the G-buffer apart): AO, depth/far (1 on the background) and the normal bytes of G-buffer texel t, into
 // RGBA16 (exact for the 16-bit code and the bytes) or RGBA32F; an R8 / R32F target keeps the AO alone.

@@ -59,10 +59,7 @@ def hemisphere_ao(
         ok &= ((occ_p - p) * n).sum(1) > ((s - p) * n).sum(1)
         # the range check's depth offset, halved where the occluder's surface is seen edge-on and faces p
         dlt = occ_p - p
-        n_o = nrm[q[:, 1], q[:, 0]]
-        facing2 = (n_o * occ_p).sum(1) ** 2 / np.maximum((occ_p * occ_p).sum(1), 1e-30)
-        facing2 = np.where((n_o * dlt).sum(1) >= 0.0, 1.0, facing2)
-        dlt[:, 2] *= EDGE_DEPTH_SHARE + (1.0 - EDGE_DEPTH_SHARE) * facing2
+        dlt[:, 2] *= packing.edge_on_share(nrm[q[:, 1], q[:, 0]], occ_p, dlt, EDGE_DEPTH_SHARE)
         dist = np.maximum(np.linalg.norm(dlt, axis=1), 1e-12)
         occlusion += np.where(ok, _smoothstep(params["range"] * radius / dist), 0.0)
     out = np.ones((h, w))

@@ -1,7 +1,8 @@
 """NumPy twins of how the horizon methods weigh their directions (shaders/ao_hbao.frag, ao_gtao.frag), for
 tests: a pixel marches one screen direction pair (hbao) or one slice (gtao) at its 16-sample preset, so what
 it adds is divided by the weight a direction has on average, not by its own (which would cancel); and how
-much of gtao's thin-occluder guess a sample gets (none of it lost where p sees a surface face-on).
+far hbao's attenuation weighs a sample (both thin-occluder guesses share packing.py's edge_on_share, gtao's
+with GTAO_EDGE_FLOOR).
 
 Camera space; ``v`` the unit vector from the point to the eye, ``n`` the unit normal, ``phi`` the screen
 angle of a direction (dir = (cos phi, sin phi, 0)), as the shaders take them."""
@@ -9,6 +10,8 @@ angle of a direction (dir = (cos phi, sin phi, 0)), as the shaders take them."""
 from __future__ import annotations
 
 import numpy as np
+
+from service.render import packing
 
 HBAO_WEIGHT_QUADRATURE = 8  # ao_hbao.frag: WEIGHT_QUADRATURE
 
@@ -45,17 +48,6 @@ def hbao_mean_weight(n: np.ndarray, v: np.ndarray, count: int = HBAO_WEIGHT_QUAD
 GTAO_EDGE_FLOOR = 0.5  # ao_gtao.frag: EDGE_FLOOR
 
 
-def gtao_thickness_share(
-    ns: np.ndarray, delta: np.ndarray, v_s: np.ndarray, floor: float = GTAO_EDGE_FLOOR
-) -> np.ndarray:
-    """The share of gtao's thin-occluder guess (u_thickness) a sample gets: 1 for a surface p sees face-on,
-    falling with the square of |ns.v_s| to ``floor`` for one seen edge-on (a wall receding from a crease
-    spans the depth it is seen over), and 1 wherever p lies behind the sample's plane (ns.delta >= 0, delta the
-    sample less p). ``ns`` the sample's unit normal, ``v_s`` the unit vector from it to the eye (..., 3)."""
-    facing = np.where((ns * delta).sum(-1) < 0.0, np.abs((ns * v_s).sum(-1)), 1.0)
-    return floor + (1.0 - floor) * facing**2
-
-
 HBAO_THIN_GUESS = 0.125  # ao_hbao.frag: THIN_GUESS
 HBAO_EDGE_SHARE = 0.5  # ao_hbao.frag: EDGE_SHARE
 
@@ -67,8 +59,6 @@ def hbao_weighed_distance(
     less p, ``ns`` its unit normal, ``s`` its camera-space point (the eye at the origin, looking down -z). Its
     depth offset times share x (1 + guess x share), the share falling with |ns.v_s|² from 1 (seen face-on, or
     p behind its plane) to ``edge`` (seen edge-on)."""
-    facing2 = (ns * s).sum(-1) ** 2 / np.maximum((s * s).sum(-1), 1e-30)
-    facing2 = np.where((ns * h).sum(-1) >= 0.0, 1.0, facing2)
-    share = edge + (1.0 - edge) * facing2
+    share = packing.edge_on_share(ns, s, h, edge)
     scaled = np.concatenate([h[..., :2], (h[..., 2] * share * (1.0 + guess * share))[..., None]], axis=-1)
     return np.linalg.norm(scaled, axis=-1)

@@ -207,6 +207,14 @@ def super_tile_share(
     return radius_share(positions, scale, size, radius, (SUPER_TILE_FROM, SUPER_TILE_FULL))
 
 
+def edge_on_share(ns: np.ndarray, s: np.ndarray, delta: np.ndarray, edge: float) -> np.ndarray:
+    """packing.glsl's edge_on_share (perspective): the share of its depth offset a neighbour keeps, 1 seen
+    face-on or where p lies behind its plane (ns.delta >= 0), falling with |ns.v_s|² to ``edge`` seen edge-on.
+    ``ns`` its unit normal, ``s`` its camera-space point, ``delta`` = s - p (..., 3)."""
+    facing2 = (ns * s).sum(-1) ** 2 / np.maximum((s * s).sum(-1), 1e-30)
+    return np.where((ns * delta).sum(-1) >= 0.0, 1.0, edge + (1.0 - edge) * facing2)
+
+
 def texels_per_unit(depth: np.ndarray | float, scale: tuple[float, float], size: tuple[int, int]) -> np.ndarray:
     """Texels a camera-space unit spans at view ``depth`` in an image of ``size`` (W, H), the mean of the two
     axes (packing.glsl's texels_per_unit, averaged as its users average it; orthographic: depth 1)."""

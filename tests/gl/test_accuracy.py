@@ -242,7 +242,7 @@ def test_a_preset_changes_the_noise_not_the_answer(pipeline, method: str) -> Non
 
 def test_gtao_keeps_the_walls_it_sees_edge_on(pipeline, monkeypatch) -> None:
     """gtao's thin-occluder guess falls to EDGE_FLOOR of itself for a surface seen edge-on that faces the
-    pixel (shaders/ao_gtao.frag; service/render/horizon_weights.py: gtao_thickness_share): a wall receding
+    pixel (shaders/ao_gtao.frag; packing.glsl and packing.py: edge_on_share): a wall receding
     from a crease is not a slat. Against the guess in full (EDGE_FLOOR 1, as before), measured at 128²
     (RMSE): crease/front 0.0185 -> 0.0162, crease/grazing 0.0273 -> 0.0217, stairs/side 0.0394 -> 0.0376,
     cornell/front 0.1019 -> 0.0991, each less too open; what it costs, where a slat's side face is seen

@@ -17,11 +17,17 @@ from service.render.horizon_weights import (
     HBAO_THIN_GUESS,
     HBAO_WEIGHT_QUADRATURE,
     gtao_open_weight,
-    gtao_thickness_share,
     hbao_mean_weight,
     hbao_weighed_distance,
     projected_normal,
 )
+from service.render.packing import edge_on_share
+
+
+def _gtao_share(ns: np.ndarray, delta: np.ndarray, floor: float = GTAO_EDGE_FLOOR) -> np.ndarray:
+    """gtao's share of its thin-occluder guess, a sample seen along +z (edge_on_share is scale-free in s)."""
+    return edge_on_share(ns, np.array([0.0, 0.0, 1.0]), delta, floor)
+
 
 FINE = (np.arange(20000) + 0.5) / 20000 * np.pi
 
@@ -70,21 +76,20 @@ def test_one_pair_or_slice_divided_by_its_own_weight_is_another_estimator() -> N
 
 
 def test_gtaos_thin_occluder_guess_is_for_faces_seen_face_on() -> None:
-    v_s = np.array([0.0, 0.0, 1.0])  # the sample's view ray, towards the eye
     in_front = np.array([0.0, 0.0, 0.3])  # the sample 0.3 nearer the eye than p
     # a slat's face seen face-on, p behind it: the whole guess
-    assert gtao_thickness_share(np.array([0.0, 0.0, 1.0]), in_front + np.array([0.1, 0.0, 0.0]), v_s) == 1.0
+    assert _gtao_share(np.array([0.0, 0.0, 1.0]), in_front + np.array([0.1, 0.0, 0.0])) == 1.0
     # a wall seen edge-on that faces p (p on its front side, as at a crease): the floor
     wall = np.array([1.0, 0.0, 0.0])
-    assert gtao_thickness_share(wall, np.array([-0.2, 0.0, 0.3]), v_s) == pytest.approx(0.5)
+    assert _gtao_share(wall, np.array([-0.2, 0.0, 0.3])) == pytest.approx(0.5)
     # the same wall with p behind its plane: not a face p sees, the whole guess
-    assert gtao_thickness_share(wall, np.array([0.2, 0.0, 0.3]), v_s) == 1.0
+    assert _gtao_share(wall, np.array([0.2, 0.0, 0.3])) == 1.0
     # between: with the square of |n.v|, monotonic
     tilts = np.linspace(0.0, np.pi / 2, 7)
     ns = np.stack([np.sin(tilts), np.zeros_like(tilts), np.cos(tilts)], axis=-1)
-    shares = gtao_thickness_share(ns, np.array([-0.5, 0.0, -0.1]), v_s)  # p on the front of every plane
+    shares = _gtao_share(ns, np.array([-0.5, 0.0, -0.1]))  # p on the front of every plane
     assert np.all(np.diff(shares) < 0) and shares[0] == pytest.approx(1.0) and shares[-1] == pytest.approx(0.5)
-    assert gtao_thickness_share(ns, np.array([-0.5, 0.0, -0.1]), v_s, floor=1.0) == pytest.approx(np.ones(7))
+    assert _gtao_share(ns, np.array([-0.5, 0.0, -0.1]), floor=1.0) == pytest.approx(np.ones(7))
 
 
 def test_the_twins_constants_are_the_shaders() -> None:
