@@ -62,6 +62,23 @@
 // -0.21 dB, fandisk/above); docs/stability.md 11 hbao rows better, none worse; the AO pass 1.08x at 256², 1.24x
 // on the cornell-box at 512² (one interleaved run).
 //
+// The solid behind a sample beyond R (raise_behind): the depth buffer holds only an occluder's front, and where
+// that front lies beyond R (a box's face towards the eye, a sphere resting on a plane) a march found nothing,
+// though its solid reaches into R behind the front: the Cornell box's side walls beside the boxes, the contact
+// shadow under a sphere read open. A sample beyond R above the tangent plane now stands for a solid BEHIND_R x R
+// deep along its eye ray, and at most BEHIND_DEPTH of its own depth (a thin pole beside the camera at fov 170
+// was taken for a thick one: docs/stability.md's fov170 0.0385 -> 0.0762 with R alone, 0.0386 with the depth
+// share; the screen-space tracers' thickness grows with depth alike); three points of the ray's part within R
+// raise the horizon as samples do, at no fetch. Measured (pooled at 256², 54 views, training / held-out): 24.45 /
+// 24.15 -> 24.75 / 25.04 dB (R x 0.5: no gain on the cornell-box; x 1.5: 24.78 / 25.09; x 2: 24.67 / 24.71, too
+// dark); docs/stability.md's thin fence 0.0493 -> 0.0686 (too dark behind the slats: the one-layer guess cannot
+// tell them from a box; issue 11's baseline 0.0843), the corner 0.0432 -> 0.0398, the depth cluster at 1 0.0684
+// -> 0.0515, the bad-geometry rows 0.079 -> 0.057; the samples at 512² (still-life / cornell-box / stairs /
+// crease) 26.52 / 20.81 / 26.14 / 32.56 -> 26.88 / 22.14 / 26.11 / 32.44 dB. The cornell-box's side walls now
+// hold the boxes' shadow, and its noise with it (tests/gl/test_jitter.py: the worst window's blotch 7.0 -> 8.5).
+// The AO pass 1.02x at 256², 1.00x on the cornell-box at 512² (against BEHIND_R 0, which still finds the entry;
+// one interleaved run). Taking it behind samples within R too: cornell-box +0.16 dB, not kept.
+//
 // Split of u_samples: D = max(2, samples / 8) directions (opposite pairs), steps = samples / D: 8 -> 2x4,
 // 16 -> 2x8, 32 -> 4x8, 64 -> 8x8 (as for GTAO, a finer march beats more directions once the 4x4
 // rotation and the blur spread the directions over the noise tile).
@@ -93,6 +110,12 @@ const int WEIGHT_QUADRATURE = 8;  // azimuths of the expected direction weight (
 #endif
 #ifndef EDGE_SHARE
 #define EDGE_SHARE 0.5  // its depth offset's share for a surface seen edge-on (the header)
+#endif
+#ifndef BEHIND_R
+#define BEHIND_R 1.0  // the solid guessed behind a sample beyond R, as a part of R (the header)
+#endif
+#ifndef BEHIND_DEPTH
+#define BEHIND_DEPTH 0.25  // and at most this part of the sample's depth
 #endif
 #ifndef REFINE
 #define REFINE 2  // bisection fetches a direction (the header's refinement)
@@ -129,6 +152,29 @@ float weighed_distance(vec3 h, vec3 p, vec4 ts, ivec2 q, vec2 size) {
     vec3 ns = gbuffer_normal(ts, q, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
     float share = edge_on_share(ns, p + h, h, EDGE_SHARE);
     return length(vec3(h.xy, h.z * share * (1.0 + THIN_GUESS * share)));
+}
+
+// The solid guessed behind a sample s = p + h that lies beyond R (the header's "behind"): the part of s's eye ray
+// from s to BEHIND_R x R, and at most BEHIND_DEPTH of s's own depth, past it; where that part passes within R
+// of p, three points of it from where it enters R to where it comes nearest p (or the guess ends) raise the
+// horizon as samples do. No fetch: the G-buffer says nothing more of them. Twin:
+// service/render/horizon_weights.py, hbao_behind_points.
+void raise_behind(vec3 h, vec3 s, vec3 n, vec3 v, float radius, float inv_range, float inv_falloff, inout float sin_max, inout float occ) {
+    vec3 d = ORTHOGRAPHIC == 1 ? vec3(0.0, 0.0, -1.0) : normalize(s);  // away from the eye
+    float tc = -dot(d, h);  // where the ray comes nearest p
+    if (tc <= 0.0) return;
+    vec3 hc = h + tc * d;
+    float dc2 = dot(hc, hc);
+    if (dc2 >= radius * radius) return;
+    float te = tc - sqrt(radius * radius - dc2);  // where it enters R (> 0: s itself lies beyond R)
+    float tend = min(tc, min(BEHIND_R * radius, BEHIND_DEPTH * -s.z));
+    if (te >= tend) return;
+    for (int k = 1; k <= 3; ++k) {
+        vec3 hq = h + mix(te, tend, float(k) / 3.0) * d;
+        if (dot(n, hq) <= 0.0) continue;
+        float dq = length(hq);
+        raise_horizon(sample_sine(hq, dq, n, v, inv_range), dq, radius, inv_falloff, sin_max, occ);
+    }
 }
 
 void main() {
@@ -190,6 +236,7 @@ void main() {
             bool above = dot(n, h) > depth_step_height(n, p, p + h, u_far);
             if (dist >= radius) {
                 if (above && hi < 0.0) hi = s;
+                if (above) raise_behind(h, p + h, n, v, radius, inv_range, inv_falloff, sin_max, occ);
                 continue;
             }
             if (hi < 0.0) lo = s;

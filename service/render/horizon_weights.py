@@ -2,7 +2,7 @@
 tests: a pixel marches one screen direction pair (hbao) or one slice (gtao) at its 16-sample preset, so what
 it adds is divided by the weight a direction has on average, not by its own (which would cancel); and how
 far hbao's attenuation weighs a sample (both thin-occluder guesses share packing.py's edge_on_share, gtao's
-with GTAO_EDGE_FLOOR).
+with GTAO_EDGE_FLOOR); and the points of hbao's guess of the solid behind a sample beyond R.
 
 Camera space; ``v`` the unit vector from the point to the eye, ``n`` the unit normal, ``phi`` the screen
 angle of a direction (dir = (cos phi, sin phi, 0)), as the shaders take them."""
@@ -62,3 +62,35 @@ def hbao_weighed_distance(
     share = packing.edge_on_share(ns, s, h, edge)
     scaled = np.concatenate([h[..., :2], (h[..., 2] * share * (1.0 + guess * share))[..., None]], axis=-1)
     return np.linalg.norm(scaled, axis=-1)
+
+
+HBAO_BEHIND_R = 1.0  # ao_hbao.frag: BEHIND_R
+HBAO_BEHIND_DEPTH = 0.25  # ao_hbao.frag: BEHIND_DEPTH
+HBAO_BEHIND_POINTS = 3
+
+
+def hbao_behind_points(
+    h: np.ndarray,
+    s: np.ndarray,
+    radius: float,
+    behind_r: float = HBAO_BEHIND_R,
+    behind_depth: float = HBAO_BEHIND_DEPTH,
+    orthographic: bool = False,
+) -> np.ndarray:
+    """The points, less p, that hbao's guess of the solid behind a sample beyond R raises the horizon with
+    (ao_hbao.frag: raise_behind): ``h`` the sample less p (|h| >= radius), ``s`` its camera-space point. On
+    s's eye ray past s, up to behind_r x radius and behind_depth x its depth: where it enters R, to where it
+    comes nearest p or the guess ends, three evenly spaced from the entry (excluded) on; (0, 3) if none."""
+    d = np.array([0.0, 0.0, -1.0]) if orthographic else s / np.linalg.norm(s)
+    tc = -float(d @ h)
+    if tc <= 0.0:
+        return np.zeros((0, 3))
+    dc2 = float(np.sum((h + tc * d) ** 2))
+    if dc2 >= radius * radius:
+        return np.zeros((0, 3))
+    te = tc - np.sqrt(radius * radius - dc2)
+    tend = min(tc, behind_r * radius, behind_depth * -float(s[2]))
+    if te >= tend:
+        return np.zeros((0, 3))
+    t = te + (tend - te) * np.arange(1, HBAO_BEHIND_POINTS + 1) / HBAO_BEHIND_POINTS
+    return h[None, :] + t[:, None] * d[None, :]

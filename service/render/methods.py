@@ -99,8 +99,8 @@ HBAO = Method(
     params={"bias": 0.0, "radius_scale": 1.0, "falloff": 0.2375, "power": 0.75},
     denoiser="nine",  # the blur's 9 taps where R spans many texels, against its grain (denoise.NINE)
     description="horizon-based AO (Bavoil & Sainz 2008), cosine-weighted: 1 - sin² of the horizon per "
-    "direction (the step where an occluder leaves R bisected); directions x steps = 2x4, 2x8, 4x8, 8x8 for "
-    "8/16/32/64 samples",
+    "direction (the step where an occluder leaves R bisected, a solid guessed behind one beyond R); "
+    "directions x steps = 2x4, 2x8, 4x8, 8x8 for 8/16/32/64 samples",
 )
 
 GTAO = Method(

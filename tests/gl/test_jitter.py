@@ -151,8 +151,10 @@ def _noise_of(pipeline, method: str, shifts: int = 8) -> tuple[float, float]:
 # pixel adds over its directions' expected weight (shaders/ao_hbao.frag, ao_gtao.frag; a preset changes the
 # noise, not the answer: tests/gl/test_accuracy.py): gtao 3.8, 4.9 -> 4.2, 6.1, hbao 4.0, 5.4 -> 4.4, 6.4; the
 # pattern that no longer differs from its 256-sample image (9-33 px band: gtao 9.9 -> 3.5, hbao 8.1 -> 3.2)
-# and, against the truth in that band, gtao's error fell on all four samples.
-MOTTLE_BOUND = {"gtao": (5.0, 7.0), "ssrt": (5.0, 5.4), "hbao": (5.0, 7.3), "hemisphere": (5.0, 4.4)}
+# and, against the truth in that band, gtao's error fell on all four samples. hbao since guesses the solid behind
+# an occluder beyond R (shaders/ao_hbao.frag: raise_behind): the side walls beside the boxes now hold their
+# shadow, which it missed (the sample 20.8 -> 22.1 dB), and its noise with it: 4.0, 7.0 -> 4.3, 8.5.
+MOTTLE_BOUND = {"gtao": (5.0, 7.0), "ssrt": (5.0, 5.4), "hbao": (5.0, 8.8), "hemisphere": (5.0, 4.4)}
 
 
 @pytest.mark.parametrize("method", sorted(MOTTLE_BOUND))

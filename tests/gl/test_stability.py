@@ -60,7 +60,7 @@ HAVE_SUZANNE = find_mesh("suzanne.obj") is not None
 MEASURED: dict[str, dict[str, float]] = {
     "creases/corner": {
         "hemisphere": 0.0436,
-        "hbao": 0.0474,
+        "hbao": 0.046,
         "gtao": 0.0314,
         "ssrt": 0.0229,
         "rtao": 0.0209,
@@ -68,7 +68,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "creases/wall-behind": {
         "hemisphere": 0.0587,
-        "hbao": 0.0586,
+        "hbao": 0.0587,
         "gtao": 0.0519,
         "ssrt": 0.0454,
         "rtao": 0.0143,
@@ -85,7 +85,7 @@ MEASURED: dict[str, dict[str, float]] = {
     # the joints case (512² whatever SIZE: the leak along the notched corner's edges is under a texel at 80²)
     "joints/notched": {
         "hemisphere": 0.0463,
-        "hbao": 0.0385,
+        "hbao": 0.0375,
         "gtao": 0.0341,
         "ssrt": 0.0099,
         "rtao": 0.007,
@@ -93,7 +93,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "joints/notched corner": {
         "hemisphere": 0.1077,
-        "hbao": 0.1525,
+        "hbao": 0.1396,
         "gtao": 0.1411,
         "ssrt": 0.0408,
         "rtao": 0.0139,
@@ -101,7 +101,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "joints/joined": {
         "hemisphere": 0.0464,
-        "hbao": 0.0385,
+        "hbao": 0.0375,
         "gtao": 0.0341,
         "ssrt": 0.0098,
         "rtao": 0.0071,
@@ -109,7 +109,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "joints/joined corner": {
         "hemisphere": 0.1078,
-        "hbao": 0.1525,
+        "hbao": 0.1396,
         "gtao": 0.1412,
         "ssrt": 0.022,
         "rtao": 0.0144,
@@ -117,7 +117,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "thin/fence": {
         "hemisphere": 0.0404,
-        "hbao": 0.0432,
+        "hbao": 0.0487,
         "gtao": 0.0449,
         "ssrt": 0.0272,
         "rtao": 0.0238,
@@ -126,7 +126,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "thin/gtao thickness": {"0": 0.1635, "0.5": 0.0449, "2": 0.0537},
     "discontinuity": {
         "hemisphere": 0.0341,
-        "hbao": 0.0318,
+        "hbao": 0.0321,
         "gtao": 0.0291,
         "ssrt": 0.0178,
         "rtao": 0.0145,
@@ -134,7 +134,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "discontinuity halo": {
         "hemisphere": 0.1379,
-        "hbao": 0.1226,
+        "hbao": 0.1227,
         "gtao": 0.1409,
         "ssrt": 0.0333,
         "rtao": 0.0312,
@@ -142,7 +142,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "grazing/5deg": {
         "hemisphere": 0.0175,
-        "hbao": 0.0138,
+        "hbao": 0.016,
         "gtao": 0.0082,
         "ssrt": 0.0092,
         "rtao": 0.0068,
@@ -150,7 +150,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "grazing/5deg open min": {
         "hemisphere": 0.949,
-        "hbao": 0.988,
+        "hbao": 0.992,
         "gtao": 0.992,
         "ssrt": 1.0,
         "rtao": 1.0,
@@ -158,7 +158,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "grazing/10deg": {
         "hemisphere": 0.0186,
-        "hbao": 0.0236,
+        "hbao": 0.0207,
         "gtao": 0.0201,
         "ssrt": 0.0114,
         "rtao": 0.013,
@@ -208,7 +208,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "depth/0.1 far x10": {"hemisphere": 0.1423, "hbao": 0.112, "gtao": 0.2631, "ssrt": 0.1894},
     "depth/1": {
         "hemisphere": 0.0446,
-        "hbao": 0.0682,
+        "hbao": 0.0513,
         "gtao": 0.0657,
         "ssrt": 0.0792,
         "rtao": 0.0251,
@@ -219,7 +219,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "depth/10 far x10": {"hemisphere": 0.0515, "hbao": 0.0754, "gtao": 0.0731, "ssrt": 0.0554},
     "depth/100": {
         "hemisphere": 0.0624,
-        "hbao": 0.1032,
+        "hbao": 0.0845,
         "gtao": 0.1068,
         "ssrt": 0.0302,
         "rtao": 0.0342,
@@ -228,7 +228,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "depth/100 far x10": {"hemisphere": 0.0625, "hbao": 0.1032, "gtao": 0.1071, "ssrt": 0.0298},
     "depth/1000": {
         "hemisphere": 0.0701,
-        "hbao": 0.0993,
+        "hbao": 0.0833,
         "gtao": 0.0952,
         "ssrt": 0.0387,
         "rtao": 0.0309,
@@ -237,7 +237,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "depth/1000 far x10": {"hemisphere": 0.0701, "hbao": 0.0994, "gtao": 0.095, "ssrt": 0.0387},
     "normals/fov90 camera": {
         "hemisphere": 0.0425,
-        "hbao": 0.0861,
+        "hbao": 0.073,
         "gtao": 0.0607,
         "ssrt": 0.0216,
         "rtao": 0.0176,
@@ -246,7 +246,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "normals/fov90 camera n_z<0": {"percent": 0.18, "max deg": 26.87, "rtao rmse": 0.0398},
     "normals/fov90 view": {
         "hemisphere": 0.0423,
-        "hbao": 0.0859,
+        "hbao": 0.0728,
         "gtao": 0.0605,
         "ssrt": 0.0231,
         "rtao": 0.0176,
@@ -255,7 +255,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "normals/fov90 view n_z<0": {"percent": 0.18, "max deg": 0.42, "rtao rmse": 0.036},
     "normals/fov120 camera": {
         "hemisphere": 0.0204,
-        "hbao": 0.049,
+        "hbao": 0.0403,
         "gtao": 0.0317,
         "ssrt": 0.0162,
         "rtao": 0.019,
@@ -264,7 +264,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "normals/fov120 camera n_z<0": {"percent": 0.09, "max deg": 6.98, "rtao rmse": 0.0429},
     "normals/fov120 view": {
         "hemisphere": 0.0202,
-        "hbao": 0.0489,
+        "hbao": 0.0401,
         "gtao": 0.0318,
         "ssrt": 0.0159,
         "rtao": 0.019,
@@ -273,7 +273,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "normals/fov120 view n_z<0": {"percent": 0.09, "max deg": 0.41, "rtao rmse": 0.0429},
     "faceting/suzanne flat": {
         "hemisphere": 0.0759,
-        "hbao": 0.0562,
+        "hbao": 0.0547,
         "gtao": 0.0476,
         "ssrt": 0.039,
         "rtao": 0.0224,
@@ -281,7 +281,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "faceting/suzanne smooth": {
         "hemisphere": 0.0842,
-        "hbao": 0.0602,
+        "hbao": 0.0597,
         "gtao": 0.0542,
         "ssrt": 0.0401,
         "rtao": 0.0233,
@@ -289,7 +289,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "faceting/icosphere flat": {
         "hemisphere": 0.0485,
-        "hbao": 0.0845,
+        "hbao": 0.0695,
         "gtao": 0.0785,
         "ssrt": 0.012,
         "rtao": 0.0106,
@@ -297,7 +297,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "faceting/icosphere smooth": {
         "hemisphere": 0.0493,
-        "hbao": 0.0842,
+        "hbao": 0.0688,
         "gtao": 0.0791,
         "ssrt": 0.0123,
         "rtao": 0.0106,
@@ -305,7 +305,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "bad/degenerate": {
         "hemisphere": 0.0354,
-        "hbao": 0.0646,
+        "hbao": 0.0484,
         "gtao": 0.0519,
         "ssrt": 0.0186,
         "rtao": 0.0195,
@@ -313,7 +313,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "bad/duplicated": {
         "hemisphere": 0.0356,
-        "hbao": 0.0646,
+        "hbao": 0.0484,
         "gtao": 0.052,
         "ssrt": 0.0186,
         "rtao": 0.0196,
@@ -321,7 +321,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "bad/inverted": {
         "hemisphere": 0.0354,
-        "hbao": 0.0646,
+        "hbao": 0.0484,
         "gtao": 0.0519,
         "ssrt": 0.0186,
         "rtao": 0.0195,
@@ -329,7 +329,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "bad/mixed-winding": {
         "hemisphere": 0.0355,
-        "hbao": 0.0647,
+        "hbao": 0.0484,
         "gtao": 0.0521,
         "ssrt": 0.0186,
         "rtao": 0.0196,
@@ -337,7 +337,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "bad/open": {
         "hemisphere": 0.0586,
-        "hbao": 0.0705,
+        "hbao": 0.0633,
         "gtao": 0.0432,
         "ssrt": 0.0524,
         "rtao": 0.0236,
@@ -345,7 +345,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "bad/non-manifold": {
         "hemisphere": 0.1321,
-        "hbao": 0.1231,
+        "hbao": 0.1109,
         "gtao": 0.0795,
         "ssrt": 0.0781,
         "rtao": 0.0231,
@@ -354,7 +354,7 @@ MEASURED: dict[str, dict[str, float]] = {
     # Re-measured after intake computes all-zero file normals as if absent (crease angle), not patched.
     "bad/zero-normals": {
         "hemisphere": 0.0354,
-        "hbao": 0.0646,
+        "hbao": 0.0484,
         "gtao": 0.0519,
         "ssrt": 0.0186,
         "rtao": 0.0195,
@@ -370,7 +370,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "cameras/near-cut": {
         "hemisphere": 0.0388,
-        "hbao": 0.0437,
+        "hbao": 0.0424,
         "gtao": 0.036,
         "ssrt": 0.0227,
         "rtao": 0.0234,
@@ -378,7 +378,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "cameras/fov1": {
         "hemisphere": 0.0577,
-        "hbao": 0.072,
+        "hbao": 0.0699,
         "gtao": 0.0663,
         "ssrt": 0.0303,
         "rtao": 0.0272,
@@ -386,7 +386,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "cameras/fov170": {
         "hemisphere": 0.0237,
-        "hbao": 0.034,
+        "hbao": 0.0341,
         "gtao": 0.1276,
         "ssrt": 0.2409,
         "rtao": 0.0091,
@@ -394,7 +394,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "cameras/fov170 view": {
         "hemisphere": 0.0877,
-        "hbao": 0.0332,
+        "hbao": 0.0333,
         "gtao": 0.1279,
         "ssrt": 0.2399,
         "rtao": 0.009,
@@ -402,7 +402,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "cameras/wide-2048x8": {
         "hemisphere": 0.1315,
-        "hbao": 0.135,
+        "hbao": 0.1345,
         "gtao": 0.135,
         "ssrt": 0.1359,
         "rtao": 0.0145,
@@ -410,7 +410,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "cameras/tall-8x2048": {
         "hemisphere": 0.0976,
-        "hbao": 0.0929,
+        "hbao": 0.0925,
         "gtao": 0.0899,
         "ssrt": 0.0141,
         "rtao": 0.0058,
@@ -418,7 +418,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "temporal/flicker": {
         "hemisphere": 1.021,
-        "hbao": 0.861,
+        "hbao": 0.96,
         "gtao": 1.26,
         "ssrt": 1.576,
         "rtao": 1.256,
