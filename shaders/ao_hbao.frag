@@ -66,18 +66,23 @@
 // that front lies beyond R (a box's face towards the eye, a sphere resting on a plane) a march found nothing,
 // though its solid reaches into R behind the front: the Cornell box's side walls beside the boxes, the contact
 // shadow under a sphere read open. A sample beyond R above the tangent plane now stands for a solid BEHIND_R x R
-// deep along its eye ray, and at most BEHIND_DEPTH of its own depth (a thin pole beside the camera at fov 170
-// was taken for a thick one: docs/stability.md's fov170 0.0385 -> 0.0762 with R alone, 0.0386 with the depth
-// share; the screen-space tracers' thickness grows with depth alike); three points of the ray's part within R
-// raise the horizon as samples do, at no fetch. Measured (pooled at 256², 54 views, training / held-out): 24.45 /
-// 24.15 -> 24.75 / 25.04 dB (R x 0.5: no gain on the cornell-box; x 1.5: 24.78 / 25.09; x 2: 24.67 / 24.71, too
-// dark); docs/stability.md's thin fence 0.0493 -> 0.0686 (too dark behind the slats: the one-layer guess cannot
-// tell them from a box; issue 11's baseline 0.0843), the corner 0.0432 -> 0.0398, the depth cluster at 1 0.0684
-// -> 0.0515, the bad-geometry rows 0.079 -> 0.057; the samples at 512² (still-life / cornell-box / stairs /
-// crease) 26.52 / 20.81 / 26.14 / 32.56 -> 26.88 / 22.14 / 26.11 / 32.44 dB. The cornell-box's side walls now
-// hold the boxes' shadow, and its noise with it (tests/gl/test_jitter.py: the worst window's blotch 7.0 -> 8.5).
-// The AO pass 1.02x at 256², 1.00x on the cornell-box at 512² (against BEHIND_R 0, which still finds the entry;
-// one interleaved run). Taking it behind samples within R too: cornell-box +0.16 dB, not kept.
+// deep along its eye ray, and at most BEHIND_DEPTH of its own depth (packing.glsl: behind_span; a thin pole
+// beside the camera at fov 170 was taken for a thick one: docs/stability.md's fov170 0.0385 -> 0.0762 with R
+// alone, 0.0386 with the depth share; the screen-space tracers' thickness grows with depth alike); three points
+// of the ray's part within R raise the horizon as samples do, at no fetch, if the march's next sample is no
+// deeper than where that solid ends (BEHIND_NEXT: behind a slat lies the wall, far deeper; the fence 0.0686 ->
+// 0.0616 with it, pooled the same). Measured (pooled at 256², 54 views, training / held-out): 24.45 / 24.15 ->
+// 24.75 / 25.03 dB (R x 0.5: no gain on the cornell-box; x 1.5: 24.78 / 25.09; x 2: 24.67 / 24.71, too dark);
+// docs/stability.md's thin fence 0.0493 -> 0.0616 (too dark behind the slats: the one-layer guess cannot tell
+// all of them from a box; issue 11's baseline 0.0843), the corner 0.0432 -> 0.0398, the depth cluster at 1
+// 0.0684 -> 0.0515, the bad-geometry rows 0.079 -> 0.057; the samples at 512² (still-life / cornell-box / stairs
+// / crease) 26.52 / 20.81 / 26.14 / 32.56 -> 26.93 / 22.12 / 26.12 / 32.46 dB. The cornell-box's side walls now
+// hold the boxes' shadow, and its noise with it (tests/gl/test_jitter.py: the worst window's blotch 7.0 -> 8.1).
+// One guess a direction, the first that held, its points taken after the march: the AO pass 1.15x at 256² and
+// on the cornell-box at 512² (against the pass before it, one interleaved run; every guess's points taken in the
+// march cost 1.2-1.4x: llvmpipe's SIMD lanes pay for a branch any of them takes). Taking it behind samples
+// within R too: cornell-box +0.16 dB, not kept. gtao measured 24.30 / 25.42 -> 24.85 / 26.62 dB with it (0.5 R),
+// but at 1.8-1.9x its pass (the guess per side and its arrays in the march); not kept yet.
 //
 // Split of u_samples: D = max(2, samples / 8) directions (opposite pairs), steps = samples / D: 8 -> 2x4,
 // 16 -> 2x8, 32 -> 4x8, 64 -> 8x8 (as for GTAO, a finer march beats more directions once the 4x4
@@ -117,6 +122,9 @@ const int WEIGHT_QUADRATURE = 8;  // azimuths of the expected direction weight (
 #ifndef BEHIND_DEPTH
 #define BEHIND_DEPTH 0.25  // and at most this part of the sample's depth
 #endif
+#ifndef BEHIND_NEXT
+#define BEHIND_NEXT 1  // the guess holds only if the next sample is no deeper than its end (0: always; tests)
+#endif
 #ifndef REFINE
 #define REFINE 2  // bisection fetches a direction (the header's refinement)
 #endif
@@ -154,23 +162,11 @@ float weighed_distance(vec3 h, vec3 p, vec4 ts, ivec2 q, vec2 size) {
     return length(vec3(h.xy, h.z * share * (1.0 + THIN_GUESS * share)));
 }
 
-// The solid guessed behind a sample s = p + h that lies beyond R (the header's "behind"): the part of s's eye ray
-// from s to BEHIND_R x R, and at most BEHIND_DEPTH of s's own depth, past it; where that part passes within R
-// of p, three points of it from where it enters R to where it comes nearest p (or the guess ends) raise the
-// horizon as samples do. No fetch: the G-buffer says nothing more of them. Twin:
-// service/render/horizon_weights.py, hbao_behind_points.
-void raise_behind(vec3 h, vec3 s, vec3 n, vec3 v, float radius, float inv_range, float inv_falloff, inout float sin_max, inout float occ) {
-    vec3 d = ORTHOGRAPHIC == 1 ? vec3(0.0, 0.0, -1.0) : normalize(s);  // away from the eye
-    float tc = -dot(d, h);  // where the ray comes nearest p
-    if (tc <= 0.0) return;
-    vec3 hc = h + tc * d;
-    float dc2 = dot(hc, hc);
-    if (dc2 >= radius * radius) return;
-    float te = tc - sqrt(radius * radius - dc2);  // where it enters R (> 0: s itself lies beyond R)
-    float tend = min(tc, min(BEHIND_R * radius, BEHIND_DEPTH * -s.z));
-    if (te >= tend) return;
-    for (int k = 1; k <= 3; ++k) {
-        vec3 hq = h + mix(te, tend, float(k) / 3.0) * d;
+// The solid guessed behind a sample beyond R (the header; packing.glsl: behind_span): its span's points raise the
+// horizon as samples do, weighed at their true distance. No fetch: the G-buffer says nothing more of them.
+void raise_behind(vec3 h, vec3 d, float t_in, float t_out, vec3 n, vec3 v, float radius, float inv_range, float inv_falloff, inout float sin_max, inout float occ) {
+    for (int k = 1; k <= BEHIND_POINTS; ++k) {
+        vec3 hq = h + mix(t_in, t_out, float(k) / float(BEHIND_POINTS)) * d;
         if (dot(n, hq) <= 0.0) continue;
         float dq = length(hq);
         raise_horizon(sample_sine(hq, dq, n, v, inv_range), dq, radius, inv_falloff, sin_max, occ);
@@ -223,26 +219,45 @@ void main() {
         // tangent plane was past it (< 0: none)
         float lo = 0.0;
         float hi = -1.0;
+        // a sample's solid-behind guess until the next sample says whether it holds (pend_z: its end's depth)
+        vec3 pend_h = vec3(0.0), cand_h = vec3(0.0);
+        float pend_z = 1e30;
+        bool has_cand = false;
         for (int j = 0; j < steps; ++j) {
             float s = pow((float(j) + fract(jitter + 0.618034 * float(j))) / float(steps), u_power);
             vec2 off = s * step_px + normalize(step_px);  // at least one texel away
             ivec2 q = ivec2(floor(vec2(px) + 0.5 + off));
             if (q == px || any(lessThan(q, ivec2(0))) || any(greaterThanEqual(q, isize))) continue;
             vec4 ts = texelFetch(u_gbuffer, q, 0);
-            if (is_background(ts)) continue;
+            if (is_background(ts)) { pend_z = 1e30; continue; }  // (the solid ended: no guess)
             vec3 h = texel_position(q, ts, size, u_ndc_scale, u_ndc_offset, u_far) - p;
+            // the last sample's guess holds if this one is no deeper than where its solid ends (a slat's far side)
+            if (!has_cand && pend_z < 1e29 && (BEHIND_NEXT == 0 || p.z + h.z >= pend_z)) {
+                cand_h = pend_h;
+                has_cand = true;
+            }
+            pend_z = 1e30;
             float dist = length(h);
             // below the tangent plane (or within the depth's rounding of it) nothing occludes
             bool above = dot(n, h) > depth_step_height(n, p, p + h, u_far);
             if (dist >= radius) {
                 if (above && hi < 0.0) hi = s;
-                if (above) raise_behind(h, p + h, n, v, radius, inv_range, inv_falloff, sin_max, occ);
+                if (above && !has_cand) {
+                    pend_h = h;
+                    pend_z = behind_end_z(h, p + h, radius, BEHIND_R, BEHIND_DEPTH);
+                }
                 continue;
             }
             if (hi < 0.0) lo = s;
             if (!above) continue;
             raise_horizon(sample_sine(h, dist, n, v, inv_range), weighed_distance(h, p, ts, q, size), radius, inv_falloff, sin_max, occ);
         }
+        // the first guess that held, its span's points taken once after the march (in the march, every pixel of
+        // llvmpipe's SIMD lanes paid for them at every step: 1.2-1.4x the pass)
+        vec3 bd;
+        float b_in, b_out;
+        if (has_cand && behind_span(cand_h, p + cand_h, radius, BEHIND_R, BEHIND_DEPTH, bd, b_in, b_out))
+            raise_behind(cand_h, bd, b_in, b_out, n, v, radius, inv_range, inv_falloff, sin_max, occ);
 #if REFINE > 0
         for (int k = 0; k < REFINE && hi >= 0.0; ++k) {
             float mid = 0.5 * (lo + hi);

@@ -62,6 +62,36 @@ float edge_on_share(vec3 ns, vec3 s, vec3 delta, float edge) {
     return mix(edge, 1.0, facing2);
 }
 
+// The solid the horizon methods guess behind a neighbour s = p + h that lies beyond R (the depth buffer holds only
+// an occluder's front; shaders/ao_hbao.frag's header says what it buys): the part of s's eye ray past s, from
+// where it enters R about p to where it comes nearest p, cut at `thick_r` x R and at `thick_depth` of s's depth
+// (a thin pole beside the camera is not a thick one). d the ray's direction away from the eye; t_in, t_out its
+// span past s; false where the ray never enters R or the guess ends before it does. NumPy twin: packing.py's
+// behind_span.
+bool behind_span(vec3 h, vec3 s, float radius, float thick_r, float thick_depth, out vec3 d, out float t_in, out float t_out) {
+    d = ORTHOGRAPHIC == 1 ? vec3(0.0, 0.0, -1.0) : normalize(s);
+    t_in = 0.0;
+    t_out = 0.0;
+    float tc = -dot(d, h);
+    if (tc <= 0.0) return false;
+    vec3 hc = h + tc * d;
+    float dc2 = dot(hc, hc);
+    if (dc2 >= radius * radius) return false;
+    t_in = tc - sqrt(radius * radius - dc2);
+    t_out = min(tc, min(thick_r * radius, thick_depth * -s.z));
+    return t_in < t_out;
+}
+// The depth where behind_span's solid would end (its t_out's point's z), cheaper: no square root; 1e30 (no solid,
+// nothing to hold) where the ray never comes within R of p.
+float behind_end_z(vec3 h, vec3 s, float radius, float thick_r, float thick_depth) {
+    vec3 d = ORTHOGRAPHIC == 1 ? vec3(0.0, 0.0, -1.0) : normalize(s);
+    float tc = -dot(d, h);
+    vec3 hc = h + tc * d;
+    if (tc <= 0.0 || dot(hc, hc) >= radius * radius) return 1e30;
+    return s.z + min(tc, min(thick_r * radius, thick_depth * -s.z)) * d.z;
+}
+const int BEHIND_POINTS = 3;  // the span's points the horizon methods take, evenly from t_in (excluded) to t_out
+
 // What an AO pass writes when the denoiser follows (shaders/blur.frag reads one texel a tap, not the AO and
 // the G-buffer apart): AO, depth/far (1 on the background) and the normal bytes of G-buffer texel t, into
 // RGBA16 (exact for the 16-bit code and the bytes) or RGBA32F; an R8 / R32F target keeps the AO alone.

@@ -65,32 +65,24 @@ def hbao_weighed_distance(
 
 
 HBAO_BEHIND_R = 1.0  # ao_hbao.frag: BEHIND_R
-HBAO_BEHIND_DEPTH = 0.25  # ao_hbao.frag: BEHIND_DEPTH
-HBAO_BEHIND_POINTS = 3
+BEHIND_DEPTH = 0.25  # ao_hbao.frag: BEHIND_DEPTH
 
 
-def hbao_behind_points(
+def behind_points(
     h: np.ndarray,
     s: np.ndarray,
     radius: float,
     behind_r: float = HBAO_BEHIND_R,
-    behind_depth: float = HBAO_BEHIND_DEPTH,
+    behind_depth: float = BEHIND_DEPTH,
     orthographic: bool = False,
 ) -> np.ndarray:
-    """The points, less p, that hbao's guess of the solid behind a sample beyond R raises the horizon with
-    (ao_hbao.frag: raise_behind): ``h`` the sample less p (|h| >= radius), ``s`` its camera-space point. On
-    s's eye ray past s, up to behind_r x radius and behind_depth x its depth: where it enters R, to where it
-    comes nearest p or the guess ends, three evenly spaced from the entry (excluded) on; (0, 3) if none."""
-    d = np.array([0.0, 0.0, -1.0]) if orthographic else s / np.linalg.norm(s)
-    tc = -float(d @ h)
-    if tc <= 0.0:
+    """The points, less p, that hbao raises a horizon with for the solid it guesses behind a sample beyond R
+    (ao_hbao.frag: raise_behind): ``h`` the sample less p, ``s`` its
+    camera-space point; packing.behind_span's span, its points evenly from t_in (excluded) to t_out; (0, 3)
+    if none."""
+    span = packing.behind_span(h, s, radius, behind_r, behind_depth, orthographic)
+    if span is None:
         return np.zeros((0, 3))
-    dc2 = float(np.sum((h + tc * d) ** 2))
-    if dc2 >= radius * radius:
-        return np.zeros((0, 3))
-    te = tc - np.sqrt(radius * radius - dc2)
-    tend = min(tc, behind_r * radius, behind_depth * -float(s[2]))
-    if te >= tend:
-        return np.zeros((0, 3))
-    t = te + (tend - te) * np.arange(1, HBAO_BEHIND_POINTS + 1) / HBAO_BEHIND_POINTS
+    d, t_in, t_out = span
+    t = t_in + (t_out - t_in) * np.arange(1, packing.BEHIND_POINTS + 1) / packing.BEHIND_POINTS
     return h[None, :] + t[:, None] * d[None, :]

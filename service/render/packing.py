@@ -215,6 +215,27 @@ def edge_on_share(ns: np.ndarray, s: np.ndarray, delta: np.ndarray, edge: float)
     return np.where((ns * delta).sum(-1) >= 0.0, 1.0, edge + (1.0 - edge) * facing2)
 
 
+BEHIND_POINTS = 3  # packing.glsl: BEHIND_POINTS
+
+
+def behind_span(
+    h: np.ndarray, s: np.ndarray, radius: float, thick_r: float, thick_depth: float, orthographic: bool = False
+) -> tuple[np.ndarray, float, float] | None:
+    """packing.glsl's behind_span: the part of neighbour s's eye ray (s = p + h, camera space) past s that the
+    horizon methods guess solid, from where it enters R about p to where it comes nearest p, cut at thick_r x
+    radius and thick_depth of s's depth: (the ray's unit direction away from the eye, t_in, t_out), or None."""
+    d = np.array([0.0, 0.0, -1.0]) if orthographic else s / np.linalg.norm(s)
+    tc = -float(d @ h)
+    if tc <= 0.0:
+        return None
+    dc2 = float(np.sum((h + tc * d) ** 2))
+    if dc2 >= radius * radius:
+        return None
+    t_in = tc - float(np.sqrt(radius * radius - dc2))
+    t_out = min(tc, thick_r * radius, thick_depth * -float(s[2]))
+    return (d, t_in, t_out) if t_in < t_out else None
+
+
 def texels_per_unit(depth: np.ndarray | float, scale: tuple[float, float], size: tuple[int, int]) -> np.ndarray:
     """Texels a camera-space unit spans at view ``depth`` in an image of ``size`` (W, H), the mean of the two
     axes (packing.glsl's texels_per_unit, averaged as its users average it; orthographic: depth 1)."""

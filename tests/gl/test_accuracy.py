@@ -40,10 +40,10 @@ MEASURED = {
     },
     "hbao": {  # then the solid behind an occluder beyond R (before: 0.0279, 0.1055, 0.1066, 0.0452, 0.0638)
         "crease/front": 0.0282,
-        "sphere-floor/low": 0.0859,
-        "cornell/front": 0.0951,
+        "sphere-floor/low": 0.0862,
+        "cornell/front": 0.0954,
         "spot/three-quarter": 0.0371,
-        "stanford-bunny/front": 0.0595,
+        "stanford-bunny/front": 0.0596,
     },
     "gtao": {  # likewise, then its thin-occluder guess halved edge-on (before: 0.0185, 0.0947, 0.1011, 0.0387, 0.0461)
         "crease/front": 0.0162,
@@ -300,15 +300,15 @@ def test_hbao_weighs_receding_walls_and_fades_slats(pipeline, monkeypatch) -> No
 
 def test_hbao_guesses_the_solid_behind_an_occluder_beyond_r(pipeline, monkeypatch) -> None:
     """hbao takes a sample beyond R as the front of a solid BEHIND_R x R deep (at most BEHIND_DEPTH of its depth)
-    and raises the horizon with its eye ray's part within R (shaders/ao_hbao.frag: raise_behind; its twin
-    horizon_weights.hbao_behind_points). Against no guess (BEHIND_R 0), measured at 128² (RMSE): sphere-floor/low
-    0.1055 -> 0.0859 (the contact shadow), cornell/front 0.1066 -> 0.0951, teapot/top 0.0466 -> 0.0253,
-    spot/low-left 0.0626 -> 0.0502; what it costs: the slats, thin, 0.0689 -> 0.0981 (too dark behind them),
-    crease-wide/grazing 0.0336 -> 0.0392."""
+    and raises the horizon with its eye ray's part within R (shaders/packing.glsl: behind_span; its twin
+    horizon_weights.behind_points). Against no guess (BEHIND_R 0), measured at 128² (RMSE): sphere-floor/low
+    0.1055 -> 0.0859 (the contact shadow), cornell/front 0.1066 -> 0.0953, teapot/top 0.0466 -> 0.0253,
+    spot/low-left 0.0626 -> 0.0503; what it costs: the slats, thin, 0.0689 -> 0.0982 (too dark behind them),
+    crease-wide/grazing 0.0336 -> 0.0390."""
     off = dataclasses.replace(METHODS["hbao"], name="hbao-no-solid-behind", defines=(("BEHIND_R", 0.0),))
     monkeypatch.setitem(METHODS, off.name, off)
-    views = ("sphere-floor/low", "cornell/front", "teapot/top", "spot/low-left", "slats/front", "crease-wide/grazing")
-    ratios = {v: _scored(pipeline, v, "hbao")["rmse"] / _scored(pipeline, v, off.name)["rmse"] for v in views}
-    assert ratios["sphere-floor/low"] < 0.88 and ratios["cornell/front"] < 0.93 and ratios["teapot/top"] < 0.65, ratios
-    assert ratios["spot/low-left"] < 0.85, ratios
-    assert ratios["slats/front"] < 1.5 and ratios["crease-wide/grazing"] < 1.22, ratios
+    bounds = {"sphere-floor/low": 0.88, "cornell/front": 0.93, "teapot/top": 0.65, "spot/low-left": 0.85}
+    costs = {"slats/front": 1.5, "crease-wide/grazing": 1.22}
+    for view, most in {**bounds, **costs}.items():
+        ratio = _scored(pipeline, view, "hbao")["rmse"] / _scored(pipeline, view, off.name)["rmse"]
+        assert ratio < most, (view, ratio)

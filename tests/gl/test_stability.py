@@ -13,6 +13,7 @@ To re-measure after a deliberate change: ``python -m tests.test_stability`` prin
 from __future__ import annotations
 
 import base64
+import dataclasses
 import json
 from typing import Any
 
@@ -28,6 +29,7 @@ from bench.stability import scenes as S
 from bench.stability.creases import corner_window
 from service.render import packing
 from service.render.images import decode_png
+from service.render.methods import METHODS
 from service.scene import camera as cm
 
 SIZE = 80
@@ -60,7 +62,7 @@ HAVE_SUZANNE = find_mesh("suzanne.obj") is not None
 MEASURED: dict[str, dict[str, float]] = {
     "creases/corner": {
         "hemisphere": 0.0436,
-        "hbao": 0.046,
+        "hbao": 0.0461,
         "gtao": 0.0314,
         "ssrt": 0.0229,
         "rtao": 0.0209,
@@ -85,7 +87,7 @@ MEASURED: dict[str, dict[str, float]] = {
     # the joints case (512² whatever SIZE: the leak along the notched corner's edges is under a texel at 80²)
     "joints/notched": {
         "hemisphere": 0.0463,
-        "hbao": 0.0375,
+        "hbao": 0.0376,
         "gtao": 0.0341,
         "ssrt": 0.0099,
         "rtao": 0.007,
@@ -93,7 +95,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "joints/notched corner": {
         "hemisphere": 0.1077,
-        "hbao": 0.1396,
+        "hbao": 0.1404,
         "gtao": 0.1411,
         "ssrt": 0.0408,
         "rtao": 0.0139,
@@ -101,7 +103,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "joints/joined": {
         "hemisphere": 0.0464,
-        "hbao": 0.0375,
+        "hbao": 0.0376,
         "gtao": 0.0341,
         "ssrt": 0.0098,
         "rtao": 0.0071,
@@ -109,7 +111,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "joints/joined corner": {
         "hemisphere": 0.1078,
-        "hbao": 0.1396,
+        "hbao": 0.1404,
         "gtao": 0.1412,
         "ssrt": 0.022,
         "rtao": 0.0144,
@@ -117,7 +119,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "thin/fence": {
         "hemisphere": 0.0404,
-        "hbao": 0.0487,
+        "hbao": 0.0446,
         "gtao": 0.0449,
         "ssrt": 0.0272,
         "rtao": 0.0238,
@@ -142,7 +144,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "grazing/5deg": {
         "hemisphere": 0.0175,
-        "hbao": 0.016,
+        "hbao": 0.0159,
         "gtao": 0.0082,
         "ssrt": 0.0092,
         "rtao": 0.0068,
@@ -208,7 +210,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "depth/0.1 far x10": {"hemisphere": 0.1423, "hbao": 0.112, "gtao": 0.2631, "ssrt": 0.1894},
     "depth/1": {
         "hemisphere": 0.0446,
-        "hbao": 0.0513,
+        "hbao": 0.0514,
         "gtao": 0.0657,
         "ssrt": 0.0792,
         "rtao": 0.0251,
@@ -219,7 +221,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "depth/10 far x10": {"hemisphere": 0.0515, "hbao": 0.0754, "gtao": 0.0731, "ssrt": 0.0554},
     "depth/100": {
         "hemisphere": 0.0624,
-        "hbao": 0.0845,
+        "hbao": 0.0849,
         "gtao": 0.1068,
         "ssrt": 0.0302,
         "rtao": 0.0342,
@@ -228,7 +230,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "depth/100 far x10": {"hemisphere": 0.0625, "hbao": 0.1032, "gtao": 0.1071, "ssrt": 0.0298},
     "depth/1000": {
         "hemisphere": 0.0701,
-        "hbao": 0.0833,
+        "hbao": 0.0836,
         "gtao": 0.0952,
         "ssrt": 0.0387,
         "rtao": 0.0309,
@@ -237,7 +239,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "depth/1000 far x10": {"hemisphere": 0.0701, "hbao": 0.0994, "gtao": 0.095, "ssrt": 0.0387},
     "normals/fov90 camera": {
         "hemisphere": 0.0425,
-        "hbao": 0.073,
+        "hbao": 0.0734,
         "gtao": 0.0607,
         "ssrt": 0.0216,
         "rtao": 0.0176,
@@ -246,7 +248,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "normals/fov90 camera n_z<0": {"percent": 0.18, "max deg": 26.87, "rtao rmse": 0.0398},
     "normals/fov90 view": {
         "hemisphere": 0.0423,
-        "hbao": 0.0728,
+        "hbao": 0.0732,
         "gtao": 0.0605,
         "ssrt": 0.0231,
         "rtao": 0.0176,
@@ -255,7 +257,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "normals/fov90 view n_z<0": {"percent": 0.18, "max deg": 0.42, "rtao rmse": 0.036},
     "normals/fov120 camera": {
         "hemisphere": 0.0204,
-        "hbao": 0.0403,
+        "hbao": 0.0406,
         "gtao": 0.0317,
         "ssrt": 0.0162,
         "rtao": 0.019,
@@ -264,7 +266,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "normals/fov120 camera n_z<0": {"percent": 0.09, "max deg": 6.98, "rtao rmse": 0.0429},
     "normals/fov120 view": {
         "hemisphere": 0.0202,
-        "hbao": 0.0401,
+        "hbao": 0.0405,
         "gtao": 0.0318,
         "ssrt": 0.0159,
         "rtao": 0.019,
@@ -273,7 +275,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "normals/fov120 view n_z<0": {"percent": 0.09, "max deg": 0.41, "rtao rmse": 0.0429},
     "faceting/suzanne flat": {
         "hemisphere": 0.0759,
-        "hbao": 0.0547,
+        "hbao": 0.0548,
         "gtao": 0.0476,
         "ssrt": 0.039,
         "rtao": 0.0224,
@@ -289,7 +291,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "faceting/icosphere flat": {
         "hemisphere": 0.0485,
-        "hbao": 0.0695,
+        "hbao": 0.0699,
         "gtao": 0.0785,
         "ssrt": 0.012,
         "rtao": 0.0106,
@@ -297,7 +299,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "faceting/icosphere smooth": {
         "hemisphere": 0.0493,
-        "hbao": 0.0688,
+        "hbao": 0.0692,
         "gtao": 0.0791,
         "ssrt": 0.0123,
         "rtao": 0.0106,
@@ -305,7 +307,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "bad/degenerate": {
         "hemisphere": 0.0354,
-        "hbao": 0.0484,
+        "hbao": 0.049,
         "gtao": 0.0519,
         "ssrt": 0.0186,
         "rtao": 0.0195,
@@ -313,7 +315,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "bad/duplicated": {
         "hemisphere": 0.0356,
-        "hbao": 0.0484,
+        "hbao": 0.049,
         "gtao": 0.052,
         "ssrt": 0.0186,
         "rtao": 0.0196,
@@ -321,7 +323,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "bad/inverted": {
         "hemisphere": 0.0354,
-        "hbao": 0.0484,
+        "hbao": 0.049,
         "gtao": 0.0519,
         "ssrt": 0.0186,
         "rtao": 0.0195,
@@ -329,7 +331,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "bad/mixed-winding": {
         "hemisphere": 0.0355,
-        "hbao": 0.0484,
+        "hbao": 0.049,
         "gtao": 0.0521,
         "ssrt": 0.0186,
         "rtao": 0.0196,
@@ -337,7 +339,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "bad/open": {
         "hemisphere": 0.0586,
-        "hbao": 0.0633,
+        "hbao": 0.0655,
         "gtao": 0.0432,
         "ssrt": 0.0524,
         "rtao": 0.0236,
@@ -345,7 +347,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "bad/non-manifold": {
         "hemisphere": 0.1321,
-        "hbao": 0.1109,
+        "hbao": 0.1167,
         "gtao": 0.0795,
         "ssrt": 0.0781,
         "rtao": 0.0231,
@@ -354,7 +356,7 @@ MEASURED: dict[str, dict[str, float]] = {
     # Re-measured after intake computes all-zero file normals as if absent (crease angle), not patched.
     "bad/zero-normals": {
         "hemisphere": 0.0354,
-        "hbao": 0.0484,
+        "hbao": 0.049,
         "gtao": 0.0519,
         "ssrt": 0.0186,
         "rtao": 0.0195,
@@ -378,7 +380,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "cameras/fov1": {
         "hemisphere": 0.0577,
-        "hbao": 0.0699,
+        "hbao": 0.0688,
         "gtao": 0.0663,
         "ssrt": 0.0303,
         "rtao": 0.0272,
@@ -386,7 +388,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "cameras/fov170": {
         "hemisphere": 0.0237,
-        "hbao": 0.0341,
+        "hbao": 0.0339,
         "gtao": 0.1276,
         "ssrt": 0.2409,
         "rtao": 0.0091,
@@ -394,7 +396,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "cameras/fov170 view": {
         "hemisphere": 0.0877,
-        "hbao": 0.0333,
+        "hbao": 0.0332,
         "gtao": 0.1279,
         "ssrt": 0.2399,
         "rtao": 0.009,
@@ -402,7 +404,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "cameras/wide-2048x8": {
         "hemisphere": 0.1315,
-        "hbao": 0.1345,
+        "hbao": 0.1346,
         "gtao": 0.135,
         "ssrt": 0.1359,
         "rtao": 0.0145,
@@ -410,7 +412,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "cameras/tall-8x2048": {
         "hemisphere": 0.0976,
-        "hbao": 0.0925,
+        "hbao": 0.0926,
         "gtao": 0.0899,
         "ssrt": 0.0141,
         "rtao": 0.0058,
@@ -418,7 +420,7 @@ MEASURED: dict[str, dict[str, float]] = {
     },
     "temporal/flicker": {
         "hemisphere": 1.021,
-        "hbao": 0.96,
+        "hbao": 0.962,
         "gtao": 1.26,
         "ssrt": 1.576,
         "rtao": 1.256,
@@ -677,6 +679,25 @@ def test_thin_occluders_and_the_thickness_mitigation(measured) -> None:
     _check_rmse(measured, "thin/gtao thickness")
     th = measured["thin/gtao thickness"]
     assert th["0"] > 2.5 * th["0.5"]  # without the compensation the wall behind the fence goes dark
+
+
+@pytest.mark.parametrize("method", ["hbao"])
+def test_the_solid_guessed_behind_a_slat_holds_only_where_the_next_sample_agrees(pipeline, method, monkeypatch) -> None:
+    """hbao guesses a solid behind a sample beyond R (shaders/packing.glsl: behind_span) and keeps the guess
+    only if the march's next sample is no deeper than where that solid ends (BEHIND_NEXT): behind a slat it is
+    the wall far behind, so the slat stays thin. Measured on the fence at 256² (RMSE, always / as shipped /
+    no guess): hbao 0.0697 / 0.0629 / 0.0509."""
+    always = dataclasses.replace(METHODS[method], name=f"{method}-always-behind", defines=(("BEHIND_NEXT", 0),))
+    monkeypatch.setitem(METHODS, always.name, always)
+    r = B.Runner(pipeline, size=256, rays=RAYS)
+    case = S.thin()
+    cam = r.camera(case, case.shots[0])
+    ref = r.reference(case, cam)
+    rmse = {}
+    for m in (method, always.name):
+        fr = r.render(r.job(case, cam, m))
+        rmse[m] = B.score(fr.ao, ref["ao"], eval_mask(fr.result.gbuffer, ref, cam))["rmse"]
+    assert rmse[method] < 0.93 * rmse[always.name], rmse
 
 
 def test_depth_discontinuity_halos(measured) -> None:

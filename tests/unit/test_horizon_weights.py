@@ -10,16 +10,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from service.render import packing
 from service.render.hemisphere import EDGE_DEPTH_SHARE as HEMI_EDGE_DEPTH_SHARE
 from service.render.horizon_weights import (
+    BEHIND_DEPTH,
     GTAO_EDGE_FLOOR,
-    HBAO_BEHIND_DEPTH,
     HBAO_BEHIND_R,
     HBAO_EDGE_SHARE,
     HBAO_THIN_GUESS,
     HBAO_WEIGHT_QUADRATURE,
+    behind_points,
     gtao_open_weight,
-    hbao_behind_points,
     hbao_mean_weight,
     hbao_weighed_distance,
     projected_normal,
@@ -104,8 +105,9 @@ def test_the_twins_constants_are_the_shaders() -> None:
     assert float(re.search(r"#define THIN_GUESS ([0-9.]+)", hbao).group(1)) == HBAO_THIN_GUESS
     assert float(re.search(r"#define EDGE_SHARE ([0-9.]+)", hbao).group(1)) == HBAO_EDGE_SHARE
     assert float(re.search(r"#define BEHIND_R ([0-9.]+)", hbao).group(1)) == HBAO_BEHIND_R
-    assert float(re.search(r"#define BEHIND_DEPTH ([0-9.]+)", hbao).group(1)) == HBAO_BEHIND_DEPTH
-    assert "float(k) / 3.0" in hbao  # HBAO_BEHIND_POINTS
+    assert float(re.search(r"#define BEHIND_DEPTH ([0-9.]+)", hbao).group(1)) == BEHIND_DEPTH
+    packing_glsl = (shaders / "packing.glsl").read_text()
+    assert f"const int BEHIND_POINTS = {packing.BEHIND_POINTS};" in packing_glsl
     hemisphere = (shaders / "ao_hemisphere.frag").read_text()
     assert float(re.search(r"#define EDGE_DEPTH_SHARE ([0-9.]+)", hemisphere).group(1)) == HEMI_EDGE_DEPTH_SHARE
 
@@ -128,33 +130,33 @@ def test_hbaos_attenuation_distance_grows_for_slats_and_shrinks_for_receding_wal
     assert hbao_weighed_distance(h, wall, s, guess=0.0, edge=1.0) == pytest.approx(true)
 
 
-def test_hbaos_solid_behind_a_sample_beyond_r_is_its_eye_ray_within_r_and_the_guess() -> None:
+def test_the_solid_behind_a_sample_beyond_r_is_its_eye_ray_within_r_and_the_guess() -> None:
     radius = 0.5
     p = np.array([0.0, 0.0, -4.0])
     s = np.array([0.2, 0.0, -3.2])  # a box's front edge 0.8 nearer the eye: beyond R, its ray passing p at 0.25
     h = s - p
     assert np.linalg.norm(h) > radius
-    pts = hbao_behind_points(h, s, radius)
+    pts = behind_points(h, s, radius)
     assert pts.shape == (3, 3)
     d = s / np.linalg.norm(s)
     t = (pts - h) @ d
     # on s's eye ray past s, within R of p, within the guess (R, and a quarter of s's depth)
     assert np.allclose(np.cross(pts - h, d), 0.0, atol=1e-12) and np.all(t > 0)
     assert np.all(np.linalg.norm(pts, axis=1) < radius + 1e-12)
-    assert t.max() <= min(HBAO_BEHIND_R * radius, HBAO_BEHIND_DEPTH * 3.2) + 1e-12
+    assert t.max() <= min(HBAO_BEHIND_R * radius, BEHIND_DEPTH * 3.2) + 1e-12
     # brute force along the ray: the part inside R and the guess starts where the first point's third begins
     ts = np.linspace(0.0, 2.0, 200001)
     inside = (np.linalg.norm(h + ts[:, None] * d, axis=1) < radius) & (ts <= HBAO_BEHIND_R * radius)
     te, tc = ts[inside].min(), -(d @ h)
     assert t[0] == pytest.approx(te + (min(tc, HBAO_BEHIND_R * radius) - te) / 3, abs=1e-4)
-    assert t[-1] == pytest.approx(min(tc, HBAO_BEHIND_R * radius, HBAO_BEHIND_DEPTH * 3.2))
+    assert t[-1] == pytest.approx(min(tc, HBAO_BEHIND_R * radius, BEHIND_DEPTH * 3.2))
     # a ray that passes p by more than R, a sample farther than p (its ray leaves p), a guess too thin to reach R,
     # a sample too near the eye for the depth's share: none
-    assert hbao_behind_points(np.array([0.6, 0.0, 0.8]), p + np.array([0.6, 0.0, 0.8]), radius).shape == (0, 3)
-    assert hbao_behind_points(np.array([0.3, 0.0, -0.6]), p + np.array([0.3, 0.0, -0.6]), radius).shape == (0, 3)
-    assert hbao_behind_points(h, s, radius, behind_r=0.1).shape == (0, 3)
+    assert behind_points(np.array([0.6, 0.0, 0.8]), p + np.array([0.6, 0.0, 0.8]), radius).shape == (0, 3)
+    assert behind_points(np.array([0.3, 0.0, -0.6]), p + np.array([0.3, 0.0, -0.6]), radius).shape == (0, 3)
+    assert behind_points(h, s, radius, behind_r=0.1).shape == (0, 3)
     near = np.array([0.0, 0.0, -0.3])  # p at depth 1: its ray enters R 0.2 past it, the guess 0.075
-    assert hbao_behind_points(near - np.array([0.0, 0.0, -1.0]), near, radius).shape == (0, 3)
+    assert behind_points(near - np.array([0.0, 0.0, -1.0]), near, radius).shape == (0, 3)
     # orthographic: the ray runs down -z
-    ortho = hbao_behind_points(h, s, radius, orthographic=True)
+    ortho = behind_points(h, s, radius, orthographic=True)
     assert np.allclose(ortho[:, :2], h[:2]) and np.all(ortho[:, 2] < h[2])
