@@ -40,6 +40,22 @@
 // -> 27.7 / 21.7 / 33.4 / 38.2 dB; the AO pass 1.09x, the frame 1.05x (256² chart views and the cornell-box at
 // 512², one interleaved run of 7 rounds).
 //
+// The solid behind a sample beyond R, as hbao's (shaders/ao_hbao.frag says why; packing.glsl: behind_span): a
+// sample past the radius above the tangent plane stands for a solid BEHIND_R x R deep along its eye ray (at most
+// BEHIND_DEPTH of its depth), whose three points within R give the side a horizon as samples do, at their true
+// distance; the guess holds only if the side's next sample is no deeper than that thickness behind it
+// (BEHIND_NEXT: behind a slat lies the wall, far deeper), and each side takes its first guess that held, after the
+// march. XeGTAO's thickness heuristic above still fades what lies in front within R. Measured (pooled at 256², 54
+// views, training / held-out): 24.30 / 25.42 -> 24.81 / 26.54 dB (in the march, every guess: 0.5 R 24.85 / 26.62,
+// 0.75 R 24.83 / 26.50, 1 R 24.76 / 26.13; without the next sample's say 24.69 / 26.27 and the fence 0.0676, past
+// issue 11's baseline 0.0539); docs/stability.md 84 better, 0 worse against 309f744 (against the run before,
+// better: the corner 0.0250 -> 0.0219, the depth cluster at 1 0.0659 -> 0.0399, fov 90 0.0673 -> 0.0447, the
+// bad-geometry rows 0.068 -> 0.037; worse: the fence 0.0529 -> 0.0553, near-cut 0.0430 -> 0.0439, the 16 frames
+// 0.0374 -> 0.0392); sphere-floor/low (the contact shadow issue 11 named) 0.0924 -> 0.0536 RMSE at 128²; the
+// samples at 512² (still-life / cornell-box / stairs / crease) 27.73 / 21.68 / 33.42 / 38.19 -> 27.73 / 23.08 /
+// 33.76 / 38.66 dB; the AO pass 1.12-1.34x (256² chart views and the cornell-box at 512², interleaved against the
+// shader before it in one process, three runs on a loaded host).
+//
 // Refinement (REFINE), as hbao's (shaders/ao_hbao.frag says why): per side, the interval where a surface
 // above the tangent plane first left the falloff's range is bisected after the march. Measured (54 bench
 // views at 256², 16 samples, pooled PSNR training / held-out): 24.12 / 24.00 -> 24.17 / 24.78 dB with 2
@@ -81,6 +97,15 @@ const float MIN_PROJECTED_NORMAL = 0.1;
 #ifndef EDGE_FLOOR
 #define EDGE_FLOOR 0.5  // the share of the thin-occluder guess kept for a surface seen edge-on (the header)
 #endif
+#ifndef BEHIND_R
+#define BEHIND_R 0.5  // the solid guessed behind a sample beyond R, as a part of R (the header)
+#endif
+#ifndef BEHIND_DEPTH
+#define BEHIND_DEPTH 0.25  // and at most this part of the sample's depth
+#endif
+#ifndef BEHIND_NEXT
+#define BEHIND_NEXT 1  // the guess holds only if the next sample is no deeper than its end (0: always; tests)
+#endif
 #ifndef REFINE
 #define REFINE 2  // bisection fetches a side (the header's refinement)
 #endif
@@ -98,16 +123,28 @@ vec2 slice_bent(float h, float cos_g, float sin_g) {
     return vec2(cos_g * (1.0 - ch3) + sin_g * sh3, cos_g * sh3 + sin_g * (2.0 - 3.0 * ch + ch3)) / 3.0;
 }
 
+// The horizon cosine on side `side` of the point p + delta above the tangent plane (|delta| = dist): below.
+float elevation_horizon(vec3 delta, float dist, vec3 n, vec3 v, float gamma, int side) {
+    vec3 a = cross(delta, v);
+    float a2 = max(dot(a, a), 1e-30);
+    float nq_len = sqrt(max(1.0 - dot(n, a) * dot(n, a) / a2, 0.0));
+    float e = asin(clamp(dot(n, delta) / (max(nq_len, MIN_PROJECTED_NORMAL) * dist), 0.0, 1.0));
+    return side == 0 ? cos(max(gamma + HALF_PI - e, 0.0)) : cos(min(gamma - HALF_PI + e, 0.0));
+}
+
 // What one sample at texel q tells side `side`'s horizon: the horizon cosine it implies, faded towards the
 // side's lowest (`low`) by the distance falloff; `low` where it is background or below the tangent plane.
 // reach: 0 inside the falloff's range, 1 past it above the tangent plane (a surface left the range), 2 past it
 // below the plane, -1 background.
 float sample_horizon(ivec2 q, vec3 p, vec3 n, vec3 v, float gamma, int side, float low, float falloff_mul,
-                     float falloff_add, vec2 size, out float reach) {
+                     float falloff_add, vec2 size, out float reach, out float sz, out bool beyond) {
     vec4 ts = texelFetch(u_gbuffer, q, 0);
     reach = -1.0;
+    sz = -1e30;
+    beyond = false;
     if (is_background(ts)) return low;
     vec3 delta = texel_position(q, ts, size, u_ndc_scale, u_ndc_offset, u_far) - p;
+    sz = p.z + delta.z;
     // The thin-occluder guess is for what p sees face-on: it falls to EDGE_FLOOR of itself for a surface seen
     // edge-on (the header; packing.glsl: edge_on_share).
     vec3 ns = gbuffer_normal(ts, q, size, u_ndc_scale, u_ndc_offset, VIEW_ENCODING);
@@ -124,12 +161,25 @@ float sample_horizon(ivec2 q, vec3 p, vec3 n, vec3 v, float gamma, int side, flo
     // own plane (eye, pixel, sample), sin e = n·d / (|d| |n_q|) with n_q the normal projected into that
     // plane, and carried into the slice: horizon angle = tangent angle (gamma ± pi/2) -/+ e. |n_q| is floored
     // (MIN_PROJECTED_NORMAL) so that the 8-bit normal's error is not amplified without bound.
-    vec3 a = cross(delta, v);
-    float a2 = max(dot(a, a), 1e-30);
-    float nq_len = sqrt(max(1.0 - dot(n, a) * dot(n, a) / a2, 0.0));
-    float e = asin(clamp(dot(n, delta) / (max(nq_len, MIN_PROJECTED_NORMAL) * dist), 0.0, 1.0));
-    float shc = side == 0 ? cos(max(gamma + HALF_PI - e, 0.0)) : cos(min(gamma - HALF_PI + e, 0.0));
-    return mix(low, shc, w);
+    beyond = dist >= u_radius * u_radius_scale;
+    return mix(low, elevation_horizon(delta, dist, n, v, gamma, side), w);
+}
+
+// The horizon the solid guessed behind the sample p + h gives side `side` (the header; packing.glsl:
+// behind_span): its span's points, weighed at their true distance; `low` where there is none.
+float behind_horizon(vec3 h, vec3 p, vec3 n, vec3 v, float gamma, int side, float low, float falloff_mul, float falloff_add) {
+    vec3 d;
+    float t_in, t_out;
+    if (!behind_span(h, p + h, u_radius * u_radius_scale, BEHIND_R, BEHIND_DEPTH, d, t_in, t_out)) return low;
+    float hc = low;
+    for (int k = 1; k <= BEHIND_POINTS; ++k) {
+        vec3 hq = h + mix(t_in, t_out, float(k) / float(BEHIND_POINTS)) * d;
+        if (dot(n, hq) <= 0.0) continue;
+        float dq = length(hq);
+        float wq = clamp(dq * falloff_mul + falloff_add, 0.0, 1.0);
+        hc = max(hc, mix(low, elevation_horizon(hq, dq, n, v, gamma, side), wq));
+    }
+    return hc;
 }
 
 void main() {
@@ -182,6 +232,7 @@ void main() {
         // per side, the refinement's interval: the last step in range, the first where a surface above the
         // tangent plane was past it (< 0: none)
         vec2 lo = vec2(0.0), hi = vec2(-1.0);
+        vec2 pend = vec2(-1.0), pend_z = vec2(0.0), cand = vec2(-1.0);  // the steps of a side's guesses (< 0: none)
         for (int j = 0; j < steps; ++j) {
             float s = (float(j) + fract(step_noise + float(i + j * slices) * 0.618034)) / float(steps);
             s = pow(s, u_power) + min_s;
@@ -189,16 +240,42 @@ void main() {
             for (int side = 0; side < 2; ++side) {
                 ivec2 q = ivec2(floor(vec2(px) + 0.5 + (side == 0 ? off : -off)));
                 if (q == px || any(lessThan(q, ivec2(0))) || any(greaterThanEqual(q, isize))) continue;
-                float reach;
+                float reach, sz;
+                bool beyond;
                 float hc = sample_horizon(q, p, n, v, gamma, side, side == 0 ? low0 : low1, falloff_mul,
-                                          falloff_add, size, reach);
+                                          falloff_add, size, reach, sz, beyond);
                 if (side == 0) hc0 = max(hc0, hc);
                 else hc1 = max(hc1, hc);
+                // the last sample's solid-behind guess holds if this one is no deeper than that solid's thickness
+                // behind it (a slat's far side: the wall; hbao's test follows the eye ray, packing.glsl:
+                // behind_end_z: here the step's depth alone, fewer registers in the march); the first that held is
+                // taken after the march
+                float deeper = sz - min(BEHIND_R * radius, BEHIND_DEPTH * -sz);
+                if (side == 0) {
+                    cand.x = cand.x < 0.0 && pend.x >= 0.0 && (BEHIND_NEXT == 0 || sz >= pend_z.x) ? pend.x : cand.x;
+                    pend.x = beyond && cand.x < 0.0 ? s : -1.0;
+                    pend_z.x = deeper;
+                } else {
+                    cand.y = cand.y < 0.0 && pend.y >= 0.0 && (BEHIND_NEXT == 0 || sz >= pend_z.y) ? pend.y : cand.y;
+                    pend.y = beyond && cand.y < 0.0 ? s : -1.0;
+                    pend_z.y = deeper;
+                }
                 if (hi[side] < 0.0) {  // before the first exit: track the interval to bisect
                     if (reach == 0.0) lo[side] = s;
                     else if (reach == 1.0) hi[side] = s;
                 }
             }
+        }
+        // each side's first guess that held, fetched again and taken once after the march (its points in the
+        // march: 1.8-1.9x the pass, every pixel of llvmpipe's SIMD lanes paying for any lane's branch)
+        for (int side = 0; side < 2; ++side) {
+            if (cand[side] < 0.0) continue;
+            ivec2 q = clamp(ivec2(floor(vec2(px) + 0.5 + (side == 0 ? cand[side] : -cand[side]) * omega)), ivec2(0), isize - 1);
+            vec4 ts = texelFetch(u_gbuffer, q, 0);
+            vec3 h = texel_position(q, ts, size, u_ndc_scale, u_ndc_offset, u_far) - p;
+            float bh = behind_horizon(h, p, n, v, gamma, side, side == 0 ? low0 : low1, falloff_mul, falloff_add);
+            if (side == 0) hc0 = max(hc0, bh);
+            else hc1 = max(hc1, bh);
         }
 #if REFINE > 0
         // A surface above the tangent plane left the range between the last step in it and the next: the
@@ -211,9 +288,10 @@ void main() {
                 float mid = 0.5 * (lo[side] + hi[side]);
                 ivec2 q = ivec2(floor(vec2(px) + 0.5 + (side == 0 ? mid : -mid) * omega));
                 q = clamp(q, ivec2(0), isize - 1);
-                float reach;
+                float reach, sz;
+                bool beyond;
                 float hc = sample_horizon(q, p, n, v, gamma, side, side == 0 ? low0 : low1, falloff_mul,
-                                          falloff_add, size, reach);
+                                          falloff_add, size, reach, sz, beyond);
                 if (side == 0) hc0 = max(hc0, hc);
                 else hc1 = max(hc1, hc);
                 if (reach == 0.0) lo[side] = mid;

@@ -81,8 +81,7 @@
 // One guess a direction, the first that held, its points taken after the march: the AO pass 1.15x at 256² and
 // on the cornell-box at 512² (against the pass before it, one interleaved run; every guess's points taken in the
 // march cost 1.2-1.4x: llvmpipe's SIMD lanes pay for a branch any of them takes). Taking it behind samples
-// within R too: cornell-box +0.16 dB, not kept. gtao measured 24.30 / 25.42 -> 24.85 / 26.62 dB with it (0.5 R),
-// but at 1.8-1.9x its pass (the guess per side and its arrays in the march); not kept yet.
+// within R too: cornell-box +0.16 dB, not kept. gtao guesses it too (shaders/ao_gtao.frag).
 //
 // Split of u_samples: D = max(2, samples / 8) directions (opposite pairs), steps = samples / D: 8 -> 2x4,
 // 16 -> 2x8, 32 -> 4x8, 64 -> 8x8 (as for GTAO, a finer march beats more directions once the 4x4

@@ -65,7 +65,8 @@ def hbao_weighed_distance(
 
 
 HBAO_BEHIND_R = 1.0  # ao_hbao.frag: BEHIND_R
-BEHIND_DEPTH = 0.25  # ao_hbao.frag: BEHIND_DEPTH
+GTAO_BEHIND_R = 0.5  # ao_gtao.frag: BEHIND_R
+BEHIND_DEPTH = 0.25  # ao_hbao.frag, ao_gtao.frag: BEHIND_DEPTH
 
 
 def behind_points(
@@ -76,8 +77,8 @@ def behind_points(
     behind_depth: float = BEHIND_DEPTH,
     orthographic: bool = False,
 ) -> np.ndarray:
-    """The points, less p, that hbao raises a horizon with for the solid it guesses behind a sample beyond R
-    (ao_hbao.frag: raise_behind): ``h`` the sample less p, ``s`` its
+    """The points, less p, that hbao and gtao raise a horizon with for the solid they guess behind a sample
+    beyond R (ao_hbao.frag: raise_behind, ao_gtao.frag: behind_horizon): ``h`` the sample less p, ``s`` its
     camera-space point; packing.behind_span's span, its points evenly from t_in (excluded) to t_out; (0, 3)
     if none."""
     span = packing.behind_span(h, s, radius, behind_r, behind_depth, orthographic)

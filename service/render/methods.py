@@ -111,7 +111,8 @@ GTAO = Method(
     params={"radius_scale": 1.1875, "falloff": 0.05, "thickness": 0.5, "power": 1.125},
     denoiser="wide",  # its AO pass costs more: a wide iteration before the blur fits a third of it (denoise.WIDE)
     description="ground-truth-based AO (Jimenez et al. 2016, after XeGTAO): slices x 2 horizons (the step "
-    "where an occluder leaves R bisected), analytic cosine-weighted arc integral; slices x steps a side = "
+    "where an occluder leaves R bisected, a solid guessed behind one beyond R), analytic cosine-weighted arc "
+    "integral; slices x steps a side = "
     "1x4, 1x8, 2x8, 4x8 for 8/16/32/64 samples",
 )
 

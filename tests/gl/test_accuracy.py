@@ -45,12 +45,12 @@ MEASURED = {
         "spot/three-quarter": 0.0371,
         "stanford-bunny/front": 0.0596,
     },
-    "gtao": {  # likewise, then its thin-occluder guess halved edge-on (before: 0.0185, 0.0947, 0.1011, 0.0387, 0.0461)
-        "crease/front": 0.0162,
-        "sphere-floor/low": 0.0924,
-        "cornell/front": 0.0991,
-        "spot/three-quarter": 0.0359,
-        "stanford-bunny/front": 0.0453,
+    "gtao": {  # then the solid behind an occluder beyond R (before: 0.0162, 0.0924, 0.0991, 0.0359, 0.0453)
+        "crease/front": 0.0156,
+        "sphere-floor/low": 0.0574,
+        "cornell/front": 0.0895,
+        "spot/three-quarter": 0.025,
+        "stanford-bunny/front": 0.0368,
     },
     "ssrt": {  # medium at 4 rays (3 before: 0.0116, 0.0129, 0.0282, 0.0158, 0.03)
         "crease/front": 0.0098,
@@ -182,14 +182,15 @@ def test_gtao_beats_hemisphere_on_held_out_views_at_comparable_time(pipeline, vi
     # moves with the host, gtao's ALU-heavier pass more than the hemisphere's), hence 1.5 then; with the
     # horizon refinement (two more fetches a side, the AO pass 1.23x) 1.48x, hence 1.75. Since gtao's denoiser
     # runs a wide iteration before its blur (denoise.WIDE, a pass pair the hemisphere's does not: the frame
-    # 1.53x -> 1.59-1.73x), the AO passes are compared, without their denoisers: 1.59x, then 1.45-1.62x.
+    # 1.53x -> 1.59-1.73x), the AO passes are compared, without their denoisers: 1.59x, then 1.45-1.62x; with
+    # its guess of the solid behind an occluder beyond R (the AO pass 1.12-1.34x) 1.90x, hence 2.1.
     entries = auto.load_table()["classes"][auto.SOFTWARE]["entries"]
     ms = {
         e["method"]: e["ms"]
         for e in entries
         if not e["blur"] and e["preset"] == METHODS[e["method"]].default_preset and e["method"] in rmse
     }
-    assert ms["gtao"] <= 1.75 * ms["hemisphere"], ms
+    assert ms["gtao"] <= 2.1 * ms["hemisphere"], ms
 
 
 def test_rtao_converges_to_the_reference_with_rays(pipeline) -> None:
@@ -246,7 +247,9 @@ def test_gtao_keeps_the_walls_it_sees_edge_on(pipeline, monkeypatch) -> None:
     from a crease is not a slat. Against the guess in full (EDGE_FLOOR 1, as before), measured at 128²
     (RMSE): crease/front 0.0185 -> 0.0162, crease/grazing 0.0273 -> 0.0217, stairs/side 0.0394 -> 0.0376,
     cornell/front 0.1019 -> 0.0991, each less too open; what it costs, where a slat's side face is seen
-    edge-on: slats/front 0.1185 -> 0.1335 (1.13x)."""
+    edge-on: slats/front 0.1185 -> 0.1335 (1.13x). Since gtao guesses the solid behind an occluder beyond R,
+    which darkens some of the same walls: 0.0173 -> 0.0156, 0.0194 -> 0.0173, 0.0383 -> 0.0373, 0.0901 ->
+    0.0895 (its bias +0.0308 -> +0.0269), slats/front 0.1272 -> 0.1434."""
     monkeypatch.setitem(
         METHODS,
         "gtao-full-guess",
@@ -259,8 +262,8 @@ def test_gtao_keeps_the_walls_it_sees_edge_on(pipeline, monkeypatch) -> None:
         ratios[view] = now["rmse"] / before["rmse"]
         if view != "slats/front":
             assert now["bias"] < before["bias"], (view, now["bias"], before["bias"])
-    assert ratios["crease/front"] < 0.93 and ratios["crease/grazing"] < 0.88, ratios
-    assert ratios["stairs/side"] < 0.98 and ratios["cornell/front"] < 0.99, ratios
+    assert ratios["crease/front"] < 0.93 and ratios["crease/grazing"] < 0.94, ratios
+    assert ratios["stairs/side"] < 0.985 and ratios["cornell/front"] < 0.997, ratios
     assert ratios["slats/front"] < 1.2, ratios
 
 
@@ -298,17 +301,23 @@ def test_hbao_weighs_receding_walls_and_fades_slats(pipeline, monkeypatch) -> No
     assert ratios["stairs/side"] < 0.95 and ratios["slats/front"] < 0.88 and ratios["boxes/above"] < 1.03, ratios
 
 
-def test_hbao_guesses_the_solid_behind_an_occluder_beyond_r(pipeline, monkeypatch) -> None:
-    """hbao takes a sample beyond R as the front of a solid BEHIND_R x R deep (at most BEHIND_DEPTH of its depth)
-    and raises the horizon with its eye ray's part within R (shaders/packing.glsl: behind_span; its twin
-    horizon_weights.behind_points). Against no guess (BEHIND_R 0), measured at 128² (RMSE): sphere-floor/low
-    0.1055 -> 0.0859 (the contact shadow), cornell/front 0.1066 -> 0.0953, teapot/top 0.0466 -> 0.0253,
-    spot/low-left 0.0626 -> 0.0503; what it costs: the slats, thin, 0.0689 -> 0.0982 (too dark behind them),
-    crease-wide/grazing 0.0336 -> 0.0390."""
-    off = dataclasses.replace(METHODS["hbao"], name="hbao-no-solid-behind", defines=(("BEHIND_R", 0.0),))
-    monkeypatch.setitem(METHODS, off.name, off)
-    bounds = {"sphere-floor/low": 0.88, "cornell/front": 0.93, "teapot/top": 0.65, "spot/low-left": 0.85}
-    costs = {"slats/front": 1.5, "crease-wide/grazing": 1.22}
-    for view, most in {**bounds, **costs}.items():
-        ratio = _scored(pipeline, view, "hbao")["rmse"] / _scored(pipeline, view, off.name)["rmse"]
-        assert ratio < most, (view, ratio)
+def test_hbao_and_gtao_guess_the_solid_behind_an_occluder_beyond_r(pipeline, monkeypatch) -> None:
+    """hbao and gtao take a sample beyond R as the front of a solid BEHIND_R x R deep (hbao 1, gtao 0.5; at most
+    BEHIND_DEPTH of its depth) and raise the horizon with its eye ray's part within R (shaders/packing.glsl:
+    behind_span; its twin horizon_weights.behind_points). Against no guess (BEHIND_R 0), measured at 128²
+    (RMSE): hbao sphere-floor/low 0.1055 -> 0.0859 (the contact shadow), cornell/front 0.1066 -> 0.0953,
+    teapot/top 0.0466 -> 0.0253, spot/low-left 0.0626 -> 0.0503; what it costs: the slats, thin, 0.0689 ->
+    0.0982 (too dark behind them), crease-wide/grazing 0.0336 -> 0.0390. gtao: sphere-floor/low 0.0924 ->
+    0.0574, cornell/front 0.0991 -> 0.0895, teapot/top 0.0446 -> 0.0169, boxes/above 0.0541 -> 0.0429; the
+    slats 0.1335 -> 0.1434."""
+    bounds = {
+        "hbao": {"sphere-floor/low": 0.88, "cornell/front": 0.93, "teapot/top": 0.65, "spot/low-left": 0.85},
+        "gtao": {"sphere-floor/low": 0.7, "cornell/front": 0.94, "teapot/top": 0.45, "boxes/above": 0.84},
+    }
+    costs = {"hbao": {"slats/front": 1.5, "crease-wide/grazing": 1.22}, "gtao": {"slats/front": 1.12}}
+    for method in ("hbao", "gtao"):
+        off = dataclasses.replace(METHODS[method], name=f"{method}-no-solid-behind", defines=(("BEHIND_R", 0.0),))
+        monkeypatch.setitem(METHODS, off.name, off)
+        for view, most in {**bounds[method], **costs[method]}.items():
+            ratio = _scored(pipeline, view, method)["rmse"] / _scored(pipeline, view, off.name)["rmse"]
+            assert ratio < most, (method, view, ratio)

@@ -16,13 +16,15 @@ from service.render import methods
 
 SIZE = 128
 # (method, view): measured RMSE without / with the refinement, and the bias (> 0: too open)
-#   gtao crease 0.0281 / 0.0222 (+0.0095 / +0.0059), cornell 0.1124 / 0.1011 (+0.0612 / +0.0487)
+#   gtao crease 0.0281 / 0.0222 (+0.0095 / +0.0059), cornell 0.1124 / 0.1011 (+0.0612 / +0.0487); since its
+#   guess of the solid behind an occluder beyond R (shaders/ao_gtao.frag), which finds some of what the
+#   refinement found: crease 0.0172 / 0.0156 (+0.0042 / +0.0022), cornell 0.0907 / 0.0895 (+0.0309 / +0.0269)
 #   hbao crease 0.0369 / 0.0357 (+0.0135 / +0.0130), cornell 0.1210 / 0.1166 (+0.0734 / +0.0698)
 # The bound on the RMSE ratio sits half-way between the measured one and 1; the bias must fall by half of
 # what it fell.
 CASES = {
-    ("gtao", "crease/front"): (0.90, 0.0018),
-    ("gtao", "cornell/front"): (0.95, 0.006),
+    ("gtao", "crease/front"): (0.95, 0.001),
+    ("gtao", "cornell/front"): (0.994, 0.002),
     ("hbao", "crease/front"): (0.985, 0.0002),
     ("hbao", "cornell/front"): (0.985, 0.0018),
 }

@@ -153,7 +153,8 @@ def _noise_of(pipeline, method: str, shifts: int = 8) -> tuple[float, float]:
 # pattern that no longer differs from its 256-sample image (9-33 px band: gtao 9.9 -> 3.5, hbao 8.1 -> 3.2)
 # and, against the truth in that band, gtao's error fell on all four samples. hbao since guesses the solid behind
 # an occluder beyond R (shaders/ao_hbao.frag: raise_behind): the side walls beside the boxes now hold their
-# shadow, which it missed (the sample 20.8 -> 22.1 dB), and its noise with it: 4.0, 7.0 -> 4.2, 8.1.
+# shadow, which it missed (the sample 20.8 -> 22.1 dB), and its noise with it: 4.0, 7.0 -> 4.2, 8.1; gtao, which
+# guesses it too, 4.2, 6.1 -> 4.2, 5.8.
 MOTTLE_BOUND = {"gtao": (5.0, 7.0), "ssrt": (5.0, 5.4), "hbao": (5.0, 8.8), "hemisphere": (5.0, 4.4)}
 
 

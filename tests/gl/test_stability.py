@@ -63,7 +63,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "creases/corner": {
         "hemisphere": 0.0436,
         "hbao": 0.0461,
-        "gtao": 0.0314,
+        "gtao": 0.0298,
         "ssrt": 0.0229,
         "rtao": 0.0209,
         "default": 0.0196,
@@ -88,7 +88,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "joints/notched": {
         "hemisphere": 0.0463,
         "hbao": 0.0376,
-        "gtao": 0.0341,
+        "gtao": 0.0315,
         "ssrt": 0.0099,
         "rtao": 0.007,
         "default": 0.0077,
@@ -96,7 +96,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "joints/notched corner": {
         "hemisphere": 0.1077,
         "hbao": 0.1404,
-        "gtao": 0.1411,
+        "gtao": 0.1354,
         "ssrt": 0.0408,
         "rtao": 0.0139,
         "default": 0.0184,
@@ -104,7 +104,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "joints/joined": {
         "hemisphere": 0.0464,
         "hbao": 0.0376,
-        "gtao": 0.0341,
+        "gtao": 0.0315,
         "ssrt": 0.0098,
         "rtao": 0.0071,
         "default": 0.0077,
@@ -112,7 +112,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "joints/joined corner": {
         "hemisphere": 0.1078,
         "hbao": 0.1404,
-        "gtao": 0.1412,
+        "gtao": 0.1354,
         "ssrt": 0.022,
         "rtao": 0.0144,
         "default": 0.019,
@@ -120,7 +120,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "thin/fence": {
         "hemisphere": 0.0404,
         "hbao": 0.0446,
-        "gtao": 0.0449,
+        "gtao": 0.044,
         "ssrt": 0.0272,
         "rtao": 0.0238,
         "default": 0.0222,
@@ -129,7 +129,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "discontinuity": {
         "hemisphere": 0.0341,
         "hbao": 0.0321,
-        "gtao": 0.0291,
+        "gtao": 0.0281,
         "ssrt": 0.0178,
         "rtao": 0.0145,
         "default": 0.0204,
@@ -137,7 +137,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "discontinuity halo": {
         "hemisphere": 0.1379,
         "hbao": 0.1227,
-        "gtao": 0.1409,
+        "gtao": 0.1406,
         "ssrt": 0.0333,
         "rtao": 0.0312,
         "default": 0.0832,
@@ -145,7 +145,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "grazing/5deg": {
         "hemisphere": 0.0175,
         "hbao": 0.0159,
-        "gtao": 0.0082,
+        "gtao": 0.006,
         "ssrt": 0.0092,
         "rtao": 0.0068,
         "default": 0.006,
@@ -153,7 +153,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "grazing/5deg open min": {
         "hemisphere": 0.949,
         "hbao": 0.992,
-        "gtao": 0.992,
+        "gtao": 0.996,
         "ssrt": 1.0,
         "rtao": 1.0,
         "default": 1.0,
@@ -161,7 +161,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "grazing/10deg": {
         "hemisphere": 0.0186,
         "hbao": 0.0207,
-        "gtao": 0.0201,
+        "gtao": 0.0159,
         "ssrt": 0.0114,
         "rtao": 0.013,
         "default": 0.0138,
@@ -202,7 +202,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "depth/0.1": {  # hbao and gtao re-measured with depth_step_height (before: 0.1388, 0.1402)
         "hemisphere": 0.1272,
         "hbao": 0.1111,
-        "gtao": 0.1123,
+        "gtao": 0.1125,
         "ssrt": 0.1838,
         "rtao": 0.0236,
         "default": 0.0386,
@@ -211,7 +211,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "depth/1": {
         "hemisphere": 0.0446,
         "hbao": 0.0514,
-        "gtao": 0.0657,
+        "gtao": 0.0399,
         "ssrt": 0.0792,
         "rtao": 0.0251,
         "default": 0.0228,
@@ -222,7 +222,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "depth/100": {
         "hemisphere": 0.0624,
         "hbao": 0.0849,
-        "gtao": 0.1068,
+        "gtao": 0.086,
         "ssrt": 0.0302,
         "rtao": 0.0342,
         "default": 0.0594,
@@ -231,7 +231,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "depth/1000": {
         "hemisphere": 0.0701,
         "hbao": 0.0836,
-        "gtao": 0.0952,
+        "gtao": 0.0834,
         "ssrt": 0.0387,
         "rtao": 0.0309,
         "default": 0.0628,
@@ -240,7 +240,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "normals/fov90 camera": {
         "hemisphere": 0.0425,
         "hbao": 0.0734,
-        "gtao": 0.0607,
+        "gtao": 0.0401,
         "ssrt": 0.0216,
         "rtao": 0.0176,
         "default": 0.0148,
@@ -249,7 +249,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "normals/fov90 view": {
         "hemisphere": 0.0423,
         "hbao": 0.0732,
-        "gtao": 0.0605,
+        "gtao": 0.0388,
         "ssrt": 0.0231,
         "rtao": 0.0176,
         "default": 0.0148,
@@ -258,7 +258,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "normals/fov120 camera": {
         "hemisphere": 0.0204,
         "hbao": 0.0406,
-        "gtao": 0.0317,
+        "gtao": 0.0278,
         "ssrt": 0.0162,
         "rtao": 0.019,
         "default": 0.0142,
@@ -267,7 +267,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "normals/fov120 view": {
         "hemisphere": 0.0202,
         "hbao": 0.0405,
-        "gtao": 0.0318,
+        "gtao": 0.0267,
         "ssrt": 0.0159,
         "rtao": 0.019,
         "default": 0.0142,
@@ -276,7 +276,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "faceting/suzanne flat": {
         "hemisphere": 0.0759,
         "hbao": 0.0548,
-        "gtao": 0.0476,
+        "gtao": 0.046,
         "ssrt": 0.039,
         "rtao": 0.0224,
         "default": 0.0335,
@@ -284,7 +284,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "faceting/suzanne smooth": {
         "hemisphere": 0.0842,
         "hbao": 0.0597,
-        "gtao": 0.0542,
+        "gtao": 0.0533,
         "ssrt": 0.0401,
         "rtao": 0.0233,
         "default": 0.0357,
@@ -292,7 +292,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "faceting/icosphere flat": {
         "hemisphere": 0.0485,
         "hbao": 0.0699,
-        "gtao": 0.0785,
+        "gtao": 0.0541,
         "ssrt": 0.012,
         "rtao": 0.0106,
         "default": 0.0081,
@@ -300,7 +300,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "faceting/icosphere smooth": {
         "hemisphere": 0.0493,
         "hbao": 0.0692,
-        "gtao": 0.0791,
+        "gtao": 0.0544,
         "ssrt": 0.0123,
         "rtao": 0.0106,
         "default": 0.008,
@@ -308,7 +308,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "bad/degenerate": {
         "hemisphere": 0.0354,
         "hbao": 0.049,
-        "gtao": 0.0519,
+        "gtao": 0.0324,
         "ssrt": 0.0186,
         "rtao": 0.0195,
         "default": 0.0166,
@@ -316,7 +316,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "bad/duplicated": {
         "hemisphere": 0.0356,
         "hbao": 0.049,
-        "gtao": 0.052,
+        "gtao": 0.0324,
         "ssrt": 0.0186,
         "rtao": 0.0196,
         "default": 0.0166,
@@ -324,7 +324,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "bad/inverted": {
         "hemisphere": 0.0354,
         "hbao": 0.049,
-        "gtao": 0.0519,
+        "gtao": 0.0324,
         "ssrt": 0.0186,
         "rtao": 0.0195,
         "default": 0.0166,
@@ -332,7 +332,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "bad/mixed-winding": {
         "hemisphere": 0.0355,
         "hbao": 0.049,
-        "gtao": 0.0521,
+        "gtao": 0.0324,
         "ssrt": 0.0186,
         "rtao": 0.0196,
         "default": 0.0166,
@@ -340,7 +340,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "bad/open": {
         "hemisphere": 0.0586,
         "hbao": 0.0655,
-        "gtao": 0.0432,
+        "gtao": 0.0412,
         "ssrt": 0.0524,
         "rtao": 0.0236,
         "default": 0.0208,
@@ -348,7 +348,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "bad/non-manifold": {
         "hemisphere": 0.1321,
         "hbao": 0.1167,
-        "gtao": 0.0795,
+        "gtao": 0.0806,
         "ssrt": 0.0781,
         "rtao": 0.0231,
         "default": 0.0221,
@@ -357,7 +357,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "bad/zero-normals": {
         "hemisphere": 0.0354,
         "hbao": 0.049,
-        "gtao": 0.0519,
+        "gtao": 0.0324,
         "ssrt": 0.0186,
         "rtao": 0.0195,
         "default": 0.0166,
@@ -373,7 +373,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "cameras/near-cut": {
         "hemisphere": 0.0388,
         "hbao": 0.0424,
-        "gtao": 0.036,
+        "gtao": 0.0398,
         "ssrt": 0.0227,
         "rtao": 0.0234,
         "default": 0.0211,
@@ -381,7 +381,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "cameras/fov1": {
         "hemisphere": 0.0577,
         "hbao": 0.0688,
-        "gtao": 0.0663,
+        "gtao": 0.0647,
         "ssrt": 0.0303,
         "rtao": 0.0272,
         "default": 0.0295,
@@ -405,7 +405,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "cameras/wide-2048x8": {
         "hemisphere": 0.1315,
         "hbao": 0.1346,
-        "gtao": 0.135,
+        "gtao": 0.1346,
         "ssrt": 0.1359,
         "rtao": 0.0145,
         "default": 0.0131,
@@ -413,7 +413,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "cameras/tall-8x2048": {
         "hemisphere": 0.0976,
         "hbao": 0.0926,
-        "gtao": 0.0899,
+        "gtao": 0.0898,
         "ssrt": 0.0141,
         "rtao": 0.0058,
         "default": 0.0054,
@@ -421,7 +421,7 @@ MEASURED: dict[str, dict[str, float]] = {
     "temporal/flicker": {
         "hemisphere": 1.021,
         "hbao": 0.962,
-        "gtao": 1.26,
+        "gtao": 1.499,
         "ssrt": 1.576,
         "rtao": 1.256,
         "default": 1.351,
@@ -681,12 +681,12 @@ def test_thin_occluders_and_the_thickness_mitigation(measured) -> None:
     assert th["0"] > 2.5 * th["0.5"]  # without the compensation the wall behind the fence goes dark
 
 
-@pytest.mark.parametrize("method", ["hbao"])
+@pytest.mark.parametrize("method", ["hbao", "gtao"])
 def test_the_solid_guessed_behind_a_slat_holds_only_where_the_next_sample_agrees(pipeline, method, monkeypatch) -> None:
-    """hbao guesses a solid behind a sample beyond R (shaders/packing.glsl: behind_span) and keeps the guess
+    """hbao and gtao guess a solid behind a sample beyond R (shaders/packing.glsl: behind_span) and keep the guess
     only if the march's next sample is no deeper than where that solid ends (BEHIND_NEXT): behind a slat it is
     the wall far behind, so the slat stays thin. Measured on the fence at 256² (RMSE, always / as shipped /
-    no guess): hbao 0.0697 / 0.0629 / 0.0509."""
+    no guess): hbao 0.0697 / 0.0629 / 0.0509, gtao 0.0659 / 0.0567 / 0.0544."""
     always = dataclasses.replace(METHODS[method], name=f"{method}-always-behind", defines=(("BEHIND_NEXT", 0),))
     monkeypatch.setitem(METHODS, always.name, always)
     r = B.Runner(pipeline, size=256, rays=RAYS)

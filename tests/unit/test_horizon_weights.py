@@ -14,6 +14,7 @@ from service.render import packing
 from service.render.hemisphere import EDGE_DEPTH_SHARE as HEMI_EDGE_DEPTH_SHARE
 from service.render.horizon_weights import (
     BEHIND_DEPTH,
+    GTAO_BEHIND_R,
     GTAO_EDGE_FLOOR,
     HBAO_BEHIND_R,
     HBAO_EDGE_SHARE,
@@ -105,7 +106,9 @@ def test_the_twins_constants_are_the_shaders() -> None:
     assert float(re.search(r"#define THIN_GUESS ([0-9.]+)", hbao).group(1)) == HBAO_THIN_GUESS
     assert float(re.search(r"#define EDGE_SHARE ([0-9.]+)", hbao).group(1)) == HBAO_EDGE_SHARE
     assert float(re.search(r"#define BEHIND_R ([0-9.]+)", hbao).group(1)) == HBAO_BEHIND_R
-    assert float(re.search(r"#define BEHIND_DEPTH ([0-9.]+)", hbao).group(1)) == BEHIND_DEPTH
+    assert float(re.search(r"#define BEHIND_R ([0-9.]+)", gtao).group(1)) == GTAO_BEHIND_R
+    for shader in (hbao, gtao):
+        assert float(re.search(r"#define BEHIND_DEPTH ([0-9.]+)", shader).group(1)) == BEHIND_DEPTH
     packing_glsl = (shaders / "packing.glsl").read_text()
     assert f"const int BEHIND_POINTS = {packing.BEHIND_POINTS};" in packing_glsl
     hemisphere = (shaders / "ao_hemisphere.frag").read_text()
