@@ -82,7 +82,7 @@ bool behind_span(vec3 h, vec3 s, float radius, float thick_r, float thick_depth,
     return t_in < t_out;
 }
 // The depth where behind_span's solid would end (its t_out's point's z), cheaper: no square root; 1e30 (no solid,
-// nothing to hold) where the ray never comes within R of p.
+// nothing to hold) where the ray never comes within R of p. NumPy twin: packing.py's behind_end_z.
 float behind_end_z(vec3 h, vec3 s, float radius, float thick_r, float thick_depth) {
     vec3 d = ORTHOGRAPHIC == 1 ? vec3(0.0, 0.0, -1.0) : normalize(s);
     float tc = -dot(d, h);

@@ -236,6 +236,16 @@ def behind_span(
     return (d, t_in, t_out) if t_in < t_out else None
 
 
+def behind_end_z(h: np.ndarray, s: np.ndarray, radius: float, thick_r: float, thick_depth: float) -> float:
+    """packing.glsl's behind_end_z (perspective): the depth (camera z) where behind_span's solid would end, its
+    t_out point's, without the span's square root; 1e30 where s's eye ray never comes within R of p."""
+    d = s / np.linalg.norm(s)
+    tc = -float(d @ h)
+    if tc <= 0.0 or float(np.sum((h + tc * d) ** 2)) >= radius * radius:
+        return 1e30
+    return float(s[2]) + min(tc, thick_r * radius, thick_depth * -float(s[2])) * float(d[2])
+
+
 def texels_per_unit(depth: np.ndarray | float, scale: tuple[float, float], size: tuple[int, int]) -> np.ndarray:
     """Texels a camera-space unit spans at view ``depth`` in an image of ``size`` (W, H), the mean of the two
     axes (packing.glsl's texels_per_unit, averaged as its users average it; orthographic: depth 1)."""

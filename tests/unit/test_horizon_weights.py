@@ -163,3 +163,27 @@ def test_the_solid_behind_a_sample_beyond_r_is_its_eye_ray_within_r_and_the_gues
     # orthographic: the ray runs down -z
     ortho = behind_points(h, s, radius, orthographic=True)
     assert np.allclose(ortho[:, :2], h[:2]) and np.all(ortho[:, 2] < h[2])
+
+
+def test_the_end_of_the_solid_behind_is_the_spans_last_point() -> None:
+    """packing.behind_end_z (hbao's next-sample test, without the span's square root) is the depth of
+    behind_span's t_out point wherever the span exists, and 1e30 where the ray never comes within R."""
+    rng = np.random.default_rng(3)
+    radius, found = 0.5, 0
+    for _ in range(400):
+        p = np.array([*rng.uniform(-1, 1, 2), -rng.uniform(2, 6)])
+        s = p + rng.normal(0, 0.6, 3)
+        if s[2] >= -0.1:
+            continue
+        h = s - p
+        end = packing.behind_end_z(h, s, radius, HBAO_BEHIND_R, BEHIND_DEPTH)
+        span = packing.behind_span(h, s, radius, HBAO_BEHIND_R, BEHIND_DEPTH)
+        if span is not None:
+            d, _, t_out = span
+            assert end == pytest.approx(s[2] + t_out * d[2])
+            found += 1
+        d = s / np.linalg.norm(s)
+        tc = -(d @ h)
+        if tc <= 0 or np.sum((h + tc * d) ** 2) >= radius**2:
+            assert end == 1e30
+    assert found > 20
