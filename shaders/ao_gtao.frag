@@ -250,16 +250,9 @@ void main() {
                 // behind it (a slat's far side: the wall; hbao's test follows the eye ray, packing.glsl:
                 // behind_end_z: here the step's depth alone, fewer registers in the march); the first that held is
                 // taken after the march
-                float deeper = sz - min(BEHIND_R * radius, BEHIND_DEPTH * -sz);
-                if (side == 0) {
-                    cand.x = cand.x < 0.0 && pend.x >= 0.0 && (BEHIND_NEXT == 0 || sz >= pend_z.x) ? pend.x : cand.x;
-                    pend.x = beyond && cand.x < 0.0 ? s : -1.0;
-                    pend_z.x = deeper;
-                } else {
-                    cand.y = cand.y < 0.0 && pend.y >= 0.0 && (BEHIND_NEXT == 0 || sz >= pend_z.y) ? pend.y : cand.y;
-                    pend.y = beyond && cand.y < 0.0 ? s : -1.0;
-                    pend_z.y = deeper;
-                }
+                if (cand[side] < 0.0 && pend[side] >= 0.0 && (BEHIND_NEXT == 0 || sz >= pend_z[side])) cand[side] = pend[side];
+                pend[side] = beyond && cand[side] < 0.0 ? s : -1.0;
+                pend_z[side] = sz - min(BEHIND_R * radius, BEHIND_DEPTH * -sz);
                 if (hi[side] < 0.0) {  // before the first exit: track the interval to bisect
                     if (reach == 0.0) lo[side] = s;
                     else if (reach == 1.0) hi[side] = s;
