@@ -21,6 +21,17 @@
 // (tests/gl/test_jitter.py: the cornell-box's blotch 4.9 -> 6.1), the error in that band against the truth
 // fell on all four samples (cornell-box 19.0 -> 17.1).
 //
+// Slices drawn by their weight (IMPORTANCE; packing.glsl: slice_bins, slice_angle, with hbao): on a surface
+// seen at a slant |n_p| runs from near 0 to 1 over the half turn, so with one slice a pixel drawn evenly what
+// a pixel adds changed with its rotation as much as with its occluders. The slice angle is now drawn from the
+// density of 8 bins of |n_p| (the pixel's rotation its quantile) and weighs |n_p| over its bin's: about 1, the
+// same expectation. Measured against even slices: the noise on the cornell-box sample at 512² (one frame less
+// the mean of 8 with the tile rolled; RMS, the worst window's blotch, thousandths) 4.22, 5.77 -> 3.74, 4.70;
+// pooled at 256² (54 views, training / held-out) 24.81 / 26.54 -> 24.83 / 26.53 dB; the samples at 512²
+// (still-life / cornell-box / stairs / crease) 27.73 / 23.08 / 33.76 / 38.66 -> 27.69 / 23.05 / 33.83 / 38.51;
+// tests/gl/test_stability.py's depth clusters lower (at 10 units 0.074 -> 0.055 RMSE at 80²); the AO pass
+// 1.00-1.03x (256² chart views and the cornell-box at 512², interleaved against the shader before it).
+//
 // Thin-occluder compensation (XeGTAO's heuristic): the falloff distance scales the depth component of the
 // sample offset by (1 + thickness), so samples well in front of or behind the point (thin objects, other
 // surfaces) fade out sooner. Steps along a slice are distributed as s^power (power > 1 crowds them near
@@ -105,6 +116,9 @@ const float MIN_PROJECTED_NORMAL = 0.1;
 #endif
 #ifndef BEHIND_NEXT
 #define BEHIND_NEXT 1  // the guess holds only if the next sample is no deeper than its end (0: always; tests)
+#endif
+#ifndef IMPORTANCE
+#define IMPORTANCE 1  // the slices drawn by their weight (the header); 0: evenly (tests)
 #endif
 #ifndef REFINE
 #define REFINE 2  // bisection fetches a side (the header's refinement)
@@ -214,8 +228,18 @@ void main() {
 #ifdef BENT
     vec3 deficit = vec3(0.0);
 #endif
+    float wq[SLICE_BINS];  // |n_p| in bins: the density the slices are drawn from (packing.glsl: slice_bins)
+    float w_sum;
+    slice_bins(n, v, wq, w_sum);
     for (int i = 0; i < slices; ++i) {
+#if IMPORTANCE
+        float bin_w;
+        float phi = slice_angle(wq, w_sum, (float(i) + slice_noise) / float(slices), bin_w);
+        float wgt_mul = w_sum / float(SLICE_BINS) / bin_w;  // (its bin's density divides out: the header)
+#else
         float phi = (float(i) + slice_noise) / float(slices) * PI;
+        float wgt_mul = 1.0;
+#endif
         vec3 dir = vec3(cos(phi), sin(phi), 0.0);      // camera-space direction of the screen line
         vec2 omega = dir.xy * ppu * radius;             // texels from the pixel to the radius along the line
         vec3 ortho = dir - dot(dir, v) * v;             // in the slice plane, perpendicular to v
@@ -299,14 +323,14 @@ void main() {
         float sin_g = sin(gamma);
         float a0 = (cos_n + 2.0 * h0 * sin_g - cos(2.0 * h0 - gamma)) * 0.25;
         float a1 = (cos_n + 2.0 * h1 * sin_g - cos(2.0 * h1 - gamma)) * 0.25;
-        visibility += pn_len * (a0 + a1);
-        open += pn_len * (cos_n + gamma * sin_g);
+        visibility += wgt_mul * pn_len * (a0 + a1);
+        open += wgt_mul * pn_len * (cos_n + gamma * sin_g);
 #ifdef BENT
         // The occluded arcs' share of E[w]: the open arc's integral less the visible arc's.
         vec2 lost = slice_bent(gamma - HALF_PI, cos_n, sin_g) + slice_bent(gamma + HALF_PI, cos_n, sin_g)
                   - slice_bent(h0, cos_n, sin_g) - slice_bent(h1, cos_n, sin_g);
         vec3 o = ortho / max(length(ortho), 1e-12);
-        deficit += pn_len * (lost.x * v + lost.y * o);
+        deficit += wgt_mul * pn_len * (lost.x * v + lost.y * o);
 #endif
     }
     // 1 - E[|n_p| (open - visible)]: the occluded share, weighed as the integral weighs it (see the header)

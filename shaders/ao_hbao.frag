@@ -2,8 +2,9 @@
 // Horizon-based AO (Bavoil & Sainz 2008), reading only the packed G-buffer, estimating the project's
 // quantity AO = 1/pi ∫ V_R(w) max(0, n·w) dw.
 //
-// Directions: D screen-space directions, evenly spread and rotated per pixel by the 4x4 noise texture. Each
-// is marched over the radius projected at the pixel's depth (steps jittered from the 64x64 JITTER_TILE), and the
+// Directions: D screen-space directions in opposite pairs, the pairs drawn by their weight at the quantiles
+// the 4x4 noise texture rotates per pixel (below). Each is marched over the radius projected at the pixel's
+// depth (steps jittered from the 64x64 JITTER_TILE), and the
 // rebuilt surface points give the horizon: the highest elevation h above the tangent plane, measured as in
 // the classic HBAO inside the plane of the march (eye, pixel, direction) from its cut through the tangent
 // plane: sin h = n_p·H/|H|, n_p the unit normal projected into that plane - the plane of each sample
@@ -38,6 +39,16 @@
 // within the run-to-run noise). Exactly open where nothing occludes, as before. The noise from tile to tile
 // rose (tests/gl/test_jitter.py: the cornell-box's blotch 5.4 -> 6.4) and, against the truth, the crease
 // sample's 9-33 px band (5.2 -> 7.7: the floor just below the crease darker).
+// The pairs are drawn by that weight (IMPORTANCE; packing.glsl: slice_bins, slice_angle): on a surface seen at
+// a slant |n_p| runs from near 0 to 1 over the half turn, so with one pair a pixel drawn evenly what a pixel
+// adds changed with its rotation as much as with its occluders. A pair's angle is drawn from the density of
+// the same 8 bins (the pixel's rotation its quantile) and weighs |n_p| over its bin's: about 1, the same
+// expectation. Measured against even pairs: the noise on the cornell-box sample at 512² (one frame less the
+// mean of 8 with the tile rolled; RMS, the worst window's blotch, thousandths) 4.21, 8.18 -> 3.94, 5.94, its
+// side walls' grain 6.99 -> 6.79; pooled at 256² (54 views, training / held-out) 24.79 / 25.01 -> 24.85 /
+// 24.98 dB; the samples at 512² (still-life / cornell-box / stairs / crease) 26.97 / 22.10 / 26.12 / 32.46 ->
+// 26.97 / 22.07 / 26.12 / 32.43; the AO pass 0.92-1.01x (256² chart views and the cornell-box at 512²,
+// interleaved against the shader before it).
 //
 // Refinement (REFINE): uniform screen-space steps are sparse exactly where the horizon is made when an
 // occluder recedes in depth (a wall seen at a grazing angle packs all of R into a few texels beyond a crease),
@@ -108,7 +119,6 @@ layout(location = 1) out vec4 f_bent;
 
 const float PI = 3.14159265358979;
 const float MIN_PROJECTED_NORMAL = 0.1;  // see sample_sine
-const int WEIGHT_QUADRATURE = 8;  // azimuths of the expected direction weight (see the header)
 #ifndef THIN_GUESS
 #define THIN_GUESS 0.125  // the thin-occluder guess of the attenuation's distance (the header)
 #endif
@@ -123,6 +133,9 @@ const int WEIGHT_QUADRATURE = 8;  // azimuths of the expected direction weight (
 #endif
 #ifndef BEHIND_NEXT
 #define BEHIND_NEXT 1  // the guess holds only if the next sample is no deeper than its end (0: always; tests)
+#endif
+#ifndef IMPORTANCE
+#define IMPORTANCE 1  // the direction pairs drawn by their weight (the header); 0: evenly (tests)
 #endif
 #ifndef REFINE
 #define REFINE 2  // bisection fetches a direction (the header's refinement)
@@ -188,7 +201,8 @@ void main() {
     int dirs = max(min(u_samples, 2), u_samples / 8);
     int steps = max(u_samples / dirs, 1);
 
-    // Per-pixel rotation of the direction set: 16 distinct offsets within one direction's sector.
+    // Per-pixel rotation of the direction set: 16 distinct offsets within one direction's sector (evenly drawn;
+    // drawn by weight, u_rot below is its quantile).
     vec2 r = texelFetch(u_noise, px % 4, 0).rg * 2.0 - 1.0;
     float rot = atan(r.y, r.x) / float(dirs);
     float jitter = texelFetch(u_noise, px % JITTER_TILE, 0).b;  // methods.py: step_jitter
@@ -199,12 +213,29 @@ void main() {
     float inv_falloff = 1.0 / max(u_falloff, 1e-4);
     float inv_range = 1.0 / max(1.0 - u_bias, 1e-4);
 
+    // The expected weight of a direction, by a fixed quadrature over the half circle (|n_p| repeats after pi),
+    // whose bins the direction pairs are drawn from (packing.glsl: slice_bins; the header).
+    float wq[SLICE_BINS];
+    float w_sum;
+    slice_bins(n, v, wq, w_sum);
+    float mean_w = w_sum / float(SLICE_BINS);
+    int pairs = max(dirs / 2, 1);
+    float u_rot = atan(r.y, r.x) / (2.0 * PI) + 0.5;  // the tile's rotation, a fraction of the turn
+
     float occlusion = 0.0;
 #ifdef BENT
     vec3 deficit = vec3(0.0);
 #endif
     for (int i = 0; i < dirs; ++i) {
+#if IMPORTANCE
+        // pair i % pairs at quantile (i % pairs + u) / pairs of the bins' density, i >= pairs its other side
+        float bin_w;
+        float ang = slice_angle(wq, w_sum, fract((float(i % pairs) + u_rot) / float(pairs)), bin_w)
+                  + (i >= pairs ? PI : 0.0);
+#else
         float ang = rot + 2.0 * PI * float(i) / float(dirs);
+        float bin_w = mean_w;
+#endif
         vec3 dir = vec3(cos(ang), sin(ang), 0.0);   // camera-space direction of the screen line
         vec2 step_px = dir.xy * ppu * radius;        // texels from the pixel to the radius along it
         // The march lies in the plane through the eye, v and dir; elevations are measured inside such a
@@ -270,7 +301,8 @@ void main() {
             raise_horizon(sample_sine(h, dist, n, v, inv_range), weighed_distance(h, p, ts, q, size), radius, inv_falloff, sin_max, occ);
         }
 #endif
-        occlusion += pn_len * occ;
+        float wgt = pn_len * mean_w / bin_w;  // (IMPORTANCE: its bin's density divides out)
+        occlusion += wgt * occ;
 #ifdef BENT
         // Bent normal, per direction in closed form. In the march's half-plane, theta from the projected
         // normal n_p towards the tangent t on the march's side, the occluded arc is theta > pi/2 - h
@@ -283,17 +315,9 @@ void main() {
         float s2 = clamp(occ, 0.0, 1.0);
         float sh = sqrt(s2);
         float ch = sqrt(1.0 - s2);
-        deficit += pn_len * (2.0 / 3.0) * ((1.0 - ch * ch * ch) * t_hat + s2 * sh * np_hat);
+        deficit += wgt * (2.0 / 3.0) * ((1.0 - ch * ch * ch) * t_hat + s2 * sh * np_hat);
 #endif
     }
-    // The expected weight of a direction, by a fixed quadrature over the half circle (|n_p| repeats after pi).
-    float mean_w = 0.0;
-    for (int k = 0; k < WEIGHT_QUADRATURE; ++k) {
-        float a = (float(k) + 0.5) / float(WEIGHT_QUADRATURE) * PI;
-        vec3 axis = normalize(cross(vec3(cos(a), sin(a), 0.0), v));
-        mean_w += length(n - axis * dot(n, axis));
-    }
-    mean_w /= float(WEIGHT_QUADRATURE);
     f_ao = guided_ao(mean_w > 1e-4 ? clamp(1.0 - occlusion / (float(dirs) * mean_w), 0.0, 1.0) : 1.0, t);
 #ifdef BENT
     f_bent = vec4(bent_from_deficit(n, mean_w > 1e-4 ? deficit / (float(dirs) * mean_w) : vec3(0.0)), 0.0);

@@ -259,3 +259,44 @@ vec3 gbuffer_normal(vec4 t, ivec2 px, vec2 size, vec2 ndc_scale, vec2 ndc_offset
 vec3 bent_from_deficit(vec3 n, vec3 deficit) {
     return (2.0 / 3.0) * n - deficit;
 }
+
+// -- Slices drawn by their weight (hbao's direction pairs, gtao's slices; NumPy twin: horizon_weights.py's
+// slice_bins and slice_angle). Both weigh a slice of screen angle phi by |n_p|, the length of n projected into
+// the plane through v and phi, which on a surface seen at a slant runs from near 0 to 1 over the half turn: a
+// slice drawn evenly then carried a weight that changed with the pixel's rotation, and the 4x4 tile's 16
+// rotations a large spread (blotches on the cornell-box sample's side walls). Drawn from the density of
+// SLICE_BINS bins of |n_p| instead (each bin's |n_p| at its centre, piecewise constant), a slice weighs
+// |n_p| / its bin's, about 1: the same expectation (the bins' density divides out), less spread.
+const int SLICE_BINS = 8;
+
+// |n_p| at the bins' centres, (k + 0.5) / SLICE_BINS x pi, and their sum. The plane's normal is
+// cross(dir, v) = cos(a) A + sin(a) B with A = cross(x, v), B = cross(y, v), so each bin is a few products.
+void slice_bins(vec3 n, vec3 v, out float w[SLICE_BINS], out float w_sum) {
+    vec3 a = vec3(0.0, -v.z, v.y);
+    vec3 b = vec3(v.z, 0.0, -v.x);
+    float an = dot(a, n), bn = dot(b, n), aa = dot(a, a), bb = dot(b, b), ab = dot(a, b), nn = dot(n, n);
+    w_sum = 0.0;
+    for (int k = 0; k < SLICE_BINS; ++k) {
+        float ang = (float(k) + 0.5) / float(SLICE_BINS) * 3.14159265358979;
+        float c = cos(ang), s = sin(ang);
+        float num = c * an + s * bn;
+        float den = c * c * aa + s * s * bb + 2.0 * c * s * ab;
+        w[k] = sqrt(max(nn - num * num / max(den, 1e-12), 1e-8));  // (floored: every bin can be drawn)
+        w_sum += w[k];
+    }
+}
+
+// The slice angle in [0, pi) at quantile q in [0, 1) of the bins' density, and its bin's |n_p| (bin_w).
+// Branch-free: each bin below the target adds its share of a bin's width.
+float slice_angle(float w[SLICE_BINS], float w_sum, float q, out float bin_w) {
+    float target = q * w_sum;
+    float cum = 0.0;
+    float bins = 0.0;
+    bin_w = w[0];
+    for (int k = 0; k < SLICE_BINS; ++k) {
+        bins += clamp((target - cum) / w[k], 0.0, 1.0);
+        if (target >= cum) bin_w = w[k];
+        cum += w[k];
+    }
+    return bins / float(SLICE_BINS) * 3.14159265358979;
+}

@@ -2,7 +2,8 @@
 tests: a pixel marches one screen direction pair (hbao) or one slice (gtao) at its 16-sample preset, so what
 it adds is divided by the weight a direction has on average, not by its own (which would cancel); and how
 far hbao's attenuation weighs a sample (both thin-occluder guesses share packing.py's edge_on_share, gtao's
-with GTAO_EDGE_FLOOR); and the points of hbao's guess of the solid behind a sample beyond R.
+with GTAO_EDGE_FLOOR); and the points of hbao's guess of the solid behind a sample beyond R; and how both
+draw their slices' angles from the density of |n_p| (packing.glsl: slice_bins, slice_angle).
 
 Camera space; ``v`` the unit vector from the point to the eye, ``n`` the unit normal, ``phi`` the screen
 angle of a direction (dir = (cos phi, sin phi, 0)), as the shaders take them."""
@@ -13,7 +14,7 @@ import numpy as np
 
 from service.render import packing
 
-HBAO_WEIGHT_QUADRATURE = 8  # ao_hbao.frag: WEIGHT_QUADRATURE
+SLICE_BINS = 8  # packing.glsl: SLICE_BINS, hbao's quadrature of the mean weight and both methods' slice density
 
 
 def projected_normal(n: np.ndarray, v: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -38,11 +39,34 @@ def gtao_open_weight(n: np.ndarray, v: np.ndarray, phi: np.ndarray) -> np.ndarra
     return length * (np.cos(gamma) + gamma * np.sin(gamma))
 
 
-def hbao_mean_weight(n: np.ndarray, v: np.ndarray, count: int = HBAO_WEIGHT_QUADRATURE) -> float:
+def hbao_mean_weight(n: np.ndarray, v: np.ndarray, count: int = SLICE_BINS) -> float:
     """The mean of |n_p| over the screen directions by ao_hbao.frag's quadrature: ``count`` azimuths at
     (k + 0.5) / count x pi (|n_p| repeats after pi)."""
     phi = (np.arange(count) + 0.5) / count * np.pi
     return float(projected_normal(n, v, phi)[0].mean())
+
+
+def slice_bins(n: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(SLICE_BINS,) |n_p| at the bins' centres (k + 0.5) / SLICE_BINS x pi as packing.glsl's slice_bins
+    takes it: the plane's normal cross(dir, v) = cos(a) cross(x, v) + sin(a) cross(y, v), floored at 1e-4."""
+    a = np.array([0.0, -v[2], v[1]])
+    b = np.array([v[2], 0.0, -v[0]])
+    ang = (np.arange(SLICE_BINS) + 0.5) / SLICE_BINS * np.pi
+    c, s = np.cos(ang), np.sin(ang)
+    num = c * (a @ n) + s * (b @ n)
+    den = c * c * (a @ a) + s * s * (b @ b) + 2 * c * s * (a @ b)
+    return np.sqrt(np.maximum(n @ n - num * num / np.maximum(den, 1e-12), 1e-8))
+
+
+def slice_angle(w: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(phi in [0, pi), its bin's |n_p|) at quantiles ``q`` in [0, 1) of the bins' piecewise-constant density
+    ``w`` (packing.glsl: slice_angle): a slice there weighs |n_p(phi)| / that bin's |n_p| x their mean."""
+    q = np.asarray(q, dtype=np.float64)
+    cum = np.concatenate([[0.0], np.cumsum(w)])
+    target = q[..., None] * cum[-1]
+    bins = np.clip((target - cum[:-1]) / w, 0.0, 1.0).sum(-1)
+    k = np.clip((target >= cum[:-1]).sum(-1) - 1, 0, SLICE_BINS - 1)
+    return bins / SLICE_BINS * np.pi, w[k]
 
 
 GTAO_EDGE_FLOOR = 0.5  # ao_gtao.frag: EDGE_FLOOR

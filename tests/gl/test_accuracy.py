@@ -38,19 +38,19 @@ MEASURED = {
         "spot/three-quarter": 0.0309,
         "stanford-bunny/front": 0.0604,
     },
-    "hbao": {  # then the solid behind an occluder beyond R (before: 0.0279, 0.1055, 0.1066, 0.0452, 0.0638)
-        "crease/front": 0.0282,
-        "sphere-floor/low": 0.0862,
-        "cornell/front": 0.0954,
-        "spot/three-quarter": 0.0371,
-        "stanford-bunny/front": 0.0596,
+    "hbao": {  # then its slices drawn by their weight (before: 0.0282, 0.0862, 0.0954, 0.0371, 0.0596)
+        "crease/front": 0.0281,
+        "sphere-floor/low": 0.0869,
+        "cornell/front": 0.0956,
+        "spot/three-quarter": 0.0382,
+        "stanford-bunny/front": 0.0605,
     },
-    "gtao": {  # then the solid behind an occluder beyond R (before: 0.0162, 0.0924, 0.0991, 0.0359, 0.0453)
-        "crease/front": 0.0156,
-        "sphere-floor/low": 0.0574,
-        "cornell/front": 0.0895,
-        "spot/three-quarter": 0.025,
-        "stanford-bunny/front": 0.0368,
+    "gtao": {  # then its slices drawn by their weight (before: 0.0156, 0.0574, 0.0895, 0.025, 0.0368)
+        "crease/front": 0.0158,
+        "sphere-floor/low": 0.0585,
+        "cornell/front": 0.0899,
+        "spot/three-quarter": 0.0249,
+        "stanford-bunny/front": 0.0367,
     },
     "ssrt": {  # medium at 4 rays (3 before: 0.0116, 0.0129, 0.0282, 0.0158, 0.03)
         "crease/front": 0.0098,

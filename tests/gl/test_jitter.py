@@ -5,6 +5,7 @@ fewer blotches."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -115,7 +116,8 @@ def _noise_of(pipeline, method: str, shifts: int = 8) -> tuple[float, float]:
     jitter follows the pixel, packing.glsl's tile_jitter, so for ssrt the rotations alone), in
     thousandths over the surface 16 pixels in from its edges: the RMS, and the worst 33-pixel window's RMS of
     the noise's 9-33 pixel band (blotches)."""
-    job = sample_job("cornell-box", 512, method)
+    # (params: the method's own; a variant a test registers has no program checked at start-up to look them up in)
+    job = dataclasses.replace(sample_job("cornell-box", 512, method), params={})
     tile = methods.noise_tile()
     rng = np.random.default_rng(7)
     frames = []
@@ -154,11 +156,36 @@ def _noise_of(pipeline, method: str, shifts: int = 8) -> tuple[float, float]:
 # and, against the truth in that band, gtao's error fell on all four samples. hbao since guesses the solid behind
 # an occluder beyond R (shaders/ao_hbao.frag: raise_behind): the side walls beside the boxes now hold their
 # shadow, which it missed (the sample 20.8 -> 22.1 dB), and its noise with it: 4.0, 7.0 -> 4.2, 8.1; gtao, which
-# guesses it too, 4.2, 6.1 -> 4.2, 5.8.
-MOTTLE_BOUND = {"gtao": (5.0, 7.0), "ssrt": (5.0, 5.4), "hbao": (5.0, 8.8), "hemisphere": (5.0, 4.4)}
+# guesses it too, 4.2, 6.1 -> 4.2, 5.8. Both since draw their slices from the density of |n_p| (packing.glsl:
+# slice_angle; test below): hbao 4.2, 8.2 -> 3.9, 5.9, gtao 4.2, 5.8 -> 3.7, 4.7.
+MOTTLE_BOUND = {"gtao": (4.3, 5.3), "ssrt": (5.0, 5.4), "hbao": (4.5, 6.6), "hemisphere": (5.0, 4.4)}
 
 
 @pytest.mark.parametrize("method", sorted(MOTTLE_BOUND))
 def test_little_mottle_is_left_on_the_cornell_box(pipeline, method: str) -> None:
     rms, blotch = _noise_of(pipeline, method)
     assert rms < MOTTLE_BOUND[method][0] and blotch < MOTTLE_BOUND[method][1], (rms, blotch)
+
+
+@pytest.mark.parametrize("method", ["hbao", "gtao"])
+def test_slices_drawn_by_their_weight_leave_fewer_blotches(pipeline, method: str, monkeypatch) -> None:
+    """hbao's direction pairs and gtao's slices weigh |n_p|, which on the cornell-box sample's side walls (seen
+    at a slant) runs from near 0 to 1 over the half turn; drawn evenly, one pair or slice a pixel, the weight
+    changed with the tile's rotation. Drawn from its density (packing.glsl: slice_angle), a slice weighs about
+    1: the same answer, less noise. Measured against evenly drawn (IMPORTANCE 0; RMS, the worst window's
+    blotch, thousandths): hbao 4.21, 8.18 -> 3.94, 5.94; gtao 4.22, 5.77 -> 3.74, 4.70; the sample's mean AO
+    within 0.001 of it."""
+    even = dataclasses.replace(
+        methods.METHODS[method],
+        name=f"{method}-even-slices",
+        defines=(*methods.METHODS[method].defines, ("IMPORTANCE", 0)),
+    )
+    monkeypatch.setitem(methods.METHODS, even.name, even)
+    rms, blotch = _noise_of(pipeline, method)
+    rms_even, blotch_even = _noise_of(pipeline, even.name)
+    assert rms < 0.97 * rms_even and blotch < 0.86 * blotch_even, (rms, blotch, rms_even, blotch_even)
+    drawn, evenly = (
+        pipeline.render(dataclasses.replace(sample_job("cornell-box", 512, m), params={})) for m in (method, even.name)
+    )
+    surface = packing.unpack_mask(drawn.gbuffer)
+    assert abs(ao_of(drawn)[surface].mean() - ao_of(evenly)[surface].mean()) < 0.002

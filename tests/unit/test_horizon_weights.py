@@ -1,6 +1,7 @@
 """The weights the horizon methods divide by (service/render/horizon_weights.py, the shaders' twin): gtao's
 open-hemisphere term averages exactly 1 over the slice angle, and hbao's 8-azimuth mean of |n_p| is close to
-the true mean, so that a 16-sample pixel (one pair, one slice) adds its share of the integral."""
+the true mean, so that a 16-sample pixel (one pair, one slice) adds its share of the integral; and the slices
+drawn from the bins of |n_p| keep that expectation with less spread."""
 
 from __future__ import annotations
 
@@ -19,12 +20,14 @@ from service.render.horizon_weights import (
     HBAO_BEHIND_R,
     HBAO_EDGE_SHARE,
     HBAO_THIN_GUESS,
-    HBAO_WEIGHT_QUADRATURE,
+    SLICE_BINS,
     behind_points,
     gtao_open_weight,
     hbao_mean_weight,
     hbao_weighed_distance,
     projected_normal,
+    slice_angle,
+    slice_bins,
 )
 from service.render.packing import edge_on_share
 
@@ -101,7 +104,8 @@ def test_the_twins_constants_are_the_shaders() -> None:
     shaders = Path(__file__).resolve().parents[2] / "shaders"
     hbao = (shaders / "ao_hbao.frag").read_text()
     gtao = (shaders / "ao_gtao.frag").read_text()
-    assert re.search(rf"const int WEIGHT_QUADRATURE = {HBAO_WEIGHT_QUADRATURE};", hbao)
+    for shader in (hbao, gtao):
+        assert "slice_bins(n, v, wq, w_sum);" in shader and "#define IMPORTANCE 1" in shader
     assert float(re.search(r"#define EDGE_FLOOR ([0-9.]+)", gtao).group(1)) == GTAO_EDGE_FLOOR
     assert float(re.search(r"#define THIN_GUESS ([0-9.]+)", hbao).group(1)) == HBAO_THIN_GUESS
     assert float(re.search(r"#define EDGE_SHARE ([0-9.]+)", hbao).group(1)) == HBAO_EDGE_SHARE
@@ -111,6 +115,7 @@ def test_the_twins_constants_are_the_shaders() -> None:
         assert float(re.search(r"#define BEHIND_DEPTH ([0-9.]+)", shader).group(1)) == BEHIND_DEPTH
     packing_glsl = (shaders / "packing.glsl").read_text()
     assert f"const int BEHIND_POINTS = {packing.BEHIND_POINTS};" in packing_glsl
+    assert f"const int SLICE_BINS = {SLICE_BINS};" in packing_glsl
     hemisphere = (shaders / "ao_hemisphere.frag").read_text()
     assert float(re.search(r"#define EDGE_DEPTH_SHARE ([0-9.]+)", hemisphere).group(1)) == HEMI_EDGE_DEPTH_SHARE
 
@@ -187,3 +192,42 @@ def test_the_end_of_the_solid_behind_is_the_spans_last_point() -> None:
         if tc <= 0 or np.sum((h + tc * d) ** 2) >= radius**2:
             assert end == 1e30
     assert found > 20
+
+
+@pytest.mark.parametrize("tilt", [0.0, 0.8, 1.45])
+def test_the_slice_bins_are_the_projected_normal_at_their_centres(tilt: float) -> None:
+    for azimuth in (0.0, 0.7, 2.0):
+        n, v = _frame(tilt, azimuth, 0.4)
+        centres = (np.arange(SLICE_BINS) + 0.5) / SLICE_BINS * np.pi
+        assert slice_bins(n, v) == pytest.approx(np.maximum(projected_normal(n, v, centres)[0], 1e-4), abs=1e-9)
+        assert slice_bins(n, v).mean() == pytest.approx(hbao_mean_weight(n, v), abs=1e-9)
+
+
+def test_slices_drawn_by_their_weight_keep_the_expectation_with_less_spread() -> None:
+    """packing.glsl's slice_angle: the quantiles of the bins' density, each slice weighed by |n_p| over its
+    bin's. For a surface seen at a slant with the occlusion on one side, the mean over the quantiles is the
+    evenly drawn slices' weighted mean (what ao_hbao.frag and ao_gtao.frag estimate); at the 4x4 tile's 16
+    rotations, one slice a pixel, the estimates spread far less."""
+    n, v = _frame(1.3, 0.4, 0.3)
+    w = slice_bins(n, v)
+    share = lambda phi: (np.cos(phi - 0.5) > 0.3).astype(float)  # noqa: E731 (the slices towards an occluder)
+    q = (np.arange(200000) + 0.5) / 200000
+    phi, bin_w = slice_angle(w, q)
+    assert np.all(np.diff(phi) >= 0) and 0.0 <= phi[0] < 1e-4 and np.pi - 1e-4 < phi[-1] <= np.pi
+    pn = projected_normal(n, v, phi)[0]
+    drawn = (pn / bin_w * w.mean() * share(phi)).mean()
+    pn_even = projected_normal(n, v, FINE)[0]
+    assert drawn == pytest.approx((pn_even * share(FINE)).mean(), abs=2e-4)
+    # per rotation: what one slice adds (divided by the mean weight, as the shaders divide)
+    u = (np.arange(16) + 0.5) / 16
+    phi16, bin16 = slice_angle(w, u)
+    drawn16 = projected_normal(n, v, phi16)[0] / bin16 * w.mean() * share(phi16) / w.mean()
+    even16 = projected_normal(n, v, u * np.pi)[0] * share(u * np.pi) / w.mean()
+    # measured: the spread 0.62 evenly, 0.49 drawn (what is left is the occluder's side, not the weight)
+    assert drawn16.std() < 0.85 * even16.std(), (drawn16.std(), even16.std())
+    # where nothing but the weight varies (the whole circle occluded), a drawn slice weighs about its bin's
+    # share (measured: spread 0.08, at most 0.23 off 1 where |n_p| turns fastest within a bin) where evenly
+    # drawn ones weigh 0.41 .. 1.46 (spread 0.37)
+    whole = projected_normal(n, v, phi16)[0] / bin16
+    even = projected_normal(n, v, u * np.pi)[0] / w.mean()
+    assert whole.std() < 0.1 and np.abs(whole - 1).max() < 0.3 and even.std() > 0.3, (whole.std(), even.std())
