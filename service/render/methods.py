@@ -195,6 +195,16 @@ def noise_texture(size: int = 4, seed: int = 1234) -> np.ndarray:
 # but gtao's stairs, +1%); two other draws of the order: within 0.4 of these but hbao's cornell-box (5.9, 7.1).
 # Pooled PSNR at 256² (54 views, training / held-out): the hemisphere 23.547 / 23.979 -> 23.542 / 23.977 dB,
 # hbao 23.817 / 23.431 -> 23.828 / 23.429, gtao 24.158 / 24.787 -> 24.182 / 24.768.
+# Within a block the jitters were then 16 consecutive R2 values along the curve, paired with the rotations in
+# no particular order; they are now a lattice of 1/16 paired as Hammersley's set (step_jitter), so that each
+# quarter of the rotations meets each quarter of the jitters, and the super-tile shifts it by u / 16. The
+# noise on the cornell-box sample at 512² (tests/gl/test_jitter.py: _noise_of; RMS, the worst window's blotch,
+# thousandths; and, as a spread, three other draws of the super-tiles' order, before / after): the hemisphere
+# 4.52, 3.80 -> 4.04, 3.32 (3.83-4.05 -> 3.43-3.51), hbao 3.94, 5.94 -> 3.64, 5.25 (5.10-6.58 -> 4.39-5.45),
+# gtao 3.74, 4.70 -> 3.73, 4.60 (4.70-6.08 -> 4.82-6.01); the side walls' streak coherence, grain and streaks
+# (its tests) the hemisphere 0.552, 7.89, 6.58 -> 0.550, 7.80, 6.49, hbao 0.409, 6.79, 5.48 -> 0.404, 6.85, 5.56,
+# gtao 0.263, 6.90, 5.73 -> 0.214, 7.02, 5.87; pooled PSNR at 256² within 0.02 dB, the four samples at 512²
+# within 0.1 dB (docs/samples.md).
 JITTER_TILE = 64
 SUPER_TILE = 8  # the stratified jitter's super-tile: two 4x4 blocks a side
 _R2_A2 = 0.5698402909980532  # the plastic constant's R2 sequence, second coordinate (Roberts 2018)
@@ -218,22 +228,43 @@ def _hilbert_index(x: np.ndarray, y: np.ndarray, n: int) -> np.ndarray:
     return d
 
 
+def _bit_reversed(i: np.ndarray, bits: int) -> np.ndarray:
+    out = np.zeros_like(i)
+    for b in range(bits):
+        out |= ((i >> b) & 1) << (bits - 1 - b)
+    return out
+
+
+def rotation_ranks() -> np.ndarray:
+    """(4, 4) rank 0..15 of each pixel's rotation angle in the 4x4 tile (:func:`noise_texture`, as decoded)."""
+    r = noise_texture().astype(np.float64) / 255 * 2 - 1
+    angle = np.mod(np.arctan2(r[..., 1], r[..., 0]), 2 * np.pi).ravel()
+    ranks = np.empty(16, dtype=np.int64)
+    ranks[np.argsort(angle)] = np.arange(16)
+    return ranks.reshape(4, 4)
+
+
 def step_jitter(size: int = JITTER_TILE, seed: int = 1234) -> np.ndarray:
-    """(size, size) step jitter in [0, 1) for pixel [y % size, x % size]: in each 8x8 super-tile's first 4x4
-    block the R2 sequence along a Hilbert curve (as XeGTAO draws its noise), so that neighbouring pixels,
-    consecutive on the curve, take well-spread values; its other three blocks the same values shifted by
-    1/4, 2/4 and 3/4, in an order drawn per super-tile (fixed by ``seed``), so that the four pixels of a
-    rotation there take four stratified values, and no two blocks repeat."""
-    y, x = np.mgrid[0:size, 0:size]
-    r2 = np.mod(0.5 + _hilbert_index(x, y, size) * _R2_A2, 1.0)
+    """(size, size) step jitter in [0, 1) for pixel [y % size, x % size]. In each 4x4 block the 16 values are
+    a lattice of 1/16 paired with the block's rotations as Hammersley's set: the rotation of rank r takes the
+    stratum whose index is r's 4 bits reversed, so that each 1/4 of the rotations (in angle) meets each 1/4 of
+    the jitters once (as each 1/2 x 1/8, 1/8 x 1/2, ...), and a block averages the (rotation, jitter) plane
+    evenly. Each 8x8 super-tile shifts its lattice by u / 16 (the R2 sequence along a Hilbert curve over the
+    super-tiles, as XeGTAO draws its noise), and its four blocks by 0, 1/4, 2/4 and 3/4 more, in an order
+    drawn per super-tile (fixed by ``seed``), so that the four pixels of a rotation there take four stratified
+    values, and no two blocks repeat."""
+    strata = _bit_reversed(rotation_ranks(), 4) / 16.0
+    n = size // SUPER_TILE
+    sy, sx = np.mgrid[0:n, 0:n]
+    shift = np.mod(0.5 + _hilbert_index(sx, sy, n) * _R2_A2, 1.0) / 16.0
     rng = np.random.default_rng(seed)
     half = SUPER_TILE // 2
-    out = np.empty_like(r2)
-    for sy in range(0, size, SUPER_TILE):
-        for sx in range(0, size, SUPER_TILE):
-            block = r2[sy : sy + half, sx : sx + half]
+    out = np.empty((size, size))
+    for ty in range(n):
+        for tx in range(n):
             for (dy, dx), k in zip(((0, 0), (0, half), (half, 0), (half, half)), rng.permutation(4), strict=True):
-                out[sy + dy : sy + dy + half, sx + dx : sx + dx + half] = np.mod(block + k / 4, 1.0)
+                y, x = ty * SUPER_TILE + dy, tx * SUPER_TILE + dx
+                out[y : y + half, x : x + half] = np.mod(strata + shift[ty, tx] + k / 4, 1.0)
     return out
 
 

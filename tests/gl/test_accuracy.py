@@ -30,27 +30,29 @@ METHODS_SCORED = ("hemisphere", "hbao", "gtao", "ssrt", "rtao")
 
 # RMSE measured at 128x128 with the tuned defaults (denoiser on), per method and view; `python -m
 # tests.test_accuracy` re-measures.
+# The hemisphere's, hbao's and gtao's re-measured with the jitter paired with the rotations as Hammersley's set
+# (methods.step_jitter): within 2% but gtao's spot (0.0249 -> 0.0258) and crease (0.0158 -> 0.0161).
 MEASURED = {
     "hemisphere": {  # its range check halved edge-on (before: 0.0392, 0.0452, 0.1228, 0.0313, 0.0605)
-        "crease/front": 0.0309,
+        "crease/front": 0.031,
         "sphere-floor/low": 0.0449,
-        "cornell/front": 0.1076,
-        "spot/three-quarter": 0.0309,
+        "cornell/front": 0.1081,
+        "spot/three-quarter": 0.0314,
         "stanford-bunny/front": 0.0604,
     },
     "hbao": {  # then its slices drawn by their weight (before: 0.0282, 0.0862, 0.0954, 0.0371, 0.0596)
-        "crease/front": 0.0281,
-        "sphere-floor/low": 0.0869,
-        "cornell/front": 0.0956,
-        "spot/three-quarter": 0.0382,
+        "crease/front": 0.0283,
+        "sphere-floor/low": 0.086,
+        "cornell/front": 0.0953,
+        "spot/three-quarter": 0.037,
         "stanford-bunny/front": 0.0605,
     },
     "gtao": {  # then its slices drawn by their weight (before: 0.0156, 0.0574, 0.0895, 0.025, 0.0368)
-        "crease/front": 0.0158,
-        "sphere-floor/low": 0.0585,
-        "cornell/front": 0.0899,
-        "spot/three-quarter": 0.0249,
-        "stanford-bunny/front": 0.0367,
+        "crease/front": 0.0161,
+        "sphere-floor/low": 0.0583,
+        "cornell/front": 0.0886,
+        "spot/three-quarter": 0.0258,
+        "stanford-bunny/front": 0.0365,
     },
     "ssrt": {  # medium at 4 rays (3 before: 0.0116, 0.0129, 0.0282, 0.0158, 0.03)
         "crease/front": 0.0098,

@@ -188,8 +188,9 @@ def test_glsl_view_decoding_agrees_with_the_camera_one_where_both_are_exact(pipe
         for enc in ("camera", "view")
     )
     d = np.abs(a.astype(int) - b.astype(int))
-    # measured: mean 0.1-0.3 codes; the hemisphere's binary depth tests flip on a few pixels
-    assert d.mean() < 1.0 and np.percentile(d, 99) <= 12, (d.mean(), np.percentile(d, 99))
+    # measured: mean 0.1-0.3 codes; the hemisphere's binary depth tests flip on a few pixels, one of its 16
+    # samples 16 codes (the 99th percentile 15 since its jitter's pairing, methods.step_jitter; 12 before)
+    assert d.mean() < 1.0 and np.percentile(d, 99) <= 16, (d.mean(), np.percentile(d, 99))
 
 
 def test_octahedral_normals_in_two_16_bit_halves() -> None:
