@@ -99,7 +99,8 @@ HBAO = Method(
     params={"bias": 0.0, "radius_scale": 1.0, "falloff": 0.2375, "power": 0.75},
     denoiser="nine",  # the blur's 9 taps where R spans many texels, against its grain (denoise.NINE)
     description="horizon-based AO (Bavoil & Sainz 2008), cosine-weighted: 1 - sin² of the horizon per "
-    "direction (the step where an occluder leaves R bisected, a solid guessed behind one beyond R); "
+    "direction (the pairs drawn by their weight, the step where an occluder leaves R bisected, a solid guessed "
+    "behind one beyond R); "
     "directions x steps = 2x4, 2x8, 4x8, 8x8 for 8/16/32/64 samples",
 )
 
@@ -110,7 +111,8 @@ GTAO = Method(
     default_preset="medium",
     params={"radius_scale": 1.1875, "falloff": 0.05, "thickness": 0.5, "power": 1.125},
     denoiser="wide",  # its AO pass costs more: a wide iteration before the blur fits a third of it (denoise.WIDE)
-    description="ground-truth-based AO (Jimenez et al. 2016, after XeGTAO): slices x 2 horizons (the step "
+    description="ground-truth-based AO (Jimenez et al. 2016, after XeGTAO): slices drawn by their weight x 2 "
+    "horizons (the step "
     "where an occluder leaves R bisected, a solid guessed behind one beyond R), analytic cosine-weighted arc "
     "integral; slices x steps a side = "
     "1x4, 1x8, 2x8, 4x8 for 8/16/32/64 samples",
