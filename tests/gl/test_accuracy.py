@@ -164,35 +164,37 @@ def test_rtao_keeps_concave_creases_dark(pipeline, view: str, ao_scale: float) -
 REAL_HELD_OUT = ("stanford-bunny", "teapot", "rocker-arm")
 
 
+def _hemisphere_given_gtaos_time() -> tuple[str, int]:
+    """The hemisphere's cheapest preset whose frame (method_table.json, denoiser on, full resolution) takes at
+    least gtao's default one's (its ultra if none does), and its samples."""
+    entries = auto.load_table()["classes"][auto.SOFTWARE]["entries"]
+    full = [e for e in entries if e["blur"] and e["resolution"] == "full"]
+    gtao_ms = next(e["ms"] for e in full if e["method"] == "gtao" and e["preset"] == METHODS["gtao"].default_preset)
+    hemi = sorted((e for e in full if e["method"] == "hemisphere"), key=lambda e: e["ms"])
+    pick = next((e for e in hemi if e["ms"] >= gtao_ms), hemi[-1])
+    return pick["preset"], pick["samples"]
+
+
 @pytest.mark.parametrize("views", ["procedural", "all"])
 def test_gtao_beats_hemisphere_on_held_out_views_at_comparable_time(pipeline, views: str) -> None:
-    """On the held-out procedural scenes (always; measured RMSE 0.065 against 0.076) and on all held-out views,
-    the real scans of ../shared/meshes included (extra coverage; 0.058 against 0.063)."""
+    """gtao at its default preset against the hemisphere given at least gtao's time (its cheapest preset whose
+    stored frame is no faster: ultra, 36.0 ms against gtao's 28.6 in the chart's run, high 20.5), on the
+    held-out procedural scenes (always; measured RMSE 0.050 against 0.064, at medium 0.064) and on all
+    held-out views, the real scans of ../shared/meshes included (extra coverage; 0.046 against 0.057). A bound
+    on gtao's cost beside the hemisphere's preset of equal fetches (2.1x its AO pass at the last) rose with
+    each gtao change and guarded little; the hemisphere's preset hardly moves its error (24.47 -> 24.50 dB
+    pooled, low to ultra)."""
     if views == "all" and missing_meshes():
         pytest.skip(f"extra coverage: {', '.join(missing_meshes())} of ../shared/meshes are absent")
+    preset, samples = _hemisphere_given_gtaos_time()
     mse = {"gtao": [], "hemisphere": []}
     for bv in bench_views(HELD_OUT):
         if views == "procedural" and bv.scene.name in REAL_HELD_OUT:
             continue
-        for method in mse:
-            mse[method].append(_scored(pipeline, bv.name, method)["mse"])
+        mse["gtao"].append(_scored(pipeline, bv.name, "gtao")["mse"])
+        mse["hemisphere"].append(_scored(pipeline, bv.name, "hemisphere", samples=samples)["mse"])
     rmse = {k: float(np.mean(v)) ** 0.5 for k, v in mse.items()}
-    assert rmse["gtao"] < rmse["hemisphere"], rmse
-    # Comparable time: the same fetch count a pixel; measured frame times (method_table.json): 1.25x, then
-    # 1.34x once the projection was compiled in (the hemisphere's pass gained 14%, gtao's 4%), 1.17x in a
-    # later run and 1.41x on a slow host (the old code measured 1.29-1.31x beside it, in turn: the ratio
-    # moves with the host, gtao's ALU-heavier pass more than the hemisphere's), hence 1.5 then; with the
-    # horizon refinement (two more fetches a side, the AO pass 1.23x) 1.48x, hence 1.75. Since gtao's denoiser
-    # runs a wide iteration before its blur (denoise.WIDE, a pass pair the hemisphere's does not: the frame
-    # 1.53x -> 1.59-1.73x), the AO passes are compared, without their denoisers: 1.59x, then 1.45-1.62x; with
-    # its guess of the solid behind an occluder beyond R (the AO pass 1.12-1.34x) 1.90x, hence 2.1.
-    entries = auto.load_table()["classes"][auto.SOFTWARE]["entries"]
-    ms = {
-        e["method"]: e["ms"]
-        for e in entries
-        if not e["blur"] and e["preset"] == METHODS[e["method"]].default_preset and e["method"] in rmse
-    }
-    assert ms["gtao"] <= 2.1 * ms["hemisphere"], ms
+    assert rmse["gtao"] < rmse["hemisphere"], (rmse, preset)
 
 
 def test_rtao_converges_to_the_reference_with_rays(pipeline) -> None:
