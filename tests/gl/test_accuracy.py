@@ -178,7 +178,7 @@ def _hemisphere_given_gtaos_time() -> tuple[str, int]:
 @pytest.mark.parametrize("views", ["procedural", "all"])
 def test_gtao_beats_hemisphere_on_held_out_views_at_comparable_time(pipeline, views: str) -> None:
     """gtao at its default preset against the hemisphere given at least gtao's time (its cheapest preset whose
-    stored frame is no faster: ultra, 36.0 ms against gtao's 28.6 in the chart's run, high 20.5), on the
+    stored frame is no faster: ultra in the chart's runs so far, 34-36 ms against gtao's 27-29, high 20), on the
     held-out procedural scenes (always; measured RMSE 0.050 against 0.064, at medium 0.064) and on all
     held-out views, the real scans of ../shared/meshes included (extra coverage; 0.046 against 0.057). A bound
     on gtao's cost beside the hemisphere's preset of equal fetches (2.1x its AO pass at the last) rose with
