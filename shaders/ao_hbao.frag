@@ -204,7 +204,8 @@ void main() {
     // Per-pixel rotation of the direction set: 16 distinct offsets within one direction's sector (evenly drawn;
     // drawn by weight, u_rot below is its quantile).
     vec2 r = texelFetch(u_noise, px % 4, 0).rg * 2.0 - 1.0;
-    float rot = atan(r.y, r.x) / float(dirs);
+    float r_angle = atan(r.y, r.x);
+    float rot = r_angle / float(dirs);
     float jitter = texelFetch(u_noise, px % JITTER_TILE, 0).b;  // methods.py: step_jitter
 
     // Pixels per camera-space unit at the pixel's depth, per axis (the real projection).
@@ -220,7 +221,7 @@ void main() {
     slice_bins(n, v, wq, w_sum);
     float mean_w = w_sum / float(SLICE_BINS);
     int pairs = max(dirs / 2, 1);
-    float u_rot = atan(r.y, r.x) / (2.0 * PI) + 0.5;  // the tile's rotation, a fraction of the turn
+    float u_rot = r_angle / (2.0 * PI) + 0.5;  // the tile's rotation, a fraction of the turn
 
     float occlusion = 0.0;
 #ifdef BENT

@@ -39,13 +39,6 @@ def gtao_open_weight(n: np.ndarray, v: np.ndarray, phi: np.ndarray) -> np.ndarra
     return length * (np.cos(gamma) + gamma * np.sin(gamma))
 
 
-def hbao_mean_weight(n: np.ndarray, v: np.ndarray, count: int = SLICE_BINS) -> float:
-    """The mean of |n_p| over the screen directions by ao_hbao.frag's quadrature: ``count`` azimuths at
-    (k + 0.5) / count x pi (|n_p| repeats after pi)."""
-    phi = (np.arange(count) + 0.5) / count * np.pi
-    return float(projected_normal(n, v, phi)[0].mean())
-
-
 def slice_bins(n: np.ndarray, v: np.ndarray) -> np.ndarray:
     """(SLICE_BINS,) |n_p| at the bins' centres (k + 0.5) / SLICE_BINS x pi as packing.glsl's slice_bins
     takes it: the plane's normal cross(dir, v) = cos(a) cross(x, v) + sin(a) cross(y, v), floored at 1e-4."""
@@ -67,6 +60,12 @@ def slice_angle(w: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     bins = np.clip((target - cum[:-1]) / w, 0.0, 1.0).sum(-1)
     k = np.clip((target >= cum[:-1]).sum(-1) - 1, 0, SLICE_BINS - 1)
     return bins / SLICE_BINS * np.pi, w[k]
+
+
+def hbao_mean_weight(n: np.ndarray, v: np.ndarray) -> float:
+    """The mean of |n_p| over the screen directions by ao_hbao.frag's quadrature: the slice bins' mean (the
+    SLICE_BINS azimuths (k + 0.5) / SLICE_BINS x pi; |n_p| repeats after pi)."""
+    return float(slice_bins(n, v).mean())
 
 
 GTAO_EDGE_FLOOR = 0.5  # ao_gtao.frag: EDGE_FLOOR

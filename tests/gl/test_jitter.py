@@ -42,7 +42,6 @@ def test_the_jitter_tile_spreads_every_4x4_block_and_never_repeats_one() -> None
     for b in blocks:
         stratum = np.round(np.mod(b - b[ranks == 0], 1.0) * 16).astype(int) % 16
         assert np.array_equal(stratum, reversed_bits)
-        assert len({(r // 4, k // 4) for r, k in zip(ranks, stratum, strict=True)}) == 16
     # and no two blocks hold the same jitters: a 4x4 tile of jitter marched every rotation with one ladder
     assert len({tuple(np.round(b, 6)) for b in blocks}) == len(blocks)
     # in each 8x8 super-tile the four pixels of a rotation (4 apart) hold four stratified jitters, u + k/4

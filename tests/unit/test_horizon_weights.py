@@ -200,7 +200,6 @@ def test_the_slice_bins_are_the_projected_normal_at_their_centres(tilt: float) -
         n, v = _frame(tilt, azimuth, 0.4)
         centres = (np.arange(SLICE_BINS) + 0.5) / SLICE_BINS * np.pi
         assert slice_bins(n, v) == pytest.approx(np.maximum(projected_normal(n, v, centres)[0], 1e-4), abs=1e-9)
-        assert slice_bins(n, v).mean() == pytest.approx(hbao_mean_weight(n, v), abs=1e-9)
 
 
 def test_slices_drawn_by_their_weight_keep_the_expectation_with_less_spread() -> None:
