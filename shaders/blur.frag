@@ -12,7 +12,13 @@
 //     other face passes near the tangent plane (a floor of 1 turns it off: where the 16-bit depth step is
 //     a sizeable part of R, service/render/filters.py's coarse schedule);
 //   - with USE_EXTENT, its 3-D distance r, in units of u_extent * R: AO varies over about R, so the
-//     filter's world footprint stays a fraction of R whatever R's size in pixels.
+//     filter's world footprint stays a fraction of R whatever R's size in pixels. In a pass with
+//     u_extent_along 0 (filters.py: lateral_steps, rtao's step-1 pass) r is the distance across the centre's
+//     view ray only: on a surface seen at a slant, neighbouring pixels lie far apart along the ray, and the
+//     3-D distance kept one axis's neighbours alone (a-trous at 8 rays a pixel: the noise on the cornell-box
+//     sample's side walls correlated over 4 rows at 0.76 but over 4 columns at 0.19, vertical streaks).
+//     One more product a tap, in every pass (a uniform, not a program per pass): rtao's blur at 512² 36.5-40.7
+//     -> 35.3-42.9 ms, hbao's 10.4 -> 9.2-11.3 ms, within the host's noise (two runs each in turn).
 // weight = kernel[|k|] * exp(-h^2 - r^2) * similarity; the pass's result their weighted mean or, with
 // LOCAL_LINEAR (rtao's a-trous), a weighted straight-line fit's value at the centre (pass_result). With BENT
 // defined the bent normals (RGBA16F, not normalised) are averaged with the same weights in the same pass.
@@ -116,6 +122,7 @@ uniform float u_radius;        // AO radius R, world units
 uniform float u_plane;         // tangent-plane distance scale, fraction of R
 uniform float u_depth_steps;   // and in steps of the 16-bit depth, added in quadrature
 uniform float u_extent;        // 3-D distance scale, fraction of R (USE_EXTENT)
+uniform float u_extent_along;  // the share of the distance along the centre's view ray r keeps: 1 or 0
 uniform float u_normal_floor;  // floor of n0.nq: 1e-4, or 1 (no normal weight)
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
@@ -149,8 +156,8 @@ vec3 texel_point(vec2 q, vec2 size, float d) {
 // What a centre pixel's taps are weighed against. A neighbour k taps away at depth d is at
 // base0 + k base_step + d (ray0 + k ray_step).
 struct Centre {
-    vec3 n0, base0, ray0, base_step, ray_step, p0;
-    float inv_plane, inv_extent2, fade;
+    vec3 n0, base0, ray0, base_step, ray_step, p0, view0;  // view0: the centre's unit view ray
+    float inv_plane, inv_extent2, along_cut, fade;
 };
 
 Centre centre_of(ivec2 px, vec4 t, vec2 size, ivec2 offset1) {
@@ -168,6 +175,8 @@ Centre centre_of(ivec2 px, vec4 t, vec2 size, ivec2 offset1) {
     c.inv_plane = inversesqrt(max(plane * plane + quantum * quantum, 1e-30));
     float inv_extent = 1.0 / max(u_extent * u_radius, 1e-30);
     c.inv_extent2 = inv_extent * inv_extent;
+    c.view0 = normalize(c.ray0);  // (either projection: the texel's ray at depth/far 1 less its origin)
+    c.along_cut = 1.0 - u_extent_along * u_extent_along;
 #if KERNEL_FADE
     c.fade = radius_share(c.p0, size, u_ndc_scale, u_radius, u_fade_texels);
 #else
@@ -195,7 +204,8 @@ float surface_weight(Centre c, vec3 d, vec4 tq, ivec2 q, vec2 size) {
 #endif
     float h = dot(c.n0, d) * c.inv_plane;
 #if USE_EXTENT
-    float r2 = dot(d, d) * c.inv_extent2;
+    float dv = dot(d, c.view0);
+    float r2 = (dot(d, d) - c.along_cut * dv * dv) * c.inv_extent2;
 #else
     const float r2 = 0.0;
 #endif

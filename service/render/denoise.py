@@ -65,13 +65,20 @@ def tap_weight(
     extent: float,
     quantum: float = 0.0,
     normal_floor: float = NORMAL_FLOOR,
+    along: float = 1.0,
 ) -> np.ndarray:
     """The weight blur.frag gives a neighbour at camera-space position ``pq`` with normal ``nq`` (..., 3)
     seen from the centre ``p0``, ``n0``: kernel x exp(-h² - r²) x max(1e-4, n0.nq)^power, with h the distance
-    to the centre's tangent plane over plane x R and r the 3-D distance over extent x R (r = 0 if extent = 0)."""
+    to the centre's tangent plane over plane x R and r the 3-D distance over extent x R (r = 0 if extent = 0),
+    keeping ``along`` of its component along the centre's view ray (perspective: the ray through p0; 0 leaves
+    the distance across it: Filter.extent_along)."""
+    p0 = np.asarray(p0, dtype=np.float64)
     d = np.asarray(pq, dtype=np.float64) - p0
     h = (d * n0).sum(-1) / max(np.hypot(plane * radius, quantum), 1e-30)
-    r2 = (d * d).sum(-1) / (extent * radius) ** 2 if extent > 0 else 0.0
+    r2: float | np.ndarray = 0.0
+    if extent > 0:
+        dv = (d * p0).sum(-1) / np.maximum(np.linalg.norm(p0, axis=-1), 1e-30)
+        r2 = ((d * d).sum(-1) - (1.0 - along * along) * dv * dv) / (extent * radius) ** 2
     c = np.maximum((np.asarray(nq, dtype=np.float64) * n0).sum(-1), normal_floor)
     return kernel_weight * np.exp(-h * h - r2) * c**normal_power
 
@@ -101,6 +108,7 @@ def _neighbour_weight(
     radius: float,
     samples: int,
     far: float,
+    along: float = 1.0,
 ) -> np.ndarray:
     """(H, W) weight of each pixel's neighbour (dx, dy) away (0 off the image or the surface)."""
     w = tap_weight(
@@ -115,6 +123,7 @@ def _neighbour_weight(
         f.extent_for(samples),
         f.depth_steps * far / packing.DEPTH_LEVELS,
         f.normal_floor,
+        along,
     )
     return np.where(_shifted(surface, dy, dx, False), w, 0.0)
 
@@ -146,7 +155,7 @@ def filter_pass(
     for i in f.offsets:
         dx, dy = direction[0] * i * step, -direction[1] * i * step
         k = kernel[abs(i)] if narrow is None else narrow[abs(i)] + (kernel[abs(i)] - narrow[abs(i)]) * share
-        w = _neighbour_weight(positions, normals, surface, dx, dy, k, f, radius, samples, far)
+        w = _neighbour_weight(positions, normals, surface, dx, dy, k, f, radius, samples, far, f.extent_along(step))
         taps[i] = w, _shifted(a, dy, dx, 0.0)
     for i, (w, aq) in taps.items():
         if f.symmetric:  # taps i and -i weigh the less of the two (blur.frag: pair_weight; the centre its own pair)

@@ -62,11 +62,15 @@ class Filter:
     depth_steps: float = 0.0  # plane distance tolerance in steps of the 16-bit depth, added in quadrature
     extent: float = 0.0  # 3-D distance scale, fraction of R; 0 = none
     extent_per_sample: bool = False  # the extent is for 1 sample a pixel and shrinks as samples^-1/2
+    # The iterations (by step) whose 3-D extent measures the distance across the centre's view ray alone
+    # (blur.frag: u_extent_along), not along it: measured at ATROUS.
+    lateral_steps: tuple[int, ...] = ()
     coarse_steps: tuple[int, ...] = ()  # the schedule where the depth step is coarse (COARSE_STEP_OVER_R); () none
     normal_floor: float = NORMAL_FLOOR
     offsets: tuple[int, ...] = (-2, -1, 0, 1, 2)  # the taps, in steps (shaders/blur.frag: TAP_OFFSETS)
     half_steps: tuple[int, ...] = ()  # the schedule at half resolution (ao_resolution "half"); () the same
     half_extent: float = 0.0  # and its 3-D extent there; 0 the same
+    half_lateral_steps: tuple[int, ...] = ()  # and its lateral_steps there
     # With a narrow kernel (weights of |k| = 0, 1, ..., zero past its taps) a pixel's kernel fades from it,
     # where R spans up to fade_texels[0] texels at its depth, to ``kernel`` from fade_texels[1]: both scaled
     # to unit sum first, so that the mix of two kernels that cancel the 4x4 tile cancels it too.
@@ -121,6 +125,11 @@ class Filter:
     def normal_power(self) -> int:
         return 2**self.normal_squarings
 
+    def extent_along(self, step: int) -> float:
+        """The share of the distance along the centre's view ray that the 3-D extent keeps in an iteration at
+        ``step`` (blur.frag: u_extent_along): 0 in ``lateral_steps``, else 1."""
+        return 0.0 if step in self.lateral_steps else 1.0
+
     def extent_for(self, samples: int) -> float:
         if self.extent <= 0:
             return 0.0
@@ -136,7 +145,9 @@ class Filter:
         """The filter as run on AO at ``ao_scale`` of the frame's resolution: at half, its half schedule."""
         if ao_scale >= 1.0 or not self.half_steps:
             return self
-        return dataclasses.replace(self, steps=self.half_steps, extent=self.half_extent or self.extent)
+        return dataclasses.replace(
+            self, steps=self.half_steps, extent=self.half_extent or self.extent, lateral_steps=self.half_lateral_steps
+        )
 
     def for_depth_step(self, step: float, radius: float) -> Filter:
         """The filter as run where the 16-bit depth step is ``step`` (far/65535) and the radius ``radius``:
@@ -176,6 +187,7 @@ class Filter:
             wide_steps=(),
             phase_balance=False,
             symmetric=self.wide_symmetric,
+            lateral_steps=(),
         )
 
     def without_wide(self) -> Filter:
@@ -286,6 +298,21 @@ ATROUS = Filter(
     depth_steps=1.0,
     extent=0.3,
     extent_per_sample=True,
+    # Its step-1 pass measures the extent across the view ray alone (blur.frag: u_extent_along). On a surface seen at a
+    # slant neighbouring pixels lie far apart along the ray: the 3-D distance gave a row's neighbours little weight, a
+    # column's their full one, and the noise streaked (the cornell-box sample at 512², 8 rays, the side walls' noise:
+    # one frame less the mean of 8 seeds; its correlation over 2 and 4 columns 0.45, 0.19 -> 0.57, 0.24, against 0.91,
+    # 0.76 over as many rows, unchanged; RMS 9.96 -> 9.20 thousandths: the fine vertical striping goes, the streaks
+    # wider than the pass stay, fainter). Across the ray a pixel's neighbours stay within the extent, so the pass blurs
+    # along the surface both ways, as the plane and normal weights let it. Pooled PSNR (bench views, training / held-
+    # out) at 256², 4 rays 38.09 / 37.26 -> 38.36 / 37.64 dB, 8 rays 40.01 / 39.27 -> 40.37 / 39.87, 16 rays 41.82 /
+    # 41.18 -> 42.22 / 41.96, 32 rays 43.62 / 43.16 -> 43.92 / 43.86; 512², 8 rays 41.83 / 42.14 -> 41.88 / 42.28; the
+    # four samples at 512² +0.03 to +0.23 dB. Also measured: no extent at all in that pass (32 rays 43.67 / 44.22:
+    # training lower); the along-ray share at 0.5 in every pass (the noise 9.96 -> 7.70 and its streaks fainter still,
+    # but 512² -0.14 / -0.08 dB and the crease sample -0.6 dB: the wider steps smear AO along a receding surface); the
+    # step-1 pass lateral at half resolution (16 rays 38.32 / 38.14 -> 38.27 / 38.02 dB: its wider half extent already
+    # reaches the neighbours): not there.
+    lateral_steps=(1,),
     # At half resolution a texel spans two pixels, so two iterations (13 texels, 26 pixels) nearly cover the
     # full frame's 29-pixel footprint, and the extent, not the spacing, bounds it in the world. Measured on the
     # bench views at 256² (54; training / held-out pooled PSNR, blur ms median): 8 rays 35.69 / 34.95 dB,

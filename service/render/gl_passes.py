@@ -194,7 +194,8 @@ def _run(
         last = k == len(passes) - 1 and not guided  # (``guided``: the last one keeps the guided texel too)
         prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, bent_tex is not None, not last)
         write_kernel(prog, f)
-        set_uniforms(prog, {**uniforms, "u_direction": direction, "u_step": step})
+        pass_uniforms = {"u_direction": direction, "u_step": step, "u_extent_along": f.extent_along(step)}
+        set_uniforms(prog, {**uniforms, **pass_uniforms})
         comps, dtype, background = _pass_target(job, ao_tex, last)
         dst = frame.texture((w, h), comps, dtype)
         bdst = None if bsrc is None else frame.texture((w, h), 4, "f2")
@@ -267,7 +268,8 @@ def _denoise_stored_pairs(run: _Passes, ao_tex: moderngl.Texture, guided: bool) 
         fmt = IMAGE_FORMATS[dtype, comps]
         prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, False, not last, STORED_PAIRS, out_format=fmt)
         write_kernel(prog, f)
-        set_uniforms(prog, {**uniforms, "u_direction": direction, "u_step": step, "u_out": 1})
+        pass_uniforms = {"u_direction": direction, "u_step": step, "u_out": 1, "u_extent_along": f.extent_along(step)}
+        set_uniforms(prog, {**uniforms, **pass_uniforms})
         dst = frame.texture((w, h), comps, dtype)
         screen_box.fill(frame, spans, (dst, background))
         # The fragments: runs of `step` pairs, 2 x step pixels each, along the pass's axis.
@@ -298,7 +300,7 @@ def _denoise_blocked(run: _Passes, ao_tex: moderngl.Texture) -> moderngl.Texture
     for blocks, fbo, inputs in ((1, [even, odd], [ao_tex]), (2, [out], [even, odd])):
         prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, False, False, blocks)
         write_kernel(prog, f)
-        set_uniforms(prog, {**uniforms, "u_odd": 1, "u_size": (w, h)})
+        set_uniforms(prog, {**uniforms, "u_odd": 1, "u_size": (w, h), "u_extent_along": f.extent_along(1)})
         frame.own(pl.ctx.framebuffer(fbo)).use()
         for unit, tex in enumerate(inputs):
             tex.use(unit)

@@ -61,12 +61,12 @@ MEASURED = {
         "spot/three-quarter": 0.0139,
         "stanford-bunny/front": 0.0278,
     },
-    "rtao": {
-        "crease/front": 0.0085,
-        "sphere-floor/low": 0.0088,
-        "cornell/front": 0.021,
-        "spot/three-quarter": 0.0116,
-        "stanford-bunny/front": 0.0223,  # (re-measured 0.0224 with the slope fit: the tighter value kept)
+    "rtao": {  # its step-1 pass's extent across the view ray (before: 0.0085, 0.0088, 0.021, 0.0116, 0.0223)
+        "crease/front": 0.0077,
+        "sphere-floor/low": 0.0086,
+        "cornell/front": 0.0171,
+        "spot/three-quarter": 0.0109,
+        "stanford-bunny/front": 0.0217,
     },
 }
 
@@ -128,7 +128,8 @@ def test_rtao_at_half_resolution_within_its_error_bound(pipeline, view: str) -> 
 # between neighbours), at half resolution (the default's path) and at full with 4 rays. Measured: the a-trous
 # taking the weighted mean biased them open, as its taps keep one face there and AO rises away from a concave
 # crease, +0.0358 / +0.0204 (half resolution's extent 0.7; at 0.5 +0.0253 / +0.0152) and +0.0201 / +0.0205;
-# its local-linear fit (denoise.py: slope_ridge) +0.0158 / +0.0079 and +0.0109 / +0.0122.
+# its local-linear fit (denoise.py: slope_ridge) +0.0158 / +0.0079 and +0.0109 / +0.0122; its step-1 pass's extent
+# then across the view ray (filters.py: ATROUS) +0.0127 / +0.0128 at full resolution (more of a face's taps).
 CREASE_BIAS = {
     ("crease/front", 0.5): 0.0158,
     ("cornell/front", 0.5): 0.0079,

@@ -383,6 +383,31 @@ def test_ssrts_wide_pairs_leave_a_crease_as_it_is_where_the_mean_opened_it() -> 
         dataclasses.replace(denoise.NARROW, offsets=(-2, -1, 0, 1), kernel=(1.0, 1.0, 0.5), symmetric=True)
 
 
+def test_atrous_first_pass_measures_its_extent_across_the_view_ray() -> None:
+    """rtao's step-1 pass keeps a slanted wall's row neighbours: across the centre's view ray they lie within
+    the extent as its column neighbours do, where the 3-D distance (along the ray too; its wider steps) gave
+    them next to nothing at 80 degrees, so its noise streaked along the columns."""
+    f = denoise.ATROUS
+    assert f.extent_along(1) == 0.0 and f.extent_along(2) == f.extent_along(4) == 1.0
+    assert f.for_resolution(0.5).extent_along(1) == 1.0  # (at half resolution it lost: filters.py)
+    gbuf, far, scale, offset = _plane_gbuffer(80.0)
+    pos = packing.reconstruct_positions(gbuf, far, scale, offset)
+    nrm = packing.unpack_normal(gbuf)
+    c = pos.shape[0] // 2
+    radius, rays = 3.0, 8  # the extent about 3 pixels at the centre
+    weights = {}
+    for along in (0.0, 1.0):
+        for axis, (dr, dc) in {"x": (0, 1), "y": (1, 0)}.items():
+            q = (c + dr, c + dc)
+            w = denoise.tap_weight(
+                pos[c, c], nrm[c, c], pos[q], nrm[q], 1.0, radius, 1e3, 0, f.extent_for(rays), along=along
+            )
+            weights[along, axis] = float(w)
+    # measured (x / y): 0.85 / 0.90 across the ray; 0.002 / 0.90 with the 3-D distance
+    assert weights[0.0, "x"] > 0.8 and weights[0.0, "y"] > 0.8, weights
+    assert weights[1.0, "x"] < 0.05 and weights[1.0, "y"] > 0.8, weights
+
+
 def test_atrous_extent_shrinks_with_rays_and_limits_the_world_footprint() -> None:
     f = denoise.ATROUS
     assert f.extent_for(2) > f.extent_for(4) > f.extent_for(8) > 0

@@ -67,13 +67,16 @@ HAVE_SUZANNE = find_mesh("suzanne.obj") is not None
 # lower where lower; against the jitter before it, the rows' geometric mean 0.995 (the hemisphere), 1.001 (hbao),
 # 0.995 (gtao), the most risen the hemisphere's temporal flicker 1.10 -> 1.15 and hbao's grazing/5deg 0.0153 ->
 # 0.0163 (the earlier values kept).
+# rtao's rows re-measured with its a-trous's step-1 extent across the view ray (filters.py: ATROUS): against
+# the filter before it 40 of its 50 values lower, none higher (cameras/fov120 0.0190 -> 0.0145 the most), the
+# temporal flicker 1.401 -> 1.328 (1.256, measured earlier, kept).
 MEASURED: dict[str, dict[str, float]] = {
     "creases/corner": {
         "hemisphere": 0.0426,
         "hbao": 0.0461,
         "gtao": 0.0287,
         "ssrt": 0.0229,
-        "rtao": 0.0209,
+        "rtao": 0.0182,
         "default": 0.0196,
     },
     "creases/wall-behind": {
@@ -81,7 +84,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0556,
         "gtao": 0.0507,
         "ssrt": 0.0454,
-        "rtao": 0.0143,
+        "rtao": 0.012,
         "default": 0.0112,
     },
     "creases/wall-behind strip": {
@@ -89,7 +92,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0762,
         "gtao": 0.0762,
         "ssrt": 0.0762,
-        "rtao": 0.0124,
+        "rtao": 0.0117,
         "default": 0.0118,
     },
     # the joints case (512² whatever SIZE: the leak along the notched corner's edges is under a texel at 80²)
@@ -106,7 +109,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.1404,
         "gtao": 0.1354,
         "ssrt": 0.0408,
-        "rtao": 0.0139,
+        "rtao": 0.0136,
         "default": 0.0184,
     },
     "joints/joined": {
@@ -114,7 +117,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0371,
         "gtao": 0.0315,
         "ssrt": 0.0098,
-        "rtao": 0.0071,
+        "rtao": 0.007,
         "default": 0.0077,
     },
     "joints/joined corner": {
@@ -122,7 +125,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.1404,
         "gtao": 0.1354,
         "ssrt": 0.022,
-        "rtao": 0.0144,
+        "rtao": 0.0142,
         "default": 0.019,
     },
     "thin/fence": {
@@ -130,7 +133,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0433,
         "gtao": 0.044,
         "ssrt": 0.0272,
-        "rtao": 0.0238,
+        "rtao": 0.0219,
         "default": 0.0222,
     },
     "thin/gtao thickness": {"0": 0.1635, "0.5": 0.0449, "2": 0.0537},
@@ -139,7 +142,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0309,
         "gtao": 0.0273,
         "ssrt": 0.0178,
-        "rtao": 0.0145,
+        "rtao": 0.0136,
         "default": 0.0204,
     },
     "discontinuity halo": {
@@ -147,7 +150,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.1105,
         "gtao": 0.1317,
         "ssrt": 0.0333,
-        "rtao": 0.0312,
+        "rtao": 0.0307,
         "default": 0.0832,
     },
     "grazing/5deg": {
@@ -171,7 +174,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0201,
         "gtao": 0.0159,
         "ssrt": 0.0114,
-        "rtao": 0.013,
+        "rtao": 0.0102,
         "default": 0.0138,
     },
     "grazing/10deg open min": {"hemisphere": 1.0, "hbao": 1.0, "gtao": 1.0, "ssrt": 1.0, "rtao": 1.0, "default": 1.0},
@@ -180,7 +183,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0996,
         "gtao": 0.0981,
         "ssrt": 0.0313,
-        "rtao": 0.0109,
+        "rtao": 0.0097,
         "default": 0.01,
     },
     "screen-edge/guard 0 border": {
@@ -188,7 +191,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.1113,
         "gtao": 0.0876,
         "ssrt": 0.0512,
-        "rtao": 0.0148,
+        "rtao": 0.0122,
         "default": 0.0139,
     },
     "screen-edge/guard 0.25": {
@@ -196,7 +199,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0454,
         "gtao": 0.0272,
         "ssrt": 0.0188,
-        "rtao": 0.0104,
+        "rtao": 0.0092,
         "default": 0.0109,
     },
     "screen-edge/guard 0.25 border": {
@@ -204,7 +207,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0789,
         "gtao": 0.0413,
         "ssrt": 0.0298,
-        "rtao": 0.0135,
+        "rtao": 0.0108,
         "default": 0.0145,
     },
     "depth/0.1": {  # hbao and gtao re-measured with depth_step_height (before: 0.1388, 0.1402)
@@ -212,7 +215,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.1103,
         "gtao": 0.1123,
         "ssrt": 0.1838,
-        "rtao": 0.0236,
+        "rtao": 0.0222,
         "default": 0.0386,
     },
     "depth/0.1 far x10": {"hemisphere": 0.1423, "hbao": 0.112, "gtao": 0.2631, "ssrt": 0.1894},
@@ -221,18 +224,18 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0511,
         "gtao": 0.0399,
         "ssrt": 0.0792,
-        "rtao": 0.0251,
+        "rtao": 0.0245,
         "default": 0.0228,
     },
     "depth/1 far x10": {"hemisphere": 0.0686, "hbao": 0.0766, "gtao": 0.0741, "ssrt": 0.1589},
-    "depth/10": {"hemisphere": 0.0498, "hbao": 0.063, "gtao": 0.0552, "ssrt": 0.0337, "rtao": 0.026, "default": 0.055},
+    "depth/10": {"hemisphere": 0.0498, "hbao": 0.063, "gtao": 0.0552, "ssrt": 0.0337, "rtao": 0.0257, "default": 0.055},
     "depth/10 far x10": {"hemisphere": 0.0498, "hbao": 0.0582, "gtao": 0.0507, "ssrt": 0.0554},
     "depth/100": {
         "hemisphere": 0.0611,
         "hbao": 0.0799,
         "gtao": 0.0847,
         "ssrt": 0.0302,
-        "rtao": 0.0342,
+        "rtao": 0.0336,
         "default": 0.0594,
     },
     "depth/100 far x10": {"hemisphere": 0.0615, "hbao": 0.0806, "gtao": 0.0849, "ssrt": 0.0298},
@@ -241,7 +244,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0836,
         "gtao": 0.0797,
         "ssrt": 0.0387,
-        "rtao": 0.0309,
+        "rtao": 0.0282,
         "default": 0.0628,
     },
     "depth/1000 far x10": {"hemisphere": 0.0701, "hbao": 0.0848, "gtao": 0.0796, "ssrt": 0.0387},
@@ -250,43 +253,43 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0715,
         "gtao": 0.039,
         "ssrt": 0.0216,
-        "rtao": 0.0176,
+        "rtao": 0.0154,
         "default": 0.0148,
     },
-    "normals/fov90 camera n_z<0": {"percent": 0.18, "max deg": 26.87, "rtao rmse": 0.0398},
+    "normals/fov90 camera n_z<0": {"percent": 0.18, "max deg": 26.87, "rtao rmse": 0.0391},
     "normals/fov90 view": {
         "hemisphere": 0.0423,
         "hbao": 0.0709,
         "gtao": 0.0382,
         "ssrt": 0.0231,
-        "rtao": 0.0176,
+        "rtao": 0.0153,
         "default": 0.0148,
     },
-    "normals/fov90 view n_z<0": {"percent": 0.18, "max deg": 0.42, "rtao rmse": 0.036},
+    "normals/fov90 view n_z<0": {"percent": 0.18, "max deg": 0.42, "rtao rmse": 0.0346},
     "normals/fov120 camera": {
         "hemisphere": 0.0203,
         "hbao": 0.0396,
         "gtao": 0.0269,
         "ssrt": 0.0162,
-        "rtao": 0.019,
+        "rtao": 0.0145,
         "default": 0.0142,
     },
-    "normals/fov120 camera n_z<0": {"percent": 0.09, "max deg": 6.98, "rtao rmse": 0.0429},
+    "normals/fov120 camera n_z<0": {"percent": 0.09, "max deg": 6.98, "rtao rmse": 0.0322},
     "normals/fov120 view": {
         "hemisphere": 0.0199,
         "hbao": 0.0394,
         "gtao": 0.0266,
         "ssrt": 0.0159,
-        "rtao": 0.019,
+        "rtao": 0.0145,
         "default": 0.0142,
     },
-    "normals/fov120 view n_z<0": {"percent": 0.09, "max deg": 0.41, "rtao rmse": 0.0429},
+    "normals/fov120 view n_z<0": {"percent": 0.09, "max deg": 0.41, "rtao rmse": 0.033},
     "faceting/suzanne flat": {
         "hemisphere": 0.0759,
         "hbao": 0.0533,
         "gtao": 0.0453,
         "ssrt": 0.039,
-        "rtao": 0.0224,
+        "rtao": 0.0221,
         "default": 0.0335,
     },
     "faceting/suzanne smooth": {
@@ -294,7 +297,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0582,
         "gtao": 0.0524,
         "ssrt": 0.0401,
-        "rtao": 0.0233,
+        "rtao": 0.0221,
         "default": 0.0357,
     },
     "faceting/icosphere flat": {
@@ -302,7 +305,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0699,
         "gtao": 0.053,
         "ssrt": 0.012,
-        "rtao": 0.0106,
+        "rtao": 0.0089,
         "default": 0.0081,
     },
     "faceting/icosphere smooth": {
@@ -310,7 +313,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0692,
         "gtao": 0.0539,
         "ssrt": 0.0123,
-        "rtao": 0.0106,
+        "rtao": 0.0088,
         "default": 0.008,
     },
     "bad/degenerate": {
@@ -318,7 +321,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0482,
         "gtao": 0.0318,
         "ssrt": 0.0186,
-        "rtao": 0.0195,
+        "rtao": 0.0169,
         "default": 0.0166,
     },
     "bad/duplicated": {
@@ -326,7 +329,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0482,
         "gtao": 0.0319,
         "ssrt": 0.0186,
-        "rtao": 0.0196,
+        "rtao": 0.0169,
         "default": 0.0166,
     },
     "bad/inverted": {
@@ -334,7 +337,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0482,
         "gtao": 0.0318,
         "ssrt": 0.0186,
-        "rtao": 0.0195,
+        "rtao": 0.0169,
         "default": 0.0166,
     },
     "bad/mixed-winding": {
@@ -342,7 +345,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0481,
         "gtao": 0.0319,
         "ssrt": 0.0186,
-        "rtao": 0.0196,
+        "rtao": 0.0169,
         "default": 0.0166,
     },
     "bad/open": {
@@ -350,7 +353,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0648,
         "gtao": 0.0406,
         "ssrt": 0.0524,
-        "rtao": 0.0236,
+        "rtao": 0.0196,
         "default": 0.0208,
     },
     "bad/non-manifold": {
@@ -358,7 +361,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.1159,
         "gtao": 0.0806,
         "ssrt": 0.0781,
-        "rtao": 0.0231,
+        "rtao": 0.0209,
         "default": 0.0221,
     },
     # Re-measured after intake computes all-zero file normals as if absent (crease angle), not patched.
@@ -367,7 +370,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0482,
         "gtao": 0.0318,
         "ssrt": 0.0186,
-        "rtao": 0.0195,
+        "rtao": 0.0169,
         "default": 0.0166,
     },
     "cameras/inside": {
@@ -383,7 +386,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0408,
         "gtao": 0.0385,
         "ssrt": 0.0227,
-        "rtao": 0.0234,
+        "rtao": 0.0195,
         "default": 0.0211,
     },
     "cameras/fov1": {
@@ -391,7 +394,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0688,
         "gtao": 0.0647,
         "ssrt": 0.0303,
-        "rtao": 0.0272,
+        "rtao": 0.0232,
         "default": 0.0295,
     },
     "cameras/fov170": {
@@ -415,7 +418,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.1345,
         "gtao": 0.1346,
         "ssrt": 0.1359,
-        "rtao": 0.0145,
+        "rtao": 0.0116,
         "default": 0.0131,
     },
     "cameras/tall-8x2048": {
@@ -423,7 +426,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0926,
         "gtao": 0.0892,
         "ssrt": 0.0141,
-        "rtao": 0.0058,
+        "rtao": 0.0055,
         "default": 0.0054,
     },
     "temporal/flicker": {
