@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bench.harness import ao_of
+from bench.samples import sample_job
 from service.render import denoise, packing
 from service.render.job import MeshData, RenderJob
 from service.render.methods import METHODS
@@ -554,3 +556,32 @@ def test_coarse_schedule_through_stored_pairs(pipeline) -> None:
     mesh = MeshData(g.mesh_id, g.vertices, g.normals, g.faces)
     job = RenderJob(g.mesh_id, camera, "hemisphere", 16, radius, True, ("ao",), mesh=mesh)
     _stored_and_one_pixel(pipeline, job)
+
+
+def _rtao_wall_noise(pipeline, seeds: int = 6) -> tuple[float, float, float]:
+    """rtao/medium's noise on the cornell-box sample's side walls at 512² (one frame less the mean over
+    ``seeds`` seeds, where the truth is not open): its RMS in thousandths and its correlation 2 columns and 2
+    rows apart."""
+    job = sample_job("cornell-box", 512, "rtao")
+    frames = [ao_of(pipeline.render(dataclasses.replace(job, seed=k))) for k in range(seeds)]
+    res = pipeline.render(job)
+    noise = frames[0] - np.mean(frames, axis=0)
+    wall = packing.unpack_mask(res.gbuffer) & (np.abs(packing.unpack_normal(res.gbuffer)[..., 0]) > 0.9)
+    wall &= np.mean(frames, axis=0) < 0.97  # where the wall is occluded at all
+    corr = []
+    for axis in (1, 0):
+        w = wall & np.roll(wall, -2, axis=axis)
+        corr.append(float(np.corrcoef(noise[w], np.roll(noise, -2, axis=axis)[w])[0, 1]))
+    return 1000 * float(np.sqrt(np.mean(noise[wall] ** 2))), corr[0], corr[1]
+
+
+def test_rtaos_noise_on_a_slanted_wall_is_not_streaked(pipeline, monkeypatch) -> None:
+    """Its first pass measures the extent across the view ray (filters.ATROUS.lateral_steps): on the side walls,
+    seen at a slant, a row's neighbours then count as a column's do, and the noise no longer lines up down the
+    wall. Measured (RMS in thousandths, correlation over 2 columns / 2 rows): 8.91, 0.58 / 0.91; with the 3-D
+    distance in every pass 9.63, 0.46 / 0.91."""
+    rms, along_rows, along_columns = _rtao_wall_noise(pipeline)
+    monkeypatch.setitem(denoise.FILTERS, "atrous", dataclasses.replace(denoise.ATROUS, lateral_steps=()))
+    rms_3d, along_rows_3d, _ = _rtao_wall_noise(pipeline)
+    assert along_rows > along_rows_3d + 0.07 and rms < 0.97 * rms_3d, (rms, along_rows, rms_3d, along_rows_3d)
+    assert along_rows > 0.53 and rms < 9.4, (rms, along_rows, along_columns)
