@@ -311,7 +311,11 @@ ATROUS = Filter(
     # training lower); the along-ray share at 0.5 in every pass (the noise 9.96 -> 7.70 and its streaks fainter still,
     # but 512² -0.14 / -0.08 dB and the crease sample -0.6 dB: the wider steps smear AO along a receding surface); the
     # step-1 pass lateral at half resolution (16 rays 38.32 / 38.14 -> 38.27 / 38.02 dB: its wider half extent already
-    # reaches the neighbours): not there.
+    # reaches the neighbours): not there. The step-2 pass keeping half the distance along the ray (its noise 9.20 ->
+    # 8.41, correlation over 2 columns 0.57 -> 0.69, pooled within 0.08 dB) opened concave creases: rtao at 4 rays
+    # within 2 pixels of one (tests/gl/test_accuracy.py: CREASE_BIAS) +0.0127 -> +0.0192 on crease/front (0.7 of it:
+    # +0.0159, 0.85: +0.0140 for noise 8.96): not kept. Symmetric pairs (taps +-k weigh the less of the two, as ssrt's
+    # wide iteration) took that bias to 0.0000 but the noise to 10.7 and 8 rays' held-out PSNR to 39.08 dB.
     lateral_steps=(1,),
     # At half resolution a texel spans two pixels, so two iterations (13 texels, 26 pixels) nearly cover the
     # full frame's 29-pixel footprint, and the extent, not the spacing, bounds it in the world. Measured on the
