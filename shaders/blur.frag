@@ -12,13 +12,16 @@
 //     other face passes near the tangent plane (a floor of 1 turns it off: where the 16-bit depth step is
 //     a sizeable part of R, service/render/filters.py's coarse schedule);
 //   - with USE_EXTENT, its 3-D distance r, in units of u_extent * R: AO varies over about R, so the
-//     filter's world footprint stays a fraction of R whatever R's size in pixels. In a pass with
-//     u_extent_along 0 (filters.py: lateral_steps, rtao's step-1 pass) r is the distance across the centre's
-//     view ray only: on a surface seen at a slant, neighbouring pixels lie far apart along the ray, and the
-//     3-D distance kept one axis's neighbours alone (a-trous at 8 rays a pixel: the noise on the cornell-box
-//     sample's side walls correlated over 4 rows at 0.76 but over 4 columns at 0.19, vertical streaks).
-//     One more product a tap, in every pass (a uniform, not a program per pass): rtao's blur at 512² 36.5-40.7
-//     -> 35.3-42.9 ms, hbao's 10.4 -> 9.2-11.3 ms, within the host's noise (two runs each in turn).
+//     filter's world footprint stays a fraction of R whatever R's size in pixels. r keeps u_extent_along of
+//     the distance along the centre's view ray, and with EVEN_ALONG u_extent_along_even where every tap of the
+//     pass lies on the centre's surface (a surface texel, its normal within EVEN_COS of the centre's) (filters.py:
+//     along_shares; rtao's step-1 pass 0, the distance across the ray alone; its step-2 pass 0.5 where even):
+//     on a surface seen at a slant, neighbouring pixels lie far apart along the ray, and the 3-D distance kept
+//     one axis's neighbours alone (a-trous at 8 rays a pixel: the noise on the cornell-box sample's side walls
+//     correlated over 4 rows at 0.76 but over 4 columns at 0.19, vertical streaks).
+//     A tap's terms come first (tap_terms), its weight once the pass knows its share (tap_weight): one exp a
+//     tap, as before. Cost, against the 3-D distance alone (bunny front, 15 frames each in turn, two runs):
+//     rtao's a-trous 0.80-0.87x at 512², 0.99-1.07x at 256²; hbao's blocked blur 1.04x / 0.93x: the host's noise.
 // weight = kernel[|k|] * exp(-h^2 - r^2) * similarity; the pass's result their weighted mean or, with
 // LOCAL_LINEAR (rtao's a-trous), a weighted straight-line fit's value at the centre (pass_result). With BENT
 // defined the bent normals (RGBA16F, not normalised) are averaged with the same weights in the same pass.
@@ -79,6 +82,10 @@
 #ifndef GUIDE_OUT
 #define GUIDE_OUT 0
 #endif
+#ifndef EVEN_ALONG
+#define EVEN_ALONG 0
+#endif
+const float EVEN_COS = 0.95;  // filters.py: EVEN_COS
 #ifndef BLOCKS
 #define BLOCKS 0
 #endif
@@ -122,7 +129,8 @@ uniform float u_radius;        // AO radius R, world units
 uniform float u_plane;         // tangent-plane distance scale, fraction of R
 uniform float u_depth_steps;   // and in steps of the 16-bit depth, added in quadrature
 uniform float u_extent;        // 3-D distance scale, fraction of R (USE_EXTENT)
-uniform float u_extent_along;  // the share of the distance along the centre's view ray r keeps: 1 or 0
+uniform float u_extent_along;  // the share of the distance along the centre's view ray r keeps
+uniform float u_extent_along_even;  // EVEN_ALONG: and where every tap of the pass lies on the centre's surface
 uniform float u_normal_floor;  // floor of n0.nq: 1e-4, or 1 (no normal weight)
 uniform vec2 u_ndc_scale;
 uniform vec2 u_ndc_offset;
@@ -194,30 +202,57 @@ float kernel_weight(Centre c, int i) {
 #endif
 }
 
-// How well a neighbour at d from the centre's point (guided texel tq, at pixel q) lies on its surface.
-float surface_weight(Centre c, vec3 d, vec4 tq, ivec2 q, vec2 size) {
+// The normal of the neighbour at pixel q (guided texel tq).
+vec3 tap_normal(vec4 tq, ivec2 q, vec2 size) {
 #if VIEW_ENCODING
-    vec3 nq = unpack_normal_view(vec4(tq.ba, 0.0, 0.0), pixel_to_eye(vec2(q), size, u_ndc_scale, u_ndc_offset));
+    return unpack_normal_view(vec4(tq.ba, 0.0, 0.0), pixel_to_eye(vec2(q), size, u_ndc_scale, u_ndc_offset));
 #else
     vec2 xy = tq.ba * 2.0 - 1.0;  // unpack_normal without its normalize: unit up to rounding
-    vec3 nq = vec3(xy, sqrt(max(0.0, 1.0 - dot(xy, xy))));
+    return vec3(xy, sqrt(max(0.0, 1.0 - dot(xy, xy))));
 #endif
-    float h = dot(c.n0, d) * c.inv_plane;
-#if USE_EXTENT
-    float dv = dot(d, c.view0);
-    float r2 = (dot(d, d) - c.along_cut * dv * dv) * c.inv_extent2;
-#else
-    const float r2 = 0.0;
-#endif
-    float s = max(dot(c.n0, nq), u_normal_floor);
-    for (int k = 0; k < NORMAL_SQUARINGS; ++k) s *= s;
-    return exp(-h * h - r2) * s;
 }
 
-// The weight of the neighbour i taps away, guided texel tq, at pixel q (inside: within the image).
-float tap_weight(Centre c, int i, vec4 tq, ivec2 q, vec2 size, bool inside) {
+// How well the neighbour i taps away (guided texel tq, at pixel q; inside: within the image) lies on the centre's
+// surface, in terms the weight is made of once the pass knows its share of the along-ray distance (tap_weight):
+// weight = kernel * similarity * exp(along_cut * along2 - arg). cosine: n0.nq, -1 off the surface or the image.
+struct Tap {
+    float arg, along2, similarity, cosine;
+};
+
+Tap tap_terms(Centre c, int i, vec4 tq, ivec2 q, vec2 size, bool inside) {
     vec3 d = c.base0 + float(i) * c.base_step + (c.ray0 + float(i) * c.ray_step) * tq.g - c.p0;
-    return (inside && tq.g < 1.0) ? kernel_weight(c, i) * surface_weight(c, d, tq, q, size) : 0.0;
+    float h = dot(c.n0, d) * c.inv_plane;
+    Tap tp;
+#if USE_EXTENT
+    float dv = dot(d, c.view0);
+    tp.arg = h * h + dot(d, d) * c.inv_extent2;
+    tp.along2 = dv * dv * c.inv_extent2;
+#else
+    tp.arg = h * h;
+    tp.along2 = 0.0;
+#endif
+    bool ok = inside && tq.g < 1.0;
+    float cosine = dot(c.n0, tap_normal(tq, q, size));
+    float s = max(cosine, u_normal_floor);
+    for (int k = 0; k < NORMAL_SQUARINGS; ++k) s *= s;
+    tp.similarity = ok ? s : 0.0;
+    tp.cosine = ok ? cosine : -1.0;
+    return tp;
+}
+
+// The weight of the neighbour i taps away from its terms.
+float tap_weight(Centre c, int i, Tap tp) {
+    return kernel_weight(c, i) * tp.similarity * exp(c.along_cut * tp.along2 - tp.arg);
+}
+
+// EVEN_ALONG: the pass keeps u_extent_along_even of the along-ray distance where every tap lies on the
+// centre's surface as far as the normals tell (a surface texel, its normal within EVEN_COS of the centre's).
+void even_share(inout Centre c, Tap tp[TAP_COUNT]) {
+#if EVEN_ALONG
+    bool even = true;
+    for (int j = 0; j < TAP_COUNT; ++j) even = even && tp[j].cosine > EVEN_COS;
+    if (even) c.along_cut = 1.0 - u_extent_along_even * u_extent_along_even;
+#endif
 }
 
 // A pass's result from its weighted sums over the taps x (in taps from the centre) of AO a: sum w, sum w a and,
@@ -296,11 +331,14 @@ float blur_run(ivec2 px, vec2 size, ivec2 dir, vec4 T[SPAN], bool ok[SPAN], int 
     Centre c = centre_of(px, t, size, dir);
     float w0 = kernel_weight(c, 0);
     Sums s = Sums(w0, t.r * w0, 0.0, 0.0, 0.0, vec4(w0, 0.0, 0.0, 0.0), vec4(t.r * w0, 0.0, 0.0, 0.0));
-    float wt[TAP_COUNT];
+    Tap tp[TAP_COUNT];
     for (int j = 0; j < TAP_COUNT; ++j) {
         int i = run_offset(j);
-        wt[j] = tap_weight(c, i, T[first + HALF_TAPS + i], px + dir * i, size, ok[first + HALF_TAPS + i]);
+        tp[j] = tap_terms(c, i, T[first + HALF_TAPS + i], px + dir * i, size, ok[first + HALF_TAPS + i]);
     }
+    even_share(c, tp);
+    float wt[TAP_COUNT];
+    for (int j = 0; j < TAP_COUNT; ++j) wt[j] = tap_weight(c, run_offset(j), tp[j]);
     for (int j = 0; j < TAP_COUNT; ++j) {
         int i = run_offset(j);
         add_tap(s, pair_weight(wt, j), float(i), T[first + HALF_TAPS + i].r);
@@ -413,7 +451,7 @@ void main() {
 #ifdef BENT
     bent = texelFetch(u_bent_in, px, 0).xyz * w0;
 #endif
-    float wt[TAP_COUNT];
+    Tap tp[TAP_COUNT];
     float at[TAP_COUNT];
     ivec2 qs[TAP_COUNT];
     for (int j = 0; j < TAP_COUNT; ++j) {
@@ -422,10 +460,13 @@ void main() {
         bool inside = all(greaterThanEqual(q, ivec2(0))) && all(lessThan(q, isize));
         q = clamp(q, ivec2(0), isize - 1);
         vec4 tq = texelFetch(u_ao, q, 0);
-        wt[j] = tap_weight(c, i, tq, q, size, inside);
+        tp[j] = tap_terms(c, i, tq, q, size, inside);
         at[j] = tq.r;
         qs[j] = q;
     }
+    even_share(c, tp);
+    float wt[TAP_COUNT];
+    for (int j = 0; j < TAP_COUNT; ++j) wt[j] = tap_weight(c, OFFSETS[j], tp[j]);
     for (int j = 0; j < TAP_COUNT; ++j) {
         float w = pair_weight(wt, j);
         add_tap(s, w, float(OFFSETS[j]), at[j]);

@@ -20,6 +20,7 @@ from service.render.filters import (
     ATROUS,
     BLUR,
     COARSE_STEP_OVER_R,
+    EVEN_COS,
     FILTERS,
     NARROW,
     NINE,
@@ -35,6 +36,7 @@ __all__ = [
     "ATROUS",
     "BLUR",
     "COARSE_STEP_OVER_R",
+    "EVEN_COS",
     "FILTERS",
     "NARROW",
     "NINE",
@@ -65,7 +67,7 @@ def tap_weight(
     extent: float,
     quantum: float = 0.0,
     normal_floor: float = NORMAL_FLOOR,
-    along: float = 1.0,
+    along: float | np.ndarray = 1.0,
 ) -> np.ndarray:
     """The weight blur.frag gives a neighbour at camera-space position ``pq`` with normal ``nq`` (..., 3)
     seen from the centre ``p0``, ``n0``: kernel x exp(-h² - r²) x max(1e-4, n0.nq)^power, with h the distance
@@ -108,7 +110,7 @@ def _neighbour_weight(
     radius: float,
     samples: int,
     far: float,
-    along: float = 1.0,
+    along: float | np.ndarray = 1.0,
 ) -> np.ndarray:
     """(H, W) weight of each pixel's neighbour (dx, dy) away (0 off the image or the surface)."""
     w = tap_weight(
@@ -126,6 +128,24 @@ def _neighbour_weight(
         along,
     )
     return np.where(_shifted(surface, dy, dx, False), w, 0.0)
+
+
+def _along_share(
+    normals: np.ndarray, surface: np.ndarray, direction: tuple[int, int], step: int, f: Filter
+) -> float | np.ndarray:
+    """The share of the along-ray distance each pixel's pass keeps (Filter.extent_along): its even share where
+    every tap lies on a surface texel whose normal is within EVEN_COS of its own (blur.frag: on_surface)."""
+    share, even_share = f.extent_along(step)
+    if even_share == share:
+        return share
+    even = np.ones(surface.shape, dtype=bool)
+    for i in f.offsets:
+        if i == 0:
+            continue
+        dx, dy = direction[0] * i * step, -direction[1] * i * step
+        nq = _shifted(normals, dy, dx, 0.0)
+        even &= _shifted(surface, dy, dx, False) & ((nq * normals).sum(-1) > EVEN_COS)
+    return np.where(even, even_share, share)
 
 
 def filter_pass(
@@ -151,11 +171,12 @@ def filter_pass(
     kernel, narrow = f.kernels()
     if narrow is not None:
         share = packing.radius_share(positions, scale, (a.shape[1], a.shape[0]), radius, f.fade_texels)
+    along = _along_share(normals, surface, direction, step, f)
     taps = {}  # offset -> (its weight, its AO)
     for i in f.offsets:
         dx, dy = direction[0] * i * step, -direction[1] * i * step
         k = kernel[abs(i)] if narrow is None else narrow[abs(i)] + (kernel[abs(i)] - narrow[abs(i)]) * share
-        w = _neighbour_weight(positions, normals, surface, dx, dy, k, f, radius, samples, far, f.extent_along(step))
+        w = _neighbour_weight(positions, normals, surface, dx, dy, k, f, radius, samples, far, along)
         taps[i] = w, _shifted(a, dy, dx, 0.0)
     for i, (w, aq) in taps.items():
         if f.symmetric:  # taps i and -i weigh the less of the two (blur.frag: pair_weight; the centre its own pair)

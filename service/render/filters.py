@@ -50,6 +50,9 @@ NORMAL_FLOOR = 1e-4  # the floor of n0.nq before the power (u_normal_floor; 1 tu
 # relative-depth blur before the surface-aware one: 0.051 / 0.072 / 0.070 and 0.130 / 0.138 / 0.139). From
 # step/R 0.06 down (the accuracy chart's views: at most 0.0011) nothing changes.
 COARSE_STEP_OVER_R = 0.25
+# A pass's taps lie on the centre's surface, for Filter.along_shares' even share, where every one is a surface
+# texel whose normal's cosine to the centre's is above this (blur.frag: EVEN_COS): no crease or edge within it.
+EVEN_COS = 0.95
 
 
 @dataclass(frozen=True)
@@ -62,15 +65,17 @@ class Filter:
     depth_steps: float = 0.0  # plane distance tolerance in steps of the 16-bit depth, added in quadrature
     extent: float = 0.0  # 3-D distance scale, fraction of R; 0 = none
     extent_per_sample: bool = False  # the extent is for 1 sample a pixel and shrinks as samples^-1/2
-    # The iterations (by step) whose 3-D extent measures the distance across the centre's view ray alone
-    # (blur.frag: u_extent_along), not along it: measured at ATROUS.
-    lateral_steps: tuple[int, ...] = ()
+    # (step, share, even share): the share of a tap's distance along the centre's view ray that the 3-D extent
+    # keeps in the iteration at that step (blur.frag: u_extent_along; 0: the distance across the ray alone), and
+    # where every tap of the pass lies on the centre's surface, their normals within EVEN_COS of its own
+    # (u_extent_along_even); 1 and 1 in the other iterations. Measured at ATROUS.
+    along_shares: tuple[tuple[int, float, float], ...] = ()
     coarse_steps: tuple[int, ...] = ()  # the schedule where the depth step is coarse (COARSE_STEP_OVER_R); () none
     normal_floor: float = NORMAL_FLOOR
     offsets: tuple[int, ...] = (-2, -1, 0, 1, 2)  # the taps, in steps (shaders/blur.frag: TAP_OFFSETS)
     half_steps: tuple[int, ...] = ()  # the schedule at half resolution (ao_resolution "half"); () the same
     half_extent: float = 0.0  # and its 3-D extent there; 0 the same
-    half_lateral_steps: tuple[int, ...] = ()  # and its lateral_steps there
+    half_along_shares: tuple[tuple[int, float, float], ...] = ()  # and its along_shares there
     # With a narrow kernel (weights of |k| = 0, 1, ..., zero past its taps) a pixel's kernel fades from it,
     # where R spans up to fade_texels[0] texels at its depth, to ``kernel`` from fade_texels[1]: both scaled
     # to unit sum first, so that the mix of two kernels that cancel the 4x4 tile cancels it too.
@@ -125,10 +130,18 @@ class Filter:
     def normal_power(self) -> int:
         return 2**self.normal_squarings
 
-    def extent_along(self, step: int) -> float:
-        """The share of the distance along the centre's view ray that the 3-D extent keeps in an iteration at
-        ``step`` (blur.frag: u_extent_along): 0 in ``lateral_steps``, else 1."""
-        return 0.0 if step in self.lateral_steps else 1.0
+    def extent_along(self, step: int) -> tuple[float, float]:
+        """The shares of the distance along the centre's view ray that the 3-D extent keeps in an iteration at
+        ``step``, and where the pass's taps all lie on the centre's surface (``along_shares``; 1, 1 else)."""
+        for k, share, even in self.along_shares:
+            if k == step:
+                return share, even
+        return 1.0, 1.0
+
+    @property
+    def even_along(self) -> bool:
+        """Whether a pass tells where its taps all lie on the centre's surface (blur.frag: EVEN_ALONG)."""
+        return any(share != even for _, share, even in self.along_shares)
 
     def extent_for(self, samples: int) -> float:
         if self.extent <= 0:
@@ -146,7 +159,7 @@ class Filter:
         if ao_scale >= 1.0 or not self.half_steps:
             return self
         return dataclasses.replace(
-            self, steps=self.half_steps, extent=self.half_extent or self.extent, lateral_steps=self.half_lateral_steps
+            self, steps=self.half_steps, extent=self.half_extent or self.extent, along_shares=self.half_along_shares
         )
 
     def for_depth_step(self, step: float, radius: float) -> Filter:
@@ -187,7 +200,7 @@ class Filter:
             wide_steps=(),
             phase_balance=False,
             symmetric=self.wide_symmetric,
-            lateral_steps=(),
+            along_shares=(),
         )
 
     def without_wide(self) -> Filter:
@@ -298,25 +311,30 @@ ATROUS = Filter(
     depth_steps=1.0,
     extent=0.3,
     extent_per_sample=True,
-    # Its step-1 pass measures the extent across the view ray alone (blur.frag: u_extent_along). On a surface seen at a
-    # slant neighbouring pixels lie far apart along the ray: the 3-D distance gave a row's neighbours little weight, a
-    # column's their full one, and the noise streaked (the cornell-box sample at 512², 8 rays, the side walls' noise:
-    # one frame less the mean of 8 seeds; its correlation over 2 and 4 columns 0.45, 0.19 -> 0.57, 0.24, against 0.91,
-    # 0.76 over as many rows, unchanged; RMS 9.96 -> 9.20 thousandths: the fine vertical striping goes, the streaks
-    # wider than the pass stay, fainter). Across the ray a pixel's neighbours stay within the extent, so the pass blurs
-    # along the surface both ways, as the plane and normal weights let it. Pooled PSNR (bench views, training / held-
-    # out) at 256², 4 rays 38.09 / 37.26 -> 38.36 / 37.64 dB, 8 rays 40.01 / 39.27 -> 40.37 / 39.87, 16 rays 41.82 /
-    # 41.18 -> 42.22 / 41.96, 32 rays 43.62 / 43.16 -> 43.92 / 43.86; 512², 8 rays 41.83 / 42.14 -> 41.88 / 42.28; the
-    # four samples at 512² +0.03 to +0.23 dB. Also measured: no extent at all in that pass (32 rays 43.67 / 44.22:
-    # training lower); the along-ray share at 0.5 in every pass (the noise 9.96 -> 7.70 and its streaks fainter still,
-    # but 512² -0.14 / -0.08 dB and the crease sample -0.6 dB: the wider steps smear AO along a receding surface); the
-    # step-1 pass lateral at half resolution (16 rays 38.32 / 38.14 -> 38.27 / 38.02 dB: its wider half extent already
-    # reaches the neighbours): not there. The step-2 pass keeping half the distance along the ray (its noise 9.20 ->
-    # 8.41, correlation over 2 columns 0.57 -> 0.69, pooled within 0.08 dB) opened concave creases: rtao at 4 rays
-    # within 2 pixels of one (tests/gl/test_accuracy.py: CREASE_BIAS) +0.0127 -> +0.0192 on crease/front (0.7 of it:
-    # +0.0159, 0.85: +0.0140 for noise 8.96): not kept. Symmetric pairs (taps +-k weigh the less of the two, as ssrt's
-    # wide iteration) took that bias to 0.0000 but the noise to 10.7 and 8 rays' held-out PSNR to 39.08 dB.
-    lateral_steps=(1,),
+    # Its step-1 pass measures the extent across the view ray alone, and its step-2 pass keeps half the distance along
+    # the ray where all its taps lie on the centre's surface (along_shares; blur.frag: u_extent_along,
+    # u_extent_along_even). On a surface seen at a slant neighbouring pixels lie far apart along the ray: the 3-D
+    # distance gave a row's neighbours little weight, a column's their full one, and the noise streaked down the wall
+    # (the cornell-box sample at 512², 8 rays, the side walls' noise: one frame less the mean of 8 seeds; its
+    # correlation over 2 and 4 columns 0.45, 0.19 -> 0.57, 0.24 with the first pass across the ray -> 0.65, 0.34 with
+    # the second's, against 0.91, 0.76 over as many rows, unchanged; RMS 9.96 -> 9.20 -> 8.58 thousandths). Across the
+    # ray a pixel's neighbours stay within the extent, so the pass blurs along the surface both ways, as the plane and
+    # normal weights let it. Pooled PSNR (bench views, training / held-out), the 3-D distance everywhere -> the first
+    # pass across the ray -> with the second's: 256², 4 rays 38.09 / 37.26 -> 38.36 / 37.64 -> 38.40 / 37.68 dB, 8 rays
+    # 40.01 / 39.27 -> 40.37 / 39.87 -> 40.40 / 39.93, 16 rays 41.82 / 41.18 -> 42.22 / 41.96 -> 42.23 / 42.02, 32 rays
+    # 43.62 / 43.16 -> 43.92 / 43.86 -> 43.90 / 43.90; 512², 8 rays 41.83 / 42.14 -> 41.88 / 42.28 -> 41.86 / 42.30; the
+    # four samples at 512² +0.03 to +0.23 dB, then +0.03 to +0.10. The second pass's share without the surface test
+    # opened concave creases: rtao at 4 rays within 2 pixels of one (tests/gl/test_accuracy.py: CREASE_BIAS) +0.0127 ->
+    # +0.0192 on crease/front, +0.0127 with it. Also measured: no extent at all in the first pass (32 rays 43.67 /
+    # 44.22: training lower); the first pass's own share behind the same surface test (the crease bias back to 0.0109,
+    # but held-out at 8 rays 39.77 dB, 4 rays 37.54); the second pass wholly across the ray (8 rays 39.80 / 42.22 held-
+    # out at 256² / 512²); the third's (step 4) share lowered too, to 0.7 (noise 8.02, the crease sample 50.69 -> 50.23
+    # dB), or behind the surface test at 0.5 (noise 7.98, the cornell-box sample -0.3 dB): the widest step smears AO
+    # along a receding surface; symmetric pairs (taps +-k weigh the less of the two, as ssrt's wide iteration: the
+    # crease bias 0.000, but the noise 10.7 and held-out -0.8 dB); at half resolution, the first pass across the ray (16
+    # rays 38.32 / 38.14 -> 38.27 / 38.02 dB: its wider half extent already reaches the neighbours) or the second's
+    # share behind the surface test (38.27 / 38.06): not there.
+    along_shares=((1, 0.0, 0.0), (2, 1.0, 0.5)),
     # At half resolution a texel spans two pixels, so two iterations (13 texels, 26 pixels) nearly cover the
     # full frame's 29-pixel footprint, and the extent, not the spacing, bounds it in the world. Measured on the
     # bench views at 256² (54; training / held-out pooled PSNR, blur ms median): 8 rays 35.69 / 34.95 dB,

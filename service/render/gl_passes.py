@@ -194,7 +194,7 @@ def _run(
         last = k == len(passes) - 1 and not guided  # (``guided``: the last one keeps the guided texel too)
         prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, bent_tex is not None, not last)
         write_kernel(prog, f)
-        pass_uniforms = {"u_direction": direction, "u_step": step, "u_extent_along": f.extent_along(step)}
+        pass_uniforms = {"u_direction": direction, "u_step": step, **along_uniforms(f, step)}
         set_uniforms(prog, {**uniforms, **pass_uniforms})
         comps, dtype, background = _pass_target(job, ao_tex, last)
         dst = frame.texture((w, h), comps, dtype)
@@ -208,6 +208,12 @@ def _run(
         screen_box.draw(pl.ctx, pl._quad_vaos[id(prog)], spans)
         src, bsrc = dst, bdst
     return src, bsrc
+
+
+def along_uniforms(f: filters.Filter, step: int) -> dict[str, float]:
+    """The shares of the along-ray distance a pass of ``f`` at ``step`` keeps (filters.Filter.along_shares)."""
+    share, even = f.extent_along(step)
+    return {"u_extent_along": share, "u_extent_along_even": even}
 
 
 def filter_uniforms(f: filters.Filter, rays: int) -> dict[str, Any]:
@@ -268,7 +274,7 @@ def _denoise_stored_pairs(run: _Passes, ao_tex: moderngl.Texture, guided: bool) 
         fmt = IMAGE_FORMATS[dtype, comps]
         prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, False, not last, STORED_PAIRS, out_format=fmt)
         write_kernel(prog, f)
-        pass_uniforms = {"u_direction": direction, "u_step": step, "u_out": 1, "u_extent_along": f.extent_along(step)}
+        pass_uniforms = {"u_direction": direction, "u_step": step, "u_out": 1, **along_uniforms(f, step)}
         set_uniforms(prog, {**uniforms, **pass_uniforms})
         dst = frame.texture((w, h), comps, dtype)
         screen_box.fill(frame, spans, (dst, background))
@@ -300,7 +306,7 @@ def _denoise_blocked(run: _Passes, ao_tex: moderngl.Texture) -> moderngl.Texture
     for blocks, fbo, inputs in ((1, [even, odd], [ao_tex]), (2, [out], [even, odd])):
         prog = blur_program(pl, f, cam.orthographic, job.normal_encoding, False, False, blocks)
         write_kernel(prog, f)
-        set_uniforms(prog, {**uniforms, "u_odd": 1, "u_size": (w, h), "u_extent_along": f.extent_along(1)})
+        set_uniforms(prog, {**uniforms, "u_odd": 1, "u_size": (w, h), **along_uniforms(f, 1)})
         frame.own(pl.ctx.framebuffer(fbo)).use()
         for unit, tex in enumerate(inputs):
             tex.use(unit)
@@ -326,7 +332,7 @@ def blur_defines(f: filters.Filter, orthographic: bool, encoding: str) -> str:
         f"#define NORMAL_SQUARINGS {int(f.normal_squarings)}\n"
         f"#define USE_EXTENT {1 if f.extent > 0 else 0}\n#define LOCAL_LINEAR {int(f.slope_ridge is not None)}\n"
         f"#define PHASE_BALANCE {int(f.phase_balance)}\n#define SYMMETRIC {int(f.symmetric)}\n"
-        + variant_defines(orthographic, encoding)
+        f"#define EVEN_ALONG {int(f.even_along)}\n" + variant_defines(orthographic, encoding)
     )
 
 

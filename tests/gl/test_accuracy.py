@@ -61,12 +61,12 @@ MEASURED = {
         "spot/three-quarter": 0.0139,
         "stanford-bunny/front": 0.0278,
     },
-    "rtao": {  # its step-1 pass's extent across the view ray (before: 0.0085, 0.0088, 0.021, 0.0116, 0.0223)
+    "rtao": {  # its first passes' extent across the view ray (before: 0.0085, 0.0088, 0.021, 0.0116, 0.0223)
         "crease/front": 0.0077,
-        "sphere-floor/low": 0.0086,
-        "cornell/front": 0.0171,
-        "spot/three-quarter": 0.0109,
-        "stanford-bunny/front": 0.0217,
+        "sphere-floor/low": 0.0084,
+        "cornell/front": 0.0169,
+        "spot/three-quarter": 0.0106,
+        "stanford-bunny/front": 0.0215,
     },
 }
 

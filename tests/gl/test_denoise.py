@@ -390,8 +390,8 @@ def test_atrous_first_pass_measures_its_extent_across_the_view_ray() -> None:
     the extent as its column neighbours do, where the 3-D distance (along the ray too; its wider steps) gave
     them next to nothing at 80 degrees, so its noise streaked along the columns."""
     f = denoise.ATROUS
-    assert f.extent_along(1) == 0.0 and f.extent_along(2) == f.extent_along(4) == 1.0
-    assert f.for_resolution(0.5).extent_along(1) == 1.0  # (at half resolution it lost: filters.py)
+    assert f.extent_along(1) == (0.0, 0.0) and f.extent_along(2) == (1.0, 0.5) and f.extent_along(4) == (1.0, 1.0)
+    assert f.for_resolution(0.5).extent_along(1) == (1.0, 1.0)  # (at half resolution it lost: filters.py)
     gbuf, far, scale, offset = _plane_gbuffer(80.0)
     pos = packing.reconstruct_positions(gbuf, far, scale, offset)
     nrm = packing.unpack_normal(gbuf)
@@ -576,12 +576,28 @@ def _rtao_wall_noise(pipeline, seeds: int = 6) -> tuple[float, float, float]:
 
 
 def test_rtaos_noise_on_a_slanted_wall_is_not_streaked(pipeline, monkeypatch) -> None:
-    """Its first pass measures the extent across the view ray (filters.ATROUS.lateral_steps): on the side walls,
+    """Its first passes measure the extent across the view ray (filters.ATROUS.along_shares): on the side walls,
     seen at a slant, a row's neighbours then count as a column's do, and the noise no longer lines up down the
-    wall. Measured (RMS in thousandths, correlation over 2 columns / 2 rows): 8.91, 0.58 / 0.91; with the 3-D
-    distance in every pass 9.63, 0.46 / 0.91."""
+    wall. Measured (RMS in thousandths, correlation over 2 columns / 2 rows): 8.31, 0.65 / 0.90 (the first pass
+    alone across the ray: 8.91, 0.58 / 0.91); with the 3-D distance in every pass 9.63, 0.46 / 0.91."""
     rms, along_rows, along_columns = _rtao_wall_noise(pipeline)
-    monkeypatch.setitem(denoise.FILTERS, "atrous", dataclasses.replace(denoise.ATROUS, lateral_steps=()))
+    monkeypatch.setitem(denoise.FILTERS, "atrous", dataclasses.replace(denoise.ATROUS, along_shares=()))
     rms_3d, along_rows_3d, _ = _rtao_wall_noise(pipeline)
-    assert along_rows > along_rows_3d + 0.07 and rms < 0.97 * rms_3d, (rms, along_rows, rms_3d, along_rows_3d)
-    assert along_rows > 0.53 and rms < 9.4, (rms, along_rows, along_columns)
+    assert along_rows > along_rows_3d + 0.15 and rms < 0.92 * rms_3d, (rms, along_rows, rms_3d, along_rows_3d)
+    assert along_rows > 0.61 and rms < 8.7, (rms, along_rows, along_columns)
+
+
+def test_atrous_second_pass_widens_along_the_ray_only_where_its_taps_keep_the_surface() -> None:
+    """Its step-2 pass keeps half the along-ray distance where all its taps lie on the centre's surface (normals
+    within EVEN_COS), the full 3-D distance where one is across a crease: there the wider pass opened concave
+    creases (filters.py: ATROUS)."""
+    f = denoise.ATROUS
+    gbuf = _crease_gbuffer(45.0)[0]
+    nrm = packing.unpack_normal(gbuf)
+    surface = packing.unpack_mask(gbuf)
+    along = denoise._along_share(nrm, surface, (1, 0), 2, f)
+    c = gbuf.shape[1] // 2
+    row = np.asarray(along)[gbuf.shape[0] // 2]
+    # the step-2 pass reaches 4 pixels either side: within them of the crease the full distance, beyond half
+    assert np.all(row[c - 3 : c + 3] == 1.0) and np.all(row[8 : c - 6] == 0.5) and np.all(row[c + 6 : -8] == 0.5), row
+    assert denoise._along_share(nrm, surface, (1, 0), 1, f) == 0.0  # the first pass: across the ray everywhere

@@ -69,14 +69,15 @@ HAVE_SUZANNE = find_mesh("suzanne.obj") is not None
 # 0.0163 (the earlier values kept).
 # rtao's rows re-measured with its a-trous's step-1 extent across the view ray (filters.py: ATROUS): against
 # the filter before it 40 of its 50 values lower, none higher (cameras/fov120 0.0190 -> 0.0145 the most), the
-# temporal flicker 1.401 -> 1.328 (1.256, measured earlier, kept).
+# temporal flicker 1.401 -> 1.328 (1.256, measured earlier, kept); and with its step-2 pass's share where its taps
+# keep the surface, 26 more lower, none higher.
 MEASURED: dict[str, dict[str, float]] = {
     "creases/corner": {
         "hemisphere": 0.0426,
         "hbao": 0.0461,
         "gtao": 0.0287,
         "ssrt": 0.0229,
-        "rtao": 0.0182,
+        "rtao": 0.0181,
         "default": 0.0196,
     },
     "creases/wall-behind": {
@@ -84,7 +85,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0556,
         "gtao": 0.0507,
         "ssrt": 0.0454,
-        "rtao": 0.012,
+        "rtao": 0.0118,
         "default": 0.0112,
     },
     "creases/wall-behind strip": {
@@ -101,7 +102,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0371,
         "gtao": 0.0315,
         "ssrt": 0.0099,
-        "rtao": 0.007,
+        "rtao": 0.0069,
         "default": 0.0077,
     },
     "joints/notched corner": {
@@ -133,7 +134,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0433,
         "gtao": 0.044,
         "ssrt": 0.0272,
-        "rtao": 0.0219,
+        "rtao": 0.0217,
         "default": 0.0222,
     },
     "thin/gtao thickness": {"0": 0.1635, "0.5": 0.0449, "2": 0.0537},
@@ -150,7 +151,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.1105,
         "gtao": 0.1317,
         "ssrt": 0.0333,
-        "rtao": 0.0307,
+        "rtao": 0.0306,
         "default": 0.0832,
     },
     "grazing/5deg": {
@@ -183,7 +184,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0996,
         "gtao": 0.0981,
         "ssrt": 0.0313,
-        "rtao": 0.0097,
+        "rtao": 0.0096,
         "default": 0.01,
     },
     "screen-edge/guard 0 border": {
@@ -191,7 +192,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.1113,
         "gtao": 0.0876,
         "ssrt": 0.0512,
-        "rtao": 0.0122,
+        "rtao": 0.0121,
         "default": 0.0139,
     },
     "screen-edge/guard 0.25": {
@@ -199,7 +200,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0454,
         "gtao": 0.0272,
         "ssrt": 0.0188,
-        "rtao": 0.0092,
+        "rtao": 0.0091,
         "default": 0.0109,
     },
     "screen-edge/guard 0.25 border": {
@@ -253,7 +254,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0715,
         "gtao": 0.039,
         "ssrt": 0.0216,
-        "rtao": 0.0154,
+        "rtao": 0.0145,
         "default": 0.0148,
     },
     "normals/fov90 camera n_z<0": {"percent": 0.18, "max deg": 26.87, "rtao rmse": 0.0391},
@@ -262,7 +263,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0709,
         "gtao": 0.0382,
         "ssrt": 0.0231,
-        "rtao": 0.0153,
+        "rtao": 0.0145,
         "default": 0.0148,
     },
     "normals/fov90 view n_z<0": {"percent": 0.18, "max deg": 0.42, "rtao rmse": 0.0346},
@@ -271,7 +272,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0396,
         "gtao": 0.0269,
         "ssrt": 0.0162,
-        "rtao": 0.0145,
+        "rtao": 0.014,
         "default": 0.0142,
     },
     "normals/fov120 camera n_z<0": {"percent": 0.09, "max deg": 6.98, "rtao rmse": 0.0322},
@@ -280,7 +281,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0394,
         "gtao": 0.0266,
         "ssrt": 0.0159,
-        "rtao": 0.0145,
+        "rtao": 0.014,
         "default": 0.0142,
     },
     "normals/fov120 view n_z<0": {"percent": 0.09, "max deg": 0.41, "rtao rmse": 0.033},
@@ -305,7 +306,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0699,
         "gtao": 0.053,
         "ssrt": 0.012,
-        "rtao": 0.0089,
+        "rtao": 0.0084,
         "default": 0.0081,
     },
     "faceting/icosphere smooth": {
@@ -313,7 +314,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0692,
         "gtao": 0.0539,
         "ssrt": 0.0123,
-        "rtao": 0.0088,
+        "rtao": 0.0083,
         "default": 0.008,
     },
     "bad/degenerate": {
@@ -321,7 +322,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0482,
         "gtao": 0.0318,
         "ssrt": 0.0186,
-        "rtao": 0.0169,
+        "rtao": 0.0166,
         "default": 0.0166,
     },
     "bad/duplicated": {
@@ -329,7 +330,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0482,
         "gtao": 0.0319,
         "ssrt": 0.0186,
-        "rtao": 0.0169,
+        "rtao": 0.0166,
         "default": 0.0166,
     },
     "bad/inverted": {
@@ -337,7 +338,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0482,
         "gtao": 0.0318,
         "ssrt": 0.0186,
-        "rtao": 0.0169,
+        "rtao": 0.0166,
         "default": 0.0166,
     },
     "bad/mixed-winding": {
@@ -345,7 +346,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0481,
         "gtao": 0.0319,
         "ssrt": 0.0186,
-        "rtao": 0.0169,
+        "rtao": 0.0166,
         "default": 0.0166,
     },
     "bad/open": {
@@ -353,7 +354,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0648,
         "gtao": 0.0406,
         "ssrt": 0.0524,
-        "rtao": 0.0196,
+        "rtao": 0.0194,
         "default": 0.0208,
     },
     "bad/non-manifold": {
@@ -361,7 +362,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.1159,
         "gtao": 0.0806,
         "ssrt": 0.0781,
-        "rtao": 0.0209,
+        "rtao": 0.0205,
         "default": 0.0221,
     },
     # Re-measured after intake computes all-zero file normals as if absent (crease angle), not patched.
@@ -370,7 +371,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0482,
         "gtao": 0.0318,
         "ssrt": 0.0186,
-        "rtao": 0.0169,
+        "rtao": 0.0166,
         "default": 0.0166,
     },
     "cameras/inside": {
@@ -386,7 +387,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0408,
         "gtao": 0.0385,
         "ssrt": 0.0227,
-        "rtao": 0.0195,
+        "rtao": 0.0194,
         "default": 0.0211,
     },
     "cameras/fov1": {
@@ -394,7 +395,7 @@ MEASURED: dict[str, dict[str, float]] = {
         "hbao": 0.0688,
         "gtao": 0.0647,
         "ssrt": 0.0303,
-        "rtao": 0.0232,
+        "rtao": 0.0231,
         "default": 0.0295,
     },
     "cameras/fov170": {
