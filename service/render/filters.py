@@ -75,7 +75,6 @@ class Filter:
     offsets: tuple[int, ...] = (-2, -1, 0, 1, 2)  # the taps, in steps (shaders/blur.frag: TAP_OFFSETS)
     half_steps: tuple[int, ...] = ()  # the schedule at half resolution (ao_resolution "half"); () the same
     half_extent: float = 0.0  # and its 3-D extent there; 0 the same
-    half_along_shares: tuple[tuple[int, float, float], ...] = ()  # and its along_shares there
     # With a narrow kernel (weights of |k| = 0, 1, ..., zero past its taps) a pixel's kernel fades from it,
     # where R spans up to fade_texels[0] texels at its depth, to ``kernel`` from fade_texels[1]: both scaled
     # to unit sum first, so that the mix of two kernels that cancel the 4x4 tile cancels it too.
@@ -158,9 +157,8 @@ class Filter:
         """The filter as run on AO at ``ao_scale`` of the frame's resolution: at half, its half schedule."""
         if ao_scale >= 1.0 or not self.half_steps:
             return self
-        return dataclasses.replace(
-            self, steps=self.half_steps, extent=self.half_extent or self.extent, along_shares=self.half_along_shares
-        )
+        # (no along_shares there: at half resolution both of ATROUS's lost, measured where it sets them)
+        return dataclasses.replace(self, steps=self.half_steps, extent=self.half_extent or self.extent, along_shares=())
 
     def for_depth_step(self, step: float, radius: float) -> Filter:
         """The filter as run where the 16-bit depth step is ``step`` (far/65535) and the radius ``radius``:
