@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import base64
 import dataclasses
 from collections.abc import Iterator
 from pathlib import Path
@@ -11,6 +12,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from bench.harness.server import ServerProcess, free_port, processes  # noqa: F401  (re-exported for the tests)
+from service.render import images
 from service.render.job import MeshData, RenderJob, RenderResult
 from service.scene import camera as cam
 from service.scene.geometry import Geometry
@@ -36,6 +38,21 @@ def shared_mesh(name: str) -> Path:
     if not path.is_file():
         pytest.skip(f"extra coverage: {path} is absent (../shared/meshes is not beside this checkout)")
     return path
+
+
+def pixels(served: dict[str, str | bytes]) -> dict[str, tuple]:
+    """Each served image's decoded pixels (shape, dtype, bytes), from base64 text or raw bytes: what two renders
+    of one view must share. Their PNG bytes need not match: ISA-L's deflate once gave the same rows of a
+    16x12 depth image two streams (CI, 1 in ~1300 tests), both decoding to the same pixels."""
+    out: dict[str, tuple] = {}
+    for name, data in served.items():
+        raw = base64.b64decode(data) if isinstance(data, str) else data
+        if raw[:8] == b"\x89PNG\r\n\x1a\n":
+            a = images.decode_png(raw)
+            out[name] = (a.shape, a.dtype.str, a.tobytes())
+        else:
+            out[name] = (raw,)
+    return out
 
 
 def same_solid(a, b) -> bool:

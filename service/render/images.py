@@ -17,7 +17,9 @@ difference to the row above, one NumPy subtraction for the whole image) and the 
 three outputs of a bunny view in 2.3 ms against Pillow's 20 ms at its level 1 (which tries every filter on
 every row), and 6% smaller; zlib-ng's and libdeflate's fastest levels were 2-3x slower than ISA-L's, and
 OpenCV and imagecodecs (libpng) no faster than Pillow. The output is a baseline, non-interlaced PNG that
-any decoder reads (tests decode it with Pillow and with zlib and NumPy alone).
+any decoder reads (tests decode it with Pillow and with zlib and NumPy alone). Two renders of one view give
+the same pixels, not always the same bytes: ISA-L once deflated the same rows of a 16x12 depth image to a
+stream one byte shorter (CI, not reproduced in 3000 runs here), so compare decoded images, never PNG bytes.
 """
 
 from __future__ import annotations

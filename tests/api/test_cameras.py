@@ -12,6 +12,7 @@ import pytest
 
 from service.render import images
 from service.scene import camera as cm
+from tests.conftest import pixels
 
 FLIP = np.diag([1.0, -1.0, -1.0, 1.0])
 
@@ -50,10 +51,8 @@ def test_three_camera_forms_give_byte_identical_images(client) -> None:
     ]
     for method in ("gtao", "rtao"):
         results = _batch(client, {"cameras": cams, "width": W, "height": H, "method": method})
-        ao = [base64.b64decode(r["images"]["ao"]) for r in results]
-        assert len(set(ao)) == 1, f"{method}: the camera forms disagree"
-        assert all(r["images"]["depth"] == results[0]["images"]["depth"] for r in results)
-        img = images.decode_png(ao[0])
+        assert all(pixels(r["images"]) == pixels(results[0]["images"]) for r in results), method
+        img = images.decode_png(base64.b64decode(results[0]["images"]["ao"]))
         # a real, shaded view, not an empty one (rtao, cast from the exact triangles, leaves open surfaces at
         # exactly 255: measured 19% of the pixels shaded)
         assert img.min() < 200 and (img < 255).mean() > 0.1
@@ -71,7 +70,7 @@ def test_three_camera_forms_give_byte_identical_images(client) -> None:
             "height": H,
         },
     )
-    assert results[0]["images"] == results[1]["images"]
+    assert pixels(results[0]["images"]) == pixels(results[1]["images"])
     assert results[1]["meta"]["camera"]["intrinsics"] == intr
 
 
@@ -110,7 +109,7 @@ def test_transforms_frames_equal_the_same_poses_sent_as_cameras(client) -> None:
     want = _batch(client, {"cameras": cams, "width": W, "height": H, "outputs": outputs})
     assert len(got) == len(want) == 3
     for g, w in zip(got, want, strict=True):
-        assert g["images"] == w["images"]
+        assert pixels(g["images"]) == pixels(w["images"])
         assert (g["meta"]["width"], g["meta"]["height"]) == (W, H)
     assert [g["meta"]["frame"] for g in got] == [
         {"index": i, "file_path": f"images/frame_{i:05d}.png"} for i in range(3)
@@ -126,7 +125,7 @@ def test_transforms_camera_angle_x_fallback(client) -> None:
     cams = [{"camera_to_world": pose.tolist(), "intrinsics": {"fx": f, "fy": f, "cx": W / 2, "cy": H / 2}}]
     got = _batch(client, {"transforms": file, "width": W, "height": H})
     want = _batch(client, {"cameras": cams, "width": W, "height": H})
-    assert got[0]["images"] == want[0]["images"]
+    assert pixels(got[0]["images"]) == pixels(want[0]["images"])
 
 
 def test_transforms_distortion_is_reported_not_applied(client) -> None:
@@ -146,7 +145,7 @@ def test_the_client_chunks_transforms_and_keeps_frame_indices(client) -> None:
         {"transforms": {**file, "frames": frames}, "outputs": ["depth"], "width": 16, "height": 12}
     )
     assert [v["meta"]["frame"]["index"] for v in views_] == list(range(12))
-    assert views_[3]["images"] == views_[0]["images"]
+    assert pixels(views_[3]["images"]) == pixels(views_[0]["images"])
 
 
 _RIGID = np.eye(4)

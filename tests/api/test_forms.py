@@ -13,7 +13,7 @@ from fastapi.testclient import TestClient
 from service.api import errors
 from service.api.deps import MeshFile, RenderForm
 from service.api.forms import FormRoute
-from tests.conftest import ServerProcess, project_mesh
+from tests.conftest import ServerProcess, pixels, project_mesh
 
 BOUNDARY = "ssaoBoundary7MA4YWxk"
 CTYPE = f"multipart/form-data; boundary={BOUNDARY}"
@@ -184,7 +184,7 @@ def test_a_json_body_is_the_params_field(mini, client) -> None:
     small = {"sample": "crease", "width": 32, "height": 24, "outputs": ["depth"]}
     as_json = client.post("/v1/render/depth.png", json=small)
     as_form = client.post("/v1/render/depth.png", data={"params": json.dumps(small)})
-    assert as_json.status_code == 200 and as_json.content == as_form.content
+    assert as_json.status_code == 200 and pixels({"d": as_json.content}) == pixels({"d": as_form.content})
     bad = _raw(client, "/v1/render", b"\xff{}", "application/json")
     assert bad.status_code == 400 and bad.json()["detail"][0]["type"] == "json_invalid", bad.text
     for body, status, loc in (

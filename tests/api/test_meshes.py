@@ -12,7 +12,7 @@ from fastapi.testclient import TestClient
 from service.client import Client, ServiceError
 from service.render.images import decode_png
 from service.settings import Settings
-from tests.conftest import project_mesh, torus_obj
+from tests.conftest import pixels, project_mesh, torus_obj
 
 CAM = {"eye": [0.3, 0.2, 0.3], "target": [0, 0.1, 0]}
 
@@ -57,7 +57,7 @@ def test_render_by_id_equals_render_by_upload_and_skips_the_gpu_upload(client) -
     )
     by_id = [client.post("/v1/render", data={"params": json.dumps({**params, "mesh_id": mid})}) for _ in range(4)]
     assert by_file.status_code == 200 and all(r.status_code == 200 for r in by_id)
-    assert all(r.json()["images"] == by_file.json()["images"] for r in by_id)
+    assert all(pixels(r.json()["images"]) == pixels(by_file.json()["images"]) for r in by_id)
     metas = [r.json()["meta"] for r in by_id]
     assert all(m["mesh_id"] == mid and m["timings_ms"]["parse"] == 0.0 for m in metas)
     # Two workers: each uploads the mesh to its GPU at most once, then reuses it.
@@ -99,7 +99,7 @@ def test_batch_of_cameras_answers_in_order(client) -> None:
     assert len(results) == 2
     for cam, res in zip(cams, results, strict=True):
         single = client.post("/v1/render", data={"params": json.dumps({"camera": cam, "width": 64, "height": 64})})
-        assert res["images"] == single.json()["images"]
+        assert pixels(res["images"]) == pixels(single.json()["images"])
     one = client.post("/v1/render", data={"params": json.dumps({"cameras": cams[:1], "width": 16, "height": 16})})
     assert len(one.json()["results"]) == 1  # a batch is a batch even of one
 
@@ -118,7 +118,7 @@ def test_orbit_views_and_slices(client) -> None:
         "/v1/render",
         data={"params": json.dumps({**base, "orbit": {"n": 6, "elevation_deg": 25, "first": 2, "count": 3}})},
     )
-    assert [r["images"] for r in part.json()["results"]] == [v["images"] for v in views[2:5]]
+    assert [pixels(r["images"]) for r in part.json()["results"]] == [pixels(v["images"]) for v in views[2:5]]
     bad = client.post("/v1/render", data={"params": json.dumps({**base, "orbit": {"n": 6, "first": 5, "count": 3}})})
     assert bad.status_code == 422 and "outside" in bad.json()["detail"][0]["msg"]
     png = client.post("/v1/render/ao.png", data={"params": json.dumps({**base, "orbit": {"n": 2}})})

@@ -31,6 +31,7 @@ from service.render import packing
 from service.render.images import decode_png
 from service.render.methods import METHODS
 from service.scene import camera as cm
+from tests.conftest import pixels
 
 SIZE = 80
 RAYS = 96
@@ -890,7 +891,7 @@ def test_same_request_gives_byte_identical_images(client, method: str) -> None:
         results += r.json()["results"]
     assert len({res["meta"]["worker"] for res in results}) == 2  # both processes took part
     for res in results[1:]:
-        assert res["images"] == results[0]["images"], method
+        assert pixels(res["images"]) == pixels(results[0]["images"]), method
 
 
 # -- scale ----------------------------------------------------------------------------------------------
@@ -949,7 +950,7 @@ def test_scale_invariance_through_the_api_with_the_default_radius(client) -> Non
         params = {"camera": cam, "width": 48, "height": 48, "method": "gtao", "normals": "smooth"}
         r = client.post("/v1/render", files={"mesh": ("s.obj", obj.encode())}, data={"params": json.dumps(params)})
         assert r.status_code == 200, r.text
-        images.append(r.json()["images"])
+        images.append(pixels(r.json()["images"]))
     assert images[1] == images[0] and images[2] == images[0]
 
 
