@@ -215,7 +215,7 @@ def phased_ao(
     order, from the phased trace (above), and the rays traced."""
     ids = np.flatnonzero(mask)
     plan = phase_plan(rays)
-    prepared = tracer.prepare(points, normals, seed, point_ids=ids)
+    prepared = tracer.prepare(points, normals, seed, point_ids=ids, grid_width=mask.shape[1])
     if plan is None:
         return tracer.occlusion(prepared, radius, rays), len(ids) * rays
     first, side = plan
@@ -396,7 +396,7 @@ def rtao(
     if job.bent_normal:  # every direction's answer sums into the bent normal: one trace
         ids = np.flatnonzero(mask)
         ao[mask], bent = tracer.ambient_occlusion(
-            points, normals, job.radius, job.samples, seed=job.seed, point_ids=ids, bent=True
+            points, normals, job.radius, job.samples, seed=job.seed, point_ids=ids, bent=True, grid_width=mask.shape[1]
         )
         return _with_bent(job, ao, bent, mask, len(ids) * job.samples, guide)
     ao[mask], traced = phased_ao(tracer, mask, points, normals, job.radius, job.samples, job.seed)

@@ -167,6 +167,31 @@ def point_randoms(
 
 
 @numba.njit(nogil=True, cache=True)
+def screen_randoms(
+    ids: np.ndarray,
+    width: int,
+    c: float,
+    s: float,
+    offsets: tuple[float, float],
+    start: int,
+    stop: int,
+    shift_out: np.ndarray,
+    angle_out: np.ndarray,
+) -> None:  # pragma: no cover - compiled; ray_pattern.screen_randoms is its twin
+    """shift_out/angle_out[start:stop] = ray_pattern.screen_randoms(seed, ids[start:stop], width); c, s: the
+    pattern's cos and sin of SCREEN_TURN over SCREEN_PERIOD, offsets: ray_pattern.screen_offsets(seed)."""
+    scale = _F32(1.0 / (1 << 24))
+    two_pi = _F32(2.0 * np.pi)
+    for p in range(start, stop):
+        x = float(ids[p] % width)
+        y = float(ids[p] // width)
+        u = s * x + c * y + offsets[0]
+        v = c * x - s * y + offsets[1]
+        shift_out[p] = _F32(np.floor((u - np.floor(u)) * (1 << 24))) * scale
+        angle_out[p] = _F32(np.floor((v - np.floor(v)) * (1 << 24))) * scale * two_pi
+
+
+@numba.njit(nogil=True, cache=True)
 def unit_rows(
     points: np.ndarray, normals: np.ndarray, start: int, stop: int, rows_out: np.ndarray
 ) -> int:  # pragma: no cover - compiled; unit_rows_numpy is its twin
@@ -434,6 +459,7 @@ def warm_up() -> None:
     no_index = np.zeros(0, np.int64)
     occlusion_rays(np.zeros((1, 3)), unit, 1e-6, f1, f1, f1, f1, f1, f1, 0, 1, no_index, f3.copy(), f3.copy())
     point_randoms(np.zeros(1, np.int64), _U64(1), 0, 1, f1.copy(), f1.copy())
+    screen_randoms(np.zeros(1, np.int64), 1, 0.5, 0.5, (0.0, 0.0), 0, 1, f1.copy(), f1.copy())
     open_fraction(np.zeros(1, np.int32), 1, f1.copy(), 0)
     unit_rows(np.zeros((1, 3)), np.ones((1, 3)), 0, 1, np.zeros((3, 1)))
     window_need(np.ones((1, 1), np.bool_), f1, 3, np.zeros(1, np.int64))

@@ -1,9 +1,10 @@
 """The directions of the AO rays (service/render/raytrace.py traces them): cosine-distributed by Malley's
 method from a Hammersley set on the unit disk (stratified), randomised per point by a Cranley-Patterson
 shift of the radial coordinate and a rotation about the normal, both from a counter-based hash of (seed,
-point id), so that neighbouring pixels get decorrelated patterns and the result depends on neither chunking
-nor thread count; and the order in which a phased trace takes them (progressive_order). The compiled loops
-that make the rays (service/render/ray_kernels.py) have these as their NumPy twins."""
+point id), or for the pixels of a screen grid from a pattern across it (screen_randoms), so that the result
+depends on neither chunking nor thread count; and the order in which a phased trace takes them
+(progressive_order). The compiled loops that make the rays (service/render/ray_kernels.py) have these as
+their NumPy twins."""
 
 from __future__ import annotations
 
@@ -41,6 +42,56 @@ def point_randoms(seed: int, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     h1 = splitmix64(ids.astype(_U64) ^ seed_key(seed))
     h2 = splitmix64(h1)
     return uniform24(h1), uniform24(h2) * np.float32(2.0 * math.pi)
+
+
+# The pixels of a screen grid (rtao) take their (shift, rotation) from a pattern across the screen, not from the
+# hash: pixel (x, y) at the point (x, y) R / SCREEN_PERIOD of the unit torus, R the rotation by SCREEN_TURN
+# (radians), the whole pattern shifted by the seed's random offset (so a pixel's pair is uniform over seeds, and
+# the estimate unbiased). Neighbouring pixels then hold well-spread pairs (a near-square lattice of about
+# SCREEN_PERIOD^2 points per period, slowly drifting), so the denoiser's average over them is stratified across
+# pixels as each pixel's rays are within it; white noise left blotches larger than the filter. Measured (rtao,
+# bench views, training / held-out pooled PSNR, the hash before): 256², 4 rays 38.40 / 37.68 -> 39.28 / 38.70
+# dB, 8 rays 40.40 / 39.93 -> 41.23 / 41.05, 16 rays 42.23 / 42.02 -> 42.78 / 42.68, 32 rays 43.90 / 43.90 ->
+# 43.90 / 43.84; 512², 8 rays 41.86 / 42.30 -> 42.50 / 43.19; at half resolution 8 rays 36.79 / 36.33 -> 37.33 /
+# 37.01, 16 rays 38.32 / 38.14 -> 38.56 / 38.47, 32 rays 39.36 / 39.51 -> 39.36 / 39.48; the cornell-box sample
+# at 512², 8 rays, 40.75 -> 42.98 dB, its side walls' noise (one frame less the mean of 8 seeds) 8.58 -> 5.44
+# thousandths RMS, the correlation over 8 rows 0.34 -> 0.13. Also measured at 8 / 16 rays (training): the
+# period 3, 4, 6, 7 and turns 0.35-0.8 (the best 41.23 / 42.78 here; 6 at 0.5 41.07 / 42.80); exactly periodic
+# lattices (25, 21, 34 and 13 points: up to -1.5 dB at 16 rays, where the rotations of a Hammersley set 1/16
+# turn apart resonate); interleaved gradient noise (Jimenez 2014) for both, 40.98 / 41.98, or for one of the
+# pair beside the hash, 40.42 / 42.12. The error keeps a faint diagonal beat of the drift (at 6x contrast).
+SCREEN_PERIOD = 5.0
+SCREEN_TURN = 0.6
+
+
+def screen_offsets(seed: int) -> tuple[float, float]:
+    """The seed's random offset of the screen pattern: (shift, rotation in turns), each in [0, 1)."""
+    h1 = seed_key(seed)
+    h2 = splitmix64(np.array([h1], dtype=_U64))[0]
+    return float(uniform24(np.array([h1]))[0]), float(uniform24(np.array([h2]))[0])
+
+
+def screen_terms(seed: int) -> tuple[float, float, tuple[float, float]]:
+    """What the compiled loop takes of the pattern: cos and sin of SCREEN_TURN over SCREEN_PERIOD, the seed's
+    offsets."""
+    return (
+        math.cos(SCREEN_TURN) / SCREEN_PERIOD,
+        math.sin(SCREEN_TURN) / SCREEN_PERIOD,
+        screen_offsets(seed),
+    )
+
+
+def screen_randoms(seed: int, ids: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """(shift, angle) per pixel id (row-major, ``width`` pixels a row) of the screen pattern (SCREEN_PERIOD):
+    float32, the shift in [0, 1) and the angle in [0, 2pi), each floored to 24 bits as point_randoms' are."""
+    c, s, (o_shift, o_turn) = screen_terms(seed)
+    x = (ids % width).astype(np.float64)
+    y = (ids // width).astype(np.float64)
+    u = s * x + c * y + o_shift
+    v = c * x - s * y + o_turn
+    shift = np.floor((u - np.floor(u)) * (1 << 24)).astype(np.float32) * _TWO_NEG_24
+    turn = np.floor((v - np.floor(v)) * (1 << 24)).astype(np.float32) * _TWO_NEG_24
+    return shift, turn * np.float32(2.0 * math.pi)
 
 
 def radical_inverse2(i: np.ndarray) -> np.ndarray:

@@ -280,11 +280,14 @@ class Tracer:
         point_ids: np.ndarray | None = None,
         bent: bool = False,
         part: tuple[int, int] | None = None,
+        grid_width: int | None = None,
     ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """(N,) float32 AO in [0, 1] at surface points with (not necessarily unit) normals: the fraction of
         ``rays`` cosine-distributed, stratified directions with no geometry within ``radius``.
         Each point's pattern is keyed on (seed, point id); ids default to 0..N-1. reference_ao passes pixel
         indices, so a pixel keeps its pattern whatever other pixels hit. Deterministic in all inputs.
+        ``grid_width``: the ids are pixels of a row-major grid that wide, whose patterns then interleave across
+        neighbouring pixels (ray_pattern.screen_randoms: rtao's pixels) instead of the hash's white noise.
 
         ``part`` (start, stop): trace only the directions start .. stop - 1 of the ``rays``-direction
         pattern in its progressive order (:func:`ray_pattern.progressive_order`), and return the open fraction of
@@ -293,11 +296,17 @@ class Tracer:
         ``bent``: also return (N, 3) float32 bent normals (world space, not normalised): the mean unoccluded
         direction E[w V] = E[w] - E[w (1 - V)], the first term exact (2/3 n) and the second the occluded
         rays' directions summed / rays, so an open point's bent normal is its normal exactly."""
-        prepared = self.prepare(points, normals, seed, point_ids=point_ids)
+        prepared = self.prepare(points, normals, seed, point_ids=point_ids, grid_width=grid_width)
         return self.occlusion(prepared, radius, rays, part=part, bent=bent)
 
     def prepare(
-        self, points: np.ndarray, normals: np.ndarray, seed: int = 0, *, point_ids: np.ndarray | None = None
+        self,
+        points: np.ndarray,
+        normals: np.ndarray,
+        seed: int = 0,
+        *,
+        point_ids: np.ndarray | None = None,
+        grid_width: int | None = None,
     ) -> AOPoints:
         """Points checked, their normals as unit rows and each point's random shift and rotation made, once for
         every :meth:`occlusion` part that traces them (see :meth:`ambient_occlusion` for the arguments)."""
@@ -313,11 +322,17 @@ class Tracer:
         shift, angle, cos_a, sin_a = (np.empty(n_pts, np.float32) for _ in range(4))
         key = ray_pattern.seed_key(seed)
         ids64 = ids.astype(np.int64, copy=False)
+        if grid_width is not None and (grid_width < 1 or (len(ids64) and ids64.min() < 0)):
+            raise ValueError("grid_width must be >= 1 and the ids pixels of the grid (>= 0)")
+        c, sn, offsets = ray_pattern.screen_terms(seed)
         flags: list[int] = []
 
         def work(s: int, e: int) -> None:
             flags.append(ray_kernels.unit_rows(p, nrm, s, e, n_rows))  # checks both, in the chunks
-            ray_kernels.point_randoms(ids64, key, s, e, shift, angle)
+            if grid_width is None:
+                ray_kernels.point_randoms(ids64, key, s, e, shift, angle)
+            else:
+                ray_kernels.screen_randoms(ids64, grid_width, c, sn, offsets, s, e, shift, angle)
             # sin/cos by NumPy (vectorised float32), not in the kernel: libm's would differ in the last bit
             np.cos(angle[s:e], out=cos_a[s:e])
             np.sin(angle[s:e], out=sin_a[s:e])

@@ -61,25 +61,26 @@ MEASURED = {
         "spot/three-quarter": 0.0139,
         "stanford-bunny/front": 0.0278,
     },
-    "rtao": {  # its first passes' extent across the view ray (before: 0.0085, 0.0088, 0.021, 0.0116, 0.0223)
-        "crease/front": 0.0077,
-        "sphere-floor/low": 0.0084,
-        "cornell/front": 0.0169,
-        "spot/three-quarter": 0.0106,
-        "stanford-bunny/front": 0.0215,
+    "rtao": {  # its pixels' screen pattern (ray_pattern.screen_randoms; before: 0.0077, 0.0084, 0.0169, 0.0106, 0.0215)
+        "crease/front": 0.0062,
+        "sphere-floor/low": 0.0063,
+        "cornell/front": 0.014,
+        "spot/three-quarter": 0.0087,
+        "stanford-bunny/front": 0.0203,
     },
 }
 
 # rtao/medium at half resolution (what a request naming no method gets on llvmpipe, docs/accuracy.md) at
 # HALF_SIZE, its AO at half that: its a-trous runs its half-resolution schedule (denoise.ATROUS.half_steps;
-# with the full frame's schedule there: 0.0088, 0.0097, 0.0199, 0.013, 0.0237).
+# with the full frame's schedule there: 0.0088, 0.0097, 0.0199, 0.013, 0.0237). With the screen pattern (before,
+# the hash's white noise: 0.0079, 0.0095, 0.0159, 0.0116, 0.0227):
 HALF_SIZE = 256
 MEASURED_HALF = {
-    "crease/front": 0.0079,
-    "sphere-floor/low": 0.0095,
-    "cornell/front": 0.0159,
-    "spot/three-quarter": 0.0116,
-    "stanford-bunny/front": 0.0227,
+    "crease/front": 0.0067,
+    "sphere-floor/low": 0.0067,
+    "cornell/front": 0.0137,
+    "spot/three-quarter": 0.0102,
+    "stanford-bunny/front": 0.0218,
 }
 
 
@@ -196,6 +197,21 @@ def test_gtao_beats_hemisphere_on_held_out_views_at_comparable_time(pipeline, vi
         mse["hemisphere"].append(_scored(pipeline, bv.name, "hemisphere", samples=samples)["mse"])
     rmse = {k: float(np.mean(v)) ** 0.5 for k, v in mse.items()}
     assert rmse["gtao"] < rmse["hemisphere"], (rmse, preset)
+
+
+@pytest.mark.parametrize("view", ["crease/front", "sphere-floor/low", "cornell/front", "spot/three-quarter"])
+def test_rtaos_screen_pattern_beats_white_noise_under_its_denoiser(pipeline, monkeypatch, view: str) -> None:
+    """rtao's pixels take their ray patterns' shift and rotation from a lattice across the screen
+    (ray_pattern.screen_randoms), so the a-trous averages pixels whose patterns complement each other. Its
+    MSE against the hash's white noise (the tracer prepared without the grid), at its default preset at full
+    and at half resolution: measured 0.57-0.69 and 0.50-0.78 on these views."""
+    import service.render.raytrace as rt
+
+    screen = [_scored(pipeline, view, "rtao")["mse"], _scored(pipeline, view, "rtao", HALF_SIZE, ao_scale=0.5)["mse"]]
+    prepare = rt.Tracer.prepare
+    monkeypatch.setattr(rt.Tracer, "prepare", lambda self, *a, grid_width=None, **k: prepare(self, *a, **k))
+    white = [_scored(pipeline, view, "rtao")["mse"], _scored(pipeline, view, "rtao", HALF_SIZE, ao_scale=0.5)["mse"]]
+    assert screen[0] < 0.8 * white[0] and screen[1] < 0.85 * white[1], (screen, white)
 
 
 def test_rtao_converges_to_the_reference_with_rays(pipeline) -> None:

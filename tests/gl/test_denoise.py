@@ -578,13 +578,15 @@ def _rtao_wall_noise(pipeline, seeds: int = 6) -> tuple[float, float, float]:
 def test_rtaos_noise_on_a_slanted_wall_is_not_streaked(pipeline, monkeypatch) -> None:
     """Its first passes measure the extent across the view ray (filters.ATROUS.along_shares): on the side walls,
     seen at a slant, a row's neighbours then count as a column's do, and the noise no longer lines up down the
-    wall. Measured (RMS in thousandths, correlation over 2 columns / 2 rows): 8.31, 0.65 / 0.90 (the first pass
-    alone across the ray: 8.91, 0.58 / 0.91); with the 3-D distance in every pass 9.63, 0.46 / 0.91."""
+    wall. Measured (RMS in thousandths, correlation over 2 columns / 2 rows): 5.14, 0.50 / 0.83; with the 3-D
+    distance in every pass 6.12, 0.33 / 0.84. With the hash's white noise for the rays (ray_pattern.screen_randoms
+    replaced it) 8.31, 0.65 / 0.90 and 9.63, 0.46 / 0.91 (the first pass alone across the ray: 8.91, 0.58 /
+    0.91): the screen pattern's noise is finer, so it correlates less over 2 pixels either way."""
     rms, along_rows, along_columns = _rtao_wall_noise(pipeline)
     monkeypatch.setitem(denoise.FILTERS, "atrous", dataclasses.replace(denoise.ATROUS, along_shares=()))
     rms_3d, along_rows_3d, _ = _rtao_wall_noise(pipeline)
     assert along_rows > along_rows_3d + 0.15 and rms < 0.92 * rms_3d, (rms, along_rows, rms_3d, along_rows_3d)
-    assert along_rows > 0.61 and rms < 8.7, (rms, along_rows, along_columns)
+    assert along_rows > 0.45 and rms < 5.6, (rms, along_rows, along_columns)
 
 
 def test_atrous_second_pass_widens_along_the_ray_only_where_its_taps_keep_the_surface() -> None:

@@ -67,6 +67,35 @@ def test_point_randoms_match_the_numpy_twin() -> None:
         assert shift.min() >= 0 and shift.max() < 1 and angle.min() >= 0 and angle.max() < 2 * np.pi
 
 
+def test_screen_randoms_match_the_numpy_twin() -> None:
+    for width in (1, 7, 640, 8192):
+        ids = np.concatenate([np.arange(3000), [width * 8191 + width - 1, 2**31]]).astype(np.int64)
+        for seed in (0, 3, 2**63 + 5):
+            shift, angle = np.zeros(len(ids), np.float32), np.zeros(len(ids), np.float32)
+            c, s, offsets = ray_pattern.screen_terms(seed)
+            ray_kernels.screen_randoms(ids, width, c, s, offsets, 0, len(ids), shift, angle)
+            s2, a2 = ray_pattern.screen_randoms(seed, ids, width)
+            assert shift.tobytes() == s2.tobytes() and angle.tobytes() == a2.tobytes()
+            assert shift.min() >= 0 and shift.max() < 1 and angle.min() >= 0 and angle.max() < 2 * np.pi
+
+
+def test_rtaos_pixels_take_the_screen_pattern_and_the_reference_the_hash(pipeline, monkeypatch) -> None:
+    """rtao prepares its pixels with their grid's width (ray_pattern.screen_randoms), the reference without."""
+    seen: list[int | None] = []
+    prepare = rt.Tracer.prepare
+
+    def spy(self, *args, grid_width=None, **kwargs):
+        seen.append(grid_width)
+        return prepare(self, *args, grid_width=grid_width, **kwargs)
+
+    monkeypatch.setattr(rt.Tracer, "prepare", spy)
+    g, camera, _ = _floor_and_box("kernels-pattern", width=40, height=30)
+    for method in ("rtao", "reference"):
+        seen.clear()
+        res = render(pipeline, g, camera, method=method, samples=8, outputs=("ao",))
+        assert res.ao.shape == (30, 40) and seen == ([40] if method == "rtao" else [None]), (method, seen)
+
+
 def test_open_fraction_matches_the_numpy_twin() -> None:
     rng = np.random.default_rng(3)
     for rays in (1, 5, 32):
@@ -165,9 +194,12 @@ def test_the_phased_trace_skips_only_open_neighbourhoods(pipeline, rays: int) ->
     mask, points, normals = gbuffer_surface(job, res.gbuffer, 1e-3)
     tracer, ids = rt.Tracer(g.vertices, g.faces), np.flatnonzero(mask)
     phased, traced = phased_ao(tracer, mask, points, normals, 0.3, rays, 5)
-    one = tracer.ambient_occlusion(points, normals, 0.3, rays, seed=5, point_ids=ids)
+    w = mask.shape[1]
+    one = tracer.ambient_occlusion(points, normals, 0.3, rays, seed=5, point_ids=ids, grid_width=w)
     first_rays, side = phase_plan(rays)
-    first = tracer.ambient_occlusion(points, normals, 0.3, rays, seed=5, point_ids=ids, part=(0, first_rays))
+    first = tracer.ambient_occlusion(
+        points, normals, 0.3, rays, seed=5, point_ids=ids, part=(0, first_rays), grid_width=w
+    )
     seen = np.zeros(mask.shape, bool)
     seen[mask] = first < 1
     # the window about each pixel, by brute force

@@ -243,8 +243,10 @@ def test_the_upsample_alone_keeps_to_the_pixels_surface(pipeline, view: str) -> 
 
 
 def test_orthographic_half_resolution_does_not_depend_on_the_eyes_distance(pipeline) -> None:
-    """An orthographic view at half resolution: rtao within 3 dB of its full-resolution frame against the truth
-    (measured 1.7; perspective views lose 1-3 dB at 512²), and the same with the eye 100x as far along its
+    """An orthographic view at half resolution: rtao within 4 dB of its full-resolution frame against the truth
+    and above 39.5 dB (measured 3.2-3.4 dB apart, half 40.4-40.6 dB; with the hash's white noise for the rays,
+    before ray_pattern.screen_randoms, 2.2-2.5 apart and 40.3-40.5: the full frame gained more, +1.0 dB;
+    perspective views lose 1-3 dB at 512²), and the same with the eye 100x as far along its
     ray (measured 0.01 dB apart): the upsample weighs plane distances over a depth set by the frame's height
     (upsample.ORTHO_DEPTH), not by the eye's distance, which an orthographic view leaves free (over -z: 1.1
     dB apart here, 3.8-8.5 dB lost on two of the built-in samples' views at 512²)."""
@@ -265,7 +267,7 @@ def test_orthographic_half_resolution_does_not_depend_on_the_eyes_distance(pipel
 
         scores.append((psnr(ao_float(full)), psnr(ao_float(half))))
     (full_near, half_near), (full_far, half_far) = scores
-    assert half_near > full_near - 3.0 and half_far > full_far - 3.0, scores
+    assert half_near > full_near - 4.0 and half_far > full_far - 4.0 and min(half_near, half_far) > 39.5, scores
     assert abs(half_far - half_near) < 0.5, scores
 
 

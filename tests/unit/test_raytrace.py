@@ -499,3 +499,42 @@ def test_convergence_beats_plain_monte_carlo() -> None:
     assert rmse_strat64 < rmse_strat / 2.3
     # unbiased: no systematic offset from the (independent) 1024-ray estimate
     assert abs(np.mean(strat - truth)) < 3 * rmse_strat / math.sqrt(len(p)) + 1e-3
+
+
+def _closest_in_windows(shift: np.ndarray, angle: np.ndarray, width: int, k: int = 4) -> np.ndarray:
+    """The closest pair's distance on the unit torus of (shift, rotation in turns) in each k x k window."""
+    s = shift.reshape(-1, width).astype(np.float64)
+    t = angle.reshape(-1, width).astype(np.float64) / (2 * np.pi)
+    out = []
+    for y in range(s.shape[0] - k + 1):
+        for x in range(width - k + 1):
+            a, b = s[y : y + k, x : x + k].ravel(), t[y : y + k, x : x + k].ravel()
+            da, db = np.abs(a[:, None] - a[None]), np.abs(b[:, None] - b[None])
+            d = np.hypot(np.minimum(da, 1 - da), np.minimum(db, 1 - db))
+            out.append(d[~np.eye(k * k, dtype=bool)].min())
+    return np.array(out)
+
+
+def test_the_screen_pattern_spreads_neighbours_and_stays_unbiased() -> None:
+    """ray_pattern.screen_randoms (rtao's pixels): every 4x4 window holds 16 (shift, rotation) pairs a fifth
+    apart on the unit torus (the lattice's spacing), where the hash's white noise brings the closest pair of a
+    window within 0.04 in the median (at most 0.13-0.16 in any window, measured); over seeds a pixel's pair is
+    uniform, and the AO of points traced with it as unbiased as the hash's."""
+    width = 40
+    ids = np.arange(width * 30)
+    for seed in (0, 1, 77):
+        screen = _closest_in_windows(*ray_pattern.screen_randoms(seed, ids, width), width)
+        white = _closest_in_windows(*ray_pattern.point_randoms(seed, ids), width)
+        assert screen.min() > 0.199 and np.median(white) < 0.06, (seed, screen.min(), np.median(white))
+    pairs = np.array([[v[0] for v in ray_pattern.screen_randoms(s, np.array([12345]), 640)] for s in range(4000)])
+    for column, top in ((pairs[:, 0], 1.0), (pairs[:, 1], 2 * np.pi)):
+        counts = np.histogram(column, 10, (0, top))[0]
+        assert np.all(np.abs(counts - 400) < 80), counts  # 4 sigma of a binomial (400, 0.9)
+    tracer, p, n, _ = _clutter_points(1200)
+    truth = tracer.ambient_occlusion(p, n, 0.8, 1024, seed=99)
+    ids = np.arange(len(p))
+    mean = np.mean([tracer.ambient_occlusion(p, n, 0.8, 8, seed=s, point_ids=ids, grid_width=40) for s in range(24)], 0)
+    sigma = math.sqrt(np.mean(truth * (1 - truth)) / 8 / 24 / len(p))  # plain MC's, an upper bound
+    assert abs(float(np.mean(mean - truth))) < 4 * sigma + 1e-3
+    with pytest.raises(ValueError, match="grid_width"):
+        tracer.ambient_occlusion(p, n, 0.8, 8, point_ids=ids, grid_width=0)
