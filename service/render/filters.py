@@ -365,7 +365,9 @@ ATROUS = Filter(
     # training at 4-32 rays and both resolutions). The bias within 2 pixels of a crease falls by 39-46%
     # (tests/gl/test_accuracy.py: CREASE_BIAS). It costs nothing measurable: three more sums a tap in
     # fetch-bound passes (512², 15 interleaved frames, blur ms 0.95-1.02x at half resolution, 0.96-1.12x at
-    # full, the host's noise).
+    # full, the host's noise). Re-tuned once rtao's rays took the screen pattern (ray_pattern.screen_randoms;
+    # training at 4 / 8 / 16 rays): extent 0.25 39.29 / 41.15 / 42.57 dB, 0.3 39.33 / 41.23 / 42.74, 0.35 39.27 /
+    # 41.15 / 42.69; half extent (8 / 16 rays) 0.55 37.29 / 38.58, 0.7 37.29 / 38.58, 0.85 37.21 / 38.49: they stay.
     slope_ridge=0.4,
 )
 # ssrt's blur: its step jitter and rotation follow the 8x8 super-tile where R spans 32 texels or more
