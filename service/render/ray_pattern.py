@@ -50,13 +50,13 @@ def point_randoms(seed: int, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # the estimate unbiased). Neighbouring pixels then hold well-spread pairs (a near-square lattice of about
 # SCREEN_PERIOD^2 points per period, slowly drifting), so the denoiser's average over them is stratified across
 # pixels as each pixel's rays are within it; white noise left blotches larger than the filter. Measured (rtao,
-# bench views, training / held-out pooled PSNR, the hash before): 256², 4 rays 38.40 / 37.68 -> 39.28 / 38.70
-# dB, 8 rays 40.40 / 39.93 -> 41.23 / 41.05, 16 rays 42.23 / 42.02 -> 42.78 / 42.68, 32 rays 43.90 / 43.90 ->
-# 43.90 / 43.84; 512², 8 rays 41.86 / 42.30 -> 42.50 / 43.19; at half resolution 8 rays 36.79 / 36.33 -> 37.33 /
-# 37.01, 16 rays 38.32 / 38.14 -> 38.56 / 38.47, 32 rays 39.36 / 39.51 -> 39.36 / 39.48; the cornell-box sample
-# at 512², 8 rays, 40.75 -> 42.98 dB, its side walls' noise (one frame less the mean of 8 seeds) 8.58 -> 5.44
-# thousandths RMS, the correlation over 8 rows 0.34 -> 0.13. Also measured at 8 / 16 rays (training): the
-# period 3, 4, 6, 7 and turns 0.35-0.8 (the best 41.23 / 42.78 here; 6 at 0.5 41.07 / 42.80); exactly periodic
+# bench views, training / held-out pooled PSNR, the hash before): 256², 4 rays 38.40 / 37.68 -> 39.33 / 38.71
+# dB, 8 rays 40.40 / 39.93 -> 41.23 / 40.92, 16 rays 42.23 / 42.02 -> 42.74 / 42.64, 32 rays 43.90 / 43.90 ->
+# 43.90 / 43.87; 512², 8 rays 41.86 / 42.30 -> 42.50 / 43.21; at half resolution 8 rays 36.79 / 36.33 -> 37.29 /
+# 36.90, 16 rays 38.32 / 38.14 -> 38.58 / 38.43, 32 rays 39.36 / 39.51 -> 39.34 / 39.49; the cornell-box sample
+# at 512², 8 rays, 40.75 -> 43.07 dB, its side walls' noise (one frame less the mean of 8 seeds) 8.58 -> 5.37
+# thousandths RMS, the correlation over 8 rows 0.34 -> 0.24. Also measured at 8 / 16 rays (training): the
+# period 3, 4, 6, 7 and turns 0.35-0.8 (in that sweep this one 41.23 / 42.78, 6 at 0.5 41.07 / 42.80); exactly periodic
 # lattices (25, 21, 34 and 13 points: up to -1.5 dB at 16 rays, where the rotations of a Hammersley set 1/16
 # turn apart resonate); interleaved gradient noise (Jimenez 2014) for both, 40.98 / 41.98, or for one of the
 # pair beside the hash, 40.42 / 42.12. The error keeps a faint diagonal beat of the drift (at 6x contrast).
