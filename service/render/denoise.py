@@ -134,7 +134,7 @@ def _along_share(
     normals: np.ndarray, surface: np.ndarray, direction: tuple[int, int], step: int, f: Filter
 ) -> float | np.ndarray:
     """The share of the along-ray distance each pixel's pass keeps (Filter.extent_along): its even share where
-    every tap lies on a surface texel whose normal is within EVEN_COS of its own (blur.frag: on_surface)."""
+    every tap lies on a surface texel whose normal is within EVEN_COS of its own (blur.frag: even_share)."""
     share, even_share = f.extent_along(step)
     if even_share == share:
         return share

@@ -178,8 +178,8 @@ def screen_randoms(
     shift_out: np.ndarray,
     angle_out: np.ndarray,
 ) -> None:  # pragma: no cover - compiled; ray_pattern.screen_randoms is its twin
-    """shift_out/angle_out[start:stop] = ray_pattern.screen_randoms(seed, ids[start:stop], width); c, s: the
-    pattern's cos and sin of SCREEN_TURN over SCREEN_PERIOD, offsets: ray_pattern.screen_offsets(seed)."""
+    """shift_out/angle_out[start:stop] = ray_pattern.screen_randoms(seed, ids[start:stop], width); c, s and
+    offsets: ray_pattern.screen_terms(seed)."""
     scale = _F32(1.0 / (1 << 24))
     two_pi = _F32(2.0 * np.pi)
     for p in range(start, stop):

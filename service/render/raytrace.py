@@ -32,6 +32,7 @@ go through embreex.
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 from collections.abc import Callable
@@ -320,19 +321,18 @@ class Tracer:
             raise ValueError("point_ids must be (N,) integers")
         n_rows = np.empty((3, n_pts))
         shift, angle, cos_a, sin_a = (np.empty(n_pts, np.float32) for _ in range(4))
-        key = ray_pattern.seed_key(seed)
         ids64 = ids.astype(np.int64, copy=False)
         if grid_width is not None and (grid_width < 1 or (len(ids64) and ids64.min() < 0)):
             raise ValueError("grid_width must be >= 1 and the ids pixels of the grid (>= 0)")
-        c, sn, offsets = ray_pattern.screen_terms(seed)
+        if grid_width is None:
+            randoms = functools.partial(ray_kernels.point_randoms, ids64, ray_pattern.seed_key(seed))
+        else:
+            randoms = functools.partial(ray_kernels.screen_randoms, ids64, grid_width, *ray_pattern.screen_terms(seed))
         flags: list[int] = []
 
         def work(s: int, e: int) -> None:
             flags.append(ray_kernels.unit_rows(p, nrm, s, e, n_rows))  # checks both, in the chunks
-            if grid_width is None:
-                ray_kernels.point_randoms(ids64, key, s, e, shift, angle)
-            else:
-                ray_kernels.screen_randoms(ids64, grid_width, c, sn, offsets, s, e, shift, angle)
+            randoms(s, e, shift, angle)
             # sin/cos by NumPy (vectorised float32), not in the kernel: libm's would differ in the last bit
             np.cos(angle[s:e], out=cos_a[s:e])
             np.sin(angle[s:e], out=sin_a[s:e])
